@@ -1,0 +1,101 @@
+"""One error root for daqctl, with a stable code and structured detail.
+
+Every error a user can see derives from :class:`DaqctlError`, so the CLI and the
+REST API translate errors in one place each, and no driver or transport
+exception leaks past its boundary (STYLE.md §5, §6).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One located problem: where it is (``loc``), what is wrong, and the limit broken."""
+
+    loc: str
+    message: str
+    value: Any = None
+    limit: Any = None
+
+    def __str__(self) -> str:
+        return f"{self.loc}: {self.message}" if self.loc else self.message
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return a JSON-ready mapping (used by the CLI's ``--json`` and the API)."""
+        out: dict[str, Any] = {"loc": self.loc, "message": self.message}
+        if self.value is not None:
+            out["value"] = self.value
+        if self.limit is not None:
+            out["limit"] = self.limit
+        return out
+
+
+@dataclass
+class DaqctlError(Exception):
+    """Root of every daqctl error.
+
+    Attributes:
+        message: One line a lab user can act on.
+        problems: Every located problem, when there are several (config, sequence,
+            interlocks report all of them at once rather than the first).
+        code: A stable machine-readable code, e.g. ``"interlock.i2t"``.
+    """
+
+    message: str
+    problems: list[Problem] = field(default_factory=list)
+    code: str = "daqctl"
+
+    def __post_init__(self) -> None:
+        super().__init__(self.message)
+
+    def __str__(self) -> str:
+        if not self.problems:
+            return self.message
+        return self.message + "\n" + "\n".join(f"  {p}" for p in self.problems)
+
+    def lines(self) -> list[str]:
+        """One line per problem (or the message alone): what the CLI prints."""
+        return [str(p) for p in self.problems] or [self.message]
+
+
+class ConfigError(DaqctlError):
+    """The rig file (or service config) is invalid; problems carry the key path."""
+
+
+class SequenceError(DaqctlError):
+    """The sequence document is invalid or cannot be compiled on this rig."""
+
+
+class InterlockTripped(DaqctlError):
+    """A safety limit would be (or was) exceeded; nothing was played past it."""
+
+
+class EStopLatched(InterlockTripped):
+    """The emergency stop is latched: every sequence is refused until reset."""
+
+
+@dataclass
+class DaqError(DaqctlError):
+    """The DAQ backend failed. ``daqmx_code`` keeps NI-DAQmx's own error code, if any."""
+
+    daqmx_code: int | None = None
+    channel: str | None = None
+
+
+class DeviceLost(DaqError):
+    """The device (or the connection to it) disappeared."""
+
+
+class DaqTimeout(DaqError):
+    """A generation did not finish in the time its length allows."""
+
+
+class ConverterFault(DaqError):
+    """A V→A converter reported a fault (over-temperature, open load, …)."""
+
+
+class PlanningError(DaqctlError):
+    """The trajectory planner could not find a path; detail keeps the geometry."""

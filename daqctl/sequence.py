@@ -1,0 +1,136 @@
+"""The sequence document: steps, pulses, ramps and waits (JSON; the REST API's schema too).
+
+::
+
+    {"pulse_ms": 20, "settle_ms": 0, "initial_corners": {"A1": "x-y-"},
+     "items": [{"type": "step", "axis": "x", "direction": "+", "driving_a": 3,
+                "holding_a": 1, "return_a": 7, "repeat": 4}]}
+
+Every field is checked here (types, finiteness, signs, unknown fields); what
+depends on the rig (coil names, wiring, limits) is checked by the compiler and
+the interlocks, which name the item index.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from daqctl.config import Axis, Corner, validation_problems
+from daqctl.errors import Problem, SequenceError
+
+#: Longest wait or ramp one item may ask for (1 h): a typo like 6e6 ms is caught here.
+MAX_ITEM_MS = 3_600_000.0
+MAX_REPEAT = 100_000
+
+Amps = Annotated[float, Field(ge=-10.0, le=10.0, allow_inf_nan=False)]
+Magnitude = Annotated[float, Field(ge=0.0, le=10.0, allow_inf_nan=False)]
+Millis = Annotated[float, Field(gt=0.0, le=MAX_ITEM_MS, allow_inf_nan=False)]
+
+
+class _Item(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class StepItem(_Item):
+    """A stick-slip displacement step (seed 001 Fig. 3, Fig. 7).
+
+    All MPMs are switched together by the driving pulse on the ``axis`` coils
+    (optionally with a holding current on the orthogonal coils, pushing each MPM
+    against the wall it rests on), then each MPM is returned alone by a return
+    pulse so that the plate stays.
+    """
+
+    type: Literal["step"]
+    axis: Axis
+    direction: Literal["+", "-"]
+    driving_a: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+    holding_a: Magnitude = 0.0
+    return_a: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+    repeat: Annotated[int, Field(ge=1, le=MAX_REPEAT)] = 1
+    skip_return: bool = False
+    #: Actuators in the order their MPMs return (default: rig order).
+    return_order: list[str] | None = None
+
+
+class PulseItem(_Item):
+    """A raw constant-current pulse on some coils (signed, in each coil's own frame)."""
+
+    type: Literal["pulse"]
+    coils: list[str] = Field(min_length=1)
+    current_a: Amps
+    width_ms: Millis | None = None
+
+
+class RampItem(_Item):
+    """A linear current ramp on some coils, ``from_a`` to ``to_a`` over ``ms`` (seed 002 sawtooth)."""
+
+    type: Literal["ramp"]
+    coils: list[str] = Field(min_length=1)
+    from_a: Amps
+    to_a: Amps
+    ms: Millis
+
+
+class WaitItem(_Item):
+    """No current for ``ms``."""
+
+    type: Literal["wait"]
+    ms: Millis
+
+
+Item = Annotated[StepItem | PulseItem | RampItem | WaitItem, Field(discriminator="type")]
+
+
+class Sequence(BaseModel):
+    """A sequence document: defaults for pulses, an optional initial state, the items."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: Annotated[str, Field(max_length=200)] | None = None
+    pulse_ms: Millis = 20.0
+    settle_ms: Annotated[float, Field(ge=0.0, le=MAX_ITEM_MS, allow_inf_nan=False)] = 0.0
+    #: Each MPM's corner before the sequence (default: the rig's, or the tracked state).
+    initial_corners: dict[str, Corner] | None = None
+    items: list[Item] = Field(min_length=1, max_length=100_000)
+
+    @field_validator("items")
+    @classmethod
+    def _coil_lists_unique(cls, v: list[StepItem | PulseItem | RampItem | WaitItem]) -> list[
+        StepItem | PulseItem | RampItem | WaitItem
+    ]:
+        for item in v:
+            coils = getattr(item, "coils", None)
+            if coils is not None and len(set(coils)) != len(coils):
+                raise ValueError("a coil appears twice in one item")
+        return v
+
+
+def parse_sequence(data: object, source: str = "<sequence>") -> Sequence:
+    """Validate a decoded JSON document as a :class:`Sequence`.
+
+    Raises:
+        SequenceError: one problem per fault, located as ``items[2].current_a``.
+    """
+    try:
+        return Sequence.model_validate(data)
+    except ValidationError as e:
+        problems = validation_problems(e)
+        raise SequenceError(f"{source}: invalid sequence ({len(problems)} problem(s))", problems,
+                            code="sequence.invalid") from None
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def parse_sequence_json(text: str | bytes, source: str = "<sequence>") -> Sequence:
+    """Parse JSON text (NaN/Infinity refused) and validate it as a :class:`Sequence`."""
+    try:
+        data = json.loads(text, parse_constant=_reject_constant)
+    except (json.JSONDecodeError, ValueError, UnicodeDecodeError) as e:
+        raise SequenceError(f"{source}: not valid JSON: {e}", [Problem(loc="", message=f"not valid JSON: {e}")],
+                            code="sequence.json") from None
+    return parse_sequence(data, source)

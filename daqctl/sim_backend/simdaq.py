@@ -1,0 +1,356 @@
+"""A simulated PCI-6733 that behaves as the card does, on virtual or real time.
+
+What it keeps faithful to the card:
+
+* samples are played on a sample clock: each played sample has a time,
+  ``t0 + k / rate``, recorded with it;
+* after a generation ends or is aborted the outputs hold the last value played
+  (the real card does; that is why every buffer ends at 0 V);
+* a finite generation needs its samples written before start; a streamed one
+  accepts writes while it plays, and blocks a writer that runs ahead of the
+  buffer (real-time mode).
+
+It runs on virtual time by default (nothing sleeps: a 72 s sequence plays as
+fast as the listeners can follow), and in real time (optionally scaled by
+``speed``) on request, so a running job can be watched, cancelled and stopped.
+Faults can be injected on demand; after any of them the outputs are 0 V and the
+error names what failed.
+
+Listeners (the physics of the array and plate) are called with every played
+block, in order, as ``listener(t_start_s, sample_rate_hz, channels, block)``.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from daqctl.config import DaqConfig
+from daqctl.drivers.base import (
+    AnalogOutputBase,
+    Capabilities,
+    GenerationAborted,
+    Timing,
+    Volts,
+)
+from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
+
+Listener = Callable[[float, float, tuple[str, ...], Volts], None]
+
+#: Host buffer of a streamed generation in real-time mode, samples per channel.
+STREAM_BUFFER_SAMPLES = 262_144
+
+
+class Fault(enum.Enum):
+    """Faults the simulated card can be told to produce."""
+
+    WRITE_ERROR = "write_error"
+    TIMEOUT = "timeout"
+    DEVICE_LOST = "device_lost"
+    CONVERTER_FAULT = "converter_fault"
+
+
+@dataclass
+class _ArmedFault:
+    kind: Fault
+    at_sample: int
+    channel: str | None
+
+
+@dataclass(frozen=True)
+class PlayedBlock:
+    """A block of played samples and the sample-clock time of its first sample."""
+
+    t_start_s: float
+    sample_rate_hz: float
+    channels: tuple[str, ...]
+    volts: Volts
+
+
+def pci6733_capabilities(daq: DaqConfig | None = None) -> Capabilities:
+    """Capabilities of a PCI-6733 (from the rig's ``[daq]`` table when given)."""
+    d = daq or DaqConfig()
+    return Capabilities(
+        model=d.model,
+        channels=tuple(f"ao{i}" for i in range(8)),
+        min_v=d.min_v,
+        max_v=d.max_v,
+        resolution_bits=d.resolution_bits,
+        max_rate_hz=d.max_update_rate_hz,
+        max_finite_samples=4_000_000,
+        even_channel_count=True,
+    )
+
+
+class SimDaq(AnalogOutputBase):
+    """Simulated analog-output card implementing :class:`~daqctl.drivers.base.AnalogOutput`.
+
+    Args:
+        capabilities: The card to imitate (default: a PCI-6733).
+        speed: ``math.inf`` (default) for virtual time; ``1.0`` for real time; any other
+            positive value plays that many device seconds per wall second.
+        record: Keep every played block (tests, plots). Bounded by ``max_record_samples``.
+        max_record_samples: Beyond this many recorded samples per channel, the oldest
+            blocks are dropped (a long service run must not grow without bound).
+    """
+
+    def __init__(
+        self,
+        capabilities: Capabilities | None = None,
+        *,
+        speed: float = math.inf,
+        record: bool = True,
+        max_record_samples: int = 20_000_000,
+    ) -> None:
+        super().__init__(capabilities or pci6733_capabilities())
+        if not speed > 0:
+            raise ValueError("speed must be positive")
+        self.speed = speed
+        self.record = record
+        self.max_record_samples = max_record_samples
+        self.recording: list[PlayedBlock] = []
+        self._recorded = 0
+        self._listeners: list[Listener] = []
+        self._levels = np.zeros(len(self._caps.channels))
+        self._queue: list[Volts] = []
+        self._queued = 0
+        self._played = 0
+        self._t0 = 0.0
+        self._virtual_s = 0.0
+        self._wall_origin = time.monotonic()
+        self._running = False
+        self._abort_event = threading.Event()
+        self._fault: _ArmedFault | None = None
+        self._pending_error: DaqError | None = None
+        self._lost = False
+        self.zero_writes = 0
+
+    # ---- simulator controls ------------------------------------------------------------
+
+    @property
+    def realtime(self) -> bool:
+        """Whether the card plays at wall-clock pace (scaled by ``speed``)."""
+        return math.isfinite(self.speed)
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener`` with every block the card plays (the physics hooks in here)."""
+        self._listeners.append(listener)
+
+    def inject_fault(self, kind: Fault, *, at_sample: int = 0, channel: str | None = None) -> None:
+        """Arm a one-shot fault, fired when the generation reaches ``at_sample``.
+
+        ``WRITE_ERROR`` fires on the next write; the others when the sample clock reaches
+        ``at_sample`` of the next generation. ``CONVERTER_FAULT`` names ``channel``.
+        """
+        self._fault = _ArmedFault(kind, at_sample, channel)
+
+    def output_levels(self) -> dict[str, float]:
+        """The voltage each channel is generating right now."""
+        return {ch: float(v) for ch, v in zip(self._caps.channels, self._levels, strict=True)}
+
+    def all_zero(self) -> bool:
+        """Whether every channel is at exactly 0 V."""
+        return bool(np.all(self._levels == 0.0))
+
+    def recorded(self, channels: Sequence[str] | None = None) -> tuple[np.ndarray, Volts]:
+        """Concatenate the recording: (times_s, volts of shape (channels, n))."""
+        chans = tuple(channels) if channels is not None else None
+        times: list[np.ndarray] = []
+        blocks: list[Volts] = []
+        for b in self.recording:
+            if chans is not None and b.channels != chans:
+                continue
+            n = b.volts.shape[1]
+            times.append(b.t_start_s + np.arange(n) / b.sample_rate_hz)
+            blocks.append(b.volts)
+        if not blocks:
+            return np.zeros(0), np.zeros((len(chans or ()), 0))
+        return np.concatenate(times), np.concatenate(blocks, axis=1)
+
+    def advance_idle(self, seconds: float) -> None:
+        """Let virtual time pass with no generation (coils cool)."""
+        self._virtual_s += seconds
+
+    # ---- hooks -------------------------------------------------------------------------
+
+    def clock_s(self) -> float:
+        """Virtual time in virtual mode; scaled wall time in real-time mode."""
+        if self.realtime:
+            return self._virtual_s + (time.monotonic() - self._wall_origin) * self.speed
+        return self._virtual_s
+
+    def _open(self) -> None:
+        self._lost = False
+        self._pending_error = None
+
+    def _close(self) -> None:
+        self._running = False
+
+    def _configure(self, timing: Timing) -> None:
+        self._check_lost()
+        self._queue = []
+        self._queued = 0
+        self._played = 0
+        self._running = False
+        self._abort_event.clear()
+
+    def _write(self, block: Volts) -> None:
+        self._check_lost()
+        if self._fault is not None and self._fault.kind is Fault.WRITE_ERROR:
+            self._fault = None
+            raise DaqError("simulated write error: the card refused the block", code="daq.write", daqmx_code=-200018)
+        self._raise_pending()
+        timing = self._timing
+        assert timing is not None
+        if not self._running:
+            self._queue.append(block.copy())
+            self._queued += block.shape[1]
+            return
+        # Streamed generation already running: in real time, block while the buffer is full.
+        if self.realtime:
+            while self._queued - self._played_wall_target() > STREAM_BUFFER_SAMPLES:
+                if self._abort_event.wait(0.005):
+                    raise GenerationAborted("generation aborted while writing", code="daq.aborted")
+                self._play_until(self._played_wall_target())
+                self._raise_pending()
+        self._queue.append(block.copy())
+        self._queued += block.shape[1]
+        if not self.realtime:
+            self._play_until(self._queued)
+            self._raise_pending()
+
+    def _start(self) -> None:
+        self._check_lost()
+        self._running = True
+        self._t0 = self.clock_s()
+        self._start_wall = time.monotonic()
+        if not self.realtime:
+            self._play_until(self._queued)
+            self._raise_pending()
+
+    def _played_wall_target(self) -> int:
+        assert self._timing is not None
+        elapsed = (time.monotonic() - self._start_wall) * self.speed
+        return min(self._queued, int(elapsed * self._timing.sample_rate_hz))
+
+    def _wait(self, timeout_s: float) -> None:
+        timing = self._timing
+        assert timing is not None
+        deadline = time.monotonic() + timeout_s
+        total = timing.samples_per_channel
+        while True:
+            self._raise_pending()
+            if self._abort_event.is_set():
+                raise GenerationAborted("generation aborted", code="daq.aborted")
+            if self._played >= total:
+                break
+            if self.realtime:
+                self._play_until(self._played_wall_target())
+            elif self._queued < total and not timing.streamed:
+                raise DaqError(
+                    f"finite generation started with {self._queued} of {total} samples written",
+                    code="daq.underflow",
+                    daqmx_code=-200290,
+                )
+            else:
+                self._play_until(self._queued)
+            self._raise_pending()
+            if self._played >= total:
+                break
+            if time.monotonic() > deadline or (not self.realtime and self._queued < total):
+                raise DaqTimeout(
+                    f"generation not done after {timeout_s:.3f} s ({self._played}/{total} samples played)",
+                    code="daq.timeout",
+                    daqmx_code=-200560,
+                )
+            if self._abort_event.wait(0.002):
+                raise GenerationAborted("generation aborted", code="daq.aborted")
+        self._running = False
+        if not self.realtime:
+            self._virtual_s = self._t0 + total / timing.sample_rate_hz
+
+    def _abort(self) -> None:
+        self._abort_event.set()
+        self._running = False
+        if self._timing is not None and not self.realtime:
+            self._virtual_s = max(self._virtual_s, self._t0 + self._played / self._timing.sample_rate_hz)
+
+    def _write_zeros(self) -> None:
+        # A device that is gone cannot be written; the simulated card comes back on the next
+        # call (the fault is one-shot), as a replugged card or a reconnected server would.
+        self._lost = False
+        self._levels = np.zeros(len(self._caps.channels))
+        self.zero_writes += 1
+
+    # ---- playing -----------------------------------------------------------------------
+
+    def _check_lost(self) -> None:
+        if self._lost:
+            raise DeviceLost("simulated device lost: the card no longer answers", code="daq.device_lost")
+
+    def _raise_pending(self) -> None:
+        if self._pending_error is not None:
+            err, self._pending_error = self._pending_error, None
+            raise err
+
+    def _play_until(self, target: int) -> None:
+        """Play queued samples up to sample index ``target`` (exclusive), firing armed faults."""
+        timing = self._timing
+        assert timing is not None
+        fault = self._fault
+        if fault is not None and fault.kind is not Fault.WRITE_ERROR and fault.at_sample < target:
+            target = max(self._played, fault.at_sample)
+            fire = True
+        else:
+            fire = False
+        while self._played < target and self._queue:
+            head = self._queue[0]
+            head_start = self._queued - sum(b.shape[1] for b in self._queue)
+            offset = self._played - head_start
+            take = min(head.shape[1] - offset, target - self._played)
+            part = head[:, offset : offset + take]
+            self._emit(part)
+            self._played += take
+            if offset + take >= head.shape[1]:
+                self._queue.pop(0)
+        if fire and fault is not None:
+            self._fault = None
+            self._fire(fault)
+
+    def _emit(self, part: Volts) -> None:
+        timing = self._timing
+        assert timing is not None
+        t_start = self._t0 + self._played / timing.sample_rate_hz
+        rows = [self._caps.channels.index(c) for c in timing.channels]
+        self._levels[rows] = part[:, -1]
+        if self.record:
+            self.recording.append(PlayedBlock(t_start, timing.sample_rate_hz, timing.channels, part.copy()))
+            self._recorded += part.shape[1]
+            while self._recorded > self.max_record_samples and len(self.recording) > 1:
+                self._recorded -= self.recording.pop(0).volts.shape[1]
+        for listener in self._listeners:
+            listener(t_start, timing.sample_rate_hz, timing.channels, part)
+
+    def _fire(self, fault: _ArmedFault) -> None:
+        self._running = False
+        at = self._played
+        if fault.kind is Fault.TIMEOUT:
+            self._pending_error = DaqTimeout(
+                f"simulated timeout: the sample clock stalled at sample {at}", code="daq.timeout", daqmx_code=-200560
+            )
+        elif fault.kind is Fault.DEVICE_LOST:
+            self._lost = True
+            self._pending_error = DeviceLost(
+                f"simulated device lost at sample {at}", code="daq.device_lost", daqmx_code=-201003
+            )
+        else:
+            ch = fault.channel or (self._timing.channels[0] if self._timing else "ao0")
+            self._pending_error = ConverterFault(
+                f"converter on {ch} reported a fault at sample {at}", code="daq.converter_fault", channel=ch
+            )
