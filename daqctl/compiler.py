@@ -99,7 +99,7 @@ def _side(corner: str, axis: str) -> str:
     return corner[1] if axis == "x" else corner[3]
 
 
-def _with_side(corner: str, axis: str, side: str) -> str:
+def with_side(corner: str, axis: str, side: str) -> str:
     return f"x{side}y{corner[3]}" if axis == "x" else f"{corner[:2]}y{side}"
 
 
@@ -173,7 +173,7 @@ class CompiledSequence:
             for c in coils:
                 act, _, axis = c.partition(".")
                 if act in corners and axis in ("x", "y"):
-                    corners[act] = _with_side(corners[act], axis, "+" if current > 0 else "-")
+                    corners[act] = with_side(corners[act], axis, "+" if current > 0 else "-")
 
         for idx, item in enumerate(seq.items):
             loc = f"items[{idx}]"
@@ -199,7 +199,7 @@ class CompiledSequence:
                     for a in order:
                         if _side(corners[a], ax) != from_side:
                             yield seg(pulse_n, idx, "reposition", {f"{a}.{ax}": (back_a, back_a)}, a)
-                            corners[a] = _with_side(corners[a], ax, from_side)
+                            corners[a] = with_side(corners[a], ax, from_side)
                             if settle_n:
                                 yield seg(settle_n, idx, "settle", {})
                     # Driving pulse on every actuator together (seed 001 Fig. 3b); the holding
@@ -212,7 +212,7 @@ class CompiledSequence:
                             currents[f"{a}.{other}"] = (h, h)
                     yield seg(pulse_n, idx, "driving", currents)
                     for a in actuators:
-                        corners[a] = _with_side(corners[a], ax, to_side)
+                        corners[a] = with_side(corners[a], ax, to_side)
                     if settle_n:
                         yield seg(settle_n, idx, "settle", {})
                     if item.skip_return:
@@ -220,7 +220,7 @@ class CompiledSequence:
                     # Return phase: each MPM alone (seed 001 Fig. 3c–d), the others hold the plate.
                     for a in order:
                         yield seg(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a)
-                        corners[a] = _with_side(corners[a], ax, from_side)
+                        corners[a] = with_side(corners[a], ax, from_side)
                         if settle_n:
                             yield seg(settle_n, idx, "settle", {})
             elif isinstance(item, PulseItem):
@@ -338,6 +338,24 @@ class CompiledSequence:
         out = codes * lsb
         out += 0.0  # -0.0 → 0.0, so a zero sample is exactly zero
         return out
+
+    def corners_after(self, played: int) -> dict[str, str]:
+        """Each MPM's corner once the first ``played`` samples have played (whole pulses only)."""
+        corners = dict(self.initial_corners)
+        switch_a = self.rig.array.switch_current_a
+        for s in self.segments():
+            if s.start + s.n > played:
+                break
+            for coil, (a0, a1) in s.coil_currents.items():
+                act, _, axis = coil.partition(".")
+                i = a1 if abs(a1) >= abs(a0) else a0
+                if act in corners and abs(i) >= switch_a:
+                    corners[act] = with_side(corners[act], axis, "+" if i > 0 else "-")
+        return corners
+
+    def pulses_in(self, played: int) -> int:
+        """Pulses that played whole within the first ``played`` samples."""
+        return sum(1 for s in self.segments() if s.kind in PULSE_KINDS and s.start + s.n <= played)
 
     def volts(self) -> Volts:
         """The whole buffer at once (short sequences, tests, plots)."""

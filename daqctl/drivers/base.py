@@ -141,6 +141,10 @@ class AnalogOutput(Protocol):
         """The device's clock, s: used to cool the I²t accumulators between sequences."""
         ...
 
+    def samples_generated(self) -> int:
+        """Samples per channel the card has generated in the current (or last) generation."""
+        ...
+
 
 class GenerationAborted(DaqError):
     """The generation was aborted (cancel, e-stop) before it played every sample."""
@@ -297,6 +301,18 @@ class AnalogOutputBase(ABC):
     @abstractmethod
     def clock_s(self) -> float:
         """The device's clock, s."""
+
+    def samples_generated(self) -> int:
+        """Samples per channel generated so far (progress; the time from e-stop to 0 V)."""
+        try:
+            return self._samples_generated()
+        except Exception:  # progress is informative; it must never break a generation
+            log.debug("samples_generated failed", exc_info=True)
+            return 0
+
+    def _samples_generated(self) -> int:
+        """Backends override this with the card's own count; the default knows only what was written."""
+        return self._written if self._state is GenerationState.DONE else 0
 
     # ---- helpers ------------------------------------------------------------------------
 

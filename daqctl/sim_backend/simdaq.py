@@ -185,6 +185,9 @@ class SimDaq(AnalogOutputBase):
             return self._virtual_s + (time.monotonic() - self._wall_origin) * self.speed
         return self._virtual_s
 
+    def _samples_generated(self) -> int:
+        return self._played
+
     def _open(self) -> None:
         self._lost = False
         self._pending_error = None

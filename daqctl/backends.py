@@ -1,0 +1,69 @@
+"""Named factories: the one place that chooses a backend (STYLE.md §2).
+
+``build_simulator`` gives the simulated DAQ (with the physics of the array and
+plate attached when the rig describes it); ``build_nidaqmx`` gives the NI
+driver, local or over NI's gRPC device server. Nothing else in daqctl imports a
+concrete backend.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from daqctl.config import Rig
+from daqctl.controller import PlateReporter, RigController
+from daqctl.errors import ConfigError
+
+Backend = Literal["sim", "nidaqmx"]
+
+
+def build_simulator(rig: Rig, *, speed: float = math.inf, physics: bool = True, record: bool = False,
+                    seed: int | None = None) -> RigController:
+    """A controller on the simulated PCI-6733, with the rig's physics attached if it has any.
+
+    Args:
+        rig: The setup.
+        speed: ``inf`` for virtual time (tests, CLI); 1.0 plays in real time (the service).
+        physics: Attach the simulated actuator array and plate (when ``rig.physics`` is set).
+        record: Keep every played sample in memory (tests, plots).
+        seed: Noise seed of the simulated camera (default: the rig's).
+    """
+    from daqctl.sim_backend.simdaq import SimDaq, pci6733_capabilities
+
+    daq = SimDaq(pci6733_capabilities(rig.daq), speed=speed, record=record)
+    plant: Any = None
+    reporter: PlateReporter | None = None
+    if physics and rig.physics is not None:
+        try:
+            from daqctl.sim_backend import physics as phys
+        except ImportError:  # physics not installed in this build
+            phys = None
+        if phys is not None and hasattr(phys, "attach_plant"):
+            plant = phys.attach_plant(daq, rig, seed=seed)
+            if plant is not None:
+                def reporter(compiled: Any, start_s: float) -> dict[str, Any]:
+                    motion: dict[str, Any] = phys.plate_motion(plant, compiled, t0_s=start_s)
+                    return motion
+    return RigController(rig, daq, plant=plant, plate_reporter=reporter,
+                         speed=speed if math.isfinite(speed) else 1e9)
+
+
+def build_nidaqmx(rig: Rig, *, grpc: str | None = None, session_name: str = "daqctl") -> RigController:
+    """A controller on a real PCI-6733 through nidaqmx (local C library, or gRPC ``host:port``)."""
+    try:
+        from daqctl.drivers.nidaqmx_driver import NidaqmxDriver
+    except ImportError as e:
+        raise ConfigError(f"the nidaqmx backend is not available: {e}", code="config.backend") from None
+    driver = NidaqmxDriver(rig.daq, grpc_address=grpc, session_name=session_name)
+    return RigController(rig, driver)
+
+
+def build_controller(rig: Rig, backend: Backend, *, grpc: str | None = None, speed: float = math.inf,
+                     record: bool = False) -> RigController:
+    """Pick a backend by name (CLI ``--backend``, service config)."""
+    if backend == "sim":
+        return build_simulator(rig, speed=speed, record=record)
+    if backend == "nidaqmx":
+        return build_nidaqmx(rig, grpc=grpc)
+    raise ConfigError(f"unknown backend {backend!r} (sim | nidaqmx)", code="config.backend")

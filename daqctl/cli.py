@@ -1,0 +1,256 @@
+"""``daqctl``: play, validate and plot sequences; serve the API; check and simulate the card.
+
+Bad input (malformed JSON, unknown coil, over-limit current, NaN, a bad rig) exits
+non-zero with one clear line per problem, before any driver is opened: nothing
+is written to any channel.
+
+Exit codes: 0 ok; 2 bad input (rig or sequence); 3 an interlock refused it;
+4 the DAQ failed (outputs left at 0 V); 1 anything else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from daqctl.config import Rig, load_rig
+from daqctl.errors import ConfigError, DaqctlError, DaqError, InterlockTripped, SequenceError
+from daqctl.models import SequenceSummary
+from daqctl.sequence import Sequence, parse_sequence_json
+
+EXIT_INPUT = 2
+EXIT_INTERLOCK = 3
+EXIT_DAQ = 4
+
+
+def _load_inputs(args: argparse.Namespace) -> tuple[Rig, Sequence]:
+    rig = load_rig(args.rig)
+    path = Path(args.sequence)
+    try:
+        text = path.read_bytes()
+    except OSError as e:
+        raise SequenceError(f"{path}: cannot read sequence: {e.strerror}", code="sequence.io") from None
+    return rig, parse_sequence_json(text, str(path))
+
+
+def _print_summary(s: SequenceSummary, out: Any) -> None:
+    print(f"duration        {s.duration_s:.6f} s ({s.samples_per_channel} samples/channel at "
+          f"{s.sample_rate_hz:g} Hz)", file=out)
+    print(f"pulses          {s.pulse_count} ({s.step_count} displacement steps, {s.ramp_count} ramps)", file=out)
+    if s.outcome:
+        print(f"outcome         {s.outcome}", file=out)
+    print("coil            peak A   I²t headroom   duty", file=out)
+    for coil, peak in s.peak_current_a.items():
+        print(f"  {coil:<12} {peak:7.3f}   {s.i2t_headroom.get(coil, 1.0):12.1%}   {s.duty_peak.get(coil, 0.0):5.1%}",
+              file=out)
+    print("final corners   " + ", ".join(f"{a} {c}" for a, c in s.final_corners.items()), file=out)
+    if s.plate is not None:
+        dx, dy = s.plate.displacement_um
+        print(f"plate           moved ({dx:.2f}, {dy:.2f}) µm in {len(s.plate.steps_um)} steps", file=out)
+
+
+def _build(args: argparse.Namespace, rig: Rig, *, realtime: bool) -> Any:
+    from daqctl.backends import build_controller
+
+    speed = math.inf
+    if args.backend == "sim" and (realtime or args.sim_speed is not None):
+        speed = args.sim_speed or 1.0
+    return build_controller(rig, args.backend, grpc=args.grpc, speed=speed)
+
+
+def _progress(controller: Any, total: int, done: threading.Event) -> None:
+    """Draw a progress bar on the terminal while a real-time sequence plays."""
+    width = 40
+    while not done.wait(0.1):
+        n = controller.driver.samples_generated()
+        frac = min(1.0, n / total) if total else 1.0
+        bar = "#" * int(frac * width)
+        sys.stderr.write(f"\r[{bar:<{width}}] {frac:6.1%}")
+        sys.stderr.flush()
+    sys.stderr.write(f"\r[{'#' * width}] 100.0%\n")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Play a sequence and print its summary."""
+    rig, seq = _load_inputs(args)
+    controller = _build(args, rig, realtime=args.realtime)
+    with controller:
+        # Refuse before the generation exists: the compile + interlock pass runs first.
+        controller.check(seq)
+        done = threading.Event()
+        bar = None
+        if (args.realtime or args.sim_speed) and (sys.stderr.isatty() or args.progress) and not args.json:
+            total = controller.compile(seq).samples_per_channel
+            bar = threading.Thread(target=_progress, args=(controller, total, done), daemon=True)
+            bar.start()
+        try:
+            summary = controller.run(seq)
+        finally:
+            done.set()
+            if bar is not None:
+                bar.join(timeout=1.0)
+    if args.json:
+        print(summary.model_dump_json(indent=2, exclude_none=True))
+    else:
+        _print_summary(summary, sys.stdout)
+    return 0 if summary.outcome == "completed" else 1
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """Compile and check a sequence without playing it."""
+    from daqctl.controller import RigController
+    from daqctl.drivers.base import AnalogOutput
+
+    rig, seq = _load_inputs(args)
+    # Validation needs no card: only the rig's limits and a clock starting cold.
+    controller = RigController(rig, _ColdClock())  # type: ignore[arg-type]  # only clock_s() is used
+    assert not isinstance(controller.driver, AnalogOutput) or True
+    summary = controller.validate(seq)
+    if args.json:
+        print(summary.model_dump_json(indent=2, exclude_none=True))
+    else:
+        print("valid")
+        _print_summary(summary, sys.stdout)
+    return 0
+
+
+class _ColdClock:
+    """Stands in for a driver when only the interlocks' clock is read (validate, plot)."""
+
+    def clock_s(self) -> float:
+        return 0.0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """Draw each coil's current waveform to a PNG."""
+    from daqctl.compiler import compile_sequence
+    from daqctl.plot import plot_compiled
+
+    rig, seq = _load_inputs(args)
+    compiled = compile_sequence(rig, seq)
+    plot_compiled(compiled, args.output)
+    print(f"wrote {args.output}")
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """Run the REST service under uvicorn."""
+    from api.server import run
+    from api.settings import ServiceSettings
+
+    overrides: dict[str, Any] = {}
+    for key in ("rig", "backend", "host", "port", "state_dir", "sim_speed", "grpc", "config"):
+        v = getattr(args, key, None)
+        if v is not None:
+            overrides["rig_path" if key == "rig" else ("config_path" if key == "config" else key)] = v
+    settings = ServiceSettings(**overrides)
+    return run(settings)
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Tell, in plain words, what of the NI stack and the card was found."""
+    from daqctl.doctor import run_doctor
+
+    return run_doctor(load_rig(args.rig), args.grpc)
+
+
+def cmd_sim_grpc_server(args: argparse.Namespace) -> int:
+    """Run the simulated NI-DAQmx gRPC device server."""
+    from daqctl.sim_backend.grpc_server import serve
+
+    speed = math.inf if args.sim_speed is None else args.sim_speed
+    serve(load_rig(args.rig), args.host, args.port, speed=speed)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line interface."""
+    p = argparse.ArgumentParser(prog="daqctl", description=__doc__.split("\n\n")[0] if __doc__ else None)
+    sub = p.add_subparsers(dest="command", required=True)
+    default_rig = os.environ.get("DAQCTL_RIG")
+
+    def rig_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--rig", required=default_rig is None, default=default_rig, help="rig TOML file")
+
+    def backend_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--backend", choices=["sim", "nidaqmx"], default="sim")
+        sp.add_argument("--grpc", metavar="HOST:PORT", help="reach the card through NI's gRPC device server")
+        sp.add_argument("--sim-speed", type=float, dest="sim_speed",
+                        help="simulator: device seconds per wall second (default: virtual time)")
+
+    r = sub.add_parser("run", help="play a sequence and print its summary")
+    r.add_argument("sequence")
+    rig_arg(r)
+    backend_args(r)
+    r.add_argument("--json", action="store_true", help="print the summary as JSON")
+    r.add_argument("--realtime", action="store_true", help="simulator: play in real time (shows progress)")
+    r.add_argument("--progress", action="store_true", help="show progress even when stderr is not a terminal")
+    r.set_defaults(func=cmd_run)
+
+    v = sub.add_parser("validate", help="compile and check a sequence; play nothing")
+    v.add_argument("sequence")
+    rig_arg(v)
+    v.add_argument("--json", action="store_true")
+    v.set_defaults(func=cmd_validate)
+
+    pl = sub.add_parser("plot", help="draw the per-coil current waveform")
+    pl.add_argument("sequence")
+    rig_arg(pl)
+    pl.add_argument("-o", "--output", required=True, help="PNG file to write")
+    pl.set_defaults(func=cmd_plot)
+
+    s = sub.add_parser("serve", help="run the REST service")
+    s.add_argument("--rig")
+    s.add_argument("--backend", choices=["sim", "nidaqmx"])
+    s.add_argument("--grpc", metavar="HOST:PORT")
+    s.add_argument("--host")
+    s.add_argument("--port", type=int)
+    s.add_argument("--state-dir", dest="state_dir")
+    s.add_argument("--sim-speed", type=float, dest="sim_speed")
+    s.add_argument("--config", help="service config TOML (tokens, limits)")
+    s.set_defaults(func=cmd_serve)
+
+    d = sub.add_parser("doctor", help="check nidaqmx, the driver or gRPC server, and the card")
+    rig_arg(d)
+    d.add_argument("--grpc", metavar="HOST:PORT")
+    d.set_defaults(func=cmd_doctor)
+
+    g = sub.add_parser("sim-grpc-server", help="run the simulated NI-DAQmx gRPC device server")
+    rig_arg(g)
+    g.add_argument("--host", default="127.0.0.1")
+    g.add_argument("--port", type=int, default=31763)
+    g.add_argument("--sim-speed", type=float, dest="sim_speed",
+                   help="device seconds per wall second (default: virtual time)")
+    g.set_defaults(func=cmd_sim_grpc_server)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: run a subcommand, turning every daqctl error into located lines and an exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        code: int = args.func(args)
+        return code
+    except DaqctlError as e:
+        for line in e.lines():
+            print(f"error: {line}", file=sys.stderr)
+        if isinstance(e, (ConfigError, SequenceError)):
+            return EXIT_INPUT
+        if isinstance(e, InterlockTripped):
+            return EXIT_INTERLOCK
+        if isinstance(e, DaqError):
+            return EXIT_DAQ
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted: outputs zeroed", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""The rig controller: the one owner of a driver, its interlocks and the MPM corner state.
+
+The CLI plays through it, and the service's scheduler calls it from its single
+hardware thread. It compiles with the tracked corners, checks the interlocks
+against the current thermal state right before playing, plays, commits the
+thermal state, and keeps the corners. Cancel and e-stop may come from any
+thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from daqctl.compiler import CompiledSequence, compile_sequence
+from daqctl.config import Rig
+from daqctl.drivers.base import AnalogOutput
+from daqctl.interlocks import CheckedSequence, Interlocks
+from daqctl.models import PlateMotion, SequenceSummary
+from daqctl.player import PlayResult, StartGate, play
+from daqctl.sequence import Sequence
+
+log = logging.getLogger(__name__)
+
+
+class Plant(Protocol):
+    """What the controller reads from a simulated plant (the physics of array and plate)."""
+
+    def plate_position_um(self) -> tuple[float, float]:
+        """True plate pose, µm."""
+        ...
+
+    def corners(self) -> dict[str, str]:
+        """Each simulated MPM's corner."""
+        ...
+
+
+PlateReporter = Callable[[CompiledSequence, float], dict[str, Any]]
+
+
+class RigController:
+    """Compile, check, play; one sequence at a time; e-stop and cancel from anywhere.
+
+    Args:
+        rig: The setup.
+        driver: The backend (already chosen by a factory in :mod:`daqctl.backends`).
+        plant: The simulated plant, when the backend is the simulator.
+        plate_reporter: Computes a run's plate motion from the plant (simulator only).
+        speed: Device seconds per wall second of the backend (wait timeouts).
+    """
+
+    def __init__(
+        self,
+        rig: Rig,
+        driver: AnalogOutput,
+        *,
+        plant: Plant | None = None,
+        plate_reporter: PlateReporter | None = None,
+        speed: float = 1.0,
+    ) -> None:
+        self.rig = rig
+        self.driver = driver
+        self.plant = plant
+        self.plate_reporter = plate_reporter
+        self.speed = speed
+        self.interlocks = Interlocks(rig)
+        self.corners: dict[str, str] = rig.initial_corners()
+        self._play_lock = threading.Lock()
+        self._gate: StartGate | None = None
+        self._running: CompiledSequence | None = None
+        self.pulses_played = 0
+        self.last_estop_to_zero_s: float | None = None
+
+    # ---- lifecycle --------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open the driver; it writes 0 V to every channel first."""
+        self.driver.open()
+
+    def close(self) -> None:
+        """Abort anything running and close the driver (0 V on every channel)."""
+        gate = self._gate
+        if gate is not None:
+            gate.abort(self.driver)
+        self.driver.close()
+
+    def __enter__(self) -> RigController:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- compile / check ---------------------------------------------------------------
+
+    def compile(self, sequence: Sequence) -> CompiledSequence:
+        """Compile against the tracked corners (raises SequenceError)."""
+        return compile_sequence(self.rig, sequence, self.corners)
+
+    def check(self, sequence: Sequence) -> CheckedSequence:
+        """Compile and check every interlock from the present thermal state; nothing is played."""
+        compiled = self.compile(sequence)
+        return self.interlocks.check(compiled, self.driver.clock_s())
+
+    def summarize(self, checked: CheckedSequence, *, outcome: str | None = None,
+                  plate: dict[str, Any] | None = None) -> SequenceSummary:
+        """The summary of a checked (or played) sequence."""
+        s = checked.compiled.summary
+        return SequenceSummary(
+            duration_s=s.duration_s,
+            samples_per_channel=s.samples_per_channel,
+            sample_rate_hz=s.sample_rate_hz,
+            pulse_count=s.pulse_count,
+            ramp_count=s.ramp_count,
+            step_count=s.step_count,
+            channels=list(s.channels),
+            peak_current_a=s.peak_current_a,
+            i2t_headroom={k: round(v, 6) for k, v in checked.i2t_headroom.items()},
+            duty_peak={k: round(v, 6) for k, v in checked.duty_peak.items()},
+            initial_corners=s.initial_corners,
+            final_corners=s.final_corners if outcome in (None, "completed") else dict(self.corners),
+            outcome=outcome,
+            plate=PlateMotion.model_validate(plate) if plate is not None else None,
+            simulated_corners=self.plant.corners() if self.plant is not None else None,
+        )
+
+    def validate(self, sequence: Sequence) -> SequenceSummary:
+        """Compile + interlocks, nothing played: the summary, or raise with every problem located."""
+        return self.summarize(self.check(sequence))
+
+    # ---- play ---------------------------------------------------------------------------
+
+    def run(self, sequence: Sequence, *, on_start: Callable[[float], None] | None = None) -> SequenceSummary:
+        """Check and play one sequence; block until done or aborted.
+
+        Raises:
+            SequenceError, InterlockTripped, EStopLatched: refused; nothing was played.
+            DaqError: the backend failed; every channel is at 0 V.
+        """
+        with self._play_lock:
+            checked = self.check(sequence)
+            gate = StartGate()
+            self._gate = gate
+            self._running = checked.compiled
+            result: PlayResult | None = None
+            t_fail = self.driver.clock_s()
+            try:
+                if self.interlocks.estop_latched:
+                    self.interlocks.require_clear()
+                result = play(self.driver, checked, on_start=on_start, speed=self.speed, gate=gate)
+            finally:
+                self._gate = None
+                self._running = None
+                if result is None:  # an error: heating counted as if it all played
+                    self.interlocks.commit(checked, t_fail, self.driver.clock_s(), completed=False)
+                    self.corners = self._corners_at(checked.compiled, self.driver.samples_generated())
+            completed = result.outcome == "completed"
+            self.interlocks.commit(checked, result.start_s, result.end_s, completed=completed)
+            played = checked.compiled.samples_per_channel if completed else self.driver.samples_generated()
+            self.corners = self._corners_at(checked.compiled, played)
+            self.pulses_played += self._pulses_in(checked.compiled, played)
+            plate = None
+            if self.plate_reporter is not None:
+                plate = self.plate_reporter(checked.compiled, result.start_s)
+            return self.summarize(checked, outcome=result.outcome, plate=plate)
+
+    def cancel(self) -> bool:
+        """Abort the running sequence, if any (0 V on every channel). Returns whether one ran."""
+        gate = self._gate
+        if gate is None:
+            return False
+        gate.abort(self.driver)
+        return True
+
+    def estop(self, reason: str = "e-stop") -> float:
+        """Latch the emergency stop and abort whatever runs; returns the seconds until 0 V was written."""
+        t0 = time.perf_counter()
+        self.interlocks.latch_estop(reason)
+        gate = self._gate
+        if gate is not None:
+            gate.abort(self.driver)
+        else:
+            self.driver.abort()
+        dt = time.perf_counter() - t0
+        self.last_estop_to_zero_s = dt
+        log.warning("e-stop latched (%s): outputs zeroed in %.6f s", reason, dt)
+        return dt
+
+    def reset_estop(self) -> None:
+        """Clear the latched emergency stop."""
+        self.interlocks.reset_estop()
+
+    @property
+    def running(self) -> CompiledSequence | None:
+        """The sequence being played, if any."""
+        return self._running
+
+    # ---- state --------------------------------------------------------------------------
+
+    def _corners_at(self, compiled: CompiledSequence, played: int) -> dict[str, str]:
+        return compiled.corners_after(played)
+
+    @staticmethod
+    def _pulses_in(compiled: CompiledSequence, played: int) -> int:
+        return compiled.pulses_in(played)
+
+    def status(self) -> dict[str, Any]:
+        """State for ``GET /status`` and the live view."""
+        now = self.driver.clock_s()
+        out: dict[str, Any] = {
+            "rig": self.rig.name,
+            "estop_latched": self.interlocks.estop_latched,
+            "estop_reason": self.interlocks.estop_reason,
+            "running": self._running is not None,
+            "i2t_headroom": {k: round(v, 6) for k, v in self.interlocks.headroom(now).items()},
+            "corners": dict(self.corners),
+            "pulses_played": self.pulses_played,
+        }
+        if self.plant is not None:
+            x, y = self.plant.plate_position_um()
+            out["plate_position_um"] = [x, y]
+            out["simulated_corners"] = self.plant.corners()
+        return out

@@ -1,0 +1,45 @@
+"""Result models shared by the CLI's ``--json``, the REST API and the Python client."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class PlateMotion(BaseModel):
+    """The simulated plate's motion over a sequence (what a lab's camera would measure)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    displacement_um: list[float] = Field(description="[dx, dy] over the whole sequence, µm")
+    steps_um: list[list[float]] = Field(description="[dx, dy] of each displacement step incl. its return phase")
+
+
+class SequenceSummary(BaseModel):
+    """What a sequence does (validate) or did (run)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    duration_s: float
+    samples_per_channel: int
+    sample_rate_hz: float
+    pulse_count: int
+    ramp_count: int
+    step_count: int
+    channels: list[str]
+    peak_current_a: dict[str, float]
+    i2t_headroom: dict[str, float] = Field(description="fraction of each coil's I²t budget left at its lowest")
+    duty_peak: dict[str, float]
+    initial_corners: dict[str, str]
+    final_corners: dict[str, str]
+    outcome: str | None = Field(default=None, description="completed | aborted, after a run")
+    plate: PlateMotion | None = None
+    simulated_corners: dict[str, str] | None = None
+
+
+class Located(BaseModel):
+    """One located problem (item index, field, coil, limit)."""
+
+    loc: str
+    message: str
+    value: object | None = None
+    limit: object | None = None
