@@ -290,54 +290,43 @@ class CompiledSequence:
     # ---- layer 3: samples ------------------------------------------------------------
 
     def chunks(self, chunk_samples: int | None = None) -> Iterator[Chunk]:
-        """Yield the quantised samples in chunks of at most ``chunk_samples`` per channel."""
+        """Yield the quantised samples in chunks of at most ``chunk_samples`` per channel.
+
+        A constant level is quantised once per segment (a scalar) and filled; only ramps
+        are quantised sample by sample. Undriven channels are exactly 0 V.
+        """
         size = chunk_samples or self.rig.daq.chunk_samples
         nch = len(self.channels)
-        lsb = self.rig.daq.lsb_v
-        max_code = 2 ** (self.rig.daq.resolution_bits - 1) - 1
-        min_code = -(2 ** (self.rig.daq.resolution_bits - 1))
+        q = Quantiser(self.rig.daq.lsb_v, self.rig.daq.resolution_bits)
         total = self.samples_per_channel
         start = 0
         buf = np.zeros((nch, min(size, total)))
         spans: list[tuple[int, int, int]] = []
         fill = 0
         for s in self.segments():
-            plan = self.channel_plan(s)
+            plan = {row: (q.scalar(v0), q.scalar(v1), v0, v1) for row, (v0, v1) in self.channel_plan(s).items()}
             done = 0
             while done < s.n:
                 take = min(s.n - done, buf.shape[1] - fill)
                 view = buf[:, fill : fill + take]
                 view[:] = 0.0
-                for row, (v0, v1) in plan.items():
+                for row, (q0, _q1, v0, v1) in plan.items():
                     if v0 == v1:
-                        view[row] = v0
+                        view[row] = q0
                     else:
                         k = np.arange(done, done + take, dtype=np.float64)
-                        view[row] = v0 + (v1 - v0) * (k / max(s.n - 1, 1))
+                        view[row] = q.array(v0 + (v1 - v0) * (k / max(s.n - 1, 1)))
                 spans.append((fill, take, s.item_index))
                 fill += take
                 done += take
                 if fill == buf.shape[1]:
-                    yield Chunk(start, self._quantise(buf, lsb, min_code, max_code), tuple(spans))
+                    yield Chunk(start, buf, tuple(spans))
                     start += fill
                     fill = 0
                     spans = []
                     buf = np.zeros((nch, min(size, total - start))) if start < total else buf
         if fill:
-            yield Chunk(start, self._quantise(buf[:, :fill], lsb, min_code, max_code), tuple(spans))
-
-    @staticmethod
-    def _quantise(v: Volts, lsb: float, min_code: int, max_code: int) -> Volts:
-        """Round to the DAC's codes as the card does (two's complement, 1 LSB = range / 2**bits).
-
-        Values were range-checked at compile time; the clamp only maps the nominal +max_v,
-        which has no code of its own, to the top code (+9.999695 V on ±10 V, 16 bit).
-        """
-        codes = np.rint(v / lsb)
-        np.clip(codes, min_code, max_code, out=codes)
-        out = codes * lsb
-        out += 0.0  # -0.0 → 0.0, so a zero sample is exactly zero
-        return out
+            yield Chunk(start, buf[:, :fill], tuple(spans))
 
     def corners_after(self, played: int) -> dict[str, str]:
         """Each MPM's corner once the first ``played`` samples have played (whole pulses only)."""
@@ -370,6 +359,32 @@ class CompiledSequence:
             conv = self.rig.converter_by_channel[coil.channel]
             row = self.rig.channel_index[coil.channel]
             out[coil.name] = (conv.gain_a_per_v * volts[row] + conv.offset_a) * coil.sign
+        return out
+
+
+class Quantiser:
+    """Rounds volts to the DAC's codes as the card does (two's complement, 1 LSB = range / 2**bits).
+
+    Values are range-checked at compile time; the clamp only maps the nominal +max_v, which
+    has no code of its own, to the top code (+9.999695 V on ±10 V, 16 bit).
+    """
+
+    def __init__(self, lsb_v: float, bits: int) -> None:
+        self.lsb = lsb_v
+        self.max_code = 2 ** (bits - 1) - 1
+        self.min_code = -(2 ** (bits - 1))
+
+    def scalar(self, v: float) -> float:
+        """Quantise one level."""
+        code = min(max(round(v / self.lsb), self.min_code), self.max_code)
+        return code * self.lsb + 0.0  # + 0.0: -0.0 → 0.0, so a zero sample is exactly zero
+
+    def array(self, v: Volts) -> Volts:
+        """Quantise a ramp, sample by sample."""
+        codes = np.rint(v / self.lsb)
+        np.clip(codes, self.min_code, self.max_code, out=codes)
+        out = codes * self.lsb
+        out += 0.0
         return out
 
 

@@ -1,0 +1,75 @@
+"""Shared fixtures: the shipped rigs, a series-wired rig of our own, a simulated controller."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from daqctl.backends import build_simulator
+from daqctl.config import Rig, load_rig, load_rig_text
+from daqctl.controller import RigController
+
+ROOT = Path(__file__).resolve().parents[1]
+RIGS = ROOT / "deploy" / "rigs"
+
+#: Two actuators whose x coils are wired in series on ao0 (and y coils in series on ao1, one
+#: of them reversed), fed by a 0.5 A/V converter: what a lab with fewer converters builds.
+SERIES_RIG = """
+name = "series-2"
+[daq]
+channels = ["ao0", "ao1"]
+[[converters]]
+channel = "ao0"
+gain_a_per_v = 0.5
+[[converters]]
+channel = "ao1"
+gain_a_per_v = 1.0
+offset_a = 0.002
+[array]
+pitch_mm = 9.9
+[[array.actuators]]
+id = "A1"
+position_mm = [0.0, 0.0]
+[[array.actuators]]
+id = "A2"
+position_mm = [9.9, 0.0]
+[[coils]]
+name = "A1.x"
+channel = "ao0"
+[[coils]]
+name = "A2.x"
+channel = "ao0"
+[[coils]]
+name = "A1.y"
+channel = "ao1"
+[[coils]]
+name = "A2.y"
+channel = "ao1"
+sign = -1
+"""
+
+
+@pytest.fixture(scope="session")
+def rig_2x2() -> Rig:
+    return load_rig(RIGS / "daa-2x2.toml")
+
+
+@pytest.fixture(scope="session")
+def rig_8() -> Rig:
+    return load_rig(RIGS / "conveyor-8.toml")
+
+
+@pytest.fixture(scope="session")
+def rig_series() -> Rig:
+    return load_rig_text(SERIES_RIG, "series-2")
+
+
+@pytest.fixture
+def sim(rig_2x2: Rig) -> Iterator[RigController]:
+    """A controller on the simulated card (virtual time, recording, no physics: hermetic and fast)."""
+    c = build_simulator(rig_2x2, physics=False, record=True)
+    c.open()
+    yield c
+    c.close()

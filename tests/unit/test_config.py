@@ -1,0 +1,93 @@
+"""Rig config: the shipped rigs load; a bad rig fails with the key path and the reason."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from daqctl.config import Rig, load_rig, load_rig_text
+from daqctl.errors import ConfigError
+from tests.conftest import RIGS, SERIES_RIG
+
+
+def test_daa_2x2_matches_seed_001(rig_2x2: Rig) -> None:
+    assert rig_2x2.daq.model == "PCI-6733"
+    assert rig_2x2.daq.sample_rate_hz == 100_000
+    assert rig_2x2.actuator_ids == ["A1", "A2", "A3", "A4"]
+    assert [c.channel for c in rig_2x2.coils] == [f"ao{i}" for i in range(8)]
+    assert all(len(rig_2x2.coils_on_channel(f"ao{i}")) == 1 for i in range(8))
+    assert rig_2x2.daq.lsb_v == pytest.approx(20 / 65536)
+
+
+def test_conveyor_8_has_one_channel_per_x_coil_and_unwired_y(rig_8: Rig) -> None:
+    x = [c for c in rig_8.coils if c.axis == "x"]
+    y = [c for c in rig_8.coils if c.axis == "y"]
+    assert len(rig_8.actuator_ids) == 8
+    assert sorted(c.channel for c in x if c.channel) == [f"ao{i}" for i in range(8)]
+    assert all(c.channel is None for c in y) and len(y) == 8
+
+
+def test_coil_limits_merge_overrides_and_converter(rig_series: Rig) -> None:
+    text = SERIES_RIG.replace('name = "A1.x"\nchannel = "ao0"', 'name = "A1.x"\nchannel = "ao0"\nlimits = {max_pulse_ms = 30}')
+    rig = load_rig_text(text)
+    assert rig.coil_limits("A1.x").max_pulse_ms == 30
+    assert rig.coil_limits("A2.x").max_pulse_ms == rig.limits.max_pulse_ms
+
+
+@pytest.mark.parametrize(
+    ("edit", "loc", "reason"),
+    [
+        (("gain_a_per_v = 0.5", "gain_a_per_v = 0"), "converters[0].gain_a_per_v", "must not be zero"),
+        (('channels = ["ao0", "ao1"]', 'channels = ["ao0", "dac1"]'), "daq.channels", "'dac1'"),
+        (('name = "A2.y"', 'name = "A9.y"'), "", "actuator 'A9' is not in array.actuators"),
+        (('[daq]', '[daq]\nsample_rate_hz = 2e6'), "daq", "exceeds the card's max_update_rate_hz"),
+        (('[daq]', '[daq]\nbogus = 1'), "daq.bogus", "Extra inputs are not permitted"),
+        (('gain_a_per_v = 1.0', 'gain_a_per_v = nan'), "converters[1].gain_a_per_v", "finite"),
+        (('name = "A1.y"', 'name = "A1-y"'), "coils[2].name", "'<actuator>.<axis>'"),
+    ],
+)
+def test_bad_rig_names_key_path_and_reason(edit: tuple[str, str], loc: str, reason: str) -> None:
+    text = SERIES_RIG.replace(*edit, 1)
+    assert text != SERIES_RIG
+    with pytest.raises(ConfigError) as e:
+        load_rig_text(text, "bad.toml")
+    lines = e.value.lines()
+    assert any(line.startswith(loc) and reason in line for line in lines), lines
+
+
+def test_coil_on_channel_without_converter_is_named() -> None:
+    text = SERIES_RIG.replace('[[converters]]\nchannel = "ao1"\ngain_a_per_v = 1.0\noffset_a = 0.002\n', "")
+    with pytest.raises(ConfigError) as e:
+        load_rig_text(text)
+    assert any("coils[2].channel: no converter is configured on 'ao1'" in line for line in e.value.lines())
+
+
+def test_toml_syntax_error_is_one_clear_line() -> None:
+    with pytest.raises(ConfigError) as e:
+        load_rig_text("name = \n", "broken.toml")
+    assert "not valid TOML" in str(e.value)
+
+
+def test_cli_bad_rig_exits_2_without_traceback(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SERIES_RIG.replace("gain_a_per_v = 0.5", "gain_a_per_v = 0"))
+    seq = tmp_path / "s.json"
+    seq.write_text('{"items": [{"type": "wait", "ms": 1}]}')
+    r = subprocess.run([sys.executable, "-m", "daqctl.cli", "validate", str(seq), "--rig", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert "error: converters[0].gain_a_per_v: gain_a_per_v must not be zero" in r.stderr
+
+
+def test_missing_rig_file_is_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read rig file"):
+        load_rig(tmp_path / "nope.toml")
+
+
+def test_shipped_rigs_all_load() -> None:
+    for path in RIGS.glob("*.toml"):
+        assert load_rig(path).name
