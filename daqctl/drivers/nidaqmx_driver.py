@@ -42,12 +42,14 @@ from __future__ import annotations
 import atexit
 import contextlib
 import importlib
+import importlib.metadata
 import logging
 import signal
 import threading
 import time
 import weakref
 from collections.abc import Iterator
+from dataclasses import dataclass
 from types import FrameType
 from typing import Any
 
@@ -69,6 +71,8 @@ MAX_FINITE_SAMPLES = 4_000_000
 STREAM_BUFFER_S = 2.0
 #: ... and at least this many samples per channel.
 STREAM_BUFFER_MIN_SAMPLES = 262_144
+#: ... and at least this many of the rig's chunks (a player writes some before start).
+STREAM_BUFFER_CHUNKS = 4
 #: Extra time allowed for a blocking write, s.
 WRITE_MARGIN_S = 10.0
 
@@ -266,6 +270,18 @@ class NidaqmxDriver(AnalogOutputBase):
         """Host monotonic time, never behind the card's sample clock (each generation advances it by its length)."""
         return time.monotonic() - self._clock_origin + self._clock_offset_s
 
+    def _samples_generated(self) -> int:
+        if self._task is None or self._timing is None or not self._started and self._state is not GenerationState.DONE:
+            return super()._samples_generated()
+        with self._daqmx("reading the samples generated"):
+            return int(self._task.out_stream.total_samp_per_chan_generated)
+
+    def self_test(self) -> bool:
+        """Write 0 V to every channel on demand and read the zero task's state back: ``True`` when done."""
+        self.write_zeros()
+        with self._daqmx("reading the task state"):
+            return bool(self._zero_task.is_task_done())
+
     def _open(self) -> None:
         self._nidaqmx = _import_nidaqmx()
         with self._daqmx("connecting"):
@@ -323,7 +339,10 @@ class NidaqmxDriver(AnalogOutputBase):
         total = timing.samples_per_channel
         buffer = total
         if timing.streamed:
-            buffer = min(total, max(STREAM_BUFFER_MIN_SAMPLES, int(STREAM_BUFFER_S * timing.sample_rate_hz)))
+            # Room for what a player writes before start (a few chunks) and a couple of seconds of margin.
+            wanted = max(STREAM_BUFFER_MIN_SAMPLES, int(STREAM_BUFFER_S * timing.sample_rate_hz),
+                         STREAM_BUFFER_CHUNKS * self.daq.chunk_samples)
+            buffer = min(total, wanted)
         with self._daqmx("configuring the AO task"):
             if self._task is None or chans != self._task_channels:
                 self._close_main_task()
@@ -415,6 +434,94 @@ class NidaqmxDriver(AnalogOutputBase):
                 self._zero_writer.write_one_sample(zeros, timeout=WRITE_MARGIN_S)
 
 
+# ---- what ``daqctl doctor`` asks ---------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SystemProbe:
+    """What the NI-DAQmx system (local or behind a gRPC server) reports."""
+
+    driver_version: str
+    devices: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class DeviceProbe:
+    """What one device reports about itself."""
+
+    name: str
+    product_type: str
+    is_simulated: bool | None
+
+
+def nidaqmx_version() -> str:
+    """Version of the installed ``nidaqmx`` package.
+
+    Raises:
+        DaqError: ``nidaqmx`` is not installed (``daq.no_nidaqmx``).
+    """
+    _import_nidaqmx()
+    return importlib.metadata.version("nidaqmx")
+
+
+class Probe:
+    """Read-only questions to NI-DAQmx (driver version, devices, product type), errors translated.
+
+    Args:
+        grpc_address: ``"host:port"`` of an NI gRPC Device Server, or ``None`` for the local C library.
+        connect_timeout_s: How long to wait for the gRPC server.
+    """
+
+    def __init__(self, grpc_address: str | None = None, *, connect_timeout_s: float = 5.0) -> None:
+        self._helper = NidaqmxDriver(DaqConfig(), grpc_address=grpc_address, exit_handlers=False,
+                                     connect_timeout_s=connect_timeout_s)
+        self._helper._nidaqmx = _import_nidaqmx()
+        self.grpc_address = grpc_address
+        self._system: Any = None
+
+    def connect(self) -> SystemProbe:
+        """Reach the C library or the gRPC server and list the devices."""
+        h = self._helper
+        nidaqmx = h._nidaqmx
+        if self.grpc_address is not None and h._grpc_channel is None:
+            grpc = importlib.import_module("grpc")
+            channel = grpc.insecure_channel(self.grpc_address)
+            try:
+                grpc.channel_ready_future(channel).result(timeout=h.connect_timeout_s)
+            except grpc.FutureTimeoutError:
+                channel.close()
+                raise DeviceLost(f"no NI gRPC Device Server answers at {self.grpc_address} "
+                                 f"(waited {h.connect_timeout_s:g} s)", code="daq.device_lost") from None
+            h._grpc_channel = channel
+        with h._daqmx("asking NI-DAQmx for its version"):
+            self._system = nidaqmx.system.System(grpc_options=h._grpc_options(""))
+            v = self._system.driver_version
+            version = f"{v.major_version}.{v.minor_version}.{v.update_version}"
+        with h._daqmx("listing the devices"):
+            devices = tuple(self._system.devices.device_names)
+        return SystemProbe(version, devices)
+
+    def device(self, name: str) -> DeviceProbe:
+        """Product type (and whether it is simulated) of device ``name``."""
+        h = self._helper
+        with h._daqmx(f"reading the product type of {name}"):
+            dev = h._nidaqmx.system.Device(name, grpc_options=h._grpc_options(""))
+            product = str(dev.product_type)
+        simulated: bool | None
+        try:
+            with h._daqmx(f"asking whether {name} is simulated"):
+                simulated = bool(dev.is_simulated)
+        except DaqError:
+            simulated = None
+        return DeviceProbe(name, product, simulated)
+
+    def close(self) -> None:
+        """Close the gRPC channel, if any."""
+        channel, self._helper._grpc_channel = self._helper._grpc_channel, None
+        if channel is not None:
+            channel.close()
+
+
 # ---- process exit: zero every open driver -----------------------------------------------------
 
 _open_drivers: weakref.WeakSet[NidaqmxDriver] = weakref.WeakSet()
@@ -465,8 +572,12 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
 
 
 __all__ = [
+    "DeviceProbe",
     "NidaqmxDriver",
+    "Probe",
+    "SystemProbe",
     "max_samples_per_write",
+    "nidaqmx_version",
     "nidaqmx_capabilities",
     "padded_channels",
     "zero_all_drivers",

@@ -1,3 +1,4 @@
+# ruff: noqa: N802  -- RPC handler names are fixed by NI's nidaqmx.proto (CreateTask, WriteAnalogF64, ...)
 """A simulated NI gRPC Device Server for NI-DAQmx, backed by :class:`SimDaq`.
 
 CI machines have no card and no NI driver, and a mocked ``nidaqmx`` would test
@@ -49,13 +50,13 @@ from concurrent import futures
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-import grpc  # type: ignore[import-untyped]  # grpcio ships no type information
+import grpc
 import numpy as np
-from nidaqmx._stubs import nidaqmx_pb2 as pb  # type: ignore[import-untyped]  # nidaqmx has no py.typed
-from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc  # type: ignore[import-untyped]
-from nidaqmx.error_codes import DAQmxErrors  # type: ignore[import-untyped]
-from nidaqmx.utils import unflatten_channel_string  # type: ignore[import-untyped]
-from session_pb2 import Session  # type: ignore[import-untyped]  # ni-grpcdevice proto, untyped
+from nidaqmx._stubs import nidaqmx_pb2 as pb
+from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
+from nidaqmx.error_codes import DAQmxErrors
+from nidaqmx.utils import unflatten_channel_string
+from session_pb2 import Session
 
 from daqctl.config import Rig
 from daqctl.drivers.base import GenerationState, Timing, Volts
@@ -209,7 +210,7 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
         self.rig = rig
         self.simdaq = simdaq
         self.device = rig.daq.device
-        self.product_type = rig.daq.model
+        self.product_type: str = rig.daq.model
         self.card_channels = simdaq.capabilities.channels
         self.orphan_timeout_s = orphan_timeout_s
         self.calls: collections.Counter[str] = collections.Counter()
@@ -640,7 +641,8 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
                 space = gen.buffer_samples - (gen.written - self._played_estimate(gen))
                 # In virtual time the card plays as soon as the feeder hands it the block.
                 queued = sum(b.shape[1] for b in gen.blocks)
-                if self.simdaq.realtime and space >= n or not self.simdaq.realtime and queued + n <= gen.buffer_samples:
+                fits = space >= n if self.simdaq.realtime else queued + n <= gen.buffer_samples
+                if fits:
                     break
                 if time.monotonic() >= deadline or not context.is_active():
                     raise NiError(DAQmxErrors.SAMPLES_CAN_NOT_YET_BE_WRITTEN.value)
