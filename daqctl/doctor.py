@@ -45,8 +45,11 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO = sys.stdout) -> 
         try:
             system = probe.connect()
         except DaqctlError as e:
-            hint = ("start ni_grpc_device_server next to the card (or daqctl sim-grpc-server) and check host:port"
-                    if grpc_address else "install the NI-DAQmx driver (python -m nidaqmx installdriver) on this PC")
+            hint = (
+                "start ni_grpc_device_server next to the card (or daqctl sim-grpc-server) and check host:port"
+                if grpc_address
+                else "install the NI-DAQmx driver (python -m nidaqmx installdriver) on this PC"
+            )
             say(False, "driver", f"{where} not reachable: {e.message}; {hint}")
             return 1
         say(True, "driver", f"{where} answers, NI-DAQmx {system.driver_version}")

@@ -271,7 +271,11 @@ class NidaqmxDriver(AnalogOutputBase):
         return time.monotonic() - self._clock_origin + self._clock_offset_s
 
     def _samples_generated(self) -> int:
-        if self._task is None or self._timing is None or not self._started and self._state is not GenerationState.DONE:
+        if (
+            self._task is None
+            or self._timing is None
+            or (not self._started and self._state is not GenerationState.DONE)
+        ):
             return super()._samples_generated()
         with self._daqmx("reading the samples generated"):
             return int(self._task.out_stream.total_samp_per_chan_generated)
@@ -340,8 +344,11 @@ class NidaqmxDriver(AnalogOutputBase):
         buffer = total
         if timing.streamed:
             # Room for what a player writes before start (a few chunks) and a couple of seconds of margin.
-            wanted = max(STREAM_BUFFER_MIN_SAMPLES, int(STREAM_BUFFER_S * timing.sample_rate_hz),
-                         STREAM_BUFFER_CHUNKS * self.daq.chunk_samples)
+            wanted = max(
+                STREAM_BUFFER_MIN_SAMPLES,
+                int(STREAM_BUFFER_S * timing.sample_rate_hz),
+                STREAM_BUFFER_CHUNKS * self.daq.chunk_samples,
+            )
             buffer = min(total, wanted)
         with self._daqmx("configuring the AO task"):
             if self._task is None or chans != self._task_channels:
@@ -473,8 +480,9 @@ class Probe:
     """
 
     def __init__(self, grpc_address: str | None = None, *, connect_timeout_s: float = 5.0) -> None:
-        self._helper = NidaqmxDriver(DaqConfig(), grpc_address=grpc_address, exit_handlers=False,
-                                     connect_timeout_s=connect_timeout_s)
+        self._helper = NidaqmxDriver(
+            DaqConfig(), grpc_address=grpc_address, exit_handlers=False, connect_timeout_s=connect_timeout_s
+        )
         self._helper._nidaqmx = _import_nidaqmx()
         self.grpc_address = grpc_address
         self._system: Any = None
@@ -490,8 +498,10 @@ class Probe:
                 grpc.channel_ready_future(channel).result(timeout=h.connect_timeout_s)
             except grpc.FutureTimeoutError:
                 channel.close()
-                raise DeviceLost(f"no NI gRPC Device Server answers at {self.grpc_address} "
-                                 f"(waited {h.connect_timeout_s:g} s)", code="daq.device_lost") from None
+                raise DeviceLost(
+                    f"no NI gRPC Device Server answers at {self.grpc_address} (waited {h.connect_timeout_s:g} s)",
+                    code="daq.device_lost",
+                ) from None
             h._grpc_channel = channel
         with h._daqmx("asking NI-DAQmx for its version"):
             self._system = nidaqmx.system.System(grpc_options=h._grpc_options(""))
@@ -577,8 +587,8 @@ __all__ = [
     "Probe",
     "SystemProbe",
     "max_samples_per_write",
-    "nidaqmx_version",
     "nidaqmx_capabilities",
+    "nidaqmx_version",
     "padded_channels",
     "zero_all_drivers",
 ]

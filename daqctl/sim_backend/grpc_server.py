@@ -315,8 +315,11 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
     @_rpc
     def GetSystemInfoAttributeUInt32(self, request: Any, context: Any) -> Any:
         """Driver version parts."""
-        values = {ATTR_SYS_MAJOR: SIM_DRIVER_VERSION[0], ATTR_SYS_MINOR: SIM_DRIVER_VERSION[1],
-                  ATTR_SYS_UPDATE: SIM_DRIVER_VERSION[2]}
+        values = {
+            ATTR_SYS_MAJOR: SIM_DRIVER_VERSION[0],
+            ATTR_SYS_MINOR: SIM_DRIVER_VERSION[1],
+            ATTR_SYS_UPDATE: SIM_DRIVER_VERSION[2],
+        }
         attr = request.attribute_raw or request.attribute
         if attr not in values:
             raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, f"system attribute 0x{attr:x} not simulated")
@@ -395,17 +398,13 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
             if existing is not None:
                 if behaviour == INIT_NEW:
                     raise NiError(DAQmxErrors.DUPLICATE_TASK.value, f"Task name {name!r} already exists")
-                return pb.CreateTaskResponse(
-                    status=0, task=Session(name=name), new_session_initialized=False
-                )
+                return pb.CreateTaskResponse(status=0, task=Session(name=name), new_session_initialized=False)
             if behaviour == INIT_ATTACH:
                 raise NiError(DAQmxErrors.INVALID_TASK.value, f"No session named {name!r} to attach to")
             task = _Task(name=name, session_id=self._next_id)
             self._next_id += 1
             self._tasks[name] = task
-            return pb.CreateTaskResponse(
-                status=0, task=Session(name=name), new_session_initialized=True
-            )
+            return pb.CreateTaskResponse(status=0, task=Session(name=name), new_session_initialized=True)
 
     @_rpc
     def ClearTask(self, request: Any, context: Any) -> Any:
@@ -456,8 +455,10 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
             dev, _, chan = phys.strip().partition("/")
             self._check_device(dev)
             if chan not in self.card_channels:
-                raise NiError(DAQmxErrors.PHYSICAL_CHAN_DOES_NOT_EXIST.value,
-                              f"Physical channel {phys!r} does not exist on {self.device}")
+                raise NiError(
+                    DAQmxErrors.PHYSICAL_CHAN_DOES_NOT_EXIST.value,
+                    f"Physical channel {phys!r} does not exist on {self.device}",
+                )
             if chan in task.channels or chan in added:
                 raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, f"{phys} is already in the task")
             added.append(chan)
@@ -472,12 +473,16 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
             raise NiError(DAQmxErrors.CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING.value)
         max_rate = self.simdaq.capabilities.max_rate_hz
         if not 0 < request.rate <= max_rate:
-            raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
-                          f"Sample clock rate {request.rate:g} Hz outside (0, {max_rate:g}] Hz")
+            raise NiError(
+                DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
+                f"Sample clock rate {request.rate:g} Hz outside (0, {max_rate:g}] Hz",
+            )
         mode = request.sample_mode_raw or request.sample_mode
         if mode != MODE_FINITE:
-            raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
-                          "the simulated server supports finite generations only (daqctl never runs continuous)")
+            raise NiError(
+                DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
+                "the simulated server supports finite generations only (daqctl never runs continuous)",
+            )
         if request.samps_per_chan < 2:
             raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, "samps_per_chan must be at least 2")
         task.timed = True
@@ -566,23 +571,30 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
         n = int(request.num_samps_per_chan)
         data = np.array(request.write_array, dtype=np.float64)
         if nchan == 0 or n < 1 or data.size != nchan * n:
-            raise NiError(DAQmxErrors.WRITE_NUM_CHANS_MISMATCH.value,
-                          f"{data.size} values for {nchan} channel(s) x {n} sample(s)")
+            raise NiError(
+                DAQmxErrors.WRITE_NUM_CHANS_MISMATCH.value, f"{data.size} values for {nchan} channel(s) x {n} sample(s)"
+            )
         layout = request.data_layout_raw or request.data_layout
         block = data.reshape(nchan, n) if layout == DATA_LAYOUT_GROUP_BY_CHANNEL else data.reshape(n, nchan).T.copy()
         if not task.timed:
             return self._write_on_demand(task, block)
         if (nchan * n) % 2 and self.product_type == "PCI-6733":
-            raise NiError(DAQmxErrors.ODD_TOTAL_NUM_SAMPS_TO_WRITE.value,
-                          f"{nchan} channel(s) x {n} sample(s) is odd; the {self.product_type} needs an even total")
+            raise NiError(
+                DAQmxErrors.ODD_TOTAL_NUM_SAMPS_TO_WRITE.value,
+                f"{nchan} channel(s) x {n} sample(s) is odd; the {self.product_type} needs an even total",
+            )
         gen = task.generation
         if gen is None:
             if task.pending_samples + n > task.samps_per_chan:
-                raise NiError(DAQmxErrors.INVALID_NUM_SAMPS_TO_WRITE.value,
-                              f"{task.pending_samples + n} samples exceed the {task.samps_per_chan} configured")
+                raise NiError(
+                    DAQmxErrors.INVALID_NUM_SAMPS_TO_WRITE.value,
+                    f"{task.pending_samples + n} samples exceed the {task.samps_per_chan} configured",
+                )
             if task.pending_samples + n > self._buffer_samples(task):
-                raise NiError(DAQmxErrors.SAMPLES_CAN_NOT_YET_BE_WRITTEN.value,
-                              f"buffer of {self._buffer_samples(task)} samples full before start")
+                raise NiError(
+                    DAQmxErrors.SAMPLES_CAN_NOT_YET_BE_WRITTEN.value,
+                    f"buffer of {self._buffer_samples(task)} samples full before start",
+                )
             task.pending.append(block)
             task.pending_samples += n
             if request.auto_start:
@@ -593,8 +605,10 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
 
     def _write_on_demand(self, task: _Task, block: Volts) -> Any:
         if np.any(block != 0.0):
-            raise NiError(DAQmxErrors.DEVICE_DOES_NOT_SUPPORT_THIS_OPERATION.value,
-                          "the simulated server accepts on-demand writes of 0 V only")
+            raise NiError(
+                DAQmxErrors.DEVICE_DOES_NOT_SUPPORT_THIS_OPERATION.value,
+                "the simulated server accepts on-demand writes of 0 V only",
+            )
         self._check_reservation(task)
         self.simdaq.write_zeros()
         self.zero_writes += 1
@@ -605,8 +619,9 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
             for other in self._tasks.values():
                 gen = other.generation
                 if other is not task and gen is not None and gen.running and set(other.channels) & set(task.channels):
-                    raise NiError(DAQmxErrors.PAL_RESOURCE_RESERVED.value,
-                                  f"channels are reserved by running task {other.name!r}")
+                    raise NiError(
+                        DAQmxErrors.PAL_RESOURCE_RESERVED.value, f"channels are reserved by running task {other.name!r}"
+                    )
 
     def _buffer_samples(self, task: _Task) -> int:
         return task.buf_size if task.buf_size is not None else task.samps_per_chan
@@ -626,11 +641,15 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
     def _stream_write(self, task: _Task, gen: _Generation, block: Volts, timeout_s: float, context: Any) -> None:
         n = block.shape[1]
         if gen.written + n > gen.timing.samples_per_channel:
-            raise NiError(DAQmxErrors.INVALID_NUM_SAMPS_TO_WRITE.value,
-                          f"{gen.written + n} samples exceed the {gen.timing.samples_per_channel} configured")
+            raise NiError(
+                DAQmxErrors.INVALID_NUM_SAMPS_TO_WRITE.value,
+                f"{gen.written + n} samples exceed the {gen.timing.samples_per_channel} configured",
+            )
         if n > gen.buffer_samples:
-            raise NiError(DAQmxErrors.SAMPLES_CAN_NOT_YET_BE_WRITTEN.value,
-                          f"{n} samples never fit the {gen.buffer_samples}-sample buffer")
+            raise NiError(
+                DAQmxErrors.SAMPLES_CAN_NOT_YET_BE_WRITTEN.value,
+                f"{n} samples never fit the {gen.buffer_samples}-sample buffer",
+            )
         deadline = math.inf if timeout_s < 0 else time.monotonic() + timeout_s
         with gen.cond:
             while True:
@@ -678,8 +697,13 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
             blocks = collections.deque([np.tile(tiled, reps)[:, :total]])
             written = total
         timing = Timing(tuple(task.channels), task.rate_hz, total, streamed=self._buffer_samples(task) < total)
-        gen = _Generation(timing=timing, buffer_samples=self._buffer_samples(task), blocks=blocks, written=written,
-                          start_wall=time.monotonic())
+        gen = _Generation(
+            timing=timing,
+            buffer_samples=self._buffer_samples(task),
+            blocks=blocks,
+            written=written,
+            start_wall=time.monotonic(),
+        )
         task.pending = []
         task.pending_samples = 0
         task.generation = gen
@@ -742,8 +766,10 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
                 with self._lock:
                     idle = task.inflight == 0 and time.monotonic() - task.last_rpc_wall > self.orphan_timeout_s
                 if idle:
-                    gen.error = NiError(DAQmxErrors.GEN_STOPPED_TO_PREVENT_REGEN_OF_OLD_SAMPLES.value,
-                                        f"no data for {self.orphan_timeout_s:g} s; generation stopped")
+                    gen.error = NiError(
+                        DAQmxErrors.GEN_STOPPED_TO_PREVENT_REGEN_OF_OLD_SAMPLES.value,
+                        f"no data for {self.orphan_timeout_s:g} s; generation stopped",
+                    )
                     break
                 gen.cond.wait(0.005)
             else:
@@ -829,14 +855,19 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
             now = time.monotonic()
             with self._lock:
                 stale = [
-                    t for t in self._tasks.values()
-                    if t.generation is not None and t.generation.running and t.inflight == 0
+                    t
+                    for t in self._tasks.values()
+                    if t.generation is not None
+                    and t.generation.running
+                    and t.inflight == 0
                     and now - t.last_rpc_wall > self.orphan_timeout_s
                 ]
             for t in stale:
                 if t.generation is not None:
-                    t.generation.error = NiError(DAQmxErrors.GEN_STOPPED_TO_PREVENT_REGEN_OF_OLD_SAMPLES.value,
-                                                 f"no client RPC for {self.orphan_timeout_s:g} s")
+                    t.generation.error = NiError(
+                        DAQmxErrors.GEN_STOPPED_TO_PREVENT_REGEN_OF_OLD_SAMPLES.value,
+                        f"no client RPC for {self.orphan_timeout_s:g} s",
+                    )
                 self._abort_generation(t, reason="orphaned: no client RPC")
 
 
