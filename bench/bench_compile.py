@@ -33,8 +33,17 @@ def ten_minute_sequence(minutes: float) -> dict[str, object]:
     items: list[dict[str, object]] = []
     for direction in ("+", "-"):
         for _ in range(half // 50):
-            items.append({"type": "step", "axis": "x", "direction": direction, "driving_a": 3, "holding_a": 1,
-                          "return_a": 7, "repeat": 1})
+            items.append(
+                {
+                    "type": "step",
+                    "axis": "x",
+                    "direction": direction,
+                    "driving_a": 3,
+                    "holding_a": 1,
+                    "return_a": 7,
+                    "repeat": 1,
+                }
+            )
             items.append({"type": "wait", "ms": 400})
     body = items * 50
     return {"pulse_ms": 20, "items": body}
@@ -81,10 +90,18 @@ def main() -> None:
     print(f"sequence: {minutes:g} min, {n} samples/channel x {nch} channels, {compiled.summary.pulse_count} pulses")
     print(f"expansion + wiring pass (no samples): {t_expand:.3f} s")
     print(f"baseline  (np.zeros fill):  {rate_base / 1e6:9.1f} Msamples/s")
-    print(f"compile   (chunks):         {rate_compile / 1e6:9.1f} Msamples/s   ratio to baseline {rate_compile / rate_base:.3f}")
-    print(f"interlocks (compile+check): {rate_check / 1e6:9.1f} Msamples/s   ratio to baseline {rate_check / rate_base:.3f}")
-    print(f"peak traced memory while compiling: {peak / 2**20:.1f} MiB "
-          f"(whole buffer would be {whole_mib:.0f} MiB; ratio {peak / 2**20 / whole_mib:.4f})")
+    print(
+        f"compile   (chunks):         {rate_compile / 1e6:9.1f} Msamples/s   "
+        f"ratio to baseline {rate_compile / rate_base:.3f}"
+    )
+    print(
+        f"interlocks (compile+check): {rate_check / 1e6:9.1f} Msamples/s   "
+        f"ratio to baseline {rate_check / rate_base:.3f}"
+    )
+    print(
+        f"peak traced memory while compiling: {peak / 2**20:.1f} MiB "
+        f"(whole buffer would be {whole_mib:.0f} MiB; ratio {peak / 2**20 / whole_mib:.4f})"
+    )
     print(f"lowest I2t headroom: {min(checked.i2t_headroom.values()):.1%}")
 
 

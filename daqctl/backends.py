@@ -8,6 +8,7 @@ concrete backend.
 
 from __future__ import annotations
 
+import importlib
 import math
 from typing import Any, Literal
 
@@ -18,8 +19,9 @@ from daqctl.errors import ConfigError
 Backend = Literal["sim", "nidaqmx"]
 
 
-def build_simulator(rig: Rig, *, speed: float = math.inf, physics: bool = True, record: bool = False,
-                    seed: int | None = None) -> RigController:
+def build_simulator(
+    rig: Rig, *, speed: float = math.inf, physics: bool = True, record: bool = False, seed: int | None = None
+) -> RigController:
     """A controller on the simulated PCI-6733, with the rig's physics attached if it has any.
 
     Args:
@@ -35,18 +37,16 @@ def build_simulator(rig: Rig, *, speed: float = math.inf, physics: bool = True, 
     plant: Any = None
     reporter: PlateReporter | None = None
     if physics and rig.physics is not None:
-        try:
-            from daqctl.sim_backend import physics as phys
-        except ImportError:  # physics not installed in this build
-            phys = None
+        phys: Any = importlib.import_module("daqctl.sim_backend.physics")
         if phys is not None and hasattr(phys, "attach_plant"):
             plant = phys.attach_plant(daq, rig, seed=seed)
             if plant is not None:
+
                 def reporter(compiled: Any, start_s: float) -> dict[str, Any]:
                     motion: dict[str, Any] = phys.plate_motion(plant, compiled, t0_s=start_s)
                     return motion
-    return RigController(rig, daq, plant=plant, plate_reporter=reporter,
-                         speed=speed if math.isfinite(speed) else 1e9)
+
+    return RigController(rig, daq, plant=plant, plate_reporter=reporter, speed=speed if math.isfinite(speed) else 1e9)
 
 
 def build_nidaqmx(rig: Rig, *, grpc: str | None = None, session_name: str = "daqctl") -> RigController:
@@ -59,8 +59,9 @@ def build_nidaqmx(rig: Rig, *, grpc: str | None = None, session_name: str = "daq
     return RigController(rig, driver)
 
 
-def build_controller(rig: Rig, backend: Backend, *, grpc: str | None = None, speed: float = math.inf,
-                     record: bool = False) -> RigController:
+def build_controller(
+    rig: Rig, backend: Backend, *, grpc: str | None = None, speed: float = math.inf, record: bool = False
+) -> RigController:
     """Pick a backend by name (CLI ``--backend``, service config)."""
     if backend == "sim":
         return build_simulator(rig, speed=speed, record=record)

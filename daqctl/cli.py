@@ -11,7 +11,6 @@ Exit codes: 0 ok; 2 bad input (rig or sequence); 3 an interlock refused it;
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -40,15 +39,19 @@ def _load_inputs(args: argparse.Namespace) -> tuple[Rig, Sequence]:
 
 
 def _print_summary(s: SequenceSummary, out: Any) -> None:
-    print(f"duration        {s.duration_s:.6f} s ({s.samples_per_channel} samples/channel at "
-          f"{s.sample_rate_hz:g} Hz)", file=out)
+    print(
+        f"duration        {s.duration_s:.6f} s ({s.samples_per_channel} samples/channel at {s.sample_rate_hz:g} Hz)",
+        file=out,
+    )
     print(f"pulses          {s.pulse_count} ({s.step_count} displacement steps, {s.ramp_count} ramps)", file=out)
     if s.outcome:
         print(f"outcome         {s.outcome}", file=out)
     print("coil            peak A   I²t headroom   duty", file=out)
     for coil, peak in s.peak_current_a.items():
-        print(f"  {coil:<12} {peak:7.3f}   {s.i2t_headroom.get(coil, 1.0):12.1%}   {s.duty_peak.get(coil, 0.0):5.1%}",
-              file=out)
+        print(
+            f"  {coil:<12} {peak:7.3f}   {s.i2t_headroom.get(coil, 1.0):12.1%}   {s.duty_peak.get(coil, 0.0):5.1%}",
+            file=out,
+        )
     print("final corners   " + ", ".join(f"{a} {c}" for a, c in s.final_corners.items()), file=out)
     if s.plate is not None:
         dx, dy = s.plate.displacement_um
@@ -181,8 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
     def backend_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--backend", choices=["sim", "nidaqmx"], default="sim")
         sp.add_argument("--grpc", metavar="HOST:PORT", help="reach the card through NI's gRPC device server")
-        sp.add_argument("--sim-speed", type=float, dest="sim_speed",
-                        help="simulator: device seconds per wall second (default: virtual time)")
+        sp.add_argument(
+            "--sim-speed",
+            type=float,
+            dest="sim_speed",
+            help="simulator: device seconds per wall second (default: virtual time)",
+        )
 
     r = sub.add_parser("run", help="play a sequence and print its summary")
     r.add_argument("sequence")
@@ -225,8 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     rig_arg(g)
     g.add_argument("--host", default="127.0.0.1")
     g.add_argument("--port", type=int, default=31763)
-    g.add_argument("--sim-speed", type=float, dest="sim_speed",
-                   help="device seconds per wall second (default: virtual time)")
+    g.add_argument(
+        "--sim-speed", type=float, dest="sim_speed", help="device seconds per wall second (default: virtual time)"
+    )
     g.set_defaults(func=cmd_sim_grpc_server)
     return p
 

@@ -135,11 +135,13 @@ class CompiledSequence:
         exact = ms * self.sample_rate_hz / 1000.0
         n = round(exact)
         if abs(exact - n) > 1e-6 * max(1.0, exact) or n < 1:
-            problems.append(Problem(
-                loc=loc,
-                message=f"{ms:g} ms is not a whole number of samples at {self.sample_rate_hz:g} Hz ({exact:g})",
-                value=ms,
-            ))
+            problems.append(
+                Problem(
+                    loc=loc,
+                    message=f"{ms:g} ms is not a whole number of samples at {self.sample_rate_hz:g} Hz ({exact:g})",
+                    value=ms,
+                )
+            )
             return max(n, 1)
         return n
 
@@ -160,8 +162,9 @@ class CompiledSequence:
         settle_n = 0 if seq.settle_ms == 0 else self._samples(seq.settle_ms, "settle_ms", probs)
         switch_a = self.rig.array.switch_current_a
 
-        def seg(n: int, idx: int, kind: SegmentKind, currents: dict[str, tuple[float, float]],
-                actuator: str | None = None) -> Segment:
+        def seg(
+            n: int, idx: int, kind: SegmentKind, currents: dict[str, tuple[float, float]], actuator: str | None = None
+        ) -> Segment:
             nonlocal pos
             s = Segment(pos, n, idx, kind, currents, actuator)
             pos += n
@@ -181,11 +184,17 @@ class CompiledSequence:
                 order = item.return_order or actuators
                 bad = [a for a in order if a not in actuators]
                 if bad or sorted(order) != sorted(actuators):
-                    probs.append(Problem(
-                        loc=f"{loc}.return_order",
-                        message=(f"unknown actuator(s) {', '.join(bad)}" if bad else
-                                 f"must list every actuator once ({', '.join(actuators)})"),
-                        value=",".join(order)))
+                    probs.append(
+                        Problem(
+                            loc=f"{loc}.return_order",
+                            message=(
+                                f"unknown actuator(s) {', '.join(bad)}"
+                                if bad
+                                else f"must list every actuator once ({', '.join(actuators)})"
+                            ),
+                            value=",".join(order),
+                        )
+                    )
                     order = actuators
                 ax = item.axis
                 other = "y" if ax == "x" else "x"
@@ -234,8 +243,13 @@ class CompiledSequence:
             elif isinstance(item, WaitItem):
                 yield seg(self._samples(item.ms, f"{loc}.ms", probs), idx, "wait", {})
             if pos / self.sample_rate_hz > MAX_SEQUENCE_S:
-                probs.append(Problem(loc=loc, message=f"the sequence is longer than {MAX_SEQUENCE_S / 3600:g} h",
-                                     limit=MAX_SEQUENCE_S))
+                probs.append(
+                    Problem(
+                        loc=loc,
+                        message=f"the sequence is longer than {MAX_SEQUENCE_S / 3600:g} h",
+                        limit=MAX_SEQUENCE_S,
+                    )
+                )
                 return
         yield seg(TAIL_SAMPLES, -1, "tail", {})
 
@@ -250,13 +264,17 @@ class CompiledSequence:
             cfg = rig.coil_by_name.get(coil)
             if cfg is None:
                 if problems is not None:
-                    problems.append(Problem(loc=f"{loc}.coils", message=f"unknown coil {coil!r} on rig {rig.name}",
-                                            value=coil))
+                    problems.append(
+                        Problem(loc=f"{loc}.coils", message=f"unknown coil {coil!r} on rig {rig.name}", value=coil)
+                    )
                 continue
             if cfg.channel is None:
                 if problems is not None:
-                    problems.append(Problem(loc=loc, message=f"coil {coil} is not wired to any channel on rig {rig.name}",
-                                            value=coil))
+                    problems.append(
+                        Problem(
+                            loc=loc, message=f"coil {coil} is not wired to any channel on rig {rig.name}", value=coil
+                        )
+                    )
                 continue
             # Coils in series carry the channel's current; the sign is the wiring's direction.
             per_channel.setdefault(cfg.channel, []).append((coil, a0 * cfg.sign, a1 * cfg.sign))
@@ -267,20 +285,30 @@ class CompiledSequence:
             missing = [c for c in wired if c not in names]
             if missing:
                 if problems is not None:
-                    problems.append(Problem(
-                        loc=loc,
-                        message=(f"channel {ch} drives {', '.join(wired)} in series: this {s.kind} pulse drives "
-                                 f"{', '.join(names)} without {', '.join(missing)}"),
-                        value=ch))
+                    problems.append(
+                        Problem(
+                            loc=loc,
+                            message=(
+                                f"channel {ch} drives {', '.join(wired)} in series: this {s.kind} pulse drives "
+                                f"{', '.join(names)} without {', '.join(missing)}"
+                            ),
+                            value=ch,
+                        )
+                    )
                 continue
             firsts = {round(d[1], 9) for d in driven}
             lasts = {round(d[2], 9) for d in driven}
             if len(firsts) > 1 or len(lasts) > 1:
                 if problems is not None:
-                    problems.append(Problem(
-                        loc=loc,
-                        message=f"coils {', '.join(names)} in series on channel {ch} are asked for different currents",
-                        value=ch))
+                    problems.append(
+                        Problem(
+                            loc=loc,
+                            message=(
+                                f"coils {', '.join(names)} in series on channel {ch} are asked for different currents"
+                            ),
+                            value=ch,
+                        )
+                    )
                 continue
             conv = rig.converter_by_channel[ch]
             _, i0, i1 = driven[0]
@@ -376,8 +404,8 @@ class Quantiser:
 
     def scalar(self, v: float) -> float:
         """Quantise one level."""
-        code = min(max(round(v / self.lsb), self.min_code), self.max_code)
-        return code * self.lsb + 0.0  # + 0.0: -0.0 → 0.0, so a zero sample is exactly zero
+        code = min(max(round(float(v) / self.lsb), self.min_code), self.max_code)
+        return float(code * self.lsb + 0.0)  # + 0.0: -0.0 → 0.0, so a zero sample is exactly zero
 
     def array(self, v: Volts) -> Volts:
         """Quantise a ramp, sample by sample."""
@@ -420,10 +448,14 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
             for v in (v0, v1):
                 if not (lo - _EPS_V <= v <= hi + _EPS_V) or not math.isfinite(v):
                     ch = cs.channels[row]
-                    problems.append(Problem(
-                        loc=f"items[{s.item_index}]",
-                        message=f"channel {ch} would need {v:.4g} V, outside the card's [{lo:g}, {hi:g}] V",
-                        value=round(v, 6), limit=[lo, hi]))
+                    problems.append(
+                        Problem(
+                            loc=f"items[{s.item_index}]",
+                            message=f"channel {ch} would need {v:.4g} V, outside the card's [{lo:g}, {hi:g}] V",
+                            value=round(v, 6),
+                            limit=[lo, hi],
+                        )
+                    )
         for coil, (a0, a1) in s.coil_currents.items():
             if coil in peak:
                 peak[coil] = max(peak[coil], abs(a0), abs(a1))
@@ -438,8 +470,11 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
             problems.append(Problem(loc="", message="too many problems; stopped here"))
             break
     if problems:
-        raise SequenceError(f"sequence cannot be compiled on rig {rig.name} ({len(problems)} problem(s))",
-                            _dedupe(problems), code="sequence.compile")
+        raise SequenceError(
+            f"sequence cannot be compiled on rig {rig.name} ({len(problems)} problem(s))",
+            _dedupe(problems),
+            code="sequence.compile",
+        )
     cs._summary = Summary(
         duration_s=total / cs.sample_rate_hz,
         samples_per_channel=total,

@@ -300,14 +300,16 @@ def load_rig_text(text: str, source: str = "<rig>") -> Rig:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{source}: not valid TOML: {e}", [Problem(loc="", message=f"not valid TOML: {e}")],
-                          code="config.toml") from None
+        raise ConfigError(
+            f"{source}: not valid TOML: {e}", [Problem(loc="", message=f"not valid TOML: {e}")], code="config.toml"
+        ) from None
     try:
         return Rig.model_validate(data)
     except ValidationError as e:
         problems = validation_problems(e)
-        raise ConfigError(f"{source}: invalid rig ({len(problems)} problem(s))", problems,
-                          code="config.invalid") from None
+        raise ConfigError(
+            f"{source}: invalid rig ({len(problems)} problem(s))", problems, code="config.invalid"
+        ) from None
 
 
 def load_rig(path: str | Path) -> Rig:

@@ -105,8 +105,9 @@ class RigController:
         compiled = self.compile(sequence)
         return self.interlocks.check(compiled, self.driver.clock_s())
 
-    def summarize(self, checked: CheckedSequence, *, outcome: str | None = None,
-                  plate: dict[str, Any] | None = None) -> SequenceSummary:
+    def summarize(
+        self, checked: CheckedSequence, *, outcome: str | None = None, plate: dict[str, Any] | None = None
+    ) -> SequenceSummary:
         """The summary of a checked (or played) sequence."""
         s = checked.compiled.summary
         return SequenceSummary(

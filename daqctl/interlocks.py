@@ -130,9 +130,11 @@ class Interlocks:
         """Raise :class:`EStopLatched` if the e-stop is latched."""
         reason = self._estop_reason
         if reason is not None:
-            raise EStopLatched(f"emergency stop latched ({reason}): reset it before playing",
-                               [Problem(loc="estop", message=f"emergency stop latched: {reason}")],
-                               code="interlock.estop")
+            raise EStopLatched(
+                f"emergency stop latched ({reason}): reset it before playing",
+                [Problem(loc="estop", message=f"emergency stop latched: {reason}")],
+                code="interlock.estop",
+            )
 
     # ---- thermal state ------------------------------------------------------------------
 
@@ -193,22 +195,33 @@ class Interlocks:
                 lim = rig.coil_limits(coil).max_current_a
                 peak = max(abs(a0), abs(a1))
                 if peak > lim + 1e-9:
-                    problems.append(Problem(loc=f"items[{s.item_index}]",
-                                            message=f"coil {coil} current {peak:g} A exceeds its limit {lim:g} A",
-                                            value=peak, limit=lim))
+                    problems.append(
+                        Problem(
+                            loc=f"items[{s.item_index}]",
+                            message=f"coil {coil} current {peak:g} A exceeds its limit {lim:g} A",
+                            value=peak,
+                            limit=lim,
+                        )
+                    )
         if problems:
             self.trips += 1
-            raise InterlockTripped(f"interlock: {len(problems)} problem(s)", _unique(problems),
-                                   code="interlock.current")
+            raise InterlockTripped(
+                f"interlock: {len(problems)} problem(s)", _unique(problems), code="interlock.current"
+            )
         tracks = self._tracks(compiled, now_s)
         lo, hi = rig.daq.min_v, rig.daq.max_v
         for chunk in compiled.chunks():
             v = chunk.volts
             if v.size and (v.min() < lo or v.max() > hi):
                 row = int(np.argmax(np.abs(v).max(axis=1)))
-                problems.append(Problem(loc=_locate(chunk, int(np.argmax(np.abs(v[row])))),
-                                        message=f"channel {compiled.channels[row]} outside [{lo:g}, {hi:g}] V",
-                                        value=float(np.abs(v[row]).max()), limit=[lo, hi]))
+                problems.append(
+                    Problem(
+                        loc=_locate(chunk, int(np.argmax(np.abs(v[row])))),
+                        message=f"channel {compiled.channels[row]} outside [{lo:g}, {hi:g}] V",
+                        value=float(np.abs(v[row]).max()),
+                        limit=[lo, hi],
+                    )
+                )
             for tr in tracks:
                 self._scan(tr, chunk, problems)
         # Close runs still open at the end (the tail sample is 0 V, so none should be).
@@ -218,8 +231,9 @@ class Interlocks:
                 self._close_run(tr, total, problems)
         if problems:
             self.trips += 1
-            raise InterlockTripped(f"interlock: {len(problems)} problem(s)", _unique(problems),
-                                   code="interlock.tripped")
+            raise InterlockTripped(
+                f"interlock: {len(problems)} problem(s)", _unique(problems), code="interlock.tripped"
+            )
         rate = compiled.sample_rate_hz
         return CheckedSequence(
             compiled=compiled,
@@ -244,10 +258,16 @@ class Interlocks:
             lim = rig.coil_limits(coil.name)
             window = max(1, round(lim.duty_window_s * compiled.sample_rate_hz))
             tr = _CoilTrack(
-                name=coil.name, row=rig.channel_index[coil.channel], sign=coil.sign,
-                gain=conv.gain_a_per_v, offset=conv.offset_a, limits=lim,
-                a=math.exp(-dt / lim.cooling_tau_s), dt=dt,
-                i2t=start_i2t[coil.name], peak_i2t=start_i2t[coil.name],
+                name=coil.name,
+                row=rig.channel_index[coil.channel],
+                sign=coil.sign,
+                gain=conv.gain_a_per_v,
+                offset=conv.offset_a,
+                limits=lim,
+                a=math.exp(-dt / lim.cooling_tau_s),
+                dt=dt,
+                i2t=start_i2t[coil.name],
+                peak_i2t=start_i2t[coil.name],
                 # The DAC rounds to the nearest code: a commanded value exactly at the limit may
                 # come out half a code above it.
                 tolerance_a=abs(conv.gain_a_per_v) * lsb * 0.5 + 1e-9,
@@ -275,9 +295,14 @@ class Interlocks:
         if peak > lim.max_current_a + tr.tolerance_a and "current" not in tr.tripped:
             k = int(np.argmax(mag > lim.max_current_a + tr.tolerance_a))
             tr.tripped.add("current")
-            problems.append(Problem(loc=_locate(chunk, k),
-                                    message=f"coil {tr.name} current {peak:.4g} A exceeds its limit {lim.max_current_a:g} A",
-                                    value=round(peak, 6), limit=lim.max_current_a))
+            problems.append(
+                Problem(
+                    loc=_locate(chunk, k),
+                    message=f"coil {tr.name} current {peak:.4g} A exceeds its limit {lim.max_current_a:g} A",
+                    value=round(peak, 6),
+                    limit=lim.max_current_a,
+                )
+            )
         # I²t: H[k] = a·H[k−1] + I[k]²·Δt (exact discretisation of dH/dt = I² − H/τ).
         h, zf = lfilter([tr.dt], [1.0, -tr.a], current * current, zi=[tr.a * tr.i2t])
         tr.i2t = float(zf[0]) / tr.a if tr.a else float(h[-1])
@@ -287,10 +312,17 @@ class Interlocks:
         if hmax > lim.i2t_budget_a2s and "i2t" not in tr.tripped:
             k = int(np.argmax(h > lim.i2t_budget_a2s))
             tr.tripped.add("i2t")
-            problems.append(Problem(loc=_locate(chunk, k),
-                                    message=(f"coil {tr.name} I²t {hmax:.4g} A²s exceeds its budget "
-                                             f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"),
-                                    value=round(hmax, 6), limit=lim.i2t_budget_a2s))
+            problems.append(
+                Problem(
+                    loc=_locate(chunk, k),
+                    message=(
+                        f"coil {tr.name} I²t {hmax:.4g} A²s exceeds its budget "
+                        f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
+                    ),
+                    value=round(hmax, 6),
+                    limit=lim.i2t_budget_a2s,
+                )
+            )
         # Runs of flowing current: pulse width and duty.
         flowing = mag > tr.flow_a
         edges = np.flatnonzero(np.diff(flowing.astype(np.int8)))
@@ -333,10 +365,14 @@ class Interlocks:
         tr.worst_duty = max(tr.worst_duty, duty)
         if duty > lim.max_duty + 1e-12 and "duty" not in tr.tripped:
             tr.tripped.add("duty")
-            problems.append(Problem(loc=f"items[{tr.run_item}]",
-                                    message=(f"coil {tr.name} duty {duty:.1%} over {lim.duty_window_s:g} s exceeds "
-                                             f"{lim.max_duty:.0%}"),
-                                    value=round(duty, 6), limit=lim.max_duty))
+            problems.append(
+                Problem(
+                    loc=f"items[{tr.run_item}]",
+                    message=(f"coil {tr.name} duty {duty:.1%} over {lim.duty_window_s:g} s exceeds {lim.max_duty:.0%}"),
+                    value=round(duty, 6),
+                    limit=lim.max_duty,
+                )
+            )
         if start >= 0 or end > 0:
             tr.kept.append((max(start, 0), end))
 
@@ -344,10 +380,17 @@ class Interlocks:
     def _width_problem(tr: _CoilTrack, length: int, problems: list[Problem]) -> None:
         tr.tripped.add("width")
         width_ms = length * tr.dt * 1e3
-        problems.append(Problem(loc=f"items[{tr.run_item}]",
-                                message=(f"coil {tr.name} carries current for {width_ms:.4g} ms without a break, "
-                                         f"longer than its {tr.limits.max_pulse_ms:g} ms limit"),
-                                value=round(width_ms, 6), limit=tr.limits.max_pulse_ms))
+        problems.append(
+            Problem(
+                loc=f"items[{tr.run_item}]",
+                message=(
+                    f"coil {tr.name} carries current for {width_ms:.4g} ms without a break, "
+                    f"longer than its {tr.limits.max_pulse_ms:g} ms limit"
+                ),
+                value=round(width_ms, 6),
+                limit=tr.limits.max_pulse_ms,
+            )
+        )
 
 
 def _item_at(chunk: Chunk, offset: int) -> int:

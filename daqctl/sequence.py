@@ -98,9 +98,9 @@ class Sequence(BaseModel):
 
     @field_validator("items")
     @classmethod
-    def _coil_lists_unique(cls, v: list[StepItem | PulseItem | RampItem | WaitItem]) -> list[
-        StepItem | PulseItem | RampItem | WaitItem
-    ]:
+    def _coil_lists_unique(
+        cls, v: list[StepItem | PulseItem | RampItem | WaitItem]
+    ) -> list[StepItem | PulseItem | RampItem | WaitItem]:
         for item in v:
             coils = getattr(item, "coils", None)
             if coils is not None and len(set(coils)) != len(coils):
@@ -118,8 +118,9 @@ def parse_sequence(data: object, source: str = "<sequence>") -> Sequence:
         return Sequence.model_validate(data)
     except ValidationError as e:
         problems = validation_problems(e)
-        raise SequenceError(f"{source}: invalid sequence ({len(problems)} problem(s))", problems,
-                            code="sequence.invalid") from None
+        raise SequenceError(
+            f"{source}: invalid sequence ({len(problems)} problem(s))", problems, code="sequence.invalid"
+        ) from None
 
 
 def _reject_constant(name: str) -> float:
@@ -131,6 +132,7 @@ def parse_sequence_json(text: str | bytes, source: str = "<sequence>") -> Sequen
     try:
         data = json.loads(text, parse_constant=_reject_constant)
     except (json.JSONDecodeError, ValueError, UnicodeDecodeError) as e:
-        raise SequenceError(f"{source}: not valid JSON: {e}", [Problem(loc="", message=f"not valid JSON: {e}")],
-                            code="sequence.json") from None
+        raise SequenceError(
+            f"{source}: not valid JSON: {e}", [Problem(loc="", message=f"not valid JSON: {e}")], code="sequence.json"
+        ) from None
     return parse_sequence(data, source)

@@ -220,8 +220,7 @@ class AnalogOutputBase(ABC):
             raise DaqError("a generation needs at least 2 samples per channel", code="daq.config")
         if not timing.streamed and timing.samples_per_channel > caps.max_finite_samples:
             raise DaqError(
-                f"{timing.samples_per_channel} samples exceed the finite buffer "
-                f"({caps.max_finite_samples}); stream it",
+                f"{timing.samples_per_channel} samples exceed the finite buffer ({caps.max_finite_samples}); stream it",
                 code="daq.config",
             )
         with self._lock:
@@ -290,8 +289,7 @@ class AnalogOutputBase(ABC):
             self._abort()
         finally:
             self._write_zeros()
-            if self._state is not GenerationState.CLOSED:
-                self._state = GenerationState.IDLE
+            self._mark_idle()
 
     def write_zeros(self) -> None:
         """Write 0 V to every channel on demand."""
@@ -345,8 +343,13 @@ class AnalogOutputBase(ABC):
             self._write_zeros()
         except Exception:  # the original error matters more; this one is logged
             log.exception("could not write 0 V after a failure")
-        if self._state is not GenerationState.CLOSED:
-            self._state = GenerationState.IDLE
+        self._mark_idle()
+
+    def _mark_idle(self) -> None:
+        """Back to idle after an abort or a failure, unless another thread closed the driver meanwhile."""
+        with self._lock:
+            if self._state is not GenerationState.CLOSED:
+                self._state = GenerationState.IDLE
 
     def _stop_quietly(self) -> None:
         try:

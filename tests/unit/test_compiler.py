@@ -56,9 +56,11 @@ def test_step_expands_as_seed_001_fig3(rig_2x2: Rig) -> None:
     drive = segs[0]
     # driving on every x coil together; holding towards each MPM's y- wall (they start at x-y-)
     assert {k: v for k, v in drive.coil_currents.items() if k.endswith(".x")} == {
-        f"A{i}.x": (3.0, 3.0) for i in range(1, 5)}
+        f"A{i}.x": (3.0, 3.0) for i in range(1, 5)
+    }
     assert {k: v for k, v in drive.coil_currents.items() if k.endswith(".y")} == {
-        f"A{i}.y": (-1.0, -1.0) for i in range(1, 5)}
+        f"A{i}.y": (-1.0, -1.0) for i in range(1, 5)
+    }
     # then each MPM returned alone, in rig order, with the return current towards x-
     assert [s.actuator for s in segs[1:5]] == ["A1", "A2", "A3", "A4"]
     assert all(s.coil_currents == {f"{s.actuator}.x": (-7.0, -7.0)} for s in segs[1:5])
@@ -103,8 +105,9 @@ def test_skip_return_then_repeat_repositions(rig_2x2: Rig) -> None:
 
 
 def test_y_step_uses_y_coils_and_x_holding(rig_2x2: Rig) -> None:
-    c = compile_sequence(rig_2x2, seq({"type": "step", "axis": "y", "direction": "+", "driving_a": 2,
-                                       "holding_a": 1, "return_a": 7}))
+    c = compile_sequence(
+        rig_2x2, seq({"type": "step", "axis": "y", "direction": "+", "driving_a": 2, "holding_a": 1, "return_a": 7})
+    )
     drive = next(iter(c.segments()))
     assert drive.coil_currents["A1.y"] == (2, 2) and drive.coil_currents["A1.x"] == (-1, -1)
 
@@ -143,8 +146,9 @@ def test_series_channel_current_and_wiring_sign(rig_series: Rig) -> None:
 
 
 def test_converter_offset_is_compensated_and_idle_is_exact_zero(rig_series: Rig) -> None:
-    c = compile_sequence(rig_series, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 1},
-                                         {"type": "wait", "ms": 1}))
+    c = compile_sequence(
+        rig_series, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 1}, {"type": "wait", "ms": 1})
+    )
     v = c.volts()
     assert np.all(v[1] == 0.0)  # ao1 undriven: 0 V, not -offset/gain
     currents = c.coil_currents(v[:, :1])
@@ -154,8 +158,9 @@ def test_converter_offset_is_compensated_and_idle_is_exact_zero(rig_series: Rig)
 def test_out_of_range_is_an_error_never_clipped(rig_series: Rig) -> None:
     # 6 A through 0.5 A/V needs 12 V: refused with item, channel, value and range
     with pytest.raises(SequenceError) as e:
-        compile_sequence(rig_series, seq({"type": "wait", "ms": 1},
-                                         {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 6}))
+        compile_sequence(
+            rig_series, seq({"type": "wait", "ms": 1}, {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 6})
+        )
     p = e.value.problems[0]
     assert p.loc == "items[1]" and "ao0" in p.message and p.value == 12.0 and p.limit == [-10.0, 10.0]
 
@@ -167,10 +172,15 @@ def test_non_integer_sample_count_is_refused(rig_2x2: Rig) -> None:
 
 def test_every_problem_is_reported_with_its_item_index(rig_2x2: Rig) -> None:
     with pytest.raises(SequenceError) as e:
-        compile_sequence(rig_2x2, seq({"type": "pulse", "coils": ["Z9.x"], "current_a": 1},
-                                      {"type": "wait", "ms": 1},
-                                      dict(STEP_X, return_order=["A1", "A7"]),
-                                      initial_corners={"A9": "x+y+"}))
+        compile_sequence(
+            rig_2x2,
+            seq(
+                {"type": "pulse", "coils": ["Z9.x"], "current_a": 1},
+                {"type": "wait", "ms": 1},
+                dict(STEP_X, return_order=["A1", "A7"]),
+                initial_corners={"A9": "x+y+"},
+            ),
+        )
     locs = {p.loc for p in e.value.problems}
     assert {"items[0].coils", "items[2].return_order", "initial_corners.A9"} <= locs
 
@@ -184,8 +194,10 @@ def test_every_problem_is_reported_with_its_item_index(rig_2x2: Rig) -> None:
         ('{"items": [{"type": "wait", "ms": 5, "extra": 1}]}', "items[0].wait.extra"),
         ('{"items": []}', "items"),
         ('{"items": [', "not valid JSON"),
-        ('{"items": [{"type": "step", "axis": "z", "direction": "+", "driving_a": 2, "return_a": 7}]}',
-         "items[0].step.axis"),
+        (
+            '{"items": [{"type": "step", "axis": "z", "direction": "+", "driving_a": 2, "return_a": 7}]}',
+            "items[0].step.axis",
+        ),
     ],
 )
 def test_bad_documents_are_located(doc: str, needle: str) -> None:
@@ -195,8 +207,9 @@ def test_bad_documents_are_located(doc: str, needle: str) -> None:
 
 
 def test_chunks_are_bounded_and_concatenate_to_the_whole(rig_2x2: Rig) -> None:
-    c = compile_sequence(rig_2x2, seq(dict(STEP_X, repeat=7), {"type": "ramp", "coils": ["A2.y"], "from_a": 0,
-                                                              "to_a": 4, "ms": 33}))
+    c = compile_sequence(
+        rig_2x2, seq(dict(STEP_X, repeat=7), {"type": "ramp", "coils": ["A2.y"], "from_a": 0, "to_a": 4, "ms": 33})
+    )
     chunks = list(c.chunks(chunk_samples=4096))
     assert all(ch.volts.shape[1] <= 4096 for ch in chunks)
     assert [ch.start for ch in chunks] == list(range(0, c.samples_per_channel, 4096))
@@ -224,8 +237,13 @@ def test_ten_minute_sequence_never_allocates_whole(rig_2x2: Rig) -> None:
 
 
 def test_raw_pulse_tracks_corners(rig_2x2: Rig) -> None:
-    c = compile_sequence(rig_2x2, seq({"type": "pulse", "coils": ["A1.x", "A1.y"], "current_a": 4},
-                                      {"type": "pulse", "coils": ["A2.y"], "current_a": 1.0}))
+    c = compile_sequence(
+        rig_2x2,
+        seq(
+            {"type": "pulse", "coils": ["A1.x", "A1.y"], "current_a": 4},
+            {"type": "pulse", "coils": ["A2.y"], "current_a": 1.0},
+        ),
+    )
     assert c.summary.final_corners["A1"] == "x+y+"
     assert c.summary.final_corners["A2"] == "x-y-"  # 1 A is below the switching current
 

@@ -31,7 +31,9 @@ def test_conveyor_8_has_one_channel_per_x_coil_and_unwired_y(rig_8: Rig) -> None
 
 
 def test_coil_limits_merge_overrides_and_converter(rig_series: Rig) -> None:
-    text = SERIES_RIG.replace('name = "A1.x"\nchannel = "ao0"', 'name = "A1.x"\nchannel = "ao0"\nlimits = {max_pulse_ms = 30}')
+    text = SERIES_RIG.replace(
+        'name = "A1.x"\nchannel = "ao0"', 'name = "A1.x"\nchannel = "ao0"\nlimits = {max_pulse_ms = 30}'
+    )
     rig = load_rig_text(text)
     assert rig.coil_limits("A1.x").max_pulse_ms == 30
     assert rig.coil_limits("A2.x").max_pulse_ms == rig.limits.max_pulse_ms
@@ -43,9 +45,9 @@ def test_coil_limits_merge_overrides_and_converter(rig_series: Rig) -> None:
         (("gain_a_per_v = 0.5", "gain_a_per_v = 0"), "converters[0].gain_a_per_v", "must not be zero"),
         (('channels = ["ao0", "ao1"]', 'channels = ["ao0", "dac1"]'), "daq.channels", "'dac1'"),
         (('name = "A2.y"', 'name = "A9.y"'), "", "actuator 'A9' is not in array.actuators"),
-        (('[daq]', '[daq]\nsample_rate_hz = 2e6'), "daq", "exceeds the card's max_update_rate_hz"),
-        (('[daq]', '[daq]\nbogus = 1'), "daq.bogus", "Extra inputs are not permitted"),
-        (('gain_a_per_v = 1.0', 'gain_a_per_v = nan'), "converters[1].gain_a_per_v", "finite"),
+        (("[daq]", "[daq]\nsample_rate_hz = 2e6"), "daq", "exceeds the card's max_update_rate_hz"),
+        (("[daq]", "[daq]\nbogus = 1"), "daq.bogus", "Extra inputs are not permitted"),
+        (("gain_a_per_v = 1.0", "gain_a_per_v = nan"), "converters[1].gain_a_per_v", "finite"),
         (('name = "A1.y"', 'name = "A1-y"'), "coils[2].name", "'<actuator>.<axis>'"),
     ],
 )
@@ -76,8 +78,12 @@ def test_cli_bad_rig_exits_2_without_traceback(tmp_path: Path) -> None:
     bad.write_text(SERIES_RIG.replace("gain_a_per_v = 0.5", "gain_a_per_v = 0"))
     seq = tmp_path / "s.json"
     seq.write_text('{"items": [{"type": "wait", "ms": 1}]}')
-    r = subprocess.run([sys.executable, "-m", "daqctl.cli", "validate", str(seq), "--rig", str(bad)],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "daqctl.cli", "validate", str(seq), "--rig", str(bad)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert "error: converters[0].gain_a_per_v: gain_a_per_v must not be zero" in r.stderr

@@ -74,28 +74,42 @@ def test_ramp_current_limit_is_checked_at_its_peak() -> None:
 
 def test_value_exactly_at_the_limit_passes_despite_rounding() -> None:
     rig = limited_rig(max_current_a=7.0)
-    Interlocks(rig).check(compile_sequence(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 7.0})),
-                          0.0)
+    Interlocks(rig).check(
+        compile_sequence(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 7.0})), 0.0
+    )
 
 
 def test_pulse_width_limit_counts_back_to_back_pulses_as_one() -> None:
     rig = limited_rig(max_pulse_ms=30.0)
-    err = tripped(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 2, "width_ms": 20},
-                           {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": -2, "width_ms": 20}))
+    err = tripped(
+        rig,
+        seq(
+            {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 2, "width_ms": 20},
+            {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": -2, "width_ms": 20},
+        ),
+    )
     p = err.problems[0]
     assert p.loc == "items[0]" and p.value == pytest.approx(40.0) and p.limit == 30.0
     assert "carries current for 40 ms without a break" in p.message
     # a 1 ms gap makes them two pulses of 20 ms
-    ok = seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 2, "width_ms": 20}, {"type": "wait", "ms": 1},
-             {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": -2, "width_ms": 20})
+    ok = seq(
+        {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 2, "width_ms": 20},
+        {"type": "wait", "ms": 1},
+        {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": -2, "width_ms": 20},
+    )
     Interlocks(rig).check(compile_sequence(rig, ok), 0.0)
 
 
 def test_i2t_trips_within_one_sequence_at_the_right_item() -> None:
     # 8 A for 90 ms: I²t = 64 * 0.09 = 5.76 A²s (minus a little cooling) > budget 5
     rig = limited_rig(i2t_budget_a2s=5.0, max_pulse_ms=1000, max_duty=1.0)
-    err = tripped(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 8, "width_ms": 40},
-                           {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 8, "width_ms": 50}))
+    err = tripped(
+        rig,
+        seq(
+            {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 8, "width_ms": 40},
+            {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 8, "width_ms": 50},
+        ),
+    )
     p = next(p for p in err.problems if "I²t" in p.message)
     assert p.loc == "items[1]" and p.limit == 5.0 and 5.0 < p.value <= 5.76
 
@@ -103,8 +117,9 @@ def test_i2t_trips_within_one_sequence_at_the_right_item() -> None:
 def test_i2t_matches_the_closed_form_leaky_accumulator() -> None:
     rig = limited_rig(i2t_budget_a2s=1000.0, cooling_tau_s=0.05, max_pulse_ms=1000, max_duty=1.0)
     il = Interlocks(rig)
-    checked = il.check(compile_sequence(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 5,
-                                                  "width_ms": 100})), 0.0)
+    checked = il.check(
+        compile_sequence(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 5, "width_ms": 100})), 0.0
+    )
     # dH/dt = I² − H/τ from 0 for T: H(T) = I² τ (1 − e^{−T/τ})
     expected = 25 * 0.05 * (1 - math.exp(-0.1 / 0.05))
     assert checked.i2t_peak["A1.x"] == pytest.approx(expected, rel=2e-4)

@@ -18,9 +18,11 @@ from tests.conftest import RIGS, SERIES_RIG
 RIG_2X2 = load_rig(RIGS / "daa-2x2.toml")
 # Tight limits so that random sequences trip every interlock often.
 _text = (RIGS / "daa-2x2.toml").read_text()
-TIGHT = load_rig_text(_text[: _text.index("[limits]")] + "[limits]\nmax_current_a = 6.0\nmax_pulse_ms = 30\n"
-                      "i2t_budget_a2s = 1.5\ncooling_tau_s = 0.5\nduty_window_s = 0.1\nmax_duty = 0.45\n"
-                      + _text[_text.index("[array]"):])
+TIGHT = load_rig_text(
+    _text[: _text.index("[limits]")] + "[limits]\nmax_current_a = 6.0\nmax_pulse_ms = 30\n"
+    "i2t_budget_a2s = 1.5\ncooling_tau_s = 0.5\nduty_window_s = 0.1\nmax_duty = 0.45\n"
+    + _text[_text.index("[array]") :]
+)
 SERIES = load_rig_text(SERIES_RIG)
 COILS_2X2 = [c.name for c in RIG_2X2.coils]
 COILS_SERIES = [c.name for c in SERIES.coils] + ["Z9.x"]
@@ -32,13 +34,28 @@ ms = st.sampled_from([0.5, 1.0, 5.0, 10.0, 20.0, 25.0, 40.0, 0.123])
 def items(coils: list[str]) -> st.SearchStrategy[dict[str, Any]]:
     some = st.lists(st.sampled_from(coils), min_size=1, max_size=4, unique=True)
     return st.one_of(
-        st.builds(lambda a, d, h, r, n, sk: {"type": "step", "axis": a, "direction": d, "driving_a": d_a(h),
-                                              "holding_a": r, "return_a": n, "repeat": sk[0], "skip_return": sk[1]},
-                  st.sampled_from(["x", "y"]), st.sampled_from(["+", "-"]), st.floats(0.5, 10),
-                  st.sampled_from([0.0, 0.5, 1.0, 2.0]), st.floats(0.5, 10).map(lambda a: round(a, 2)),
-                  st.tuples(st.integers(1, 3), st.booleans())),
+        st.builds(
+            lambda a, d, h, r, n, sk: {
+                "type": "step",
+                "axis": a,
+                "direction": d,
+                "driving_a": d_a(h),
+                "holding_a": r,
+                "return_a": n,
+                "repeat": sk[0],
+                "skip_return": sk[1],
+            },
+            st.sampled_from(["x", "y"]),
+            st.sampled_from(["+", "-"]),
+            st.floats(0.5, 10),
+            st.sampled_from([0.0, 0.5, 1.0, 2.0]),
+            st.floats(0.5, 10).map(lambda a: round(a, 2)),
+            st.tuples(st.integers(1, 3), st.booleans()),
+        ),
         st.builds(lambda c, a, w: {"type": "pulse", "coils": c, "current_a": a, "width_ms": w}, some, amps, ms),
-        st.builds(lambda c, a, b, m: {"type": "ramp", "coils": c, "from_a": a, "to_a": b, "ms": m}, some, amps, amps, ms),
+        st.builds(
+            lambda c, a, b, m: {"type": "ramp", "coils": c, "from_a": a, "to_a": b, "ms": m}, some, amps, amps, ms
+        ),
         st.builds(lambda m: {"type": "wait", "ms": m}, ms),
     )
 
@@ -48,8 +65,11 @@ def d_a(x: float) -> float:
 
 
 def sequences(coils: list[str]) -> st.SearchStrategy[dict[str, Any]]:
-    return st.builds(lambda it, p: {"pulse_ms": p, "items": it},
-                     st.lists(items(coils), min_size=1, max_size=6), st.sampled_from([20.0, 10.0, 2.5]))
+    return st.builds(
+        lambda it, p: {"pulse_ms": p, "items": it},
+        st.lists(items(coils), min_size=1, max_size=6),
+        st.sampled_from([20.0, 10.0, 2.5]),
+    )
 
 
 def _check_played(rig: Rig, doc: dict[str, Any]) -> None:
@@ -112,9 +132,18 @@ def test_random_sequences_on_a_series_wired_rig(doc: dict[str, Any]) -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.dictionaries(st.sampled_from(["pulse_ms", "items", "settle_ms", "bogus", "initial_corners"]),
-                       st.one_of(st.none(), st.integers(), st.floats(allow_nan=True), st.text(max_size=5),
-                                 st.lists(st.integers(), max_size=2))))
+@given(
+    st.dictionaries(
+        st.sampled_from(["pulse_ms", "items", "settle_ms", "bogus", "initial_corners"]),
+        st.one_of(
+            st.none(),
+            st.integers(),
+            st.floats(allow_nan=True),
+            st.text(max_size=5),
+            st.lists(st.integers(), max_size=2),
+        ),
+    )
+)
 def test_garbage_documents_are_refused_with_a_location(doc: dict[str, Any]) -> None:
     try:
         parse_sequence(doc)

@@ -210,6 +210,7 @@ def test_close_mid_run_zeros(rig_2x2: Rig) -> None:
     _wait_running(c)
     c.close()
     th.join(5)
+    assert out and out[0].outcome == "aborted"
     assert c.driver.all_zero() and c.driver.state is GenerationState.CLOSED
 
 
