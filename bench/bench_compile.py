@@ -87,7 +87,10 @@ def main() -> None:
     rate_base = n * nch / t_base
     rate_compile = n * nch / t_compile
     rate_check = n * nch / t_check
-    print(f"sequence: {minutes:g} min, {n} samples/channel x {nch} channels, {compiled.summary.pulse_count} pulses")
+    print(
+        f"sequence: {n / compiled.sample_rate_hz / 60:.2f} min of device time, {n} samples/channel x {nch} channels, "
+        f"{compiled.summary.pulse_count} pulses"
+    )
     print(f"expansion + wiring pass (no samples): {t_expand:.3f} s")
     print(f"baseline  (np.zeros fill):  {rate_base / 1e6:9.1f} Msamples/s")
     print(

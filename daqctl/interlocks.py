@@ -286,6 +286,9 @@ class Interlocks:
 
     def _scan(self, tr: _CoilTrack, chunk: Chunk, problems: list[Problem]) -> None:
         v = chunk.volts[tr.row]
+        if v.shape[0] and not (v != v[0]).any():
+            self._scan_constant(tr, chunk, float(v[0]), problems)
+            return
         current = (tr.gain * v + tr.offset) * tr.sign
         mag = np.abs(current)
         n = mag.shape[0]
@@ -338,6 +341,57 @@ class Interlocks:
             elif tr.run_start is not None:
                 self._close_run(tr, chunk.start + idx, problems)
         # An open run already longer than allowed is caught now, not at its end.
+        if tr.run_start is not None:
+            length = chunk.start + n - tr.run_start
+            if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
+                self._width_problem(tr, length, problems)
+
+    def _scan_constant(self, tr: _CoilTrack, chunk: Chunk, volts: float, problems: list[Problem]) -> None:
+        """The same checks in closed form for a chunk where the coil's current does not change.
+
+        Long sequences are mostly waits and idle channels; the accumulator then evolves as
+        H[n] = aⁿ·H[0] + I²·Δt·(1 − aⁿ)/(1 − a), monotonically towards I²·Δt/(1 − a).
+        """
+        n = chunk.volts.shape[1]
+        lim = tr.limits
+        current = (tr.gain * volts + tr.offset) * tr.sign
+        mag = abs(current)
+        if mag > lim.max_current_a + tr.tolerance_a and "current" not in tr.tripped:
+            tr.tripped.add("current")
+            problems.append(
+                Problem(
+                    loc=_locate(chunk, 0),
+                    message=f"coil {tr.name} current {mag:.4g} A exceeds its limit {lim.max_current_a:g} A",
+                    value=round(mag, 6),
+                    limit=lim.max_current_a,
+                )
+            )
+        x = tr.dt / lim.cooling_tau_s
+        decay = math.exp(-n * x)
+        h0 = tr.i2t
+        h_n = decay * h0 + current * current * tr.dt * math.expm1(-n * x) / math.expm1(-x)
+        tr.i2t = h_n
+        if h_n > tr.peak_i2t:
+            tr.peak_i2t = h_n
+        if h_n > lim.i2t_budget_a2s and "i2t" not in tr.tripped:
+            tr.tripped.add("i2t")
+            problems.append(
+                Problem(
+                    loc=_locate(chunk, n - 1),
+                    message=(
+                        f"coil {tr.name} I²t {h_n:.4g} A²s exceeds its budget "
+                        f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
+                    ),
+                    value=round(h_n, 6),
+                    limit=lim.i2t_budget_a2s,
+                )
+            )
+        flowing = mag > tr.flow_a
+        if flowing and tr.run_start is None:
+            tr.run_start = chunk.start
+            tr.run_item = _item_at(chunk, 0)
+        elif not flowing and tr.run_start is not None:
+            self._close_run(tr, chunk.start, problems)
         if tr.run_start is not None:
             length = chunk.start + n - tr.run_start
             if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
