@@ -1,0 +1,71 @@
+"""What one running service holds, built once at startup from the settings.
+
+Why a container: handlers must not reach a hardware singleton (STYLE.md §7,
+"Avoid"); they get the scheduler, the tokens and the event bus through
+:mod:`api.dependencies`, which read them from here, and tests can swap them.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from api.settings import ServiceSettings
+from daqctl.backends import build_controller
+from daqctl.config import load_rig
+from daqctl.service.auth import TokenAuth, load_or_create_token
+from daqctl.service.events import EventBus
+from daqctl.service.journal import Journal
+from daqctl.service.scheduler import Scheduler, SchedulerLimits
+
+log = logging.getLogger("daqctl.api")
+
+JOURNAL_FILE = "journal.sqlite3"
+TOKEN_FILE = "api-token"
+
+
+@dataclass
+class Container:
+    """The service's parts."""
+
+    settings: ServiceSettings
+    scheduler: Scheduler
+    auth: TokenAuth
+    bus: EventBus
+
+    def begin_shutdown(self) -> None:
+        """SIGTERM: abort the running job (outputs to 0 V) and end the event streams so uvicorn can stop."""
+        self.scheduler.begin_shutdown()
+        self.bus.close()
+
+    async def close(self) -> None:
+        """Stop the scheduler (outputs at 0 V, journal marked clean)."""
+        await self.scheduler.stop()
+
+
+def build_auth(settings: ServiceSettings) -> TokenAuth:
+    """The configured tokens; with none configured, an operator token generated into the state directory."""
+    triples = settings.token_triples()
+    if not triples:
+        path = settings.state_dir / TOKEN_FILE
+        triples = [("generated", "operator", load_or_create_token(path))]
+        log.warning("no API token configured: using the generated operator token in %s", path,
+                    extra={"event": "auth.generated_token", "path": str(path)})
+    return TokenAuth(triples)
+
+
+async def open_container(settings: ServiceSettings) -> Container:
+    """Load the rig, build the controller with the backend factory, recover the journal, start the scheduler."""
+    rig = load_rig(settings.rig_path)
+    controller = build_controller(rig, settings.backend, grpc=settings.grpc, speed=settings.sim_speed)
+    settings.state_dir.mkdir(parents=True, exist_ok=True)
+    journal = Journal(settings.state_dir / JOURNAL_FILE)
+    bus = EventBus()
+    scheduler = Scheduler(controller, journal, bus, backend=settings.backend, limits=SchedulerLimits(
+        max_queue=settings.max_queue, max_sequence_s=settings.max_sequence_s, max_segments=settings.max_segments,
+        cancel_wait_s=settings.cancel_wait_s))
+    auth = build_auth(settings)
+    await scheduler.start()
+    log.info("service ready", extra={"event": "service.ready", "rig": rig.name, "backend": settings.backend,
+                                     "state_dir": str(settings.state_dir), "sim_speed": settings.sim_speed})
+    return Container(settings=settings, scheduler=scheduler, auth=auth, bus=bus)

@@ -1,0 +1,149 @@
+"""The ONE place where errors become HTTP responses (STYLE.md §6).
+
+Routes raise domain errors (:class:`daqctl.errors.DaqctlError` and the service's
+own); this module maps each class to a status and a typed :class:`ErrorBody`.
+Request validation, unknown routes and unexpected exceptions get the same body
+shape, so a client parses one format.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from daqctl.errors import ConfigError, DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
+from daqctl.models import Located
+from daqctl.service.errors import (
+    BodyTooLarge,
+    Forbidden,
+    IdempotencyConflict,
+    JobNotCancellable,
+    JobNotFound,
+    NotReady,
+    QueueFull,
+    Unauthenticated,
+)
+from daqctl.service.models import ErrorBody, ErrorInfo
+
+log = logging.getLogger("daqctl.api")
+
+#: First match wins, so subclasses come before their parents.
+STATUS_BY_ERROR: tuple[tuple[type[DaqctlError], int], ...] = (
+    (Unauthenticated, 401),
+    (Forbidden, 403),
+    (JobNotFound, 404),
+    (JobNotCancellable, 409),
+    (IdempotencyConflict, 409),
+    (BodyTooLarge, 413),
+    (QueueFull, 429),
+    (NotReady, 503),
+    (EStopLatched, 409),
+    (InterlockTripped, 422),
+    (SequenceError, 422),
+    (DaqError, 503),
+    (ConfigError, 500),
+    (DaqctlError, 500),
+)
+
+#: Error responses every documented route may give (for the OpenAPI document and schemathesis).
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"model": ErrorBody, "description": "malformed JSON"},
+    401: {"model": ErrorBody, "description": "no valid bearer token"},
+    403: {"model": ErrorBody, "description": "the token's role may not do this"},
+    413: {"model": ErrorBody, "description": "body larger than max_body_bytes"},
+    422: {"model": ErrorBody, "description": "invalid input, every problem located"},
+    503: {"model": ErrorBody, "description": "service starting/stopping, or the DAQ failed"},
+}
+
+
+def status_for(err: DaqctlError) -> int:
+    """HTTP status of a domain error."""
+    for cls, status in STATUS_BY_ERROR:
+        if isinstance(err, cls):
+            return status
+    return 500
+
+
+def error_response(status: int, info: ErrorInfo, headers: dict[str, str] | None = None) -> JSONResponse:
+    """A JSON error response with the one body shape."""
+    return JSONResponse(ErrorBody(error=info).model_dump(mode="json", exclude_none=True), status_code=status,
+                        headers=headers)
+
+
+def _format_loc(loc: tuple[int | str, ...]) -> str:
+    parts = list(loc)
+    if parts and parts[0] == "body":
+        parts = parts[1:]
+    out = ""
+    for part in parts:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+_LIMIT_KEYS = ("le", "ge", "lt", "gt", "max_length", "min_length", "pattern", "expected")
+
+
+def _scalar(value: object) -> object:
+    return value if isinstance(value, (int, float, str, bool)) and not isinstance(value, dict) else None
+
+
+def validation_info(exc: RequestValidationError) -> tuple[int, ErrorInfo]:
+    """Every problem of a rejected request, located like ``sequence.items[2].step.driving_a``."""
+    problems: list[Located] = []
+    malformed = False
+    for e in exc.errors():
+        if e.get("type") == "json_invalid":
+            malformed = True
+        ctx = e.get("ctx") or {}
+        limit = next((ctx[k] for k in _LIMIT_KEYS if k in ctx), None)
+        value = e.get("input")
+        problems.append(Located(loc=_format_loc(tuple(e.get("loc", ()))),
+                                message=str(e.get("msg", "invalid")).removeprefix("Value error, "),
+                                value=_scalar(value) if value is not None else None,
+                                limit=_scalar(limit) if limit is not None else None))
+    if malformed:
+        return 400, ErrorInfo(code="request.json", message="the body is not valid JSON", problems=problems)
+    return 422, ErrorInfo(code="request.invalid", message=f"invalid request ({len(problems)} problem(s))",
+                          problems=problems)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Register the translation of every error class on ``app``."""
+
+    async def on_domain(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, DaqctlError)
+        status = status_for(exc)
+        if status >= 500:
+            log.error("request failed: %s", exc, extra={"event": "http.error", "code": exc.code,
+                                                        "path": request.url.path})
+        headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+        if status in (429, 503):
+            headers = {"Retry-After": "1"}
+        return error_response(status, ErrorInfo.from_error(exc), headers)
+
+    async def on_validation(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, RequestValidationError)
+        status, info = validation_info(exc)
+        return error_response(status, info)
+
+    async def on_http(request: Request, exc: Exception) -> JSONResponse:
+        assert isinstance(exc, StarletteHTTPException)
+        return error_response(exc.status_code, ErrorInfo(code=f"http.{exc.status_code}", message=str(exc.detail)),
+                              dict(exc.headers) if exc.headers else None)
+
+    async def on_unexpected(request: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error", extra={"event": "http.internal", "path": request.url.path})
+        return error_response(500, ErrorInfo(code="service.internal", message=f"internal error: {type(exc).__name__}"))
+
+    app.add_exception_handler(DaqctlError, on_domain)
+    app.add_exception_handler(RequestValidationError, on_validation)
+    app.add_exception_handler(StarletteHTTPException, on_http)
+    app.add_exception_handler(Exception, on_unexpected)

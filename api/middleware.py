@@ -1,0 +1,111 @@
+"""ASGI middleware: body-size limit, request latency metrics and one JSON access-log line per request.
+
+Why pure ASGI and not ``BaseHTTPMiddleware``: the event stream must pass
+through unbuffered, and the body limit must hold for chunked uploads that carry
+no Content-Length (the body is read, up to the limit, before the app sees it).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import uuid
+from typing import Any
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from api.errors import error_response
+from api.metrics import Metrics
+from daqctl.service.models import ErrorInfo
+
+log = logging.getLogger("daqctl.access")
+
+_BODY_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+
+class RequestMiddleware:
+    """Limit bodies to ``max_body_bytes``, time every request, log it.
+
+    Args:
+        app: The wrapped application.
+        max_body_bytes: Larger bodies get 413 before any handler runs.
+        metrics: Where latency is observed.
+    """
+
+    def __init__(self, app: ASGIApp, *, max_body_bytes: int, metrics: Metrics) -> None:
+        self.app = app
+        self.max_body_bytes = max_body_bytes
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        request_id = uuid.uuid4().hex[:16]
+        status = [500]
+
+        async def send_wrapper(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                status[0] = int(message["status"])
+                headers = list(message.get("headers", []))
+                headers.append((b"x-request-id", request_id.encode()))
+                message = {**message, "headers": headers}
+            await send(message)
+
+        try:
+            if scope["method"] in _BODY_METHODS:
+                body = await self._read_limited(scope, receive)
+                if body is None:
+                    status[0] = 413
+                    resp = error_response(413, ErrorInfo(
+                        code="request.too_large", message=f"the body is larger than {self.max_body_bytes} bytes"))
+                    await resp(scope, receive, send_wrapper)
+                    return
+                receive = _replay(body, receive)
+            await self.app(scope, receive, send_wrapper)
+        finally:
+            dt = time.perf_counter() - t0
+            route: Any = scope.get("route")
+            template = getattr(route, "path", None) or "unmatched"
+            self.metrics.observe_request(scope["method"], template, status[0], dt)
+            log.info("%s %s %d", scope["method"], scope["path"], status[0], extra={
+                "event": "http.request", "request_id": request_id, "method": scope["method"],
+                "path": scope["path"], "status": status[0], "duration_ms": round(dt * 1000, 3),
+                "client": (scope.get("client") or ("", 0))[0]})
+
+    async def _read_limited(self, scope: Scope, receive: Receive) -> bytes | None:
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    if int(value) > self.max_body_bytes:
+                        return None
+                except ValueError:
+                    return None
+        chunks: list[bytes] = []
+        size = 0
+        more = True
+        while more:  # bounded by max_body_bytes: each round adds bytes or ends
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                break
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body_bytes:
+                return None
+            chunks.append(chunk)
+            more = bool(message.get("more_body", False))
+        return b"".join(chunks)
+
+
+def _replay(body: bytes, receive: Receive) -> Receive:
+    sent = False
+
+    async def replay() -> Message:
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()
+
+    return replay

@@ -1,0 +1,107 @@
+"""The app factory and the uvicorn runner behind ``daqctl serve``.
+
+Shutdown: on SIGTERM/SIGINT the running job is aborted at once (outputs to 0 V)
+and the event streams end, then uvicorn drains the open requests and the
+lifespan closes the controller (0 V again) and marks the journal clean. A crash
+or ``kill -9`` skips all that; the next start then zeros the outputs first and
+comes up with the e-stop latched (see :meth:`Scheduler.start`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from types import FrameType
+
+import uvicorn
+from fastapi import FastAPI
+
+from api.container import Container, open_container
+from api.errors import install_error_handlers
+from api.metrics import Metrics
+from api.middleware import RequestMiddleware
+from api.routers import estop, events, health, jobs, metrics, sequences, status
+from api.settings import ServiceSettings
+from daqctl.config import load_rig
+from daqctl.errors import DaqctlError
+from daqctl.service.logs import configure_logging
+
+log = logging.getLogger("daqctl.api")
+
+API_PREFIX = "/api/v1"
+
+
+def create_app(settings: ServiceSettings) -> FastAPI:
+    """The FastAPI app; the service itself is built when the app starts (lifespan).
+
+    Args:
+        settings: What to serve: rig, backend, state directory, tokens, limits.
+    """
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        container = await open_container(settings)
+        app.state.container = container
+        app.state.metrics.attach(container.scheduler)
+        try:
+            yield
+        finally:
+            app.state.container = None
+            await container.close()
+            app.state.metrics.attach(None)
+
+    app = FastAPI(
+        title="daqctl",
+        summary="Control service for stick-slip micro-conveyors on an NI PCI-6733",
+        version="1",
+        lifespan=lifespan,
+        openapi_url="/openapi.json",
+    )
+    app.state.settings = settings
+    app.state.container = None
+    app.state.metrics = Metrics()
+    install_error_handlers(app)
+    for r in (health.router, status.router, sequences.router, jobs.router, estop.router, events.router):
+        app.include_router(r, prefix=API_PREFIX)
+    app.include_router(metrics.router)
+    app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics)
+    return app
+
+
+class _Server(uvicorn.Server):
+    """uvicorn, plus: abort the running job the moment the signal arrives, not after the drain."""
+
+    def __init__(self, config: uvicorn.Config, app: FastAPI) -> None:
+        super().__init__(config)
+        self._app = app
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    async def serve(self, sockets: list[object] | None = None) -> None:  # type: ignore[override]  # keep the loop
+        self._loop = asyncio.get_running_loop()
+        await super().serve(sockets)  # type: ignore[arg-type]  # uvicorn types sockets as list[socket]
+
+    def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+        container: Container | None = getattr(self._app.state, "container", None)
+        if container is not None and self._loop is not None:
+            self._loop.call_soon_threadsafe(container.begin_shutdown)
+        super().handle_exit(sig, frame)
+
+
+def run(settings: ServiceSettings) -> int:
+    """Serve until SIGTERM/SIGINT; returns the process exit code (0 clean, 2 bad config, 1 failed start)."""
+    configure_logging(settings.log_level)
+    try:
+        load_rig(settings.rig_path)  # fail fast with the rig's own message, before binding a port
+    except DaqctlError as e:
+        log.error("cannot start: %s", e, extra={"event": "service.config_error", "code": e.code})
+        return 2
+    app = create_app(settings)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None, access_log=False,
+                            lifespan="on", timeout_graceful_shutdown=5, server_header=False)
+    server = _Server(config, app)
+    log.info("starting on http://%s:%d", settings.host, settings.port,
+             extra={"event": "service.starting", "host": settings.host, "port": settings.port})
+    server.run()
+    return 0 if server.started else 1

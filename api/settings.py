@@ -1,0 +1,92 @@
+"""The service's settings: one pydantic ``BaseSettings`` (STYLE.md §7).
+
+Precedence, highest first: values passed in (the CLI's flags), ``DAQCTL_*``
+environment variables, the service TOML file (``config=`` / ``--config`` /
+``DAQCTL_CONFIG``), the defaults. ``None`` passed in means "not given" so a CLI
+can forward every flag without masking the file or the environment.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr
+from pydantic_settings import (
+    BaseSettings,
+    InitSettingsSource,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+from daqctl.errors import ConfigError
+
+DEFAULT_RIG = Path(__file__).resolve().parent.parent / "deploy" / "rigs" / "daa-2x2.toml"
+
+
+class TokenConfig(BaseModel):
+    """One bearer token: who holds it and what it may do."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: Annotated[str, Field(min_length=1, max_length=100)]
+    role: Literal["viewer", "operator"]
+    token: Annotated[SecretStr, Field(min_length=16)]
+
+
+class ServiceSettings(BaseSettings):
+    """Everything ``daqctl serve`` needs."""
+
+    model_config = SettingsConfigDict(env_prefix="DAQCTL_", extra="forbid", validate_default=True)
+
+    config: Path | None = Field(default=None, description="service TOML file read for the other settings")
+    rig_path: Path = Field(default=DEFAULT_RIG, description="rig TOML (deploy/rigs/*.toml)")
+    backend: Literal["sim", "nidaqmx"] = "sim"
+    host: str = Field(default="127.0.0.1", description="bind address; 127.0.0.1 unless told otherwise")
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    state_dir: Path = Field(default=Path("state"), description="journal, generated token")
+    sim_speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = Field(
+        default=1.0, description="simulator: device seconds per wall second (1.0 = real time, as on the card)")
+    grpc: str | None = Field(default=None, description="nidaqmx over NI's gRPC device server, host:port")
+    tokens: list[TokenConfig] = Field(default_factory=list)
+    api_token: SecretStr | None = Field(default=None, description="DAQCTL_API_TOKEN: one operator token")
+    max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 1024 * 1024)] = 2 * 1024 * 1024
+    max_queue: Annotated[int, Field(ge=1, le=100_000)] = 1000
+    max_sequence_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = 3600.0
+    max_segments: Annotated[int, Field(ge=100, le=100_000_000)] = 1_000_000
+    cancel_wait_s: Annotated[float, Field(ge=0.0, le=120.0)] = 5.0
+    sse_keepalive_s: Annotated[float, Field(gt=0.0, le=300.0)] = 15.0
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """Drop ``None`` from the values passed in, and read the TOML file they (or the env) name."""
+        given: dict[str, object] = {}
+        if isinstance(init_settings, InitSettingsSource):
+            given = {k: v for k, v in init_settings.init_kwargs.items() if v is not None}
+        init = InitSettingsSource(settings_cls, init_kwargs=given)
+        path = given.get("config") or os.environ.get("DAQCTL_CONFIG")
+        sources: list[PydanticBaseSettingsSource] = [init, env_settings]
+        if path:
+            p = Path(str(path))
+            if not p.is_file():
+                raise ConfigError(f"{p}: service config not found", code="config.io")
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=p))
+        return tuple(sources)
+
+    def token_triples(self) -> list[tuple[str, Literal["viewer", "operator"], str]]:
+        """Every configured token as ``(name, role, secret)``."""
+        out: list[tuple[str, Literal["viewer", "operator"], str]] = [
+            (t.name, t.role, t.token.get_secret_value()) for t in self.tokens]
+        if self.api_token is not None and self.api_token.get_secret_value():
+            out.append(("api-token", "operator", self.api_token.get_secret_value()))
+        return out

@@ -1,0 +1,307 @@
+"""The job journal: SQLite in WAL mode with ``synchronous=FULL``, in the service's state directory.
+
+Why these settings: a job is acknowledged (202) only after its row is committed,
+and every state change is committed before it is announced, so a power cut or a
+``kill -9`` loses nothing that anyone was told about. WAL keeps readers (``GET
+/jobs``) off the writer's lock; FULL makes each commit durable (fsync of the
+WAL) rather than merely atomic.
+
+The journal also keeps the small facts that must outlive the process: whether
+the last shutdown was clean, the e-stop latch and the MPMs' tracked corners.
+All access goes through one connection under one lock; the scheduler calls it
+from the event loop only.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import uuid
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from daqctl.service.errors import IdempotencyConflict
+from daqctl.service.models import ErrorInfo, Job, JobState
+
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT,
+    id TEXT NOT NULL UNIQUE,
+    state TEXT NOT NULL,
+    name TEXT,
+    sequence TEXT NOT NULL,
+    body_sha256 TEXT NOT NULL,
+    idempotency_key TEXT UNIQUE,
+    submitted_by TEXT,
+    created_at TEXT NOT NULL,
+    started_at TEXT,
+    finished_at TEXT,
+    summary TEXT,
+    error TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state);
+CREATE TABLE IF NOT EXISTS kv (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+"""
+
+_COLUMNS = ("id, state, name, sequence, idempotency_key, submitted_by, created_at, started_at, finished_at, "
+            "summary, error")
+
+
+def utc_now() -> str:
+    """Now, ISO 8601 UTC with milliseconds (sortable as text)."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What :meth:`Journal.recover` found from the previous run."""
+
+    unclean: bool
+    interrupted: list[str]
+    queued: list[str]
+    estop_reason: str | None
+    corners: dict[str, str] | None
+
+
+class Journal:
+    """Durable record of every job and of the service's safety state.
+
+    Args:
+        path: The SQLite file (its directory is created).
+    """
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._lock = threading.Lock()
+        # isolation_level=None: explicit BEGIN/COMMIT, so each method is one transaction.
+        self._db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False, timeout=10.0)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
+        if version > SCHEMA_VERSION:
+            raise RuntimeError(f"{path}: journal schema {version} is newer than this daqctl ({SCHEMA_VERSION})")
+        self._db.executescript(_SCHEMA)
+        self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+
+    @contextmanager
+    def _tx(self) -> Iterator[None]:
+        """One write transaction under the lock: BEGIN IMMEDIATE … COMMIT (ROLLBACK on error)."""
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def close(self) -> None:
+        """Checkpoint and close (the WAL is folded back into the database file)."""
+        with self._lock:
+            try:
+                self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            finally:
+                self._db.close()
+
+    # ---- facts ------------------------------------------------------------------------
+
+    def _get(self, key: str) -> str | None:
+        row = self._db.execute("SELECT value FROM kv WHERE key = ?", (key,)).fetchone()
+        return None if row is None else str(row[0])
+
+    def _put(self, key: str, value: str | None) -> None:
+        if value is None:
+            self._db.execute("DELETE FROM kv WHERE key = ?", (key,))
+        else:
+            self._db.execute("INSERT INTO kv(key, value) VALUES(?, ?) ON CONFLICT(key) DO UPDATE SET value = "
+                             "excluded.value", (key, value))
+
+    def set_estop(self, reason: str | None) -> None:
+        """Persist the e-stop latch (``None``: cleared), so a restart cannot clear it silently."""
+        with self._tx():
+            self._put("estop_reason", reason)
+
+    def set_corners(self, corners: dict[str, str]) -> None:
+        """Persist the MPMs' tracked corners (the compiler starts the next sequence from them)."""
+        with self._tx():
+            self._put("corners", json.dumps(corners, sort_keys=True))
+
+    def mark_clean_shutdown(self) -> None:
+        """Record that the service stopped on purpose with its outputs at 0 V."""
+        with self._tx():
+            self._put("shutdown", "clean")
+
+    def recover(self) -> Recovery:
+        """Start a run: mark jobs left ``running`` as ``interrupted`` and report the previous run's state.
+
+        A previous run that did not record a clean shutdown (crash, ``kill -9``, power cut)
+        is reported as ``unclean``; the caller latches the e-stop. From here on the run is
+        "unclean" until :meth:`mark_clean_shutdown`.
+        """
+        now = utc_now()
+        with self._tx():
+            shutdown = self._get("shutdown")
+            has_jobs = self._db.execute("SELECT 1 FROM jobs LIMIT 1").fetchone() is not None
+            unclean = shutdown == "running" or (shutdown is None and has_jobs)
+            rows = self._db.execute("SELECT id FROM jobs WHERE state = 'running' ORDER BY seq").fetchall()
+            interrupted = [str(r[0]) for r in rows]
+            err = ErrorInfo(code="service.interrupted",
+                            message="the service stopped while this job was playing; outputs were zeroed on restart")
+            for job_id in interrupted:
+                self._db.execute("UPDATE jobs SET state = 'interrupted', finished_at = ?, error = ? WHERE id = ?",
+                                 (now, err.model_dump_json(), job_id))
+            queued = [str(r[0]) for r in
+                      self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
+            estop = self._get("estop_reason")
+            corners_text = self._get("corners")
+            self._put("shutdown", "running")
+        corners = json.loads(corners_text) if corners_text else None
+        return Recovery(unclean=unclean, interrupted=interrupted, queued=queued, estop_reason=estop,
+                        corners=corners if isinstance(corners, dict) else None)
+
+    # ---- jobs ---------------------------------------------------------------------------
+
+    def add_job(self, *, sequence: dict[str, Any], body_sha256: str, name: str | None,
+                idempotency_key: str | None, submitted_by: str | None) -> tuple[Job, bool]:
+        """Commit a new queued job, or return the one already submitted under ``idempotency_key``.
+
+        Returns:
+            The job, and whether it was created now.
+
+        Raises:
+            IdempotencyConflict: the key was used with a different body.
+        """
+        with self._tx():
+            if idempotency_key is not None:
+                row = self._db.execute("SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?",
+                                       (idempotency_key,)).fetchone()
+                if row is not None:  # a concurrent twin committed first
+                    if row[1] != body_sha256:
+                        raise IdempotencyConflict(
+                            f"Idempotency-Key {idempotency_key!r} was already used for job {row[0]} with a "
+                            "different body", code="idempotency.conflict")
+                    job = self._job(str(row[0]))
+                    assert job is not None
+                    return job, False
+            job_id = uuid.uuid4().hex
+            self._db.execute(
+                "INSERT INTO jobs(id, state, name, sequence, body_sha256, idempotency_key, submitted_by, created_at)"
+                " VALUES(?, 'queued', ?, ?, ?, ?, ?, ?)",
+                (job_id, name, json.dumps(sequence, sort_keys=True), body_sha256, idempotency_key, submitted_by,
+                 utc_now()))
+            job = self._job(job_id)
+            assert job is not None
+            return job, True
+
+    def find_by_key(self, idempotency_key: str, body_sha256: str) -> Job | None:
+        """The job submitted under ``idempotency_key``, if any.
+
+        Raises:
+            IdempotencyConflict: it was submitted with a different body.
+        """
+        with self._lock:
+            row = self._db.execute("SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?",
+                                   (idempotency_key,)).fetchone()
+            if row is None:
+                return None
+            if row[1] != body_sha256:
+                raise IdempotencyConflict(
+                    f"Idempotency-Key {idempotency_key!r} was already used for job {row[0]} with a different body",
+                    code="idempotency.conflict")
+            return self._job(str(row[0]))
+
+    def requeue(self, job_id: str) -> Job | None:
+        """``running`` → ``queued`` for a job stopped before it touched the hardware."""
+        with self._tx():
+            cur = self._db.execute("UPDATE jobs SET state = 'queued', started_at = NULL WHERE id = ? AND "
+                                   "state = 'running'", (job_id,))
+            return self._job(job_id) if cur.rowcount == 1 else None
+
+    def get(self, job_id: str, *, with_sequence: bool = False) -> Job | None:
+        """One job, or ``None``."""
+        with self._lock:
+            return self._job(job_id, with_sequence=with_sequence)
+
+    def list_jobs(self, *, state: JobState | None = None, limit: int = 100, offset: int = 0) -> tuple[list[Job], int]:
+        """Jobs newest first, and how many match."""
+        where, args = ("WHERE state = ?", [state]) if state else ("", [])
+        with self._lock:
+            total = int(self._db.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0])
+            rows = self._db.execute(f"SELECT {_COLUMNS} FROM jobs {where} ORDER BY seq DESC LIMIT ? OFFSET ?",
+                                    [*args, limit, offset]).fetchall()
+        return [_row_job(r, with_sequence=False) for r in rows], total
+
+    def count_by_state(self) -> dict[str, int]:
+        """Jobs per state (the ``/metrics`` gauge)."""
+        with self._lock:
+            rows = self._db.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state").fetchall()
+        return {str(s): int(n) for s, n in rows}
+
+    def mark_running(self, job_id: str) -> Job | None:
+        """``queued`` → ``running``; ``None`` if the job is no longer queued (cancelled meanwhile)."""
+        with self._tx():
+            cur = self._db.execute("UPDATE jobs SET state = 'running', started_at = ? WHERE id = ? AND "
+                                   "state = 'queued'", (utc_now(), job_id))
+            return self._job(job_id) if cur.rowcount == 1 else None
+
+    def finish(self, job_id: str, state: JobState, *, summary_json: str | None = None,
+               error: ErrorInfo | None = None, from_states: Iterable[JobState] = ("queued", "running")) -> Job | None:
+        """Move a job to a terminal state; ``None`` if it was not in one of ``from_states``."""
+        froms = list(from_states)
+        marks = ", ".join("?" for _ in froms)
+        with self._tx():
+            cur = self._db.execute(
+                f"UPDATE jobs SET state = ?, finished_at = ?, summary = COALESCE(?, summary), error = ? "
+                f"WHERE id = ? AND state IN ({marks})",
+                (state, utc_now(), summary_json, error.model_dump_json() if error else None, job_id, *froms))
+            return self._job(job_id) if cur.rowcount == 1 else None
+
+    def fail_queued(self, error: ErrorInfo) -> list[Job]:
+        """Fail every queued job at once (the e-stop): one transaction, in submission order."""
+        now = utc_now()
+        with self._tx():
+            ids = [str(r[0]) for r in
+                   self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
+            self._db.execute("UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued'",
+                             (now, error.model_dump_json()))
+            jobs = [self._job(i) for i in ids]
+        return [j for j in jobs if j is not None]
+
+    def queued_ids(self) -> list[str]:
+        """Ids of queued jobs in submission order."""
+        with self._lock:
+            return [str(r[0]) for r in
+                    self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
+
+    def _job(self, job_id: str, *, with_sequence: bool = False) -> Job | None:
+        row = self._db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        return None if row is None else _row_job(row, with_sequence=with_sequence)
+
+    def sequence_of(self, job_id: str) -> dict[str, Any] | None:
+        """The stored sequence document of a job."""
+        with self._lock:
+            row = self._db.execute("SELECT sequence FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None:
+            return None
+        doc: dict[str, Any] = json.loads(row[0])
+        return doc
+
+
+def _row_job(row: tuple[Any, ...], *, with_sequence: bool) -> Job:
+    (job_id, state, name, sequence, key, by, created, started, finished, summary, error) = row
+    return Job.model_validate({
+        "id": job_id, "state": state, "name": name, "idempotency_key": key, "submitted_by": by,
+        "created_at": created, "started_at": started, "finished_at": finished,
+        "summary": json.loads(summary) if summary else None,
+        "error": json.loads(error) if error else None,
+        "sequence": json.loads(sequence) if with_sequence else None,
+    })

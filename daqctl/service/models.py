@@ -1,0 +1,128 @@
+"""Wire models of the service, shared by the REST API and the Python client (one definition of each)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from daqctl.errors import DaqctlError
+from daqctl.models import Located, SequenceSummary
+from daqctl.sequence import Sequence
+
+JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
+#: States a job never leaves.
+TERMINAL_STATES: frozenset[str] = frozenset({"succeeded", "failed", "cancelled", "interrupted"})
+Role = Literal["viewer", "operator"]
+
+
+class ErrorInfo(BaseModel):
+    """Why something failed: a stable code, one line a lab user can act on, and every located problem."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    code: str = Field(description="stable machine-readable code, e.g. interlock.tripped")
+    message: str
+    problems: list[Located] = Field(default_factory=list)
+
+    @classmethod
+    def from_error(cls, err: DaqctlError) -> ErrorInfo:
+        """The wire form of a daqctl error (the same shape for a 4xx body and a failed job)."""
+        return cls(code=err.code, message=err.message,
+                   problems=[Located.model_validate(p.as_dict()) for p in err.problems])
+
+
+class ErrorBody(BaseModel):
+    """Body of every 4xx/5xx response."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    error: ErrorInfo
+
+
+class JobRequest(BaseModel):
+    """``POST /jobs`` and ``POST /sequences/validate``: one sequence document."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    sequence: Sequence
+
+
+class JobAccepted(BaseModel):
+    """The answer to a submission: the job is in the journal and queued (or was, for a repeated key)."""
+
+    id: str
+    state: JobState
+
+
+class Job(BaseModel):
+    """A job as the journal keeps it."""
+
+    id: str
+    state: JobState
+    name: str | None = Field(default=None, description="the sequence's name, if it has one")
+    submitted_by: str | None = None
+    idempotency_key: str | None = None
+    created_at: str = Field(description="ISO 8601 UTC")
+    started_at: str | None = None
+    finished_at: str | None = None
+    summary: SequenceSummary | None = Field(
+        default=None, description="after a run; its `plate` field is the measured plate motion in simulation")
+    error: ErrorInfo | None = None
+    sequence: dict[str, Any] | None = Field(default=None, description="the submitted document (GET /jobs/{id})")
+
+
+class JobList(BaseModel):
+    """A page of jobs, newest first."""
+
+    jobs: list[Job]
+    total: int = Field(description="jobs in the journal matching the filter")
+
+
+class ServiceStatus(BaseModel):
+    """``GET /status``: the rig, the e-stop, the queue, the coils' thermal headroom and the MPMs' corners."""
+
+    model_config = ConfigDict(extra="allow")
+
+    backend: str
+    rig: str
+    ready: bool
+    estop_latched: bool
+    estop_reason: str | None = None
+    running_job: str | None = None
+    queue_length: int
+    i2t_headroom: dict[str, float]
+    corners: dict[str, str]
+    pulses_played: int
+    interlock_trips: int
+    estops: int
+    last_estop_to_zero_s: float | None = None
+    plate_position_um: list[float] | None = Field(default=None, description="simulator only")
+    simulated_corners: dict[str, str] | None = Field(default=None, description="simulator only")
+    outputs_v: dict[str, float] | None = Field(
+        default=None, description="simulator only: the voltage each channel generates now")
+
+
+class EStopRequest(BaseModel):
+    """Optional body of ``POST /estop``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    reason: str | None = Field(default=None, max_length=200)
+
+
+class EStopResult(BaseModel):
+    """What an e-stop did."""
+
+    latched: bool
+    reason: str | None
+    outputs_zeroed_s: float | None = Field(description="controller time from the call to 0 V on every channel")
+    aborted_job: str | None = None
+    failed_jobs: list[str] = Field(default_factory=list)
+
+
+class Health(BaseModel):
+    """Liveness."""
+
+    status: Literal["ok"] = "ok"
+    version: str

@@ -1,0 +1,495 @@
+"""The scheduler: the one owner of the rig controller, running jobs one at a time in submission order.
+
+Why it is built this way:
+
+* Jobs come off one ``asyncio.Queue`` in the order they were committed; the
+  blocking :meth:`RigController.run` runs in a single-thread executor (the
+  "DAQ thread"), so the event loop keeps answering ``/status``, ``/estop`` and
+  the event stream while a sequence plays.
+* Validation (compile + interlock scan, ~12 ms per sequence-second) runs in a
+  second single-thread executor, so a long validation neither blocks the loop
+  nor waits behind a playing job.
+* Every state change is committed to the journal before it is announced (event
+  bus, HTTP answer, log).
+* The e-stop is synchronous and runs on the loop: the hardware is zeroed first,
+  then the latch and the failed queue are committed, then announced. It never
+  waits for the DAQ thread, the queue or the thread pool.
+* While the e-stop is latched the queue is held: jobs submitted after an e-stop
+  wait for the reset (the e-stop failed the ones queued before it).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from daqctl.controller import RigController
+from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
+from daqctl.models import SequenceSummary
+from daqctl.sequence import Sequence, parse_sequence
+from daqctl.service.auth import Principal
+from daqctl.service.budget import check_budget
+from daqctl.service.errors import JobNotCancellable, JobNotFound, NotReady, QueueFull, ServiceError
+from daqctl.service.events import EventBus
+from daqctl.service.journal import Journal, Recovery
+from daqctl.service.models import TERMINAL_STATES, ErrorInfo, EStopResult, Job, JobState, ServiceStatus
+
+log = logging.getLogger("daqctl.service")
+
+_T = TypeVar("_T")
+
+RECOVERY_REASON = "recovered after unclean shutdown"
+
+
+class _NotStarted(ServiceError):
+    """The job was stopped (cancel or shutdown) before the hardware was touched."""
+
+
+@dataclass
+class SchedulerLimits:
+    """What the scheduler accepts."""
+
+    max_queue: int = 1000
+    max_sequence_s: float = 3600.0
+    max_segments: int = 1_000_000
+    cancel_wait_s: float = 5.0
+    stop_wait_s: float = 10.0
+
+
+@dataclass
+class SchedulerStats:
+    """Counters for ``/metrics`` (the service adds them to the controller's own)."""
+
+    estops: int = 0
+    submitted: int = 0
+    runtime_interlock_trips: int = 0
+
+
+def body_sha256(doc: dict[str, Any]) -> str:
+    """Digest of a canonical sequence document (Idempotency-Key compares bodies by it)."""
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+class Scheduler:
+    """Owns the controller: queue, run, cancel, e-stop, recovery.
+
+    Args:
+        controller: The rig's controller, built by :func:`daqctl.backends.build_controller`.
+        journal: The durable job journal.
+        bus: Where state changes are announced.
+        backend: ``sim`` or ``nidaqmx`` (reported in ``/status``).
+        limits: Queue and sequence limits.
+    """
+
+    def __init__(self, controller: RigController, journal: Journal, bus: EventBus, *, backend: str,
+                 limits: SchedulerLimits | None = None) -> None:
+        self.controller = controller
+        self.journal = journal
+        self.bus = bus
+        self.backend = backend
+        self.limits = limits or SchedulerLimits()
+        self.stats = SchedulerStats()
+        self.ready = False
+        self.recovery: Recovery | None = None
+        self._daq = ThreadPoolExecutor(max_workers=1, thread_name_prefix="daqctl-daq")
+        self._check = ThreadPoolExecutor(max_workers=1, thread_name_prefix="daqctl-check")
+        self._queue: asyncio.Queue[str] = asyncio.Queue()
+        self._clear = asyncio.Event()
+        self._worker: asyncio.Task[None] | None = None
+        self._running_id: str | None = None
+        self._run_done = asyncio.Event()
+        self._cancel_requested: set[str] = set()
+        self._stopping = False
+        self._aborters: set[asyncio.Task[None]] = set()
+
+    # ---- lifecycle --------------------------------------------------------------------
+
+    async def start(self) -> Recovery:
+        """Zero the outputs, recover the journal, restore corners and the latch, start the worker."""
+        loop = asyncio.get_running_loop()
+        # Outputs first: open() writes 0 V on every channel before anything else happens.
+        await loop.run_in_executor(self._daq, self.controller.open)
+        rec = self.journal.recover()
+        self.recovery = rec
+        if rec.corners is not None and set(rec.corners) == set(self.controller.corners):
+            self.controller.corners = dict(rec.corners)
+        elif rec.corners is not None:
+            log.warning("journal corners %s do not match rig %s; using the rig's", sorted(rec.corners),
+                        self.controller.rig.name, extra={"event": "recovery.corners_ignored"})
+        if rec.estop_reason is not None:
+            self.controller.interlocks.latch_estop(rec.estop_reason)
+        if rec.unclean:
+            self.controller.interlocks.latch_estop(RECOVERY_REASON)
+            self.journal.set_estop(self.controller.interlocks.estop_reason)
+            log.warning("unclean shutdown: e-stop latched, %d job(s) interrupted, %d queued kept",
+                        len(rec.interrupted), len(rec.queued),
+                        extra={"event": "recovery.unclean", "interrupted": rec.interrupted})
+        for job_id in rec.interrupted:
+            log.warning("job interrupted by the previous shutdown", extra={"event": "job.interrupted",
+                                                                            "job_id": job_id})
+        for job_id in rec.queued:
+            self._queue.put_nowait(job_id)
+        if not self.controller.interlocks.estop_latched:
+            self._clear.set()
+        self._worker = asyncio.create_task(self._work(), name="daqctl-scheduler")
+        self.ready = True
+        log.info("scheduler started", extra={"event": "service.started", "queued": len(rec.queued),
+                                              "estop_latched": self.controller.interlocks.estop_latched})
+        return rec
+
+    def begin_shutdown(self) -> None:
+        """Stop taking jobs and abort the running one now (SIGTERM): outputs to 0 V at once."""
+        if self._stopping:
+            return
+        self._stopping = True
+        self.ready = False
+        self._clear.set()  # wake a worker held by the latch so it can see it must stop
+        if self._running_id is not None:
+            self._abort_running(self._running_id)
+
+    async def stop(self) -> None:
+        """Shut down cleanly: the running job is ``interrupted``, the queue kept, outputs at 0 V."""
+        self.begin_shutdown()
+        worker = self._worker
+        if worker is not None:
+            if self._running_id is None:
+                worker.cancel()
+            try:
+                await asyncio.wait_for(asyncio.shield(worker), timeout=self.limits.stop_wait_s)
+            except (TimeoutError, asyncio.CancelledError):
+                worker.cancel()
+        for task in list(self._aborters):
+            task.cancel()
+        loop = asyncio.get_running_loop()
+        clean = False
+        try:
+            await asyncio.wait_for(loop.run_in_executor(self._daq, self.controller.close),
+                                   timeout=self.limits.stop_wait_s)
+            clean = self._running_id is None
+        except Exception:  # the close must not hide the shutdown; next start zeros again
+            log.exception("could not close the controller cleanly", extra={"event": "service.close_failed"})
+        self._daq.shutdown(wait=False, cancel_futures=True)
+        self._check.shutdown(wait=False, cancel_futures=True)
+        try:
+            self.journal.set_corners(self.controller.corners)
+            if clean:
+                self.journal.mark_clean_shutdown()
+        finally:
+            self.journal.close()
+        self.bus.close()
+        log.info("scheduler stopped", extra={"event": "service.stopped", "clean": clean})
+
+    # ---- validate / submit -------------------------------------------------------------
+
+    async def validate(self, sequence: Sequence) -> SequenceSummary:
+        """Compile and check every interlock from the present state; nothing is played.
+
+        Raises:
+            SequenceError, InterlockTripped, EStopLatched: with every problem located.
+        """
+        check_budget(sequence, self.controller.rig, max_duration_s=self.limits.max_sequence_s,
+                     max_segments=self.limits.max_segments)
+        return await self._in_check_thread(self.controller.validate, sequence, source="validate")
+
+    async def _in_check_thread(self, fn: Callable[[Sequence], _T], sequence: Sequence, *, source: str) -> _T:
+        loop = asyncio.get_running_loop()
+        trips = self.controller.interlocks.trips
+        try:
+            return await loop.run_in_executor(self._check, fn, sequence)
+        except InterlockTripped as e:
+            if self.controller.interlocks.trips != trips and not isinstance(e, EStopLatched):
+                self.bus.publish("interlock", {"source": source, "job_id": None, **ErrorInfo.from_error(e).model_dump(
+                    mode="json")})
+            raise
+
+    async def submit(self, sequence: Sequence, *, principal: Principal,
+                     idempotency_key: str | None = None) -> tuple[Job, bool]:
+        """Check a sequence and commit it as a queued job (before anyone is told it was accepted).
+
+        Returns:
+            The job and whether it was created by this call (``False``: the same key and body
+            were submitted before, and that job is returned).
+
+        Raises:
+            SequenceError, InterlockTripped: the sequence can never run as it is.
+            IdempotencyConflict: the key was used with another body.
+            QueueFull, NotReady: not accepted now.
+        """
+        if not self.ready:
+            raise NotReady("the service is starting or stopping; submit again shortly", code="service.not_ready")
+        doc = sequence.model_dump(mode="json", exclude_none=True)
+        digest = body_sha256(doc)
+        if idempotency_key is not None:
+            existing = self._lookup_key(idempotency_key, digest)
+            if existing is not None:
+                return existing, False
+        check_budget(sequence, self.controller.rig, max_duration_s=self.limits.max_sequence_s,
+                     max_segments=self.limits.max_segments)
+        try:
+            await self._in_check_thread(self.controller.validate, sequence, source="submit")
+        except EStopLatched:
+            # Held until reset: check what does not depend on the latch (wiring, timing, names).
+            await self._in_check_thread(self.controller.compile, sequence, source="submit")
+        if self._queue.qsize() >= self.limits.max_queue:
+            raise QueueFull(f"the queue already holds {self._queue.qsize()} jobs (max_queue "
+                            f"{self.limits.max_queue})", code="service.queue_full")
+        job, created = self.journal.add_job(sequence=doc, body_sha256=digest, name=sequence.name,
+                                            idempotency_key=idempotency_key, submitted_by=principal.name)
+        if created:
+            self.stats.submitted += 1
+            self._queue.put_nowait(job.id)
+            self._announce(job, by=principal.name)
+        return job, created
+
+    def _lookup_key(self, key: str, digest: str) -> Job | None:
+        # add_job is the atomic check; this early look lets a repeat skip re-validation and
+        # makes "same key, different body" a 409 even when the new body would not validate.
+        return self.journal.find_by_key(key, digest)
+
+    # ---- queries ------------------------------------------------------------------------
+
+    def get(self, job_id: str) -> Job:
+        """One job with its sequence document.
+
+        Raises:
+            JobNotFound: no such job.
+        """
+        job = self.journal.get(job_id, with_sequence=True)
+        if job is None:
+            raise JobNotFound(f"no job {job_id!r}", code="job.not_found")
+        return job
+
+    def list_jobs(self, *, state: JobState | None, limit: int, offset: int) -> tuple[list[Job], int]:
+        """Jobs newest first."""
+        return self.journal.list_jobs(state=state, limit=limit, offset=offset)
+
+    def status(self) -> ServiceStatus:
+        """Backend, rig, e-stop, running job, queue, I²t headroom, corners and (simulator) plate and outputs."""
+        c = self.controller
+        st = c.status()
+        levels = getattr(c.driver, "output_levels", None)
+        outputs = {k: float(v) for k, v in levels().items()} if callable(levels) else None
+        return ServiceStatus.model_validate({
+            **st,
+            "backend": self.backend,
+            "ready": self.ready,
+            "running_job": self._running_id,
+            "queue_length": self._queue.qsize(),
+            "interlock_trips": c.interlocks.trips,
+            "estops": self.stats.estops,
+            "last_estop_to_zero_s": c.last_estop_to_zero_s,
+            "outputs_v": outputs,
+        })
+
+    # ---- cancel ---------------------------------------------------------------------------
+
+    async def cancel(self, job_id: str, *, principal: Principal) -> Job:
+        """Drop a queued job, or abort the running one (outputs to 0 V) and wait for it to end.
+
+        Raises:
+            JobNotFound: no such job.
+            JobNotCancellable: it has already finished.
+        """
+        job = self.journal.get(job_id)
+        if job is None:
+            raise JobNotFound(f"no job {job_id!r}", code="job.not_found")
+        if job.state == "queued":
+            done = self.journal.finish(job_id, "cancelled", from_states=("queued",), error=ErrorInfo(
+                code="job.cancelled", message=f"cancelled by {principal.name} before it ran"))
+            if done is not None:
+                self._announce(done, by=principal.name)
+                return done
+            job = self.journal.get(job_id)  # it started meanwhile
+            assert job is not None
+        if job.state == "running":
+            self._cancel_requested.add(job_id)
+            log.info("cancel requested", extra={"event": "job.cancel", "job_id": job_id, "by": principal.name})
+            if self._running_id == job_id:
+                self._abort_running(job_id)
+            deadline = time.monotonic() + self.limits.cancel_wait_s
+            while time.monotonic() < deadline:
+                current = self.journal.get(job_id)
+                if current is None or current.state in TERMINAL_STATES:
+                    break
+                try:
+                    await asyncio.wait_for(self._run_done.wait(), timeout=max(0.0, deadline - time.monotonic()))
+                except TimeoutError:
+                    break
+            final = self.journal.get(job_id)
+            assert final is not None
+            return final
+        raise JobNotCancellable(f"job {job_id} has already finished ({job.state})", code="job.finished")
+
+    def _abort_running(self, job_id: str) -> None:
+        """Abort the running sequence; retry while it is still compiling (no generation to abort yet)."""
+        if self.controller.cancel():
+            return
+        task = asyncio.get_running_loop().create_task(self._abort_until_stopped(job_id))
+        self._aborters.add(task)
+        task.add_done_callback(self._aborters.discard)
+
+    async def _abort_until_stopped(self, job_id: str) -> None:
+        # Bounded: the longest accepted sequence plus its compile time.
+        deadline = time.monotonic() + self.limits.max_sequence_s + 120.0
+        while self._running_id == job_id and time.monotonic() < deadline:
+            if self.controller.cancel():
+                return
+            await asyncio.sleep(0.01)
+
+    # ---- e-stop ---------------------------------------------------------------------------
+
+    def estop(self, reason: str | None, *, principal: Principal) -> EStopResult:
+        """Latch the e-stop: zero the outputs first, then fail the queue; never refused, never waits."""
+        why = reason or f"e-stop by {principal.name}"
+        dt = self.controller.estop(why)
+        self.stats.estops += 1
+        self._clear.clear()
+        latched_reason = self.controller.interlocks.estop_reason
+        aborted = self._running_id
+        failed: list[Job] = []
+        try:
+            self.journal.set_estop(latched_reason)
+            failed = self.journal.fail_queued(ErrorInfo(
+                code="interlock.estop", message=f"emergency stop latched before this job ran ({latched_reason})"))
+        except Exception:  # the outputs are zero and the latch is held in memory: report, do not raise
+            log.exception("could not journal the e-stop", extra={"event": "estop.journal_failed"})
+        log.warning("e-stop latched", extra={"event": "estop", "by": principal.name, "reason": latched_reason,
+                                              "outputs_zeroed_s": dt, "job_id": aborted,
+                                              "failed_jobs": [j.id for j in failed]})
+        self.bus.publish("estop", {"latched": True, "reason": latched_reason, "outputs_zeroed_s": dt,
+                                   "aborted_job": aborted, "by": principal.name})
+        for job in failed:
+            self._announce(job, by=principal.name)
+        return EStopResult(latched=True, reason=latched_reason, outputs_zeroed_s=dt, aborted_job=aborted,
+                           failed_jobs=[j.id for j in failed])
+
+    def reset_estop(self, *, principal: Principal) -> ServiceStatus:
+        """Clear the latch (an operator's explicit act); held jobs then run."""
+        was = self.controller.interlocks.estop_reason
+        self.controller.reset_estop()
+        self.journal.set_estop(None)
+        log.warning("e-stop reset", extra={"event": "estop.reset", "by": principal.name, "reason": was})
+        self.bus.publish("estop_reset", {"latched": False, "previous_reason": was, "by": principal.name})
+        if not self._stopping:
+            self._clear.set()
+        return self.status()
+
+    # ---- the worker ---------------------------------------------------------------------
+
+    async def _work(self) -> None:
+        while not self._stopping:
+            job_id = await self._queue.get()
+            await self._clear.wait()  # held while the e-stop is latched
+            if self._stopping:
+                return
+            try:
+                await self._run_one(job_id)
+            except Exception:  # a journal or bookkeeping fault must not kill the only worker
+                log.exception("scheduler failed around a job", extra={"event": "job.scheduler_error",
+                                                                      "job_id": job_id})
+
+    async def _run_one(self, job_id: str) -> None:
+        job = self.journal.mark_running(job_id)
+        if job is None:
+            return  # cancelled or failed while it waited
+        self._running_id = job_id
+        self._run_done.clear()
+        self._announce(job)
+        estops = self.stats.estops
+        trips = self.controller.interlocks.trips
+        summary: SequenceSummary | None = None
+        error: BaseException | None = None
+        try:
+            doc = self.journal.sequence_of(job_id) or {}
+            sequence = parse_sequence(doc, f"job {job_id}")
+            loop = asyncio.get_running_loop()
+            summary = await loop.run_in_executor(self._daq, self._play, job_id, sequence)
+        except Exception as e:  # classified below; nothing escapes the worker
+            error = e
+        finally:
+            self._running_id = None
+        if isinstance(error, _NotStarted) and self._stopping and job_id not in self._cancel_requested:
+            # Shut down before it touched the hardware: it goes back to the queue, not lost.
+            requeued = self.journal.requeue(job_id)
+            if requeued is not None:
+                self._announce(requeued)
+            self._run_done.set()
+            return
+        state, info = self._classify(job_id, summary, error, estop_changed=self.stats.estops != estops)
+        try:
+            self.journal.set_corners(self.controller.corners)
+        finally:
+            final = self.journal.finish(job_id, state, error=info,
+                                        summary_json=summary.model_dump_json() if summary is not None else None,
+                                        from_states=("running",))
+            self._cancel_requested.discard(job_id)
+            self._run_done.set()
+        if final is not None:
+            self._announce(final)
+        if (isinstance(error, InterlockTripped) and not isinstance(error, EStopLatched)
+                and self.controller.interlocks.trips != trips):
+            self.stats.runtime_interlock_trips += 1
+            assert info is not None
+            self.bus.publish("interlock", {"source": "run", "job_id": job_id, **info.model_dump(mode="json")})
+
+    def _play(self, job_id: str, sequence: Sequence) -> SequenceSummary:
+        """DAQ thread: re-validate (thermal state and corners may have changed) and play."""
+        if job_id in self._cancel_requested or self._stopping:
+            raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
+        return self.controller.run(sequence)
+
+    def _classify(self, job_id: str, summary: SequenceSummary | None, error: BaseException | None, *,
+                  estop_changed: bool) -> tuple[JobState, ErrorInfo | None]:
+        cancelled = job_id in self._cancel_requested
+        reason = self.controller.interlocks.estop_reason
+        estop_info = ErrorInfo(code="interlock.estop", message=f"aborted by the emergency stop ({reason})")
+        if error is None:
+            assert summary is not None
+            if summary.outcome == "completed":
+                return "succeeded", None
+            if estop_changed:
+                return "failed", estop_info
+            if cancelled:
+                return "cancelled", ErrorInfo(code="job.cancelled", message="cancelled while running; outputs zeroed")
+            if self._stopping:
+                return "interrupted", ErrorInfo(code="service.interrupted",
+                                                message="the service was stopped while this job played")
+            return "failed", ErrorInfo(code="job.aborted", message="the generation was aborted")
+        if isinstance(error, _NotStarted):
+            return "cancelled", ErrorInfo(code="job.cancelled", message="cancelled before it played")
+        if estop_changed and isinstance(error, (EStopLatched, DaqError)):
+            return "failed", estop_info
+        if cancelled and isinstance(error, DaqError):
+            # An abort that lands between the card's start and the wait surfaces as a DaqError
+            # from the driver's state check; the outputs are zero either way.
+            return "cancelled", ErrorInfo(code="job.cancelled", message="cancelled while running; outputs zeroed")
+        if self._stopping and isinstance(error, DaqError):
+            return "interrupted", ErrorInfo(code="service.interrupted",
+                                            message="the service was stopped while this job played")
+        if isinstance(error, DaqctlError):
+            if not isinstance(error, (SequenceError, InterlockTripped)):
+                log.error("job failed: %s", error, extra={"event": "job.daq_error", "job_id": job_id,
+                                                          "code": error.code})
+            return "failed", ErrorInfo.from_error(error)
+        log.error("job failed with an internal error", exc_info=error, extra={"event": "job.internal_error",
+                                                                               "job_id": job_id})
+        return "failed", ErrorInfo(code="service.internal", message=f"internal error: {type(error).__name__}")
+
+    def _announce(self, job: Job, *, by: str | None = None) -> None:
+        data: dict[str, Any] = {"id": job.id, "state": job.state}
+        if job.error is not None:
+            data["error"] = job.error.model_dump(mode="json")
+        if job.summary is not None:
+            data["outcome"] = job.summary.outcome
+            data["pulses"] = job.summary.pulse_count
+        log.info("job %s", job.state, extra={"event": f"job.{job.state}", "job_id": job.id,
+                                              **({"by": by} if by else {}),
+                                              **({"code": job.error.code} if job.error else {})})
+        self.bus.publish("job", data)
