@@ -234,6 +234,8 @@ class NidaqmxDriver(AnalogOutputBase):
             return DaqError(msg, code="daq.rpc")
         if errors is not None and isinstance(e, errors.Error):  # DaqNotFoundError, DaqNotSupportedError, ...
             return DaqError(f"{what} on {where}: {e}", code="daq.no_driver")
+        if isinstance(e, ValueError) and "closed channel" in str(e):  # grpc: the channel was closed under us
+            return DeviceLost(f"{what} on {where}: the gRPC channel is closed", code="daq.device_lost")
         return DaqError(f"{what} on {where}: {type(e).__name__}: {e}", code="daq.internal")
 
     def _new_task(self, name: str, channels: tuple[str, ...]) -> Any:

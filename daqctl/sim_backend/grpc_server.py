@@ -737,6 +737,7 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
                 with gen.cond:
                     gen.fed += block.shape[1]
                     gen.cond.notify_all()
+                self._play_due()
             remaining_s = (total - self._played_estimate(gen)) / rate / sim.speed if sim.realtime else 0.0
             sim.wait(remaining_s + 5.0)
         except DaqctlError as e:
@@ -772,11 +773,23 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
                     )
                     break
                 gen.cond.wait(0.005)
+                self._play_due()
             else:
                 return gen.blocks.popleft()
         log.warning("generation of %s stopped: %s; outputs to 0 V", task.name, gen.error)
         self.simdaq.abort()
         return None
+
+    def _play_due(self) -> None:
+        """Real time: let the SimDaq play what its clock has reached while the feeder waits for data.
+
+        SimDaq plays a streamed generation only inside ``write`` (when its buffer is full) and
+        ``wait``; between the client's writes nothing would reach the listeners. It has no public
+        "play what is due" call yet, so this uses its private one (same package; feeder thread only).
+        """
+        sim = self.simdaq
+        if sim.realtime and sim.state is GenerationState.RUNNING:
+            sim._play_until(sim._played_wall_target())
 
     @_rpc
     def WaitUntilTaskDone(self, request: Any, context: Any) -> Any:
