@@ -25,6 +25,7 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 from scipy.signal import lfilter
@@ -35,6 +36,9 @@ from daqctl.errors import EStopLatched, InterlockTripped, Problem
 
 #: Current below this (plus the converter's offset) counts as "not flowing", A.
 FLOW_THRESHOLD_A = 0.01
+#: A chunk with fewer than one change of level per this many samples is checked run by run in
+#: closed form; ramps (a new level every sample) take the vectorised per-sample path.
+RUN_FAST_PATH_RATIO = 64
 
 
 @dataclass
@@ -286,8 +290,13 @@ class Interlocks:
 
     def _scan(self, tr: _CoilTrack, chunk: Chunk, problems: list[Problem]) -> None:
         v = chunk.volts[tr.row]
-        if v.shape[0] and not (v != v[0]).any():
-            self._scan_constant(tr, chunk, float(v[0]), problems)
+        n_all = v.shape[0]
+        changes = np.flatnonzero(v[1:] != v[:-1]) + 1
+        if len(changes) * RUN_FAST_PATH_RATIO < n_all:
+            # Few runs of constant current (pulses, waits): each in closed form.
+            bounds = [0, *changes.tolist(), n_all]
+            for a, b in pairwise(bounds):
+                self._scan_constant(tr, chunk, a, b - a, float(v[a]), problems)
             return
         current = (tr.gain * v + tr.offset) * tr.sign
         mag = np.abs(current)
@@ -346,21 +355,24 @@ class Interlocks:
             if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
                 self._width_problem(tr, length, problems)
 
-    def _scan_constant(self, tr: _CoilTrack, chunk: Chunk, volts: float, problems: list[Problem]) -> None:
-        """The same checks in closed form for a chunk where the coil's current does not change.
+    def _scan_constant(
+        self, tr: _CoilTrack, chunk: Chunk, offset: int, n: int, volts: float, problems: list[Problem]
+    ) -> None:
+        """The same checks in closed form for ``n`` samples from ``offset`` where the current does not change.
 
-        Long sequences are mostly waits and idle channels; the accumulator then evolves as
-        H[n] = aⁿ·H[0] + I²·Δt·(1 − aⁿ)/(1 − a), monotonically towards I²·Δt/(1 − a).
+        Sequences are mostly constant pulses and waits; the accumulator then evolves as
+        H[n] = aⁿ·H[0] + I²·Δt·(1 − aⁿ)/(1 − a), monotonically towards I²·Δt/(1 − a), so its
+        peak over the run is at one of its ends.
         """
-        n = chunk.volts.shape[1]
         lim = tr.limits
+        start = chunk.start + offset
         current = (tr.gain * volts + tr.offset) * tr.sign
         mag = abs(current)
         if mag > lim.max_current_a + tr.tolerance_a and "current" not in tr.tripped:
             tr.tripped.add("current")
             problems.append(
                 Problem(
-                    loc=_locate(chunk, 0),
+                    loc=_locate(chunk, offset),
                     message=f"coil {tr.name} current {mag:.4g} A exceeds its limit {lim.max_current_a:g} A",
                     value=round(mag, 6),
                     limit=lim.max_current_a,
@@ -377,7 +389,7 @@ class Interlocks:
             tr.tripped.add("i2t")
             problems.append(
                 Problem(
-                    loc=_locate(chunk, n - 1),
+                    loc=_locate(chunk, offset + n - 1),
                     message=(
                         f"coil {tr.name} I²t {h_n:.4g} A²s exceeds its budget "
                         f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
@@ -388,12 +400,12 @@ class Interlocks:
             )
         flowing = mag > tr.flow_a
         if flowing and tr.run_start is None:
-            tr.run_start = chunk.start
-            tr.run_item = _item_at(chunk, 0)
+            tr.run_start = start
+            tr.run_item = _item_at(chunk, offset)
         elif not flowing and tr.run_start is not None:
-            self._close_run(tr, chunk.start, problems)
+            self._close_run(tr, start, problems)
         if tr.run_start is not None:
-            length = chunk.start + n - tr.run_start
+            length = start + n - tr.run_start
             if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
                 self._width_problem(tr, length, problems)
 

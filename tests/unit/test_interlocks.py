@@ -173,3 +173,23 @@ def test_summary_headroom_is_the_fraction_left(sim: RigController) -> None:
     # x coil: 6 A driving and 7 A return, 20 ms each ≈ 1.7 A²s of a 100 A²s budget
     assert s.i2t_headroom["A1.x"] == pytest.approx(1 - 1.7 / 100, abs=0.002)
     assert s.i2t_headroom["A1.y"] == pytest.approx(1 - 0.02 / 100, abs=0.0002)
+
+
+def test_closed_form_runs_agree_with_the_per_sample_path(monkeypatch: pytest.MonkeyPatch, rig_2x2: Rig) -> None:
+    import daqctl.interlocks as il_mod
+
+    doc = seq(
+        dict(STEP_X, repeat=3),
+        {"type": "ramp", "coils": ["A1.x"], "from_a": 0, "to_a": 5, "ms": 30},
+        {"type": "wait", "ms": 300},
+        dict(STEP_X, direction="-", repeat=2),
+    )
+    compiled = compile_sequence(rig_2x2, doc)
+    fast = Interlocks(rig_2x2).check(compiled, 0.0)
+    monkeypatch.setattr(il_mod, "RUN_FAST_PATH_RATIO", 10**12)  # every chunk per sample
+    slow = Interlocks(rig_2x2).check(compiled, 0.0)
+    for coil in fast.i2t_end:
+        assert fast.i2t_end[coil] == pytest.approx(slow.i2t_end[coil], rel=1e-9)
+        assert fast.i2t_peak[coil] == pytest.approx(slow.i2t_peak[coil], rel=1e-9)
+        assert fast.duty_peak[coil] == slow.duty_peak[coil]
+        assert fast.on_intervals_s[coil] == slow.on_intervals_s[coil]
