@@ -1,17 +1,186 @@
 """Physical description of a rig for the simulator (geometry, magnets, friction, plate).
 
 This module belongs to the configuration layer: it only *describes* the device.
-The simulator in :mod:`daqctl.sim_backend` reads it; nothing here computes physics.
+The simulator in :mod:`daqctl.sim_backend.physics` reads it; nothing here computes physics.
+
+Coordinates (every EDA alike): x, y in the plane of the array, z up; z = 0 is the top of
+the glass layer the MPM slides on (seed 001 Fig. 1, seed 000 Fig. 1b). An MPM position is
+its offset from the centre of its cavity; the stroke limits it to ``±stroke/2`` per axis.
+
+Every default is seed 001's 2×2 DAA (the default rig); a rig file overrides what differs.
+Values printed in the papers are cited; the rest (friction, restitution, the wire layout,
+which the papers do not give) are marked as chosen or fitted.
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Pos = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class MagnetConfig(_Frozen):
+    """A permanent magnet: a cuboid (MPM, seed 001 FPM) or a cylinder (seed 000 FPM), magnetised along z."""
+
+    shape: Literal["cuboid", "cylinder"] = "cuboid"
+    #: Cuboid: (a_x, a_y, height); cylinder: (diameter, diameter, height), mm.
+    dimensions_mm: tuple[Pos, Pos, Pos] = (2.0, 2.0, 1.2)
+    #: Remanent polarisation J = µ0·M, T (seed 001 Table 1: MPM 1.22 T, FPM 1.43 T).
+    polarization_t: Pos = 1.22
+    mass_mg: Pos = 34.0
+
+
+class GeometryConfig(_Frozen):
+    """Where the magnets and wires of one EDA sit (seed 001 Fig. 1 / Table 1, seed 000 Table 1)."""
+
+    #: Cavity minus MPM, per axis: the MPM's travel between two corners (0.2 mm in both papers).
+    stroke_mm: Pos = 0.2
+    #: Centre-to-centre distance from a centred MPM to each of its four FPMs (on ±x, ±y).
+    #: Seed 001 shares FPMs between neighbours at a 9.9 mm pitch, so 4.95 mm; the printed
+    #: d1 = 2.6 mm (MPM side to FPM) does not add up with that pitch (1 + 2.6 + 1.1 = 4.7).
+    fpm_center_distance_mm: Pos = 4.95
+    #: Height of the FPMs' centre above the glass layer top, mm (seed 001: FPM 1.0 mm in a
+    #: 1.0 mm silicon wafer resting on the glass layer's level; centred at the MPM's mid-height
+    #: the FPMs pull neither up nor down).
+    fpm_z_center_mm: Finite = 0.6
+    #: Depth of the x wires below the MPM's bottom face (seed 001 d2 = 0.185 mm).
+    x_wire_depth_mm: Pos = 0.185
+    #: Depth of the y wires below the MPM's bottom face (seed 001 d3 = 0.253 mm).
+    y_wire_depth_mm: Pos = 0.253
+    #: Offsets of the parallel wires of one coil across their length, from the cavity centre, mm.
+    #: Not printed: a pair straddling the cavity centre (chosen; the same for x and y, so the
+    #: x/y asymmetry comes only from the two depths).
+    wire_offsets_mm: tuple[Finite, ...] = (-0.5, 0.5)
+    #: Half length of each thin-filament wire segment integrated in Eq. 2, mm.
+    wire_half_length_mm: Pos = 5.0
+    #: Height of the MPM top above the structure's top face (seed 001 d4 = 0.2 mm): where a
+    #: tilted plate would touch down.
+    mpm_protrusion_mm: Pos = 0.2
+
+
+class ContactFriction(_Frozen):
+    """Friction coefficients of one contact (multiplied by that contact's normal force)."""
+
+    #: Static coefficient (Coulomb f_s / N, seed 000 Eq. 8; Stribeck F_s / N, seed 001 Eq. 3).
+    mu_s: NonNeg
+    #: Kinetic coefficient (Coulomb f_c / N; Stribeck F_c / N, the settling value as v → ∞).
+    mu_k: NonNeg
+
+
+class StribeckConfig(_Frozen):
+    """Bengisu–Akay Stribeck curve (seed 001 Eq. 3): transition speed v0 and decay factor ζ."""
+
+    v0_mm_s: Pos = 0.5
+    zeta_s_per_mm: Pos = 5.0
+
+
+class LuGreConfig(_Frozen):
+    """LuGre bristle model (seed 002): σ0, σ1, σ2 per newton of normal force, Stribeck speed vs."""
+
+    #: Bristle stiffness per unit normal force, 1/µm (σ0/N).
+    sigma0_per_um: Pos = 0.2
+    #: Bristle damping per unit normal force, s/m (σ1/N).
+    sigma1_s_per_m: NonNeg = 2.0
+    #: Viscous coefficient per unit normal force, s/m (σ2/N).
+    sigma2_s_per_m: NonNeg = 0.0
+    vs_mm_s: Pos = 1.0
+
+
+class FrictionConfig(_Frozen):
+    """Friction at every contact of the MPM (seed 000 Eq. 1: F_f1 plate, F_f2 glass, F_f3 wall)."""
+
+    model: Literal["coulomb", "stribeck", "lugre"] = "coulomb"
+    #: MPM top on the plate (F_f1).
+    plate: ContactFriction = ContactFriction(mu_s=0.3, mu_k=0.25)
+    #: MPM bottom on the glass layer (F_f2).
+    glass: ContactFriction = ContactFriction(mu_s=0.3, mu_k=0.25)
+    #: MPM side on the cavity wall it is pressed to (F_f3; the holding current adds to its normal force).
+    wall: ContactFriction = ContactFriction(mu_s=0.3, mu_k=0.25)
+    #: Plate on the structure, where a tilted plate touches down past the array's edge.
+    structure: ContactFriction = ContactFriction(mu_s=0.5, mu_k=0.4)
+    stribeck: StribeckConfig = StribeckConfig()
+    lugre: LuGreConfig = LuGreConfig()
+    #: Relative standard deviation of each MPM's coefficients (seeded): the friction
+    #: heterogeneity seed 001 §5.1 blames for asynchronous MPMs. 0 makes the EDAs identical.
+    spread: Annotated[float, Field(ge=0, le=0.5, allow_inf_nan=False)] = 0.0
+
+
+class CollisionConfig(_Frozen):
+    """MPM impacts on the cavity walls (seed 001 Eqs. 4–5, structure static: u_b = 0, m_b ≫ m_a)."""
+
+    #: ``constant``: c_r = ``restitution``; ``weir_tallon``: c_r from Eq. 5 (α = 1, plane–plane),
+    #: capped at ``restitution``.
+    model: Literal["constant", "weir_tallon"] = "constant"
+    restitution: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.3
+    #: Eq. 5 inputs: yield pressure Y (GPa), equivalent modulus E* (GPa), density ρ (kg/m³).
+    yield_gpa: Pos = 7.0
+    e_star_gpa: Pos = 110.0
+    density_kg_m3: Pos = 7500.0
+
+
+class PlateConfig(_Frozen):
+    """The conveyed glass plate (seed 001 §4.1: 416 mg, 22 × 22 × 0.13 mm)."""
+
+    mass_mg: Pos = 416.0
+    size_mm: tuple[Pos, Pos] = (22.0, 22.0)
+    #: Initial centre of mass in array coordinates, mm; ``None``: centre of the actuators.
+    start_center_mm: tuple[Finite, Finite] | None = None
+    #: Tilt of the array (gravity along +x, +y), mrad: the set-up error seed 001 §5.3 suspects.
+    tilt_mrad: tuple[Finite, Finite] = (0.0, 0.0)
+
+
+class CameraConfig(_Frozen):
+    """The camera over the plate (seed 001: 0.694 µm/pixel; seed 000: 10.42 µm/pixel)."""
+
+    resolution_um: NonNeg = 0.694
+    #: Standard deviation of the seeded measurement noise, µm.
+    noise_um: NonNeg = 0.0
+
+
+class ForceMapConfig(_Frozen):
+    """Force maps over the stroke (magpylib), cached on disk keyed by a hash of the parameters."""
+
+    #: Grid points per axis over the stroke.
+    grid: Annotated[int, Field(ge=3, le=201)] = 21
+    #: Cells per axis of the MPM mesh for the magnet–magnet force (charge model, seed 001 Eq. 1).
+    magnet_mesh: Annotated[int, Field(ge=2, le=40)] = 8
+    #: Segments per wire for the Lorentz force (seed 001 Eq. 2).
+    wire_segments: Annotated[int, Field(ge=10, le=5000)] = 200
 
 
 class PhysicsConfig(BaseModel):
-    """Parameters of the simulated actuator array and plate (placeholder: extended by the physics issue)."""
+    """Parameters of the simulated actuator array and plate (seed 001 by default)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     seed: int = 0
+    mpm: MagnetConfig = MagnetConfig()
+    fpm: MagnetConfig = MagnetConfig(dimensions_mm=(2.2, 2.2, 1.0), polarization_t=1.43, mass_mg=45.0)
+    geometry: GeometryConfig = GeometryConfig()
+    friction: FrictionConfig = FrictionConfig()
+    collision: CollisionConfig = CollisionConfig()
+    plate: PlateConfig = PlateConfig()
+    camera: CameraConfig = CameraConfig()
+    force_map: ForceMapConfig = ForceMapConfig()
+    #: MPM Young's modulus (seed 000: 160 GPa), for the support forces (seed 000 Eq. 13).
+    mpm_young_gpa: Pos = 160.0
+    #: Integrator step, µs; the played samples are averaged (or sub-stepped) onto it.
+    integrator_dt_us: Annotated[float, Field(ge=0.5, le=200.0, allow_inf_nan=False)] = 10.0
+    gravity_m_s2: Pos = 9.81
+
+    @model_validator(mode="after")
+    def _consistent(self) -> PhysicsConfig:
+        g = self.geometry
+        if g.fpm_center_distance_mm <= (self.mpm.dimensions_mm[0] + self.fpm.dimensions_mm[0]) / 2 + g.stroke_mm:
+            raise ValueError("geometry.fpm_center_distance_mm: the FPMs would overlap the cavity")
+        if not g.wire_offsets_mm:
+            raise ValueError("geometry.wire_offsets_mm: at least one wire per coil")
+        return self

@@ -1,0 +1,185 @@
+"""Force maps of one EDA over its stroke, built with magpylib and cached on disk.
+
+Two kinds of force act on an MPM besides contacts:
+
+* the magnetic force of its four FPMs (Gilbert charge model with surface
+  discretisation: seed 000 Eq. 7, seed 001 Eq. 1): ``F = Σ_p σ_m(x_p) B_FPM(x_p) ΔA_p``.
+  magpylib's cuboid and cylinder fields are the same analytic charge-model
+  fields as seed 000 Eqs. 4–6, and :func:`magpylib.getFT` sums the force on a
+  meshed target magnet;
+* the Lorentz force of each coil (seed 000 Eq. 3, seed 001 Eq. 2): the wires are
+  thin filaments under the cavity, ``F_wire = I ∫ dl × B_MPM``, and the MPM feels
+  the reaction ``−F_wire``. It is linear in the current, so the map holds the
+  force per ampere.
+
+Both are tabulated (x, y, z components) on a regular grid over the stroke so
+that the integrator interpolates instead of integrating. A map depends only on
+the magnets, the geometry and the grid; it is stored as ``.npz`` under the cache
+directory (``$DAQCTL_CACHE_DIR``, else ``~/.cache/daqctl``) keyed by a hash of
+exactly those parameters, so changing any of them builds a new one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daqctl.rig_physics import MagnetConfig, PhysicsConfig
+
+#: Bumped whenever the way a map is computed changes (invalidates every cached map).
+MAP_VERSION = 1
+MM = 1e-3
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ForceMaps:
+    """Tabulated forces on one MPM over its stroke.
+
+    Attributes:
+        axis_m: Grid coordinates (the same along x and y), m, from ``-stroke/2`` to ``+stroke/2``.
+        magnetic_n: FPM force on the MPM, N, shape ``(n, n, 3)`` indexed ``[ix, iy, component]``.
+        coil_x_n_per_a: Lorentz force of the x coil per ampere of positive coil current, N/A.
+        coil_y_n_per_a: Lorentz force of the y coil per ampere, N/A.
+        key: The cache key (hash of the parameters).
+    """
+
+    axis_m: F64
+    magnetic_n: F64
+    coil_x_n_per_a: F64
+    coil_y_n_per_a: F64
+    key: str
+
+
+def cache_dir() -> Path:
+    """Directory of cached force maps: ``$DAQCTL_CACHE_DIR`` or ``~/.cache/daqctl``."""
+    env = os.environ.get("DAQCTL_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "daqctl"
+
+
+def map_key(physics: PhysicsConfig) -> str:
+    """Hash of every parameter a force map depends on (and of the map format version)."""
+    doc = {
+        "version": MAP_VERSION,
+        "mpm": physics.mpm.model_dump(mode="json"),
+        "fpm": physics.fpm.model_dump(mode="json"),
+        "geometry": physics.geometry.model_dump(mode="json"),
+        "force_map": physics.force_map.model_dump(mode="json"),
+    }
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def _magnet(cfg: MagnetConfig, polarization_z: float, position: F64 | tuple[float, float, float]) -> object:
+    import magpylib as magpy
+
+    a, b, h = cfg.dimensions_mm
+    if cfg.shape == "cuboid":
+        return magpy.magnet.Cuboid(dimension=(a * MM, b * MM, h * MM), polarization=(0.0, 0.0, polarization_z),
+                                   position=position)
+    return magpy.magnet.Cylinder(dimension=(a * MM, h * MM), polarization=(0.0, 0.0, polarization_z),
+                                 position=position)
+
+
+def mpm_center_z_m(physics: PhysicsConfig) -> float:
+    """Height of the MPM's centre above the glass layer top, m (it rests on the glass)."""
+    return physics.mpm.dimensions_mm[2] / 2 * MM
+
+
+def _grid_positions(physics: PhysicsConfig) -> tuple[F64, F64]:
+    n = physics.force_map.grid
+    half = physics.geometry.stroke_mm / 2 * MM
+    axis = np.linspace(-half, half, n)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    pos = np.stack([gx.ravel(), gy.ravel(), np.full(n * n, mpm_center_z_m(physics))], axis=1)
+    return axis, pos
+
+
+def fpm_sources(physics: PhysicsConfig) -> list[object]:
+    """The four FPMs of one EDA on ±x, ±y, magnetised against the MPM (seed 001 §2.1: they attract)."""
+    g = physics.geometry
+    d = g.fpm_center_distance_mm * MM
+    z = g.fpm_z_center_mm * MM
+    return [_magnet(physics.fpm, -physics.fpm.polarization_t, (sx * d, sy * d, z))
+            for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+
+
+def coil_wires(physics: PhysicsConfig, axis: str) -> list[object]:
+    """Thin-filament wires of the x or y coil carrying +1 A (direction fixed later by the sign rule)."""
+    import magpylib as magpy
+
+    g = physics.geometry
+    half = g.wire_half_length_mm * MM
+    wires = []
+    for off in g.wire_offsets_mm:
+        if axis == "x":  # x wires run along y, so their force on the MPM is along x
+            z = -g.x_wire_depth_mm * MM
+            verts = [(off * MM, -half, z), (off * MM, half, z)]
+        else:
+            z = -g.y_wire_depth_mm * MM
+            verts = [(-half, off * MM, z), (half, off * MM, z)]
+        wires.append(magpy.current.Polyline(current=1.0, vertices=verts))
+    return wires
+
+
+def build_maps(physics: PhysicsConfig) -> ForceMaps:
+    """Compute the maps with magpylib (a few seconds on one core)."""
+    import magpylib as magpy
+
+    fm = physics.force_map
+    axis, pos = _grid_positions(physics)
+    n = fm.grid
+    a, b, h = physics.mpm.dimensions_mm
+    cells = max(2, round(fm.magnet_mesh * h / max(a, b)))
+    mpm = _magnet(physics.mpm, physics.mpm.polarization_t, pos)
+    # Magnet–magnet: the MPM (meshed) is the target, on a path over the grid; sources summed.
+    f_mag = np.zeros((n * n, 3))
+    for src in fpm_sources(physics):
+        f, _ = magpy.getFT(src, mpm, meshing=(fm.magnet_mesh, fm.magnet_mesh, cells), squeeze=False,
+                           eps=1e-5 * a * MM)
+        f_mag += np.asarray(f, dtype=np.float64).reshape(n * n, 3)
+    maps = []
+    for ax in ("x", "y"):
+        wires = coil_wires(physics, ax)
+        f, _ = magpy.getFT(mpm, wires, meshing=fm.wire_segments, squeeze=False)
+        # (sources, path, targets, 3): the force on the wires; the MPM feels the reaction (Eq. 2).
+        f_mpm = -np.asarray(f, dtype=np.float64)[0].sum(axis=1)
+        comp = 0 if ax == "x" else 1
+        centre = (n * n) // 2
+        # Sign rule of the rig: positive coil current pushes the MPM towards +axis.
+        if f_mpm[centre, comp] < 0:
+            f_mpm = -f_mpm
+        maps.append(f_mpm.reshape(n, n, 3))
+    return ForceMaps(axis, f_mag.reshape(n, n, 3), maps[0], maps[1], map_key(physics))
+
+
+def load_maps(physics: PhysicsConfig, *, directory: Path | None = None) -> ForceMaps:
+    """The maps for ``physics``: read from the cache, or built and stored there."""
+    key = map_key(physics)
+    d = directory or cache_dir()
+    path = d / f"forcemap-{key}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                return ForceMaps(np.array(z["axis_m"]), np.array(z["magnetic_n"]), np.array(z["coil_x_n_per_a"]),
+                                 np.array(z["coil_y_n_per_a"]), key)
+        except (OSError, KeyError, ValueError):
+            pass  # a corrupt or partial file is rebuilt below
+    maps = build_maps(physics)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, axis_m=maps.axis_m, magnetic_n=maps.magnetic_n, coil_x_n_per_a=maps.coil_x_n_per_a,
+                     coil_y_n_per_a=maps.coil_y_n_per_a)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only cache only costs a rebuild next time
+    return maps
