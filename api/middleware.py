@@ -32,8 +32,9 @@ class RequestMiddleware:
         metrics: Where latency is observed.
     """
 
-    def __init__(self, app: ASGIApp, *, max_body_bytes: int, metrics: Metrics) -> None:
+    def __init__(self, app: ASGIApp, *, max_body_bytes: int, metrics: Metrics, api_prefix: str = "/api/v1") -> None:
         self.app = app
+        self.api_prefix = api_prefix
         self.max_body_bytes = max_body_bytes
         self.metrics = metrics
 
@@ -68,6 +69,9 @@ class RequestMiddleware:
             dt = time.perf_counter() - t0
             route: Any = scope.get("route")
             template = getattr(route, "path", None) or "unmatched"
+            if template != "unmatched" and scope["path"].startswith(self.api_prefix) and not template.startswith(
+                    self.api_prefix):
+                template = self.api_prefix + template  # routers included under a prefix keep their own path
             self.metrics.observe_request(scope["method"], template, status[0], dt)
             log.info("%s %s %d", scope["method"], scope["path"], status[0], extra={
                 "event": "http.request", "request_id": request_id, "method": scope["method"],

@@ -66,7 +66,8 @@ def create_app(settings: ServiceSettings) -> FastAPI:
     for r in (health.router, status.router, sequences.router, jobs.router, estop.router, events.router):
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(metrics.router)
-    app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics)
+    app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics,
+                       api_prefix=API_PREFIX)
     return app
 
 
@@ -87,6 +88,9 @@ class _Server(uvicorn.Server):
         if container is not None and self._loop is not None:
             self._loop.call_soon_threadsafe(container.begin_shutdown)
         super().handle_exit(sig, frame)
+        # uvicorn re-raises the signal after a graceful shutdown (exit status 143); the shutdown
+        # here *is* the handling of it, so run() returns 0 to its caller instead.
+        self._captured_signals.clear()
 
 
 def run(settings: ServiceSettings) -> int:
