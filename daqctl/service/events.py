@@ -30,7 +30,7 @@ class Event:
         return f"id: {self.id}\nevent: {self.kind}\ndata: {json.dumps(self.data, separators=(',', ':'))}\n\n"
 
 
-@dataclass
+@dataclass(eq=False)  # hashed by identity: kept in a set
 class Subscription:
     """One listener's queue; ``None`` in it means the stream ends (shutdown or overflow)."""
 
