@@ -22,7 +22,7 @@ from api.container import Container, open_container
 from api.errors import install_error_handlers
 from api.metrics import Metrics
 from api.middleware import RequestMiddleware
-from api.routers import estop, events, health, jobs, metrics, sequences, status
+from api.routers import estop, events, health, jobs, metrics, openapi, sequences, status
 from api.settings import ServiceSettings
 from daqctl.config import load_rig
 from daqctl.errors import DaqctlError
@@ -57,7 +57,11 @@ def create_app(settings: ServiceSettings) -> FastAPI:
         summary="Control service for stick-slip micro-conveyors on an NI PCI-6733",
         version="1",
         lifespan=lifespan,
-        openapi_url="/openapi.json",
+        # Every route but health needs a token, the schema too (served by the openapi router);
+        # the browsable docs would fetch it without one, so they are off.
+        openapi_url=None,
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.container = None
@@ -66,6 +70,7 @@ def create_app(settings: ServiceSettings) -> FastAPI:
     for r in (health.router, status.router, sequences.router, jobs.router, estop.router, events.router):
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(metrics.router)
+    app.include_router(openapi.router)
     app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics,
                        api_prefix=API_PREFIX)
     return app

@@ -281,7 +281,8 @@ class Scheduler:
             "backend": self.backend,
             "ready": self.ready,
             "running_job": self._running_id,
-            "queue_length": self._queue.qsize(),
+            # From the journal: the job the worker holds while the e-stop is latched counts too.
+            "queue_length": self.journal.count_by_state().get("queued", 0),
             "interlock_trips": c.interlocks.trips,
             "estops": self.stats.estops,
             "last_estop_to_zero_s": c.last_estop_to_zero_s,
