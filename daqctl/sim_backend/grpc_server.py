@@ -784,12 +784,11 @@ class SimDaqmxServicer(pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base c
         """Real time: let the SimDaq play what its clock has reached while the feeder waits for data.
 
         SimDaq plays a streamed generation only inside ``write`` (when its buffer is full) and
-        ``wait``; between the client's writes nothing would reach the listeners. It has no public
-        "play what is due" call yet, so this uses its private one (same package; feeder thread only).
+        ``wait``; between the client's writes nothing would reach the listeners without this.
         """
         sim = self.simdaq
         if sim.realtime and sim.state is GenerationState.RUNNING:
-            sim._play_until(sim._played_wall_target())
+            sim.play_due()
 
     @_rpc
     def WaitUntilTaskDone(self, request: Any, context: Any) -> Any:

@@ -173,6 +173,16 @@ class SimDaq(AnalogOutputBase):
             return np.zeros(0), np.zeros((len(chans or ()), 0))
         return np.concatenate(times), np.concatenate(blocks, axis=1)
 
+    def play_due(self) -> None:
+        """Real-time mode: play (and pass to the listeners) every sample the sample clock has reached.
+
+        A caller that holds a running generation without calling :meth:`wait` (the simulated
+        gRPC device server between RPCs) calls this so the physics follows the clock.
+        """
+        with self._lock:
+            if self._running and self.realtime:
+                self._play_until(self._played_wall_target())
+
     def advance_idle(self, seconds: float) -> None:
         """Let virtual time pass with no generation (coils cool)."""
         self._virtual_s += seconds
