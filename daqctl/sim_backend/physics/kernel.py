@@ -20,12 +20,13 @@ physics, per integrator step of ``dt``:
    while it slips. Cavity walls are unilateral constraints whose normal impulse
    carries the wall friction (F_f3, raised by a holding current). LuGre (seed 002) is a
    force law with a bristle state per contact instead;
-5. positions, then impacts on the walls: ``v_a = −c_r u_a`` (seed 001 Eq. 4 with the
+5. positions; impacts on the walls: ``v_a = −c_r u_a`` (seed 001 Eq. 4 with the
    structure static, ``u_b = 0``, ``m_b ≫ m_a``), c_r constant or Weir–Tallon (Eq. 5).
 
-A step whose inputs did not change, taken from a state at rest (every velocity
-below ``V_REST``, every contact stuck, every converter settled) would reproduce
-that state: it is skipped, which is most of the device time of a 20 ms pulse.
+A step taken from a state at rest (every velocity below ``V_REST``, every contact
+stuck) under currents that have not moved since would reproduce that state: it is
+skipped (the converters are still advanced), which is most of the device time of
+a 20 ms pulse.
 """
 
 from __future__ import annotations
@@ -37,12 +38,22 @@ from numba import njit
 
 #: Speeds below this (m/s) count as rest for skipping quiescent steps.
 V_REST = 1e-7
+#: Steps with every speed below V_REST after which the state counts as at rest anyway.
+QUIET_STEPS = 50
 #: Impact speeds below this (m/s) stop instead of bouncing.
 V_BOUNCE = 1e-4
+#: Distance from a wall (m) within which it is a contact of the MPM.
+WALL_NEAR = 2e-6
 #: Plate or MPM travel (m) after which the support forces are solved again.
-SUPPORT_RESOLVE_M = 1e-6
-PGS_ITERATIONS = 12
-PGS_TOL = 1e-14
+SUPPORT_RESOLVE_M = 1e-5
+PGS_ITERATIONS = 16
+#: A converter output this close to its target (A) counts as settled and snaps to it.
+SETTLED_A = 1e-9
+#: At rest, steps are skipped until some converter output has moved this far (A) since the
+#: rest began (0.1 mA: a force change of ~0.2 µN, a thousandth of the friction that holds it).
+REST_DRIFT_A = 1e-4
+#: Gauss–Seidel stops when the impulses changed by less than this over a sweep, N·s.
+PGS_TOL = 1e-11
 
 MODEL_COULOMB = 0
 MODEL_STRIBECK = 1
@@ -82,6 +93,24 @@ def _interp(grid, x0, dx, n, x, y, out, scale, add):
             out[c] += scale * v
         else:
             out[c] = scale * v
+
+
+@njit(cache=True)
+def _det3(m):
+    return (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+            + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+
+
+@njit(cache=True)
+def _solve3(m, r, det):
+    """Cramer's rule for the 3×3 support system (symmetric, positive definite when it is called)."""
+    x0 = (r[0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (r[1] * m[2, 2] - m[1, 2] * r[2])
+          + m[0, 2] * (r[1] * m[2, 1] - m[1, 1] * r[2])) / det
+    x1 = (m[0, 0] * (r[1] * m[2, 2] - m[1, 2] * r[2]) - r[0] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+          + m[0, 2] * (m[1, 0] * r[2] - r[1] * m[2, 0])) / det
+    x2 = (m[0, 0] * (m[1, 1] * r[2] - r[1] * m[2, 1]) - m[0, 1] * (m[1, 0] * r[2] - r[1] * m[2, 0])
+          + r[0] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])) / det
+    return x0, x1, x2
 
 
 @njit(cache=True)
@@ -147,7 +176,7 @@ def solve_support(px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_
         mat[2, 0] = mat[0, 2]
         mat[2, 1] = mat[1, 2]
         scale = mat[0, 0] * mat[1, 1] * mat[2, 2] + 1e-300
-        det = np.linalg.det(mat) if cnt >= 3 else 0.0
+        det = _det3(mat) if cnt >= 3 else 0.0
         if cnt < 3 or abs(det) < 1e-9 * abs(scale):
             added = False
             for j in range(n, tot):
@@ -157,10 +186,7 @@ def solve_support(px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_
             if added:
                 continue
             break
-        sol = np.linalg.solve(mat, rhs)
-        h = sol[0]
-        a = sol[1]
-        b = sol[2]
+        h, a, b = _solve3(mat, rhs, det)
         worst = -1
         worst_v = 0.0
         for j in range(tot):
@@ -201,9 +227,12 @@ def solve_support(px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_
 def _mu_slip(model, mus, muk, v, v0, zeta):
     """Friction coefficient of a slipping contact at relative speed ``v``."""
     if model == MODEL_STRIBECK:
-        # Bengisu–Akay (seed 001 Eq. 3): parabola up to F_s at v0, then decay to F_c.
+        # Bengisu–Akay (seed 001 Eq. 3): F_c + (F_s − F_c) e^{−ζ(|v| − v0)} above v0. Below v0
+        # Eq. 3's parabola (0 at rest, F_s at v0) is a smooth stand-in for stiction; here the
+        # velocity-level stick test is the stiction, so a contact that slow may hold up to F_s
+        # (taking the parabola literally, a contact could never stick again).
         if v < v0:
-            return mus * (1.0 - (v - v0) * (v - v0) / (v0 * v0))
+            return mus
         return muk + (mus - muk) * math.exp(-zeta * (v - v0))
     return muk
 
@@ -264,7 +293,7 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
     o_ich = 0
     o_acc = o_ich + nch
     o_prev = o_acc + nch
-    o_pos = o_prev + nch
+    o_pos = o_prev + 2 * nch  # last inputs, then the currents of the current rest
     o_vel = o_pos + 2 * n_mpm
     o_plate = o_vel + 2 * n_mpm
     o_sup = o_plate + 4
@@ -273,8 +302,12 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
     o_z = o_ref + 2 + 2 * n_mpm
     o_cur = o_z + 6 * n_mpm
     o_nb = o_cur + 2 * n_mpm
+    o_imp = o_nb + n_mpm  # last step's contact impulses (warm start): 8 per MPM, 2 for the structure
+    o_nbmin = o_imp + 8 * n_mpm + 2  # smallest glass normal force since the last history row
     # int state: 0 acc count, 1 rest, 2 sample counter (mod hist_every), 3 support valid,
     # 4.. stuck flags (3 per MPM), then structure stuck
+    i_set = ist.shape[0] - 5  # converters settled flag (ist[-6] counts Gauss–Seidel sweeps)
+    i_eq = ist.shape[0] - 4  # samples of the pending group equal to the held input
     F = np.zeros(3)
     sxp = np.empty(n_mpm)
     syp = np.empty(n_mpm)
@@ -282,6 +315,8 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
     sup_tmp = np.empty(n_mpm)
     str_tmp = np.empty(4)
     ustar = np.empty((n_mpm, 2))
+    dv = np.zeros((n_mpm, 2))
+    gapv = np.zeros((n_mpm, 2))
     nb = np.empty(n_mpm)
     nt = np.empty(n_mpm)
     side = np.zeros((n_mpm, 2), dtype=np.int64)
@@ -307,30 +342,43 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                 hist_mpm[rows, i, 1] = st[o_pos + 2 * i + 1]
                 hist_cur[rows, i, 0] = st[o_cur + 2 * i]
                 hist_cur[rows, i, 1] = st[o_cur + 2 * i + 1]
-                hist_nb[rows, i] = st[o_nb + i]
+                # the smallest normal force since the last row, so that a sub-ms jump shows
+                nbm = st[o_nbmin + i]
+                hist_nb[rows, i] = nbm if nbm < np.inf else st[o_nb + i]
+                st[o_nbmin + i] = np.inf
             rows += 1
         ist[2] += 1
         if ist[2] >= hist_every:
             ist[2] = 0
-        for c in range(nch):
-            st[o_acc + c] += volts[c, k]
+        # Fast path: at rest, converters settled, and the sample equals the last input.
+        eq = ist[1] == 1 and ist[i_set] == 1
+        if eq:
+            for c in range(nch):
+                if volts[c, k] != st[o_prev + c]:
+                    eq = False
+                    break
+        if eq:
+            ist[i_eq] += 1
+        else:
+            for c in range(nch):
+                st[o_acc + c] += volts[c, k]
         ist[0] += 1
         if ist[0] < group:
             continue
-        for c in range(nch):
-            vin[c] = st[o_acc + c] / group
-            st[o_acc + c] = 0.0
         ist[0] = 0
-        same = True
+        if ist[i_eq] == group:
+            ist[i_eq] = 0
+            continue  # the whole group repeats the held input: nothing can change
         for c in range(nch):
-            if vin[c] != st[o_prev + c]:
-                same = False
+            vin[c] = (st[o_acc + c] + ist[i_eq] * st[o_prev + c]) / group
+            st[o_acc + c] = 0.0
+        ist[i_eq] = 0
+        for c in range(nch):
             st[o_prev + c] = vin[c]
-        if same and ist[1] == 1:
-            continue  # at rest under unchanged inputs: the step would reproduce the state
         for _sub in range(substeps):
             # ---- 1. converters
-            settled = True
+            drift = 0.0
+            ist[i_set] = 1
             for c in range(nch):
                 gain = prm[32 + 4 * c]
                 off = prm[33 + 4 * c]
@@ -343,17 +391,23 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                     target = -imax
                 cur = st[o_ich + c]
                 cur += alpha * (target - cur)
-                if abs(target - cur) < 1e-12:
+                if abs(target - cur) < SETTLED_A:
                     cur = target
                 else:
-                    settled = False
+                    ist[i_set] = 0
                 st[o_ich + c] = cur
-            # ---- 2. coil currents
+                d = abs(cur - st[o_prev + nch + c])
+                if d > drift:
+                    drift = d
+            # ---- 2. coil currents (kept current for the history, also at rest)
             for i in range(n_mpm):
                 for ax in range(2):
                     ch = iprm[8 + 4 * i + 2 * ax]
                     sg = iprm[9 + 4 * i + 2 * ax]
                     st[o_cur + 2 * i + ax] = st[o_ich + ch] * sg if ch >= 0 else 0.0
+            if ist[1] == 1 and drift < REST_DRIFT_A:
+                continue  # at rest and the currents barely moved: the step would reproduce the state
+            ist[ist.shape[0] - 2] += 1  # steps integrated
             px = st[o_plate]
             py = st[o_plate + 1]
             # ---- 3. support forces (re-solved when anything moved)
@@ -375,6 +429,7 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                     sok[i] = hi_x > lo_x and hi_y > lo_y
                     sxp[i] = 0.5 * (lo_x + hi_x)
                     syp[i] = 0.5 * (lo_y + hi_y)
+                ist[ist.shape[0] - 1] += 1  # support solves
                 solve_support(px, py, plate_hw, plate_hh, mp * g, sxp, syp, sok, k_sup, gap, sup_tmp, str_tmp)
                 for i in range(n_mpm):
                     st[o_sup + i] = sup_tmp[i]
@@ -387,6 +442,8 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                 ist[3] = 1
             n_struct = st[o_struct] + st[o_struct + 1] + st[o_struct + 2] + st[o_struct + 3]
             # ---- 4. forces, normal forces, free velocities
+            vpl_wx = 0.0
+            vpl_wy = 0.0
             for i in range(n_mpm):
                 x = st[o_pos + 2 * i]
                 y = st[o_pos + 2 * i + 1]
@@ -402,11 +459,10 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                     nb[i] = s_i - lift
                     nt[i] = s_i
                 st[o_nb + i] = nb[i]
+                if nb[i] < st[o_nbmin + i]:
+                    st[o_nbmin + i] = nb[i]
                 fx = F[0] + m * gtx
                 fy = F[1] + m * gty
-                for ax in range(2):
-                    p = st[o_pos + 2 * i + ax]
-                    side[i, ax] = -1 if p <= -half + 1e-12 else (1 if p >= half - 1e-12 else 0)
                 if model == MODEL_LUGRE:
                     # LuGre (seed 002): F = N (σ0 z + σ1 ż + σ2 v), ż = v − σ0 |v| z / g(v),
                     # z updated implicitly in |v| for stability; velocities of the last step.
@@ -435,8 +491,30 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                         if c == 1:
                             st[o_plate + 2] += dt * ffx * inv_mp
                             st[o_plate + 3] += dt * ffy * inv_mp
-                ustar[i, 0] = st[o_vel + 2 * i] + dt * fx * inv_m
-                ustar[i, 1] = st[o_vel + 2 * i + 1] + dt * fy * inv_m
+                dv[i, 0] = dt * fx * inv_m
+                dv[i, 1] = dt * fy * inv_m
+                for ax in range(2):
+                    # The nearer wall of this axis is a contact when within WALL_NEAR: a
+                    # speculative constraint u·side ≤ gap/dt lets the MPM close the gap, never cross it.
+                    p = st[o_pos + 2 * i + ax]
+                    sd = 1 if p >= 0.0 else -1
+                    gp = half - p * sd
+                    if gp < 0.0:
+                        gp = 0.0
+                    side[i, ax] = sd if gp < WALL_NEAR else 0
+                    gapv[i, ax] = gp / dt
+                    u0 = st[o_vel + 2 * i + ax]
+                    impact = u0 * sd
+                    # An impact (arrival faster than one step of force adds; slower is a resting
+                    # contact): seed 001 Eq. 4 with u_b = 0 and m_b ≫ m_a gives v_a = −c_r u_a.
+                    if gp <= 1e-12 and impact > V_BOUNCE + 2.0 * abs(dv[i, ax]):
+                        cr = restit
+                        if collision_model == 1:
+                            # Weir & Tallon (seed 001 Eq. 5) with α = 1 (plane–plane), capped
+                            cr = min(restit, wt_c * impact ** -0.25)
+                        st[o_vel + 2 * i + ax] = -cr * u0
+                ustar[i, 0] = st[o_vel + 2 * i] + dv[i, 0]
+                ustar[i, 1] = st[o_vel + 2 * i + 1] + dv[i, 1]
                 # friction disc radii (impulse), μ_s while stuck, the kinetic law while slipping
                 if model != MODEL_LUGRE:
                     vg = math.sqrt(st[o_vel + 2 * i] ** 2 + st[o_vel + 2 * i + 1] ** 2)
@@ -456,16 +534,33 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                     r_glass[i] = 0.0
                     r_plate[i] = 0.0
                     mu_wall[i] = mu_k[i, C_WALL]
-                p_glass[i, 0] = 0.0
-                p_glass[i, 1] = 0.0
-                p_plate[i, 0] = 0.0
-                p_plate[i, 1] = 0.0
-                p_wn[i, 0] = 0.0
-                p_wn[i, 1] = 0.0
-                p_wt[i, 0] = 0.0
-                p_wt[i, 1] = 0.0
-            vpl_x = st[o_plate + 2] + dt * gtx
-            vpl_y = st[o_plate + 3] + dt * gty
+                # warm start: last step's impulses, clipped to this step's discs
+                b8 = o_imp + 8 * i
+                gx, gy, _c = _clip_disc(st[b8], st[b8 + 1], r_glass[i])
+                p_glass[i, 0] = gx
+                p_glass[i, 1] = gy
+                qx, qy, _c = _clip_disc(st[b8 + 2], st[b8 + 3], r_plate[i])
+                p_plate[i, 0] = qx
+                p_plate[i, 1] = qy
+                ustar[i, 0] += (gx + qx) * inv_m
+                ustar[i, 1] += (gy + qy) * inv_m
+                vpl_wx -= qx * inv_mp
+                vpl_wy -= qy * inv_mp
+                for ax in range(2):
+                    sd = side[i, ax]
+                    if sd != 0:
+                        wn = st[b8 + 4 + ax]
+                        r = mu_wall[i] * wn
+                        wt = min(max(st[b8 + 6 + ax], -r), r)
+                        p_wn[i, ax] = wn
+                        p_wt[i, ax] = wt
+                        ustar[i, ax] -= wn * sd * inv_m
+                        ustar[i, 1 - ax] += wt * inv_m
+                    else:
+                        p_wn[i, ax] = 0.0
+                        p_wt[i, ax] = 0.0
+            vpl_x = st[o_plate + 2] + dt * gtx + vpl_wx
+            vpl_y = st[o_plate + 3] + dt * gty + vpl_wy
             ist_s = 4 + 3 * n_mpm
             if model != MODEL_LUGRE:
                 vpm = math.sqrt(st[o_plate + 2] ** 2 + st[o_plate + 3] ** 2)
@@ -473,10 +568,12 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
             else:
                 mu = muk_struct
             r_struct = mu * n_struct * dt
-            ps_x = 0.0
-            ps_y = 0.0
+            ps_x, ps_y, _c = _clip_disc(st[o_imp + 8 * n_mpm], st[o_imp + 8 * n_mpm + 1], r_struct)
+            vpl_x += ps_x * inv_mp
+            vpl_y += ps_y * inv_mp
             # ---- 4b. projected Gauss–Seidel on the contact impulses
             for _it in range(PGS_ITERATIONS):
+                ist[ist.shape[0] - 6] += 1  # Gauss–Seidel sweeps
                 change = 0.0
                 for i in range(n_mpm):
                     # walls: unilateral normal impulse, then friction along the wall
@@ -484,7 +581,7 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                         sd = side[i, ax]
                         if sd != 0:
                             # impulse λ ≥ 0 pushes away from the wall until u·side ≤ 0
-                            vn = ustar[i, ax] * sd
+                            vn = ustar[i, ax] * sd - gapv[i, ax]
                             old = p_wn[i, ax]
                             new = old + m * vn
                             if new < 0.0:
@@ -538,8 +635,20 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                     change += abs(nx - ps_x) + abs(ny - ps_y)
                     ps_x = nx
                     ps_y = ny
-                if change < PGS_TOL * dt:
+                if change < PGS_TOL:
                     break
+            for i in range(n_mpm):
+                b8 = o_imp + 8 * i
+                st[b8] = p_glass[i, 0]
+                st[b8 + 1] = p_glass[i, 1]
+                st[b8 + 2] = p_plate[i, 0]
+                st[b8 + 3] = p_plate[i, 1]
+                st[b8 + 4] = p_wn[i, 0]
+                st[b8 + 5] = p_wn[i, 1]
+                st[b8 + 6] = p_wt[i, 0]
+                st[b8 + 7] = p_wt[i, 1]
+            st[o_imp + 8 * n_mpm] = ps_x
+            st[o_imp + 8 * n_mpm + 1] = ps_y
             # ---- stick/slip states: stuck when the impulse stayed strictly inside its disc
             all_stuck = True
             for i in range(n_mpm):
@@ -572,18 +681,8 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                 for ax in range(2):
                     u = ustar[i, ax]
                     p = st[o_pos + 2 * i + ax] + dt * u
-                    if p > half or p < -half:
-                        sd = 1.0 if p > half else -1.0
-                        p = half * sd
-                        impact = u * sd
-                        if impact > V_BOUNCE:
-                            cr = restit
-                            if collision_model == 1:
-                                # Weir & Tallon (seed 001 Eq. 5) with α = 1 (plane–plane), capped
-                                cr = min(restit, wt_c * impact ** -0.25)
-                            u = -cr * u  # seed 001 Eq. 4 with u_b = 0 and m_b ≫ m_a
-                        else:
-                            u = 0.0
+                    if p > half or p < -half:  # rounding only: the wall constraint forbids crossing
+                        p = half if p > half else -half
                     st[o_pos + 2 * i + ax] = p
                     st[o_vel + 2 * i + ax] = u
                     if abs(u) > V_REST:
@@ -594,8 +693,15 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
             st[o_plate + 1] += dt * vpl_y
             if abs(vpl_x) > V_REST or abs(vpl_y) > V_REST:
                 fast = True
-            rest = settled and all_stuck and not fast and model != MODEL_LUGRE
+            # Rest: nothing moves and every contact sticks, or nothing has moved for QUIET_STEPS
+            # steps (Gauss–Seidel can leave a contact on the edge of its disc with a residual
+            # creep below V_REST, which would otherwise never count as rest).
+            qi = ist.shape[0] - 3
+            ist[qi] = 0 if fast else ist[qi] + 1
+            rest = (not fast) and (all_stuck or ist[qi] >= QUIET_STEPS) and model != MODEL_LUGRE
             if rest:
+                for c in range(nch):
+                    st[o_prev + nch + c] = st[o_ich + c]  # the currents this rest holds for
                 for i in range(n_mpm):
                     st[o_vel + 2 * i] = 0.0
                     st[o_vel + 2 * i + 1] = 0.0

@@ -106,8 +106,8 @@ class ArrayPlant:
     def _layout(self, nch: int) -> dict[str, tuple[int, int]]:
         """Offset and size of each part of the float state (the kernel reads the same order)."""
         n = self._n
-        sizes = [("ich", nch), ("acc", nch), ("prev", nch), ("pos", 2 * n), ("vel", 2 * n), ("plate", 4),
-                 ("sup", n), ("struct", 4), ("ref", 2 + 2 * n), ("z", 6 * n), ("cur", 2 * n), ("nb", n)]
+        sizes = [("ich", nch), ("acc", nch), ("prev", 2 * nch), ("pos", 2 * n), ("vel", 2 * n), ("plate", 4),
+                 ("sup", n), ("struct", 4), ("ref", 2 + 2 * n), ("z", 6 * n), ("cur", 2 * n), ("nb", n), ("imp", 8 * n + 2), ("nbmin", n)]
         out: dict[str, tuple[int, int]] = {}
         o = 0
         for name, size in sizes:
@@ -120,10 +120,15 @@ class ArrayPlant:
         nch = len(channels)
         lay = self._layout(nch)
         st = np.zeros(lay["_len"][0])
-        st[lay["prev"][0]:lay["prev"][0] + nch] = np.nan
         st[lay["pos"][0]:lay["pos"][0] + 2 * self._n] = (self._corner_signs * self._half).ravel()
         st[lay["plate"][0]:lay["plate"][0] + 2] = self._plate_start
-        ist = np.zeros(4 + 3 * self._n + 1, dtype=np.int64)
+        # flags (see kernel.advance); sweeps counter; settled, equal-samples, quiet steps; counters: steps,
+        # support solves
+        ist = np.zeros(4 + 3 * self._n + 1 + 6, dtype=np.int64)
+        ist[4:4 + 3 * self._n + 1] = 1  # every contact starts at rest: stuck
+        nb0 = lay["nb"][0]
+        st[nb0:nb0 + self._n] = np.nan  # normal forces are unknown until the first step
+        st[lay["nbmin"][0]:lay["nbmin"][0] + self._n] = np.inf
         self._st, self._ist, self._lay = st, ist, lay
         self._channels = channels
         self._rate = rate
@@ -133,7 +138,7 @@ class ArrayPlant:
         """A generation on other channels or at another rate: keep the mechanics, remap the inputs."""
         old, old_lay, old_ch, old_ist = self._st, self._lay, self._channels or (), self._ist
         self._init_state(channels, rate)
-        for name in ("pos", "vel", "plate", "sup", "struct", "ref", "z", "cur", "nb"):
+        for name in ("pos", "vel", "plate", "sup", "struct", "ref", "z", "cur", "nb", "imp"):
             a, size = old_lay[name]
             b, _ = self._lay[name]
             self._st[b:b + size] = old[a:a + size]
@@ -287,8 +292,8 @@ class ArrayPlant:
         Returns:
             ``t_s`` (rows,); ``plate_um`` (rows, 2); ``mpm_um`` (rows, actuators, 2): MPM
             offsets in their cavities; ``coil_a`` (rows, actuators, 2): x and y coil currents
-            after the converters; ``glass_normal_n`` (rows, actuators): normal force on the
-            glass layer (0 while an MPM has jumped). Actuators in rig order (``self.actuators``).
+            after the converters; ``glass_normal_n`` (rows, actuators): smallest normal force
+            on the glass layer since the previous row (0: the MPM jumped; NaN before the first step). Actuators in rig order (``self.actuators``).
         """
         h = self._hist
         n = self._n
@@ -303,17 +308,31 @@ class ArrayPlant:
             "glass_normal_n": np.concatenate(h.normal_n),
         }
 
+    def counters(self) -> dict[str, int]:
+        """Integrator work so far: steps integrated (the others were skipped at rest), support solves, sweeps."""
+        return {"steps": int(self._ist[-2]), "support_solves": int(self._ist[-1]), "pgs_sweeps": int(self._ist[-6])}
+
     @property
     def first_block_s(self) -> float | None:
         """Device time of the first sample the plant was given (``None`` before any)."""
         return self._t0_s
 
+    def positions_at_um(self, times_s: F64) -> tuple[F64, F64]:
+        """Plate positions at device times (linear between history samples; the current pose at the end)."""
+        t, x, y = self.history()
+        now = self.plate_position_um()
+        if t.size == 0:
+            return np.full(times_s.shape, now[0]), np.full(times_s.shape, now[1])
+        end = self._t_end_s if self._t_end_s is not None else float(t[-1])
+        t = np.append(t, end)
+        x = np.append(x, now[0])
+        y = np.append(y, now[1])
+        return np.interp(times_s, t, x), np.interp(times_s, t, y)
+
     def position_at_um(self, t_s: float) -> tuple[float, float]:
         """Plate position at device time ``t_s`` (linear between history samples; the current pose after)."""
-        t, x, y = self.history()
-        if t.size == 0 or (self._t_end_s is not None and t_s >= self._t_end_s - 0.5 / (self._rate or 1.0)):
-            return self.plate_position_um()
-        return float(np.interp(t_s, t, x)), float(np.interp(t_s, t, y))
+        px, py = self.positions_at_um(np.array([t_s]))
+        return float(px[0]), float(py[0])
 
 
 def attach_plant(simdaq: SimDaq, rig: Rig, *, seed: int | None = None) -> ArrayPlant | None:
@@ -361,17 +380,16 @@ def plate_motion(plant: ArrayPlant, compiled: CompiledSequence, *, t0_s: float |
     if t0 is None:
         raise ValueError("the plant has not been given any samples")
     rate = compiled.sample_rate_hz
-    end = t0 + compiled.samples_per_channel / rate
     starts = step_boundaries(compiled)
-    p0 = plant.position_at_um(t0)
-    p_end = plant.position_at_um(end)
+    times = np.array([t0] + [t0 + s / rate for s in starts] + [t0 + compiled.samples_per_channel / rate])
+    px, py = plant.positions_at_um(times)
+    p0 = (px[0], py[0])
+    p_end = (px[-1], py[-1])
     steps: list[list[float]] = []
-    for i, s in enumerate(starts):
-        a = plant.position_at_um(t0 + s / rate)
-        b = plant.position_at_um(t0 + starts[i + 1] / rate) if i + 1 < len(starts) else p_end
-        steps.append([b[0] - a[0], b[1] - a[1]])
+    for i in range(len(starts)):
+        steps.append([float(px[i + 2] - px[i + 1]), float(py[i + 2] - py[i + 1])])
     return {
-        "displacement_um": [p_end[0] - p0[0], p_end[1] - p0[1]],
+        "displacement_um": [float(p_end[0] - p0[0]), float(p_end[1] - p0[1])],
         "steps_um": steps,
         "final_position_um": list(plant.plate_position_um()),
         "camera_position_um": list(plant.camera_position_um()),

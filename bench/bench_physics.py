@@ -1,0 +1,76 @@
+"""Real-time factor of the simulator physics (simulated device time / wall time).
+
+Two runs, each played through the simulated PCI-6733 with the plant attached, as the
+CLI does:
+
+* one 2×2 step on ``daa-2x2`` (driving pulse + four returns: 100 ms of device time);
+* seed 000's long-range run on ``conveyor-8``: 400 sequences at 5 A (72 s of device time).
+
+Prints the ratios and what the wall time went to (integrator kernel vs. the card, the
+compiler and the report; integrator steps taken vs. skipped at rest). Not a test: no
+timing is asserted. ``python bench/bench_physics.py``
+"""
+
+from __future__ import annotations
+
+import cProfile
+import pstats
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from daqctl.config import load_rig  # noqa: E402
+from daqctl.sim_backend.physics import kernel  # noqa: E402
+from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402
+
+
+def step(axis: str, driving_a: float, return_a: float, repeat: int, holding_a: float = 0.0) -> dict[str, Any]:
+    return {"pulse_ms": 20, "items": [{"type": "step", "axis": axis, "direction": "+", "driving_a": driving_a,
+                                       "holding_a": holding_a, "return_a": return_a, "repeat": repeat}]}
+
+
+def run(name: str, rig_file: str, seq: dict[str, Any], repeats: int) -> None:
+    rig = load_rig(ROOT / "deploy" / "rigs" / rig_file)
+    t = time.perf_counter()
+    play_on_plant(rig, step(seq["items"][0]["axis"], 3.0, 7.0, 1))  # force maps + JIT warm-up
+    warm = time.perf_counter() - t
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        plant, compiled, _ = play_on_plant(rig, seq)
+        best = min(best, time.perf_counter() - t)
+    device = compiled.summary.duration_s
+    prof = cProfile.Profile()
+    prof.enable()
+    plant, compiled, motion = play_on_plant(rig, seq)
+    prof.disable()
+    stats = pstats.Stats(prof)
+    total = sum(v[3] for k, v in stats.stats.items() if k[2] == "play_on_plant")  # type: ignore[attr-defined]
+    kern = sum(v[3] for k, v in stats.stats.items() if k[2] == "advance")  # type: ignore[attr-defined]
+    c = plant.counters()
+    possible = device / plant.dt_s
+    print(f"{name}: {device:.3f} s of device time in {best * 1e3:.1f} ms wall -> real-time factor {device / best:.0f}x"
+          f"  (first run incl. force maps/JIT: {warm:.2f} s)")
+    print(f"  time: integrator kernel {100 * kern / total:.0f} %, card + compiler + report {100 * (1 - kern / total):.0f} %")
+    print(f"  integrator: {c['steps']} of {possible:.0f} steps of {plant.dt_s * 1e6:.0f} µs taken "
+          f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest), "
+          f"{c['pgs_sweeps'] / max(c['steps'], 1):.1f} Gauss–Seidel sweeps/step (max {kernel.PGS_ITERATIONS}), "
+          f"{c['support_solves']} support solves")
+    steps = motion["steps_um"]
+    assert isinstance(steps, list)
+    print(f"  plate: displacement {motion['displacement_um']} µm over {len(steps)} steps")
+
+
+def main() -> int:
+    """Entry point."""
+    run("daa-2x2, one x step at 3 A (driving + four 7 A returns)", "daa-2x2.toml", step("x", 3.0, 7.0, 1), 20)
+    run("conveyor-8, seed 000 long range: 400 sequences at 5 A", "conveyor-8.toml", step("x", 5.0, 5.0, 400), 2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
