@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from api.settings import ServiceSettings
 from daqctl.backends import build_controller
 from daqctl.config import load_rig
+from daqctl.sequence import parse_sequence
 from daqctl.service.auth import TokenAuth, load_or_create_token
 from daqctl.service.events import EventBus
 from daqctl.service.journal import Journal
@@ -65,7 +66,10 @@ async def open_container(settings: ServiceSettings) -> Container:
         max_queue=settings.max_queue, max_sequence_s=settings.max_sequence_s, max_segments=settings.max_segments,
         cancel_wait_s=settings.cancel_wait_s))
     auth = build_auth(settings)
-    await scheduler.start()
+    # On the simulator, play 10 ms of 0 A once so its physics is compiled before the first job.
+    warm_up = parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]}) \
+        if settings.backend == "sim" else None
+    await scheduler.start(warm_up=warm_up)
     log.info("service ready", extra={"event": "service.ready", "rig": rig.name, "backend": settings.backend,
                                      "state_dir": str(settings.state_dir), "sim_speed": settings.sim_speed})
     return Container(settings=settings, scheduler=scheduler, auth=auth, bus=bus)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Body, Depends, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from pydantic import ValidationError
 
 from api.container import Container
 from api.metrics import Metrics
@@ -13,6 +15,7 @@ from api.settings import ServiceSettings
 from daqctl.service.auth import Principal
 from daqctl.service.errors import NotReady
 from daqctl.service.events import EventBus
+from daqctl.service.models import JobRequest
 from daqctl.service.scheduler import Scheduler
 
 bearer = HTTPBearer(auto_error=False, description="a viewer or operator token")
@@ -76,3 +79,20 @@ def get_metrics(request: Request) -> Metrics:
 
 
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+
+
+async def get_job_request(request: Request, body: Annotated[JobRequest, Body()]) -> JobRequest:
+    """The sequence document, validated again in strict mode on the raw JSON.
+
+    Why twice: FastAPI's validation (which also documents the body in the OpenAPI
+    schema) is lax — it would take ``"3"`` for 3 A or ``4.0`` repeats. Strict mode
+    accepts exactly what the schema says, so input that breaks the schema never
+    reaches the scheduler.
+    """
+    try:
+        return JobRequest.model_validate_json(await request.body(), strict=True)
+    except ValidationError as e:
+        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+
+
+JobRequestDep = Annotated[JobRequest, Depends(get_job_request)]

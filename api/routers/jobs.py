@@ -6,9 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Response
 
-from api.dependencies import OperatorDep, SchedulerDep, ViewerDep
+from api.dependencies import JobRequestDep, OperatorDep, SchedulerDep, ViewerDep
 from api.errors import ERROR_RESPONSES
-from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobRequest, JobState
+from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobState
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
 
@@ -21,7 +21,7 @@ IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", min_lengt
 @router.post("", status_code=202, summary="Queue a sequence (committed to the journal before the 202)",
              responses={409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
                         429: {"model": ErrorBody, "description": "queue full"}})
-async def submit_job(body: JobRequest, response: Response, scheduler: SchedulerDep, principal: OperatorDep,
+async def submit_job(principal: OperatorDep, body: JobRequestDep, response: Response, scheduler: SchedulerDep,
                      idempotency_key: IdempotencyKey = None) -> JobAccepted:
     """Check the sequence now (it is checked again right before it plays) and queue it."""
     job, created = await scheduler.submit(body.sequence, principal=principal, idempotency_key=idempotency_key)

@@ -111,11 +111,19 @@ class Scheduler:
 
     # ---- lifecycle --------------------------------------------------------------------
 
-    async def start(self) -> Recovery:
-        """Zero the outputs, recover the journal, restore corners and the latch, start the worker."""
+    async def start(self, *, warm_up: Sequence | None = None) -> Recovery:
+        """Zero the outputs, recover the journal, restore corners and the latch, start the worker.
+
+        Args:
+            warm_up: Simulator only: a 0 A sequence played once before anything else, so the
+                physics' JIT compilation happens now and not inside the first job's wait
+                deadline (a cold compile takes longer than the player's 5 s margin).
+        """
         loop = asyncio.get_running_loop()
         # Outputs first: open() writes 0 V on every channel before anything else happens.
         await loop.run_in_executor(self._daq, self.controller.open)
+        if warm_up is not None:
+            await self._warm_up(warm_up)
         rec = self.journal.recover()
         self.recovery = rec
         if rec.corners is not None and set(rec.corners) == set(self.controller.corners):
@@ -143,6 +151,17 @@ class Scheduler:
         log.info("scheduler started", extra={"event": "service.started", "queued": len(rec.queued),
                                               "estop_latched": self.controller.interlocks.estop_latched})
         return rec
+
+    async def _warm_up(self, sequence: Sequence) -> None:
+        loop = asyncio.get_running_loop()
+        t0 = time.monotonic()
+        for attempt in (1, 2):  # the first may time out while compiling; the second runs warm
+            try:
+                await loop.run_in_executor(self._daq, self.controller.run, sequence)
+                break
+            except DaqError as e:
+                log.warning("warm-up attempt %d: %s", attempt, e, extra={"event": "service.warm_up", "code": e.code})
+        log.info("warm-up done in %.3f s", time.monotonic() - t0, extra={"event": "service.warm_up"})
 
     def begin_shutdown(self) -> None:
         """Stop taking jobs and abort the running one now (SIGTERM): outputs to 0 V at once."""

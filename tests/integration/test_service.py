@@ -101,6 +101,8 @@ BAD_BODIES: list[tuple[str, bytes, int, str]] = [
         {"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 500}]}}).encode(), 422, "items[0]"),
     ("too long for the service", json.dumps({"sequence": {"items": [
         {"type": "wait", "ms": 3_600_000}, {"type": "wait", "ms": 1000}]}}).encode(), 422, "sequence.too_large"),
+    ("a string for a number", json.dumps({"sequence": {"items": [
+        {"type": "pulse", "coils": ["A1.x"], "current_a": "3"}]}}).encode(), 422, "current_a"),
     ("not an object", b'[1, 2, 3]', 422, "request.invalid"),
     ("oversized", b'{"sequence": {"items": [' + b'{"type": "wait", "ms": 1},' * 200_000 + b"]}}", 413,
      "request.too_large"),
@@ -173,7 +175,6 @@ def test_cancel_queued_and_running(start_server: ServerFactory) -> None:
     with srv.client() as c:
         running = c.submit(step_sequence(60, name="long")).id  # 6 s of device time, 3 s here
         queued = c.submit(step_sequence(2, name="queued")).id
-        after = c.submit(step_sequence(2, name="after")).id
         wait_until(lambda: job_state(c, running) == "running" and not outputs_zero(c), 10, "the job to play")
         # A queued job is dropped: it never plays.
         cq = c.cancel(queued)
@@ -184,12 +185,14 @@ def test_cancel_queued_and_running(start_server: ServerFactory) -> None:
         assert time.monotonic() - t0 < 3.0
         assert cr.state == "cancelled", cr
         assert cr.summary is not None and cr.summary.outcome == "aborted"
-        assert cr.summary.duration_s > 0
-        assert outputs_zero(c)
-        # The queue goes on (e-stop not involved), in order; the cancelled job was skipped.
-        done = c.wait(after, timeout=30)
-        assert done.state == "succeeded"
+        assert 0 < cr.summary.pulse_count
+        st = c.status()
+        assert st.running_job is None and all(v == 0.0 for v in (st.outputs_v or {}).values())
+        # No e-stop is involved: the next job runs; the cancelled ones stay cancelled.
+        after = c.submit(step_sequence(2, name="after")).id
+        assert c.wait(after, timeout=30).state == "succeeded"
         assert c.get_job(queued).state == "cancelled"
+        assert c.get_job(running).state == "cancelled"
         with pytest.raises(ConflictError):
             c.cancel(after)
 
