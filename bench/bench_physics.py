@@ -29,8 +29,20 @@ from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402
 
 
 def step(axis: str, driving_a: float, return_a: float, repeat: int, holding_a: float = 0.0) -> dict[str, Any]:
-    return {"pulse_ms": 20, "items": [{"type": "step", "axis": axis, "direction": "+", "driving_a": driving_a,
-                                       "holding_a": holding_a, "return_a": return_a, "repeat": repeat}]}
+    return {
+        "pulse_ms": 20,
+        "items": [
+            {
+                "type": "step",
+                "axis": axis,
+                "direction": "+",
+                "driving_a": driving_a,
+                "holding_a": holding_a,
+                "return_a": return_a,
+                "repeat": repeat,
+            }
+        ],
+    }
 
 
 def run(name: str, rig_file: str, seq: dict[str, Any], repeats: int) -> None:
@@ -53,13 +65,18 @@ def run(name: str, rig_file: str, seq: dict[str, Any], repeats: int) -> None:
     kern = sum(v[3] for k, v in stats.stats.items() if k[2] == "advance")  # type: ignore[attr-defined]
     c = plant.counters()
     possible = device / plant.dt_s
-    print(f"{name}: {device:.3f} s of device time in {best * 1e3:.1f} ms wall -> real-time factor {device / best:.0f}x"
-          f"  (first run incl. force maps/JIT: {warm:.2f} s)")
-    print(f"  time: integrator kernel {100 * kern / total:.0f} %, card + compiler + report {100 * (1 - kern / total):.0f} %")
-    print(f"  integrator: {c['steps']} of {possible:.0f} steps of {plant.dt_s * 1e6:.0f} µs taken "
-          f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest), "
-          f"{c['pgs_sweeps'] / max(c['steps'], 1):.1f} Gauss–Seidel sweeps/step (max {kernel.PGS_ITERATIONS}), "
-          f"{c['support_solves']} support solves")
+    print(
+        f"{name}: {device:.3f} s of device time in {best * 1e3:.1f} ms wall -> real-time factor {device / best:.0f}x"
+        f"  (first run incl. force maps/JIT: {warm:.2f} s)"
+    )
+    share = kern / total
+    print(f"  time: integrator kernel {100 * share:.0f} %, card + compiler + report {100 * (1 - share):.0f} %")
+    print(
+        f"  integrator: {c['steps']} of {possible:.0f} steps of {plant.dt_s * 1e6:.0f} µs taken "
+        f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest), "
+        f"{c['pgs_sweeps'] / max(c['steps'], 1):.1f} Gauss–Seidel sweeps/step (max {kernel.PGS_ITERATIONS}), "
+        f"{c['support_solves']} support solves"
+    )
     steps = motion["steps_um"]
     assert isinstance(steps, list)
     print(f"  plate: displacement {motion['displacement_um']} µm over {len(steps)} steps")

@@ -84,7 +84,8 @@ def test_magnet_force_matches_charge_model_surface_sum() -> None:
     gx, gy = np.meshgrid(centre[0] + u * a, centre[1] + u * b, indexing="ij")
     d_area = (a / n) * (b / n)
     force = np.zeros(3)
-    for face_z, sigma in ((centre[2] + h / 2, ph.mpm.polarization_t / MU0), (centre[2] - h / 2, -ph.mpm.polarization_t / MU0)):
+    sigma_m = ph.mpm.polarization_t / MU0
+    for face_z, sigma in ((centre[2] + h / 2, sigma_m), (centre[2] - h / 2, -sigma_m)):
         pts = np.stack([gx, gy, np.full_like(gx, face_z)], axis=-1)
         bsum = sum(b_cuboid(pts, fdims, -ph.fpm.polarization_t, c) for c in fpms)
         force += sigma * bsum.reshape(-1, 3).sum(axis=0) * d_area

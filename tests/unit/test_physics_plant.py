@@ -7,6 +7,7 @@ in ``deploy/rigs``. Published values: ``../shared/reference/paper-figures.md``.
 
 from __future__ import annotations
 
+import itertools
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -48,10 +49,23 @@ def conveyor() -> Rig:
     return load_rig(RIGS / "conveyor-8.toml")
 
 
-def step_seq(axis: str, driving_a: float, holding_a: float = 0.0, *, repeat: int = 1, return_a: float = 7.0,
-             direction: str = "+") -> dict[str, Any]:
-    return {"pulse_ms": 20, "items": [{"type": "step", "axis": axis, "direction": direction, "driving_a": driving_a,
-                                       "holding_a": holding_a, "return_a": return_a, "repeat": repeat}]}
+def step_seq(
+    axis: str, driving_a: float, holding_a: float = 0.0, *, repeat: int = 1, return_a: float = 7.0, direction: str = "+"
+) -> dict[str, Any]:
+    return {
+        "pulse_ms": 20,
+        "items": [
+            {
+                "type": "step",
+                "axis": axis,
+                "direction": direction,
+                "driving_a": driving_a,
+                "holding_a": holding_a,
+                "return_a": return_a,
+                "repeat": repeat,
+            }
+        ],
+    }
 
 
 def step_um(rig: Rig, axis: str, driving_a: float, holding_a: float = 0.0) -> float:
@@ -70,13 +84,18 @@ def test_2a_steps_match_seed001_and_y_exceeds_x(daa: Rig) -> None:
 @pytest.mark.parametrize("axis", ["x", "y"])
 def test_step_falls_monotonically_from_2_to_6_a(daa: Rig, axis: str) -> None:
     steps = [step_um(daa, axis, i) for i in (2.0, 2.5, 3.0, 4.0, 5.0, 6.0)]
-    assert all(a > b > 0 for a, b in zip(steps, steps[1:], strict=False)), steps
+    assert all(a > b > 0 for a, b in itertools.pairwise(steps)), steps
 
 
 def _switches(rig: Rig, current_a: float) -> tuple[bool, float]:
     """Whether a driving pulse on x switches the MPMs, and how far the plate moved, µm."""
-    seq = {"pulse_ms": 20, "items": [{"type": "pulse", "coils": [f"{a}.x" for a in rig.actuator_ids],
-                                      "current_a": current_a}, {"type": "wait", "ms": 20}]}
+    seq = {
+        "pulse_ms": 20,
+        "items": [
+            {"type": "pulse", "coils": [f"{a}.x" for a in rig.actuator_ids], "current_a": current_a},
+            {"type": "wait", "ms": 20},
+        ],
+    }
     plant, _, motion = play_on_plant(rig, seq)
     moved = float(np.hypot(*motion["displacement_um"]))  # type: ignore[misc]
     return all(c.startswith("x+") for c in plant.corners().values()), moved
@@ -104,15 +123,20 @@ def _six_x_steps_y_deviation(rig: Rig, holding_a: float) -> float:
     return abs(float(motion["displacement_um"][1]))  # type: ignore[index]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "not reproduced: in this model an MPM never leaves its y wall (the FPM corner force, ~2 mN, "
-    "holds it), so the only y drift is the plate sliding under a tilt, which a holding current "
-    "does not reduce; the paper's 37.8 -> 2.55 um needs an imperfection the model lacks"))
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "not reproduced: in this model an MPM never leaves its y wall (the FPM corner force, ~2 mN, "
+        "holds it), so the only y drift is the plate sliding under a tilt, which a holding current "
+        "does not reduce; the paper's 37.8 -> 2.55 um needs an imperfection the model lacks"
+    ),
+)
 def test_holding_current_reduces_y_deviation_of_six_x_steps(daa: Rig) -> None:
     assert daa.physics is not None
     ph = daa.physics
-    tilted = daa.model_copy(update={"physics": ph.model_copy(update={
-        "plate": ph.plate.model_copy(update={"tilt_mrad": (0.0, 5.0)})})})
+    tilted = daa.model_copy(
+        update={"physics": ph.model_copy(update={"plate": ph.plate.model_copy(update={"tilt_mrad": (0.0, 5.0)})})}
+    )
     free = _six_x_steps_y_deviation(tilted, 0.0)
     held = _six_x_steps_y_deviation(tilted, 1.0)
     assert free > 0.1
@@ -120,8 +144,9 @@ def test_holding_current_reduces_y_deviation_of_six_x_steps(daa: Rig) -> None:
 
 
 @pytest.mark.parametrize(("axis", "driving_a", "holding_a"), [("x", 2.0, 0.0), ("y", 3.0, 0.0), ("x", 6.0, 1.0)])
-def test_return_phase_moves_the_plate_less_than_a_tenth_of_the_step(daa: Rig, axis: str, driving_a: float,
-                                                                     holding_a: float) -> None:
+def test_return_phase_moves_the_plate_less_than_a_tenth_of_the_step(
+    daa: Rig, axis: str, driving_a: float, holding_a: float
+) -> None:
     plant, compiled, motion = play_on_plant(daa, step_seq(axis, driving_a, holding_a))
     k = 0 if axis == "x" else 1
     seg = next(s for s in compiled.segments() if s.kind == "driving")
@@ -184,7 +209,7 @@ def test_chunking_does_not_change_the_result(daa: Rig) -> None:
     whole.on_played(0.0, compiled.sample_rate_hz, compiled.channels, volts)
     pieces = ArrayPlant(daa)
     edges = [0, 1, 7, 1000, 1001, 4321, volts.shape[1]]
-    for a, b in zip(edges, edges[1:], strict=False):
+    for a, b in itertools.pairwise(edges):
         pieces.on_played(a / compiled.sample_rate_hz, compiled.sample_rate_hz, compiled.channels, volts[:, a:b])
     assert whole.plate_position_um() == pieces.plate_position_um()
     np.testing.assert_array_equal(whole.history()[1], pieces.history()[1])
@@ -196,7 +221,8 @@ def test_camera_quantises_and_its_noise_is_seeded(daa: Rig) -> None:
     cam = plant.camera_position_um()
     for v in cam:
         assert abs(v / res - round(v / res)) < 1e-9
-    assert abs(cam[0] - plant.plate_position_um()[0]) < 3 * res + 5 * (daa.physics.camera.noise_um if daa.physics else 0)
+    noise = daa.physics.camera.noise_um if daa.physics else 0.0
+    assert abs(cam[0] - plant.plate_position_um()[0]) < 3 * res + 5 * noise
     again, _, _ = play_on_plant(daa, step_seq("x", 3.0), seed=3)
     assert again.camera_position_um() == cam
 
@@ -247,8 +273,9 @@ def test_attach_plant_needs_physics(daa: Rig) -> None:
 def test_other_friction_models_also_convey(daa: Rig, model: str) -> None:
     assert daa.physics is not None
     ph = daa.physics
-    rig = daa.model_copy(update={"physics": ph.model_copy(update={
-        "friction": ph.friction.model_copy(update={"model": model})})})
+    rig = daa.model_copy(
+        update={"physics": ph.model_copy(update={"friction": ph.friction.model_copy(update={"model": model})})}
+    )
     plant, _, motion = play_on_plant(rig, step_seq("x", 3.0))
     assert 5.0 < motion["steps_um"][0][0] < 250.0  # type: ignore[index]
     assert all(c.startswith("x-") for c in plant.corners().values())  # the returns brought them back

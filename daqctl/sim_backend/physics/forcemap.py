@@ -22,11 +22,13 @@ exactly those parameters, so changing any of them builds a new one.
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -77,15 +79,20 @@ def map_key(physics: PhysicsConfig) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:24]
 
 
+def _magpylib() -> Any:
+    """magpylib, imported when a map is built (its partial type hints would make every call untyped)."""
+    return importlib.import_module("magpylib")
+
+
 def _magnet(cfg: MagnetConfig, polarization_z: float, position: F64 | tuple[float, float, float]) -> object:
-    import magpylib as magpy
+    magpy = _magpylib()
 
     a, b, h = cfg.dimensions_mm
     if cfg.shape == "cuboid":
-        return magpy.magnet.Cuboid(dimension=(a * MM, b * MM, h * MM), polarization=(0.0, 0.0, polarization_z),
-                                   position=position)
-    return magpy.magnet.Cylinder(dimension=(a * MM, h * MM), polarization=(0.0, 0.0, polarization_z),
-                                 position=position)
+        return magpy.magnet.Cuboid(
+            dimension=(a * MM, b * MM, h * MM), polarization=(0.0, 0.0, polarization_z), position=position
+        )
+    return magpy.magnet.Cylinder(dimension=(a * MM, h * MM), polarization=(0.0, 0.0, polarization_z), position=position)
 
 
 def mpm_center_z_m(physics: PhysicsConfig) -> float:
@@ -107,13 +114,15 @@ def fpm_sources(physics: PhysicsConfig) -> list[object]:
     g = physics.geometry
     d = g.fpm_center_distance_mm * MM
     z = g.fpm_z_center_mm * MM
-    return [_magnet(physics.fpm, -physics.fpm.polarization_t, (sx * d, sy * d, z))
-            for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+    return [
+        _magnet(physics.fpm, -physics.fpm.polarization_t, (sx * d, sy * d, z))
+        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1))
+    ]
 
 
 def coil_wires(physics: PhysicsConfig, axis: str) -> list[object]:
     """Thin-filament wires of the x or y coil carrying +1 A (direction fixed later by the sign rule)."""
-    import magpylib as magpy
+    magpy = _magpylib()
 
     g = physics.geometry
     half = g.wire_half_length_mm * MM
@@ -131,7 +140,7 @@ def coil_wires(physics: PhysicsConfig, axis: str) -> list[object]:
 
 def build_maps(physics: PhysicsConfig) -> ForceMaps:
     """Compute the maps with magpylib (a few seconds on one core)."""
-    import magpylib as magpy
+    magpy = _magpylib()
 
     fm = physics.force_map
     axis, pos = _grid_positions(physics)
@@ -142,8 +151,7 @@ def build_maps(physics: PhysicsConfig) -> ForceMaps:
     # Magnet–magnet: the MPM (meshed) is the target, on a path over the grid; sources summed.
     f_mag = np.zeros((n * n, 3))
     for src in fpm_sources(physics):
-        f, _ = magpy.getFT(src, mpm, meshing=(fm.magnet_mesh, fm.magnet_mesh, cells), squeeze=False,
-                           eps=1e-5 * a * MM)
+        f, _ = magpy.getFT(src, mpm, meshing=(fm.magnet_mesh, fm.magnet_mesh, cells), squeeze=False, eps=1e-5 * a * MM)
         f_mag += np.asarray(f, dtype=np.float64).reshape(n * n, 3)
     maps = []
     for ax in ("x", "y"):
@@ -168,8 +176,13 @@ def load_maps(physics: PhysicsConfig, *, directory: Path | None = None) -> Force
     if path.exists():
         try:
             with np.load(path) as z:
-                return ForceMaps(np.array(z["axis_m"]), np.array(z["magnetic_n"]), np.array(z["coil_x_n_per_a"]),
-                                 np.array(z["coil_y_n_per_a"]), key)
+                return ForceMaps(
+                    np.array(z["axis_m"]),
+                    np.array(z["magnetic_n"]),
+                    np.array(z["coil_x_n_per_a"]),
+                    np.array(z["coil_y_n_per_a"]),
+                    key,
+                )
         except (OSError, KeyError, ValueError):
             pass  # a corrupt or partial file is rebuilt below
     maps = build_maps(physics)
@@ -177,8 +190,13 @@ def load_maps(physics: PhysicsConfig, *, directory: Path | None = None) -> Force
         d.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, axis_m=maps.axis_m, magnetic_n=maps.magnetic_n, coil_x_n_per_a=maps.coil_x_n_per_a,
-                     coil_y_n_per_a=maps.coil_y_n_per_a)
+            np.savez(
+                fh,
+                axis_m=maps.axis_m,
+                magnetic_n=maps.magnetic_n,
+                coil_x_n_per_a=maps.coil_x_n_per_a,
+                coil_y_n_per_a=maps.coil_y_n_per_a,
+            )
         os.replace(tmp, path)
     except OSError:
         pass  # a read-only cache only costs a rebuild next time

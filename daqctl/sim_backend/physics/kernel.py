@@ -35,6 +35,11 @@ import math
 
 import numpy as np
 from numba import njit
+from numpy.typing import NDArray
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+B1 = NDArray[np.bool_]
 
 #: Speeds below this (m/s) count as rest for skipping quiescent steps.
 V_REST = 1e-7
@@ -66,7 +71,7 @@ C_WALL = 2
 
 
 @njit(cache=True)
-def _interp(grid, x0, dx, n, x, y, out, scale, add):
+def _interp(grid: F64, x0: float, dx: float, n: int, x: float, y: float, out: F64, scale: float, add: bool) -> None:
     """Bilinear interpolation of a (n, n, 3) map at (x, y), clamped to the grid."""
     fx = (x - x0) / dx
     fy = (y - x0) / dx
@@ -87,8 +92,12 @@ def _interp(grid, x0, dx, n, x, y, out, scale, add):
     tx = fx - ix
     ty = fy - iy
     for c in range(3):
-        v = ((1.0 - tx) * (1.0 - ty) * grid[ix, iy, c] + tx * (1.0 - ty) * grid[ix + 1, iy, c]
-             + (1.0 - tx) * ty * grid[ix, iy + 1, c] + tx * ty * grid[ix + 1, iy + 1, c])
+        v = (
+            (1.0 - tx) * (1.0 - ty) * grid[ix, iy, c]
+            + tx * (1.0 - ty) * grid[ix + 1, iy, c]
+            + (1.0 - tx) * ty * grid[ix, iy + 1, c]
+            + tx * ty * grid[ix + 1, iy + 1, c]
+        )
         if add:
             out[c] += scale * v
         else:
@@ -96,25 +105,50 @@ def _interp(grid, x0, dx, n, x, y, out, scale, add):
 
 
 @njit(cache=True)
-def _det3(m):
-    return (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-            + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+def _det3(m: F64) -> float:
+    return float(
+        m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+        - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+        + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
+    )
 
 
 @njit(cache=True)
-def _solve3(m, r, det):
+def _solve3(m: F64, r: F64, det: float) -> tuple[float, float, float]:
     """Cramer's rule for the 3×3 support system (symmetric, positive definite when it is called)."""
-    x0 = (r[0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (r[1] * m[2, 2] - m[1, 2] * r[2])
-          + m[0, 2] * (r[1] * m[2, 1] - m[1, 1] * r[2])) / det
-    x1 = (m[0, 0] * (r[1] * m[2, 2] - m[1, 2] * r[2]) - r[0] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-          + m[0, 2] * (m[1, 0] * r[2] - r[1] * m[2, 0])) / det
-    x2 = (m[0, 0] * (m[1, 1] * r[2] - r[1] * m[2, 1]) - m[0, 1] * (m[1, 0] * r[2] - r[1] * m[2, 0])
-          + r[0] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])) / det
+    x0 = (
+        r[0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+        - m[0, 1] * (r[1] * m[2, 2] - m[1, 2] * r[2])
+        + m[0, 2] * (r[1] * m[2, 1] - m[1, 1] * r[2])
+    ) / det
+    x1 = (
+        m[0, 0] * (r[1] * m[2, 2] - m[1, 2] * r[2])
+        - r[0] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+        + m[0, 2] * (m[1, 0] * r[2] - r[1] * m[2, 0])
+    ) / det
+    x2 = (
+        m[0, 0] * (m[1, 1] * r[2] - r[1] * m[2, 1])
+        - m[0, 1] * (m[1, 0] * r[2] - r[1] * m[2, 0])
+        + r[0] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
+    ) / det
     return x0, x1, x2
 
 
 @njit(cache=True)
-def solve_support(px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_mpm, out_struct):
+def solve_support(
+    px: float,
+    py: float,
+    half_w: float,
+    half_h: float,
+    weight: float,
+    sx: F64,
+    sy: F64,
+    s_ok: B1,
+    k_mpm: float,
+    gap: float,
+    out_mpm: F64,
+    out_struct: F64,
+) -> int:
     """Support forces on a rigid plate (seed 000 Eqs. 9–13, generalised to any layout).
 
     The plate is a rigid plane over elastic MPMs (Hooke, Eq. 13: equal stiffness), so
@@ -224,7 +258,7 @@ def solve_support(px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_
 
 
 @njit(cache=True)
-def _mu_slip(model, mus, muk, v, v0, zeta):
+def _mu_slip(model: int, mus: float, muk: float, v: float, v0: float, zeta: float) -> float:
     """Friction coefficient of a slipping contact at relative speed ``v``."""
     if model == MODEL_STRIBECK:
         # Bengisu–Akay (seed 001 Eq. 3): F_c + (F_s − F_c) e^{−ζ(|v| − v0)} above v0. Below v0
@@ -238,7 +272,7 @@ def _mu_slip(model, mus, muk, v, v0, zeta):
 
 
 @njit(cache=True)
-def _clip_disc(px, py, r):
+def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
     m = math.sqrt(px * px + py * py)
     if m > r:
         if m > 0.0:
@@ -249,8 +283,27 @@ def _clip_disc(px, py, r):
 
 
 @njit(cache=True)
-def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, iprm, mu_s, mu_k,
-            cav, hist_every, hist_plate, hist_mpm, hist_cur, hist_nb):
+def advance(
+    volts: F64,
+    n_samples: int,
+    st: F64,
+    ist: I64,
+    maps_axis0: float,
+    maps_dx: float,
+    mag: F64,
+    cxm: F64,
+    cym: F64,
+    prm: F64,
+    iprm: I64,
+    mu_s: F64,
+    mu_k: F64,
+    cav: F64,
+    hist_every: int,
+    hist_plate: F64,
+    hist_mpm: F64,
+    hist_cur: F64,
+    hist_nb: F64,
+) -> int:
     """Advance the plant over ``n_samples`` played samples (rows of ``volts`` are channels).
 
     ``st``/``ist`` hold the whole float/int state (layout in :mod:`.plant`); ``prm``/``iprm``
@@ -308,7 +361,7 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
     # 4.. stuck flags (3 per MPM), then structure stuck
     i_set = ist.shape[0] - 5  # converters settled flag (ist[-6] counts Gauss–Seidel sweeps)
     i_eq = ist.shape[0] - 4  # samples of the pending group equal to the held input
-    F = np.zeros(3)
+    frc = np.zeros(3)
     sxp = np.empty(n_mpm)
     syp = np.empty(n_mpm)
     sok = np.zeros(n_mpm, dtype=np.bool_)
@@ -415,8 +468,10 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
             if abs(px - st[o_ref]) > SUPPORT_RESOLVE_M or abs(py - st[o_ref + 1]) > SUPPORT_RESOLVE_M:
                 moved = True
             for i in range(n_mpm):
-                if (abs(st[o_pos + 2 * i] - st[o_ref + 2 + 2 * i]) > SUPPORT_RESOLVE_M
-                        or abs(st[o_pos + 2 * i + 1] - st[o_ref + 3 + 2 * i]) > SUPPORT_RESOLVE_M):
+                if (
+                    abs(st[o_pos + 2 * i] - st[o_ref + 2 + 2 * i]) > SUPPORT_RESOLVE_M
+                    or abs(st[o_pos + 2 * i + 1] - st[o_ref + 3 + 2 * i]) > SUPPORT_RESOLVE_M
+                ):
                     moved = True
             if moved:
                 for i in range(n_mpm):
@@ -447,11 +502,11 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
             for i in range(n_mpm):
                 x = st[o_pos + 2 * i]
                 y = st[o_pos + 2 * i + 1]
-                _interp(mag, maps_axis0, maps_dx, ngrid, x, y, F, 1.0, False)
-                _interp(cxm, maps_axis0, maps_dx, ngrid, x, y, F, st[o_cur + 2 * i], True)
-                _interp(cym, maps_axis0, maps_dx, ngrid, x, y, F, st[o_cur + 2 * i + 1], True)
+                _interp(mag, maps_axis0, maps_dx, ngrid, x, y, frc, 1.0, False)
+                _interp(cxm, maps_axis0, maps_dx, ngrid, x, y, frc, st[o_cur + 2 * i], True)
+                _interp(cym, maps_axis0, maps_dx, ngrid, x, y, frc, st[o_cur + 2 * i + 1], True)
                 s_i = st[o_sup + i]
-                lift = F[2] - m * g
+                lift = frc[2] - m * g
                 if lift > s_i:
                     nb[i] = 0.0
                     nt[i] = lift
@@ -461,8 +516,8 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                 st[o_nb + i] = nb[i]
                 if nb[i] < st[o_nbmin + i]:
                     st[o_nbmin + i] = nb[i]
-                fx = F[0] + m * gtx
-                fy = F[1] + m * gty
+                fx = frc[0] + m * gtx
+                fy = frc[1] + m * gty
                 if model == MODEL_LUGRE:
                     # LuGre (seed 002): F = N (σ0 z + σ1 ż + σ2 v), ż = v − σ0 |v| z / g(v),
                     # z updated implicitly in |v| for stability; velocities of the last step.
@@ -511,25 +566,34 @@ def advance(volts, n_samples, st, ist, maps_axis0, maps_dx, mag, cxm, cym, prm, 
                         cr = restit
                         if collision_model == 1:
                             # Weir & Tallon (seed 001 Eq. 5) with α = 1 (plane–plane), capped
-                            cr = min(restit, wt_c * impact ** -0.25)
+                            cr = min(restit, wt_c * impact**-0.25)
                         st[o_vel + 2 * i + ax] = -cr * u0
                 ustar[i, 0] = st[o_vel + 2 * i] + dv[i, 0]
                 ustar[i, 1] = st[o_vel + 2 * i + 1] + dv[i, 1]
                 # friction disc radii (impulse), μ_s while stuck, the kinetic law while slipping
                 if model != MODEL_LUGRE:
                     vg = math.sqrt(st[o_vel + 2 * i] ** 2 + st[o_vel + 2 * i + 1] ** 2)
-                    mu = mu_s[i, C_GLASS] if ist[4 + 3 * i + C_GLASS] == 1 else _mu_slip(
-                        model, mu_s[i, C_GLASS], mu_k[i, C_GLASS], vg, v0, zeta)
+                    mu = (
+                        mu_s[i, C_GLASS]
+                        if ist[4 + 3 * i + C_GLASS] == 1
+                        else _mu_slip(model, mu_s[i, C_GLASS], mu_k[i, C_GLASS], vg, v0, zeta)
+                    )
                     r_glass[i] = mu * nb[i] * dt
                     vpx = st[o_vel + 2 * i] - st[o_plate + 2]
                     vpy = st[o_vel + 2 * i + 1] - st[o_plate + 3]
                     vp = math.sqrt(vpx * vpx + vpy * vpy)
-                    mu = mu_s[i, C_PLATE] if ist[4 + 3 * i + C_PLATE] == 1 else _mu_slip(
-                        model, mu_s[i, C_PLATE], mu_k[i, C_PLATE], vp, v0, zeta)
+                    mu = (
+                        mu_s[i, C_PLATE]
+                        if ist[4 + 3 * i + C_PLATE] == 1
+                        else _mu_slip(model, mu_s[i, C_PLATE], mu_k[i, C_PLATE], vp, v0, zeta)
+                    )
                     r_plate[i] = mu * nt[i] * dt
                     vw = vg
-                    mu_wall[i] = mu_s[i, C_WALL] if ist[4 + 3 * i + C_WALL] == 1 else _mu_slip(
-                        model, mu_s[i, C_WALL], mu_k[i, C_WALL], vw, v0, zeta)
+                    mu_wall[i] = (
+                        mu_s[i, C_WALL]
+                        if ist[4 + 3 * i + C_WALL] == 1
+                        else _mu_slip(model, mu_s[i, C_WALL], mu_k[i, C_WALL], vw, v0, zeta)
+                    )
                 else:
                     r_glass[i] = 0.0
                     r_plate[i] = 0.0

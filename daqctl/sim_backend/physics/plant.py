@@ -90,15 +90,17 @@ class ArrayPlant:
         self._hist_every = 1
         self._t0_s: float | None = None
         self._t_end_s: float | None = None
-        ax, ay = ph.plate.size_mm
         if ph.plate.start_center_mm is not None:
             start = np.array(ph.plate.start_center_mm) * MM
         else:
             start = self._cav.mean(axis=0)
         self._plate_start = start
         self._corner_signs = np.array(
-            [[-1.0 if a.initial_corner[1] == "-" else 1.0, -1.0 if a.initial_corner[3] == "-" else 1.0]
-             for a in rig.array.actuators])
+            [
+                [-1.0 if a.initial_corner[1] == "-" else 1.0, -1.0 if a.initial_corner[3] == "-" else 1.0]
+                for a in rig.array.actuators
+            ]
+        )
         self._init_state(("",), 1.0)
 
     # ---- set-up ---------------------------------------------------------------------------
@@ -106,8 +108,22 @@ class ArrayPlant:
     def _layout(self, nch: int) -> dict[str, tuple[int, int]]:
         """Offset and size of each part of the float state (the kernel reads the same order)."""
         n = self._n
-        sizes = [("ich", nch), ("acc", nch), ("prev", 2 * nch), ("pos", 2 * n), ("vel", 2 * n), ("plate", 4),
-                 ("sup", n), ("struct", 4), ("ref", 2 + 2 * n), ("z", 6 * n), ("cur", 2 * n), ("nb", n), ("imp", 8 * n + 2), ("nbmin", n)]
+        sizes = [
+            ("ich", nch),
+            ("acc", nch),
+            ("prev", 2 * nch),
+            ("pos", 2 * n),
+            ("vel", 2 * n),
+            ("plate", 4),
+            ("sup", n),
+            ("struct", 4),
+            ("ref", 2 + 2 * n),
+            ("z", 6 * n),
+            ("cur", 2 * n),
+            ("nb", n),
+            ("imp", 8 * n + 2),
+            ("nbmin", n),
+        ]
         out: dict[str, tuple[int, int]] = {}
         o = 0
         for name, size in sizes:
@@ -120,15 +136,15 @@ class ArrayPlant:
         nch = len(channels)
         lay = self._layout(nch)
         st = np.zeros(lay["_len"][0])
-        st[lay["pos"][0]:lay["pos"][0] + 2 * self._n] = (self._corner_signs * self._half).ravel()
-        st[lay["plate"][0]:lay["plate"][0] + 2] = self._plate_start
+        st[lay["pos"][0] : lay["pos"][0] + 2 * self._n] = (self._corner_signs * self._half).ravel()
+        st[lay["plate"][0] : lay["plate"][0] + 2] = self._plate_start
         # flags (see kernel.advance); sweeps counter; settled, equal-samples, quiet steps; counters: steps,
         # support solves
         ist = np.zeros(4 + 3 * self._n + 1 + 6, dtype=np.int64)
-        ist[4:4 + 3 * self._n + 1] = 1  # every contact starts at rest: stuck
+        ist[4 : 4 + 3 * self._n + 1] = 1  # every contact starts at rest: stuck
         nb0 = lay["nb"][0]
-        st[nb0:nb0 + self._n] = np.nan  # normal forces are unknown until the first step
-        st[lay["nbmin"][0]:lay["nbmin"][0] + self._n] = np.inf
+        st[nb0 : nb0 + self._n] = np.nan  # normal forces are unknown until the first step
+        st[lay["nbmin"][0] : lay["nbmin"][0] + self._n] = np.inf
         self._st, self._ist, self._lay = st, ist, lay
         self._channels = channels
         self._rate = rate
@@ -141,7 +157,7 @@ class ArrayPlant:
         for name in ("pos", "vel", "plate", "sup", "struct", "ref", "z", "cur", "nb", "imp"):
             a, size = old_lay[name]
             b, _ = self._lay[name]
-            self._st[b:b + size] = old[a:a + size]
+            self._st[b : b + size] = old[a : a + size]
         ich = self._lay["ich"][0]
         for c, ch in enumerate(channels):  # converter outputs carry over by channel name
             if ch in old_ch:
@@ -162,19 +178,37 @@ class ArrayPlant:
             dt = group * period
         prm = np.zeros(32 + 4 * nch)
         col = ph.collision
-        wt_c = (col.yield_gpa * 1e9) ** 0.625 * (col.e_star_gpa * 1e9) ** -0.5 * col.density_kg_m3 ** -0.125
+        wt_c = (col.yield_gpa * 1e9) ** 0.625 * (col.e_star_gpa * 1e9) ** -0.5 * col.density_kg_m3**-0.125
         a, b, h = ph.mpm.dimensions_mm
         area = a * b * MM * MM if ph.mpm.shape == "cuboid" else math.pi * (a * MM / 2) ** 2
         lg = ph.friction.lugre
         sb = ph.friction.stribeck
-        vals = [dt, ph.mpm.mass_mg * 1e-6, ph.plate.mass_mg * 1e-6, ph.gravity_m_s2, self._half,
-                ph.gravity_m_s2 * ph.plate.tilt_mrad[0] * 1e-3, ph.gravity_m_s2 * ph.plate.tilt_mrad[1] * 1e-3,
-                ph.plate.size_mm[0] / 2 * MM, ph.plate.size_mm[1] / 2 * MM, a / 2 * MM, b / 2 * MM,
-                # Hooke's law of seed 000 Eq. 13: k = E A / H
-                ph.mpm_young_gpa * 1e9 * area / (h * MM), ph.geometry.mpm_protrusion_mm * MM,
-                sb.v0_mm_s * MM, sb.zeta_s_per_mm / MM, col.restitution, wt_c,
-                lg.sigma0_per_um / UM, lg.sigma1_s_per_m, lg.sigma2_s_per_m, lg.vs_mm_s * MM,
-                ph.friction.structure.mu_s, ph.friction.structure.mu_k]
+        vals = [
+            dt,
+            ph.mpm.mass_mg * 1e-6,
+            ph.plate.mass_mg * 1e-6,
+            ph.gravity_m_s2,
+            self._half,
+            ph.gravity_m_s2 * ph.plate.tilt_mrad[0] * 1e-3,
+            ph.gravity_m_s2 * ph.plate.tilt_mrad[1] * 1e-3,
+            ph.plate.size_mm[0] / 2 * MM,
+            ph.plate.size_mm[1] / 2 * MM,
+            a / 2 * MM,
+            b / 2 * MM,
+            # Hooke's law of seed 000 Eq. 13: k = E A / H
+            ph.mpm_young_gpa * 1e9 * area / (h * MM),
+            ph.geometry.mpm_protrusion_mm * MM,
+            sb.v0_mm_s * MM,
+            sb.zeta_s_per_mm / MM,
+            col.restitution,
+            wt_c,
+            lg.sigma0_per_um / UM,
+            lg.sigma1_s_per_m,
+            lg.sigma2_s_per_m,
+            lg.vs_mm_s * MM,
+            ph.friction.structure.mu_s,
+            ph.friction.structure.mu_k,
+        ]
         prm[: len(vals)] = vals
         for c, ch in enumerate(channels):
             conv = rig.converter_by_channel.get(ch)
@@ -183,7 +217,7 @@ class ArrayPlant:
             tau = conv.lag_ms * 1e-3
             alpha = 1.0 if tau == 0 else -math.expm1(-dt / tau)
             # The current source saturates at its own maximum and at ±10 A (seed 001 §4.1).
-            prm[32 + 4 * c: 36 + 4 * c] = (conv.gain_a_per_v, conv.offset_a, min(conv.max_current_a, 10.0), alpha)
+            prm[32 + 4 * c : 36 + 4 * c] = (conv.gain_a_per_v, conv.offset_a, min(conv.max_current_a, 10.0), alpha)
         iprm = np.zeros(8 + 4 * self._n, dtype=np.int64)
         iprm[0] = _MODELS[ph.friction.model]
         iprm[1] = group
@@ -225,9 +259,27 @@ class ArrayPlant:
         hc = np.empty((rows_max, self._n, 2))
         hn = np.empty((rows_max, self._n))
         m = self.maps
-        rows = kernel.advance(v, n, self._st, self._ist, float(m.axis_m[0]), float(m.axis_m[1] - m.axis_m[0]),
-                              m.magnetic_n, m.coil_x_n_per_a, m.coil_y_n_per_a, self._prm, self._iprm,
-                              self._mu_s, self._mu_k, self._cav, he, hp, hm, hc, hn)
+        rows = kernel.advance(
+            v,
+            n,
+            self._st,
+            self._ist,
+            float(m.axis_m[0]),
+            float(m.axis_m[1] - m.axis_m[0]),
+            m.magnetic_n,
+            m.coil_x_n_per_a,
+            m.coil_y_n_per_a,
+            self._prm,
+            self._iprm,
+            self._mu_s,
+            self._mu_k,
+            self._cav,
+            he,
+            hp,
+            hm,
+            hc,
+            hn,
+        )
         t = t_start_s + (k0 + he * np.arange(rows)) / sample_rate_hz
         hist = self._hist
         hist.t_s.append(t)
@@ -246,7 +298,7 @@ class ArrayPlant:
 
     def _plate_m(self) -> F64:
         o = self._lay["plate"][0]
-        return np.asarray(self._st[o:o + 2] - self._plate_start, dtype=np.float64)
+        return np.asarray(self._st[o : o + 2] - self._plate_start, dtype=np.float64)
 
     def plate_position_um(self) -> tuple[float, float]:
         """True plate position (mass centre), µm, relative to where it started."""
@@ -266,7 +318,7 @@ class ArrayPlant:
     def mpm_positions_um(self) -> dict[str, tuple[float, float]]:
         """Each MPM's offset from the centre of its cavity, µm."""
         o = self._lay["pos"][0]
-        pos = self._st[o:o + 2 * self._n].reshape(self._n, 2) / UM
+        pos = self._st[o : o + 2 * self._n].reshape(self._n, 2) / UM
         return {a: (float(p[0]), float(p[1])) for a, p in zip(self.actuators, pos, strict=True)}
 
     def corners(self) -> dict[str, str]:
@@ -293,13 +345,19 @@ class ArrayPlant:
             ``t_s`` (rows,); ``plate_um`` (rows, 2); ``mpm_um`` (rows, actuators, 2): MPM
             offsets in their cavities; ``coil_a`` (rows, actuators, 2): x and y coil currents
             after the converters; ``glass_normal_n`` (rows, actuators): smallest normal force
-            on the glass layer since the previous row (0: the MPM jumped; NaN before the first step). Actuators in rig order (``self.actuators``).
+            on the glass layer since the previous row (0: the MPM jumped; NaN before the first
+            step). Actuators in rig order (``self.actuators``).
         """
         h = self._hist
         n = self._n
         if not h.t_s:
-            return {"t_s": np.zeros(0), "plate_um": np.zeros((0, 2)), "mpm_um": np.zeros((0, n, 2)),
-                    "coil_a": np.zeros((0, n, 2)), "glass_normal_n": np.zeros((0, n))}
+            return {
+                "t_s": np.zeros(0),
+                "plate_um": np.zeros((0, 2)),
+                "mpm_um": np.zeros((0, n, 2)),
+                "coil_a": np.zeros((0, n, 2)),
+                "glass_normal_n": np.zeros((0, n)),
+            }
         return {
             "t_s": np.concatenate(h.t_s),
             "plate_um": (np.concatenate(h.plate_m) - self._plate_start) / UM,
@@ -310,7 +368,8 @@ class ArrayPlant:
 
     def counters(self) -> dict[str, int]:
         """Integrator work so far: steps integrated (the others were skipped at rest), support solves, sweeps."""
-        return {"steps": int(self._ist[-2]), "support_solves": int(self._ist[-1]), "pgs_sweeps": int(self._ist[-6])}
+        ist = self._ist
+        return {"steps": int(ist[-2]), "support_solves": int(ist[-1]), "pgs_sweeps": int(ist[-6])}
 
     @property
     def first_block_s(self) -> float | None:

@@ -12,8 +12,9 @@ from daqctl.sim_backend.physics.plant import ArrayPlant, attach_plant, plate_mot
 from daqctl.sim_backend.simdaq import SimDaq
 
 
-def play_on_plant(rig: Rig, sequence: dict[str, Any], *, seed: int | None = None,
-                  plant: ArrayPlant | None = None) -> tuple[ArrayPlant, CompiledSequence, dict[str, object]]:
+def play_on_plant(
+    rig: Rig, sequence: dict[str, Any], *, seed: int | None = None, plant: ArrayPlant | None = None
+) -> tuple[ArrayPlant, CompiledSequence, dict[str, object]]:
     """Compile ``sequence`` for ``rig``, stream it on a virtual-time :class:`SimDaq` driving the plant.
 
     Args:
