@@ -56,7 +56,22 @@ def build_nidaqmx(rig: Rig, *, grpc: str | None = None, session_name: str = "daq
     except ImportError as e:
         raise ConfigError(f"the nidaqmx backend is not available: {e}", code="config.backend") from None
     driver = NidaqmxDriver(rig.daq, grpc_address=grpc, session_name=session_name)
-    return RigController(rig, driver)
+    plant: Any = None
+    reporter: PlateReporter | None = None
+    if grpc is not None and rig.physics is not None:
+        # A simulated device server also answers for its plant; a real one does not (None).
+        from daqctl.sim_backend.physics import plate_motion
+        from daqctl.sim_backend.plant_service import RemotePlant
+
+        plant = RemotePlant.connect(grpc)
+        if plant is not None:
+            remote = plant
+
+            def reporter(compiled: Any, start_s: float) -> dict[str, Any]:
+                motion: dict[str, Any] = plate_motion(remote, compiled, t0_s=remote.generation_start_s)
+                return motion
+
+    return RigController(rig, driver, plant=plant, plate_reporter=reporter)
 
 
 def build_controller(

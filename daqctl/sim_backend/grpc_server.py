@@ -892,11 +892,13 @@ IMPLEMENTED_RPCS: tuple[str, ...] = tuple(
 class SimGrpcServer:
     """A running simulated device server: ``.port``, ``.simdaq``, ``.servicer``, ``.stop()``."""
 
-    def __init__(self, server: Any, port: int, simdaq: SimDaq, servicer: SimDaqmxServicer) -> None:
+    def __init__(self, server: Any, port: int, simdaq: SimDaq, servicer: SimDaqmxServicer, plant: Any = None) -> None:
         self._server = server
         self.port = port
         self.simdaq = simdaq
         self.servicer = servicer
+        #: The physics of the array and plate the card drives (``None`` without ``[physics]``).
+        self.plant = plant
 
     @property
     def address(self) -> str:
@@ -921,6 +923,8 @@ def start_server(
     simdaq: SimDaq | None = None,
     speed: float = math.inf,
     orphan_timeout_s: float = 10.0,
+    physics: bool = True,
+    record: bool = True,
 ) -> SimGrpcServer:
     """Start a simulated NI-DAQmx gRPC device server for ``rig``'s card.
 
@@ -932,29 +936,46 @@ def start_server(
             one on ``speed`` otherwise.
         speed: ``math.inf`` for virtual time, 1.0 for real time.
         orphan_timeout_s: A running generation left without RPCs this long is aborted to 0 V.
+        physics: When the server makes its own card and the rig has a ``[physics]`` table, attach
+            the simulated array and plate, and answer ``daqctl.sim.v1.Plant`` beside NI's service.
+        record: Keep the played samples on the server's card (tests); ``serve`` runs without.
 
     Returns:
         The running server.
     """
-    sim = simdaq if simdaq is not None else SimDaq(pci6733_capabilities(rig.daq), speed=speed)
+    sim = simdaq if simdaq is not None else SimDaq(pci6733_capabilities(rig.daq), speed=speed, record=record)
+    plant = None
+    if simdaq is None and physics and rig.physics is not None:
+        from daqctl.sim_backend.physics import ArrayPlant, attach_plant
+
+        # Compile the physics (numba, force maps) on a throwaway plant before any client
+        # connects: a cold compile inside a generation would outlast the client's wait timeout.
+        ArrayPlant(rig).on_played(
+            0.0, rig.daq.sample_rate_hz, tuple(rig.daq.channels), np.zeros((len(rig.daq.channels), 64))
+        )
+        plant = attach_plant(sim, rig)
     servicer = SimDaqmxServicer(rig, sim, orphan_timeout_s=orphan_timeout_s)
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=16, thread_name_prefix="sim-grpc"),
         options=[("grpc.max_receive_message_length", MAX_MESSAGE_BYTES)],
     )
     pb_grpc.add_NiDAQmxServicer_to_server(servicer, server)
+    if plant is not None:
+        from daqctl.sim_backend.plant_service import plant_handler
+
+        server.add_generic_rpc_handlers((plant_handler(plant, sim),))
     bound = server.add_insecure_port(f"{host}:{port}")
     if bound == 0:
         servicer.shutdown()
         raise DaqError(f"cannot bind the simulated gRPC server to {host}:{port}", code="daq.grpc_bind")
     server.start()
     log.info("simulated NI-DAQmx gRPC server for %s (%s) on %s:%d", rig.daq.device, rig.daq.model, host, bound)
-    return SimGrpcServer(server, bound, sim, servicer)
+    return SimGrpcServer(server, bound, sim, servicer, plant)
 
 
 def serve(rig: Rig, host: str = "127.0.0.1", port: int = 31763, *, speed: float = math.inf) -> None:
     """Run the simulated device server until interrupted (``daqctl sim-grpc-server``)."""
-    srv = start_server(rig, host=host, port=port, speed=speed)
+    srv = start_server(rig, host=host, port=port, speed=speed, record=False)
     print(f"simulated NI-DAQmx gRPC server: {rig.daq.model} as {rig.daq.device} on {host}:{srv.port}", flush=True)
     try:
         srv.wait()

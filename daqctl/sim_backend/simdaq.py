@@ -106,7 +106,7 @@ class SimDaq(AnalogOutputBase):
         *,
         speed: float = math.inf,
         record: bool = True,
-        max_record_samples: int = 20_000_000,
+        max_record_samples: int = 2_000_000,
     ) -> None:
         super().__init__(capabilities or pci6733_capabilities())
         if not speed > 0:
@@ -125,6 +125,7 @@ class SimDaq(AnalogOutputBase):
         self._virtual_s = 0.0
         self._wall_origin = time.monotonic()
         self._running = False
+        self._started_once = False
         self._abort_event = threading.Event()
         self._fault: _ArmedFault | None = None
         self._pending_error: DaqError | None = None
@@ -172,6 +173,11 @@ class SimDaq(AnalogOutputBase):
         if not blocks:
             return np.zeros(0), np.zeros((len(chans or ()), 0))
         return np.concatenate(times), np.concatenate(blocks, axis=1)
+
+    @property
+    def generation_start_s(self) -> float | None:
+        """Clock time of the first sample of the last generation started (``None`` before any)."""
+        return self._t0 if self._started_once else None
 
     def play_due(self) -> None:
         """Real-time mode: play (and pass to the listeners) every sample the sample clock has reached.
@@ -241,6 +247,7 @@ class SimDaq(AnalogOutputBase):
     def _start(self) -> None:
         self._check_lost()
         self._running = True
+        self._started_once = True
         self._t0 = self.clock_s()
         self._start_wall = time.monotonic()
         if not self.realtime:

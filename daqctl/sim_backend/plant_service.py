@@ -1,0 +1,135 @@
+"""The simulated plant, reachable beside the simulated NI-DAQmx gRPC device server.
+
+NI's gRPC protocol carries samples, not physics. So that ``daqctl run --backend
+nidaqmx --grpc HOST:PORT`` against ``daqctl sim-grpc-server`` reports the same
+plate motion as ``--backend sim``, the simulated server also answers a small
+service of its own, ``daqctl.sim.v1.Plant``, on the same port: JSON messages over
+gRPC generic handlers (no generated code). A real NI device server answers
+UNIMPLEMENTED, and the client then simply reports no plate.
+
+:class:`RemotePlant` has the read side of
+:class:`~daqctl.sim_backend.physics.ArrayPlant` that
+:func:`~daqctl.sim_backend.physics.plate_motion` uses, so the same function
+computes the report on either side.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+import grpc
+import numpy as np
+from numpy.typing import NDArray
+
+from daqctl.sim_backend.simdaq import SimDaq
+
+log = logging.getLogger(__name__)
+
+SERVICE = "daqctl.sim.v1.Plant"
+
+
+def _encode(obj: Any) -> bytes:
+    return json.dumps(obj).encode()
+
+
+def _decode(data: bytes) -> Any:
+    return json.loads(data) if data else {}
+
+
+def plant_handler(plant: Any, simdaq: SimDaq) -> grpc.GenericRpcHandler:
+    """The ``daqctl.sim.v1.Plant`` service over ``plant`` (an ArrayPlant) driven by ``simdaq``."""
+
+    def status(request: Any, context: Any) -> dict[str, Any]:
+        return {
+            "generation_start_s": simdaq.generation_start_s,
+            "plate_position_um": list(plant.plate_position_um()),
+            "corners": plant.corners(),
+        }
+
+    def camera(request: Any, context: Any) -> dict[str, Any]:
+        # One reading, one draw of the camera's noise: as in-process, a call is one photograph.
+        return {"camera_position_um": list(plant.camera_position_um())}
+
+    def positions_at(request: Any, context: Any) -> dict[str, Any]:
+        times = np.asarray(request.get("times_s", []), dtype=np.float64)
+        if times.size > 1_000_000 or not np.isfinite(times).all():
+            context.abort(grpc.StatusCode.INVALID_ARGUMENT, "times_s: at most 1e6 finite times")
+        x, y = plant.positions_at_um(times)
+        return {"x_um": np.asarray(x).tolist(), "y_um": np.asarray(y).tolist()}
+
+    def unary(fn: Any) -> grpc.RpcMethodHandler:
+        return grpc.unary_unary_rpc_method_handler(fn, request_deserializer=_decode, response_serializer=_encode)
+
+    return grpc.method_handlers_generic_handler(
+        SERVICE, {"Status": unary(status), "Camera": unary(camera), "PositionsAt": unary(positions_at)}
+    )
+
+
+class RemotePlant:
+    """Client of ``daqctl.sim.v1.Plant``: the plant of a simulated device server, read over gRPC."""
+
+    def __init__(self, address: str, *, timeout_s: float = 5.0) -> None:
+        self._channel = grpc.insecure_channel(address)
+        self._timeout_s = timeout_s
+        self._status = self._channel.unary_unary(
+            f"/{SERVICE}/Status", request_serializer=_encode, response_deserializer=_decode
+        )
+        self._positions = self._channel.unary_unary(
+            f"/{SERVICE}/PositionsAt", request_serializer=_encode, response_deserializer=_decode
+        )
+        self._camera = self._channel.unary_unary(
+            f"/{SERVICE}/Camera", request_serializer=_encode, response_deserializer=_decode
+        )
+
+    @classmethod
+    def connect(cls, address: str, *, timeout_s: float = 2.0) -> RemotePlant | None:
+        """The server's plant, or ``None`` when the server has none (a real NI device server)."""
+        remote = cls(address, timeout_s=timeout_s)
+        try:
+            remote.status()
+        except grpc.RpcError as e:
+            log.info("no simulated plant at %s (%s): plate motion not reported", address, e.code())
+            remote.close()
+            return None
+        return remote
+
+    def close(self) -> None:
+        """Close the channel."""
+        self._channel.close()
+
+    def status(self) -> dict[str, Any]:
+        """Generation start time, plate pose, MPM corners."""
+        out: dict[str, Any] = self._status({}, timeout=self._timeout_s)
+        return out
+
+    @property
+    def generation_start_s(self) -> float | None:
+        """Server clock time of the last generation's first sample."""
+        t = self.status()["generation_start_s"]
+        return None if t is None else float(t)
+
+    @property
+    def first_block_s(self) -> float | None:
+        """Same as :attr:`generation_start_s` (what plate_motion falls back on)."""
+        return self.generation_start_s
+
+    def positions_at_um(self, times_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Plate position at server-clock times, µm."""
+        r = self._positions({"times_s": np.asarray(times_s, dtype=np.float64).tolist()}, timeout=self._timeout_s)
+        return np.asarray(r["x_um"], dtype=np.float64), np.asarray(r["y_um"], dtype=np.float64)
+
+    def plate_position_um(self) -> tuple[float, float]:
+        """True plate pose, µm."""
+        x, y = self.status()["plate_position_um"]
+        return float(x), float(y)
+
+    def camera_position_um(self) -> tuple[float, float]:
+        """What the simulated camera reads, µm."""
+        x, y = self._camera({}, timeout=self._timeout_s)["camera_position_um"]
+        return float(x), float(y)
+
+    def corners(self) -> dict[str, str]:
+        """Each simulated MPM's corner."""
+        return dict(self.status()["corners"])

@@ -1,0 +1,50 @@
+"""`--backend nidaqmx` against the simulated device server reports what `--backend sim` reports, plate included."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from daqctl.backends import build_controller, build_simulator
+from daqctl.config import Rig
+from daqctl.sequence import parse_sequence
+from daqctl.sim_backend.grpc_server import start_server
+from daqctl.sim_backend.plant_service import RemotePlant
+
+STEPS: dict[str, Any] = {
+    "items": [
+        {"type": "step", "axis": "x", "direction": "+", "driving_a": 3, "holding_a": 1, "return_a": 7, "repeat": 2},
+        {"type": "step", "axis": "y", "direction": "+", "driving_a": 2, "return_a": 7},
+    ]
+}
+
+
+def test_same_summary_and_plate_motion_over_grpc(rig_2x2: Rig) -> None:
+    assert rig_2x2.physics is not None
+    seq = parse_sequence(STEPS)
+    local = build_simulator(rig_2x2)
+    with local:
+        expected = local.run(seq)
+    srv = start_server(rig_2x2)
+    try:
+        remote = build_controller(rig_2x2, "nidaqmx", grpc=srv.address)
+        with remote:
+            got = remote.run(seq)
+        assert srv.simdaq.all_zero()
+    finally:
+        srv.stop()
+    assert expected.plate is not None and len(expected.plate.steps_um) == 3
+    assert expected.plate.steps_um[0][0] > 10 and expected.plate.steps_um[2][1] > 10  # it did move, x then y
+    assert got.model_dump() == expected.model_dump()
+
+
+def test_a_server_without_physics_reports_no_plate(rig_2x2: Rig) -> None:
+    srv = start_server(rig_2x2, physics=False)
+    try:
+        assert srv.plant is None
+        assert RemotePlant.connect(srv.address) is None
+        c = build_controller(rig_2x2, "nidaqmx", grpc=srv.address)
+        with c:
+            s = c.run(parse_sequence(STEPS))
+        assert s.plate is None and s.outcome == "completed"
+    finally:
+        srv.stop()
