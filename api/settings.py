@@ -73,6 +73,8 @@ class ServiceSettings(BaseSettings):
         given: dict[str, object] = {}
         if isinstance(init_settings, InitSettingsSource):
             given = {k: v for k, v in init_settings.init_kwargs.items() if v is not None}
+            if "config_path" in given:  # the CLI's name for --config
+                given["config"] = given.pop("config_path")
         init = InitSettingsSource(settings_cls, init_kwargs=given)
         path = given.get("config") or os.environ.get("DAQCTL_CONFIG")
         sources: list[PydanticBaseSettingsSource] = [init, env_settings]
