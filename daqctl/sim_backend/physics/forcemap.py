@@ -168,11 +168,27 @@ def build_maps(physics: PhysicsConfig) -> ForceMaps:
     return ForceMaps(axis, f_mag.reshape(n, n, 3), maps[0], maps[1], map_key(physics))
 
 
+#: Maps already loaded in this process, by file (a plant per run must not re-read the disk).
+_LOADED: dict[Path, ForceMaps] = {}
+
+
 def load_maps(physics: PhysicsConfig, *, directory: Path | None = None) -> ForceMaps:
-    """The maps for ``physics``: read from the cache, or built and stored there."""
+    """The maps for ``physics``: from memory, else read from the cache, else built and stored there."""
     key = map_key(physics)
     d = directory or cache_dir()
     path = d / f"forcemap-{key}.npz"
+    hit = _LOADED.get(path)
+    if hit is not None:
+        return hit
+    maps = _read_or_build(physics, path, key)
+    for arr in (maps.axis_m, maps.magnetic_n, maps.coil_x_n_per_a, maps.coil_y_n_per_a):
+        arr.flags.writeable = False  # shared by every plant of this process
+    _LOADED[path] = maps
+    return maps
+
+
+def _read_or_build(physics: PhysicsConfig, path: Path, key: str) -> ForceMaps:
+    d = path.parent
     if path.exists():
         try:
             with np.load(path) as z:

@@ -186,9 +186,11 @@ def solve_support(
     h = 0.0
     a = 0.0
     b = 0.0
+    mat = np.zeros((3, 3))
+    rhs = np.zeros(3)
     for _ in range(4 * tot):
-        mat = np.zeros((3, 3))
-        rhs = np.zeros(3)
+        mat[:, :] = 0.0
+        rhs[:] = 0.0
         rhs[0] = weight / k_mpm
         cnt = 0
         for j in range(tot):
