@@ -50,8 +50,11 @@ def build_auth(settings: ServiceSettings) -> TokenAuth:
     if not triples:
         path = settings.state_dir / TOKEN_FILE
         triples = [("generated", "operator", load_or_create_token(path))]
-        log.warning("no API token configured: using the generated operator token in %s", path,
-                    extra={"event": "auth.generated_token", "path": str(path)})
+        log.warning(
+            "no API token configured: using the generated operator token in %s",
+            path,
+            extra={"event": "auth.generated_token", "path": str(path)},
+        )
     return TokenAuth(triples)
 
 
@@ -62,14 +65,34 @@ async def open_container(settings: ServiceSettings) -> Container:
     settings.state_dir.mkdir(parents=True, exist_ok=True)
     journal = Journal(settings.state_dir / JOURNAL_FILE)
     bus = EventBus()
-    scheduler = Scheduler(controller, journal, bus, backend=settings.backend, limits=SchedulerLimits(
-        max_queue=settings.max_queue, max_sequence_s=settings.max_sequence_s, max_segments=settings.max_segments,
-        cancel_wait_s=settings.cancel_wait_s))
+    scheduler = Scheduler(
+        controller,
+        journal,
+        bus,
+        backend=settings.backend,
+        limits=SchedulerLimits(
+            max_queue=settings.max_queue,
+            max_sequence_s=settings.max_sequence_s,
+            max_segments=settings.max_segments,
+            cancel_wait_s=settings.cancel_wait_s,
+        ),
+    )
     auth = build_auth(settings)
     # On the simulator, play 10 ms of 0 A once so its physics is compiled before the first job.
-    warm_up = parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]}) \
-        if settings.backend == "sim" else None
+    warm_up = (
+        parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]})
+        if settings.backend == "sim"
+        else None
+    )
     await scheduler.start(warm_up=warm_up)
-    log.info("service ready", extra={"event": "service.ready", "rig": rig.name, "backend": settings.backend,
-                                     "state_dir": str(settings.state_dir), "sim_speed": settings.sim_speed})
+    log.info(
+        "service ready",
+        extra={
+            "event": "service.ready",
+            "rig": rig.name,
+            "backend": settings.backend,
+            "state_dir": str(settings.state_dir),
+            "sim_speed": settings.sim_speed,
+        },
+    )
     return Container(settings=settings, scheduler=scheduler, auth=auth, bus=bus)

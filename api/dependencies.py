@@ -52,8 +52,9 @@ SchedulerDep = Annotated[Scheduler, Depends(get_scheduler)]
 BusDep = Annotated[EventBus, Depends(get_bus)]
 
 
-def get_principal(container: ContainerDep,
-                  credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]) -> Principal:
+def get_principal(
+    container: ContainerDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
+) -> Principal:
     """Whoever holds a valid token, whatever its role (viewer reads; e-stop needs no more)."""
     return container.auth.authenticate(credentials.credentials if credentials is not None else None)
 

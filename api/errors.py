@@ -71,8 +71,9 @@ def status_for(err: DaqctlError) -> int:
 
 def error_response(status: int, info: ErrorInfo, headers: dict[str, str] | None = None) -> JSONResponse:
     """A JSON error response with the one body shape."""
-    return JSONResponse(ErrorBody(error=info).model_dump(mode="json", exclude_none=True), status_code=status,
-                        headers=headers)
+    return JSONResponse(
+        ErrorBody(error=info).model_dump(mode="json", exclude_none=True), status_code=status, headers=headers
+    )
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
@@ -105,14 +106,19 @@ def validation_info(exc: RequestValidationError) -> tuple[int, ErrorInfo]:
         ctx = e.get("ctx") or {}
         limit = next((ctx[k] for k in _LIMIT_KEYS if k in ctx), None)
         value = e.get("input")
-        problems.append(Located(loc=_format_loc(tuple(e.get("loc", ()))),
-                                message=str(e.get("msg", "invalid")).removeprefix("Value error, "),
-                                value=_scalar(value) if value is not None else None,
-                                limit=_scalar(limit) if limit is not None else None))
+        problems.append(
+            Located(
+                loc=_format_loc(tuple(e.get("loc", ()))),
+                message=str(e.get("msg", "invalid")).removeprefix("Value error, "),
+                value=_scalar(value) if value is not None else None,
+                limit=_scalar(limit) if limit is not None else None,
+            )
+        )
     if malformed:
         return 400, ErrorInfo(code="request.json", message="the body is not valid JSON", problems=problems)
-    return 422, ErrorInfo(code="request.invalid", message=f"invalid request ({len(problems)} problem(s))",
-                          problems=problems)
+    return 422, ErrorInfo(
+        code="request.invalid", message=f"invalid request ({len(problems)} problem(s))", problems=problems
+    )
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -122,8 +128,9 @@ def install_error_handlers(app: FastAPI) -> None:
         assert isinstance(exc, DaqctlError)
         status = status_for(exc)
         if status >= 500:
-            log.error("request failed: %s", exc, extra={"event": "http.error", "code": exc.code,
-                                                        "path": request.url.path})
+            log.error(
+                "request failed: %s", exc, extra={"event": "http.error", "code": exc.code, "path": request.url.path}
+            )
         headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
         if status in (429, 503):
             headers = {"Retry-After": "1"}
@@ -136,8 +143,11 @@ def install_error_handlers(app: FastAPI) -> None:
 
     async def on_http(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, StarletteHTTPException)
-        return error_response(exc.status_code, ErrorInfo(code=f"http.{exc.status_code}", message=str(exc.detail)),
-                              dict(exc.headers) if exc.headers else None)
+        return error_response(
+            exc.status_code,
+            ErrorInfo(code=f"http.{exc.status_code}", message=str(exc.detail)),
+            dict(exc.headers) if exc.headers else None,
+        )
 
     async def on_unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error", extra={"event": "http.internal", "path": request.url.path})

@@ -34,18 +34,26 @@ class _ServiceCollector(Collector):
         for state in _STATES:
             jobs.add_metric([state], counts.get(state, 0))
         yield jobs
-        yield CounterMetricFamily("daqctl_pulses_played", "Pulses played since the service started",
-                                  value=s.controller.pulses_played)
-        yield CounterMetricFamily("daqctl_estops", "E-stops latched through the API since start",
-                                  value=s.stats.estops)
-        yield CounterMetricFamily("daqctl_interlock_trips",
-                                  "Sequences an interlock refused (validate, submit or run) since start",
-                                  value=s.controller.interlocks.trips)
-        yield CounterMetricFamily("daqctl_job_interlock_trips", "Jobs failed by an interlock at run time",
-                                  value=s.stats.runtime_interlock_trips)
+        yield CounterMetricFamily(
+            "daqctl_pulses_played", "Pulses played since the service started", value=s.controller.pulses_played
+        )
+        yield CounterMetricFamily("daqctl_estops", "E-stops latched through the API since start", value=s.stats.estops)
+        yield CounterMetricFamily(
+            "daqctl_interlock_trips",
+            "Sequences an interlock refused (validate, submit or run) since start",
+            value=s.controller.interlocks.trips,
+        )
+        yield CounterMetricFamily(
+            "daqctl_job_interlock_trips",
+            "Jobs failed by an interlock at run time",
+            value=s.stats.runtime_interlock_trips,
+        )
         yield GaugeMetricFamily("daqctl_queue_length", "Jobs waiting", value=s.status().queue_length)
-        yield GaugeMetricFamily("daqctl_estop_latched", "1 while the e-stop is latched",
-                                value=1.0 if s.controller.interlocks.estop_latched else 0.0)
+        yield GaugeMetricFamily(
+            "daqctl_estop_latched",
+            "1 while the e-stop is latched",
+            value=1.0 if s.controller.interlocks.estop_latched else 0.0,
+        )
         yield GaugeMetricFamily("daqctl_event_streams", "Open event streams", value=s.bus.subscribers)
 
 
@@ -54,10 +62,13 @@ class Metrics:
 
     def __init__(self) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
-        self.latency = Histogram("daqctl_http_request_duration_seconds", "HTTP request latency",
-                                 ["method", "route", "status"], registry=self.registry,
-                                 buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0,
-                                          10.0))
+        self.latency = Histogram(
+            "daqctl_http_request_duration_seconds",
+            "HTTP request latency",
+            ["method", "route", "status"],
+            registry=self.registry,
+            buckets=(0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0),
+        )
         self._scheduler: Scheduler | None = None
         self.registry.register(_ServiceCollector(lambda: self._scheduler))
 

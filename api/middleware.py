@@ -59,8 +59,12 @@ class RequestMiddleware:
                 body = await self._read_limited(scope, receive)
                 if body is None:
                     status[0] = 413
-                    resp = error_response(413, ErrorInfo(
-                        code="request.too_large", message=f"the body is larger than {self.max_body_bytes} bytes"))
+                    resp = error_response(
+                        413,
+                        ErrorInfo(
+                            code="request.too_large", message=f"the body is larger than {self.max_body_bytes} bytes"
+                        ),
+                    )
                     await resp(scope, receive, send_wrapper)
                     return
                 receive = _replay(body, receive)
@@ -69,14 +73,28 @@ class RequestMiddleware:
             dt = time.perf_counter() - t0
             route: Any = scope.get("route")
             template = getattr(route, "path", None) or "unmatched"
-            if template != "unmatched" and scope["path"].startswith(self.api_prefix) and not template.startswith(
-                    self.api_prefix):
+            if (
+                template != "unmatched"
+                and scope["path"].startswith(self.api_prefix)
+                and not template.startswith(self.api_prefix)
+            ):
                 template = self.api_prefix + template  # routers included under a prefix keep their own path
             self.metrics.observe_request(scope["method"], template, status[0], dt)
-            log.info("%s %s %d", scope["method"], scope["path"], status[0], extra={
-                "event": "http.request", "request_id": request_id, "method": scope["method"],
-                "path": scope["path"], "status": status[0], "duration_ms": round(dt * 1000, 3),
-                "client": (scope.get("client") or ("", 0))[0]})
+            log.info(
+                "%s %s %d",
+                scope["method"],
+                scope["path"],
+                status[0],
+                extra={
+                    "event": "http.request",
+                    "request_id": request_id,
+                    "method": scope["method"],
+                    "path": scope["path"],
+                    "status": status[0],
+                    "duration_ms": round(dt * 1000, 3),
+                    "client": (scope.get("client") or ("", 0))[0],
+                },
+            )
 
     async def _read_limited(self, scope: Scope, receive: Receive) -> bytes | None:
         for name, value in scope.get("headers", []):

@@ -71,8 +71,9 @@ def create_app(settings: ServiceSettings) -> FastAPI:
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(openapi.router)
-    app.add_middleware(RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics,
-                       api_prefix=API_PREFIX)
+    app.add_middleware(
+        RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics, api_prefix=API_PREFIX
+    )
     return app
 
 
@@ -107,10 +108,22 @@ def run(settings: ServiceSettings) -> int:
         log.error("cannot start: %s", e, extra={"event": "service.config_error", "code": e.code})
         return 2
     app = create_app(settings)
-    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None, access_log=False,
-                            lifespan="on", timeout_graceful_shutdown=5, server_header=False)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_config=None,
+        access_log=False,
+        lifespan="on",
+        timeout_graceful_shutdown=5,
+        server_header=False,
+    )
     server = _Server(config, app)
-    log.info("starting on http://%s:%d", settings.host, settings.port,
-             extra={"event": "service.starting", "host": settings.host, "port": settings.port})
+    log.info(
+        "starting on http://%s:%d",
+        settings.host,
+        settings.port,
+        extra={"event": "service.starting", "host": settings.host, "port": settings.port},
+    )
     server.run()
     return 0 if server.started else 1

@@ -48,7 +48,8 @@ class ServiceSettings(BaseSettings):
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
     state_dir: Path = Field(default=Path("state"), description="journal, generated token")
     sim_speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = Field(
-        default=1.0, description="simulator: device seconds per wall second (1.0 = real time, as on the card)")
+        default=1.0, description="simulator: device seconds per wall second (1.0 = real time, as on the card)"
+    )
     grpc: str | None = Field(default=None, description="nidaqmx over NI's gRPC device server, host:port")
     tokens: list[TokenConfig] = Field(default_factory=list)
     api_token: SecretStr | None = Field(default=None, description="DAQCTL_API_TOKEN: one operator token")
@@ -88,7 +89,8 @@ class ServiceSettings(BaseSettings):
     def token_triples(self) -> list[tuple[str, Literal["viewer", "operator"], str]]:
         """Every configured token as ``(name, role, secret)``."""
         out: list[tuple[str, Literal["viewer", "operator"], str]] = [
-            (t.name, t.role, t.token.get_secret_value()) for t in self.tokens]
+            (t.name, t.role, t.token.get_secret_value()) for t in self.tokens
+        ]
         if self.api_token is not None and self.api_token.get_secret_value():
             out.append(("api-token", "operator", self.api_token.get_secret_value()))
         return out

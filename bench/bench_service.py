@@ -32,8 +32,12 @@ import httpx
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "bench-operator-token-0123456789"
-STEP = {"pulse_ms": 20, "items": [{"type": "step", "axis": "x", "direction": "+", "driving_a": 3, "holding_a": 1,
-                                   "return_a": 7, "repeat": 1}]}
+STEP = {
+    "pulse_ms": 20,
+    "items": [
+        {"type": "step", "axis": "x", "direction": "+", "driving_a": 3, "holding_a": 1, "return_a": 7, "repeat": 1}
+    ],
+}
 
 
 def _port() -> int:
@@ -85,28 +89,46 @@ async def bench(url: str, requests: int, concurrency: int, estops: int) -> None:
         await _rate(c, "/api/v1/health", 200, concurrency)  # warm the connections
         health_rps, health_lat = await _rate(c, "/api/v1/health", requests, concurrency)
         status_rps, status_lat = await _rate(c, "/api/v1/status", requests, concurrency)
-        print(f"GET /health  {health_rps:8.0f} req/s  p50 {_pct(health_lat, .5) * 1e3:6.2f} ms  "
-              f"p99 {_pct(health_lat, .99) * 1e3:6.2f} ms  (baseline)")
-        print(f"GET /status  {status_rps:8.0f} req/s  p50 {_pct(status_lat, .5) * 1e3:6.2f} ms  "
-              f"p99 {_pct(status_lat, .99) * 1e3:6.2f} ms  ({status_rps / health_rps:.2f}× baseline)")
+        print(
+            f"GET /health  {health_rps:8.0f} req/s  p50 {_pct(health_lat, 0.5) * 1e3:6.2f} ms  "
+            f"p99 {_pct(health_lat, 0.99) * 1e3:6.2f} ms  (baseline)"
+        )
+        print(
+            f"GET /status  {status_rps:8.0f} req/s  p50 {_pct(status_lat, 0.5) * 1e3:6.2f} ms  "
+            f"p99 {_pct(status_lat, 0.99) * 1e3:6.2f} ms  ({status_rps / health_rps:.2f}× baseline)"
+        )
 
         # The e-stop holds the queue, so the jobs below are committed and validated but not played:
         # what is measured is the API path (validate + journal fsync), not the queue's length.
         await c.post("/api/v1/estop", json={"reason": "bench: hold the queue"})
         n_jobs = max(concurrency * 4, 200)
         lat = await _submit(c, n_jobs, concurrency)
-        print(f"POST /jobs   {n_jobs} jobs, {concurrency} concurrent clients: p50 {_pct(lat, .5) * 1e3:7.2f} ms  "
-              f"p99 {_pct(lat, .99) * 1e3:7.2f} ms  max {max(lat) * 1e3:7.2f} ms")
-        base_p50 = _pct(health_lat, .5)
-        print(f"             p50 is {_pct(lat, .5) / base_p50:.1f}× /health's p50 at the same concurrency")
+        print(
+            f"POST /jobs   {n_jobs} jobs, {concurrency} concurrent clients: p50 {_pct(lat, 0.5) * 1e3:7.2f} ms  "
+            f"p99 {_pct(lat, 0.99) * 1e3:7.2f} ms  max {max(lat) * 1e3:7.2f} ms"
+        )
+        base_p50 = _pct(health_lat, 0.5)
+        print(f"             p50 is {_pct(lat, 0.5) / base_p50:.1f}× /health's p50 at the same concurrency")
         # Clear: reset fails nothing; cancel what the bench queued so the e-stop runs find it empty.
         await c.post("/api/v1/estop", json={"reason": "bench: fail the bench queue"})
         await c.post("/api/v1/estop/reset")
 
         controller_s: list[float] = []
         e2e_s: list[float] = []
-        long_job = {"pulse_ms": 20, "items": [{"type": "step", "axis": "x", "direction": "+", "driving_a": 3,
-                                               "holding_a": 1, "return_a": 7, "repeat": 100}]}
+        long_job = {
+            "pulse_ms": 20,
+            "items": [
+                {
+                    "type": "step",
+                    "axis": "x",
+                    "direction": "+",
+                    "driving_a": 3,
+                    "holding_a": 1,
+                    "return_a": 7,
+                    "repeat": 100,
+                }
+            ],
+        }
         for _ in range(estops):
             job_id = (await c.post("/api/v1/jobs", json={"sequence": long_job})).json()["id"]
             for _ in range(500):  # until it plays (bounded: 5 s)
@@ -125,10 +147,14 @@ async def bench(url: str, requests: int, concurrency: int, estops: int) -> None:
             st = (await c.get("/api/v1/status")).json()
             assert all(v == 0.0 for v in st["outputs_v"].values()), st["outputs_v"]
             await c.post("/api/v1/estop/reset")
-        print(f"e-stop → 0 V, controller (estop() call):  median {statistics.median(controller_s) * 1e6:8.1f} µs  "
-              f"max {max(controller_s) * 1e6:8.1f} µs  ({estops} runs, a job playing each time)")
-        print(f"e-stop → answer, client end to end:       median {statistics.median(e2e_s) * 1e3:8.2f} ms  "
-              f"max {max(e2e_s) * 1e3:8.2f} ms  (/health p50 {base_p50 * 1e3:.2f} ms)")
+        print(
+            f"e-stop → 0 V, controller (estop() call):  median {statistics.median(controller_s) * 1e6:8.1f} µs  "
+            f"max {max(controller_s) * 1e6:8.1f} µs  ({estops} runs, a job playing each time)"
+        )
+        print(
+            f"e-stop → answer, client end to end:       median {statistics.median(e2e_s) * 1e3:8.2f} ms  "
+            f"max {max(e2e_s) * 1e3:8.2f} ms  (/health p50 {base_p50 * 1e3:.2f} ms)"
+        )
 
 
 def main() -> int:
@@ -142,8 +168,13 @@ def main() -> int:
         env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
         env.update(DAQCTL_API_TOKEN=TOKEN, DAQCTL_LOG_LEVEL="warning")
         log = open(Path(tmp) / "server.log", "w")  # noqa: SIM115 - closed in finally, after the process
-        proc = subprocess.Popen([sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state",
-                                 "--sim-speed", "5"], cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state", "--sim-speed", "5"],
+            cwd=ROOT,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
         try:
             url = f"http://127.0.0.1:{port}"
             for _ in range(600):
@@ -155,8 +186,9 @@ def main() -> int:
             else:
                 print("server did not start", file=sys.stderr)
                 return 1
-            print(json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], "backend": "sim",
-                              "sim_speed": 5}))
+            print(
+                json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], "backend": "sim", "sim_speed": 5})
+            )
             asyncio.run(bench(url, args.requests, args.concurrency, args.estops))
         finally:
             proc.send_signal(signal.SIGTERM)

@@ -129,8 +129,12 @@ def _error_from(response: httpx.Response) -> ApiError:
     try:
         err = response.json()["error"]
         code, message = str(err["code"]), str(err["message"])
-        problems = [Problem(loc=str(p.get("loc", "")), message=str(p.get("message", "")), value=p.get("value"),
-                            limit=p.get("limit")) for p in err.get("problems", [])]
+        problems = [
+            Problem(
+                loc=str(p.get("loc", "")), message=str(p.get("message", "")), value=p.get("value"), limit=p.get("limit")
+            )
+            for p in err.get("problems", [])
+        ]
     except (ValueError, KeyError, TypeError):
         message = f"HTTP {status}: {response.text[:200]}"
     cls: type[ApiError] = ApiError
@@ -167,8 +171,14 @@ class Client:
         transport: An httpx transport (tests).
     """
 
-    def __init__(self, url: str, token: str | None = None, *, timeout_s: float = 30.0,
-                 transport: httpx.BaseTransport | None = None) -> None:
+    def __init__(
+        self,
+        url: str,
+        token: str | None = None,
+        *,
+        timeout_s: float = 30.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
         token = token if token is not None else os.environ.get("DAQCTL_API_TOKEN")
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.url = url.rstrip("/")
@@ -181,14 +191,23 @@ class Client:
     def __enter__(self) -> Client:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     # ---- transport ----------------------------------------------------------------------
 
-    def _request(self, method: str, path: str, *, json_body: Any = None, headers: dict[str, str] | None = None,
-                 params: dict[str, Any] | None = None, retries: int = 0) -> httpx.Response:
+    def _request(
+        self,
+        method: str,
+        path: str,
+        *,
+        json_body: Any = None,
+        headers: dict[str, str] | None = None,
+        params: dict[str, Any] | None = None,
+        retries: int = 0,
+    ) -> httpx.Response:
         last: httpx.TransportError | None = None
         for _ in range(retries + 1):
             try:
@@ -231,8 +250,13 @@ class Client:
                 connection safe.
         """
         key = idempotency_key or uuid.uuid4().hex
-        r = self._request("POST", f"{API}/jobs", json_body={"sequence": _document(sequence)},
-                          headers={"Idempotency-Key": key}, retries=1)
+        r = self._request(
+            "POST",
+            f"{API}/jobs",
+            json_body={"sequence": _document(sequence)},
+            headers={"Idempotency-Key": key},
+            retries=1,
+        )
         return JobAccepted.model_validate(r.json())
 
     def get_job(self, job_id: str) -> Job:
@@ -265,8 +289,9 @@ class Client:
 
     # ---- events -------------------------------------------------------------------------
 
-    def events(self, *, last_event_id: int | None = None,
-               read_timeout_s: float | None = 60.0) -> Generator[Event, None, None]:
+    def events(
+        self, *, last_event_id: int | None = None, read_timeout_s: float | None = 60.0
+    ) -> Generator[Event, None, None]:
         """Follow the event stream (blocking) until the server ends it or a read times out.
 
         Raises:
@@ -283,8 +308,9 @@ class Client:
                     raise _error_from(r)
                 yield from _parse_sse(r.iter_lines())
         except httpx.TransportError as e:
-            raise ServiceUnreachable(f"{self.url}: event stream: {type(e).__name__}: {e}",
-                                     code="client.unreachable") from None
+            raise ServiceUnreachable(
+                f"{self.url}: event stream: {type(e).__name__}: {e}", code="client.unreachable"
+            ) from None
 
     def wait(self, job_id: str, timeout: float = 600.0) -> Job:
         """Block until the job is finished (succeeded, failed, cancelled or interrupted).
@@ -319,8 +345,7 @@ class Client:
             return job
         raise JobTimeout(f"job {job_id} still {job.state} after {timeout:g} s", code="client.timeout")
 
-    def _events_then_check(self, job_id: str, last_id: int | None, *,
-                           read_timeout_s: float) -> Iterator[Event | Job]:
+    def _events_then_check(self, job_id: str, last_id: int | None, *, read_timeout_s: float) -> Iterator[Event | Job]:
         """Open the stream, then read the job (so nothing between the two is missed), then stream."""
         stream = self.events(last_event_id=last_id, read_timeout_s=read_timeout_s)
         try:

@@ -37,15 +37,28 @@ async def _frames(sub: Subscription, keepalive_s: float) -> AsyncIterator[str]:
         sub.close()
 
 
-@router.get("/events", summary="Live events (text/event-stream): job, estop, estop_reset, interlock",
-            response_class=StreamingResponse,
-            responses={200: {"content": {"text/event-stream": {"schema": {"type": "string"}}},
-                             "description": "an endless stream of events"}})
-async def events(bus: BusDep, settings: SettingsDep, _: ViewerDep,
-                 last_event_id: Annotated[str | None, Header(alias="Last-Event-ID", max_length=20)] = None,
-                 ) -> StreamingResponse:
+@router.get(
+    "/events",
+    summary="Live events (text/event-stream): job, estop, estop_reset, interlock",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            "description": "an endless stream of events",
+        }
+    },
+)
+async def events(
+    bus: BusDep,
+    settings: SettingsDep,
+    _: ViewerDep,
+    last_event_id: Annotated[str | None, Header(alias="Last-Event-ID", max_length=20)] = None,
+) -> StreamingResponse:
     """Each event is ``id``, ``event`` (kind) and ``data`` (JSON); comments keep idle links open."""
     after = int(last_event_id) if last_event_id is not None and last_event_id.isdigit() else None
     sub = bus.subscribe(after)
-    return StreamingResponse(_frames(sub, settings.sse_keepalive_s), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        _frames(sub, settings.sse_keepalive_s),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )

@@ -13,16 +13,34 @@ from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobState
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
 
 JobId = Annotated[str, Path(description="job id (32 hex digits)", pattern=r"^[0-9a-f]{32}$")]
-IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", min_length=1, max_length=200,
-                                              pattern=r"^[\x21-\x7e]+$",
-                                              description="same key + same body → the same job")]
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=200,
+        pattern=r"^[\x21-\x7e]+$",
+        description="same key + same body → the same job",
+    ),
+]
 
 
-@router.post("", status_code=202, summary="Queue a sequence (committed to the journal before the 202)",
-             responses={409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
-                        429: {"model": ErrorBody, "description": "queue full"}})
-async def submit_job(principal: OperatorDep, body: JobRequestDep, response: Response, scheduler: SchedulerDep,
-                     idempotency_key: IdempotencyKey = None) -> JobAccepted:
+@router.post(
+    "",
+    status_code=202,
+    summary="Queue a sequence (committed to the journal before the 202)",
+    responses={
+        409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
+        429: {"model": ErrorBody, "description": "queue full"},
+    },
+)
+async def submit_job(
+    principal: OperatorDep,
+    body: JobRequestDep,
+    response: Response,
+    scheduler: SchedulerDep,
+    idempotency_key: IdempotencyKey = None,
+) -> JobAccepted:
     """Check the sequence now (it is checked again right before it plays) and queue it."""
     job, created = await scheduler.submit(body.sequence, principal=principal, idempotency_key=idempotency_key)
     response.headers["Location"] = f"/api/v1/jobs/{job.id}"
@@ -32,25 +50,36 @@ async def submit_job(principal: OperatorDep, body: JobRequestDep, response: Resp
 
 
 @router.get("", summary="Jobs, newest first")
-async def list_jobs(scheduler: SchedulerDep, _: ViewerDep,
-                    state: Annotated[JobState | None, Query(description="only jobs in this state")] = None,
-                    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-                    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0) -> JobList:
+async def list_jobs(
+    scheduler: SchedulerDep,
+    _: ViewerDep,
+    state: Annotated[JobState | None, Query(description="only jobs in this state")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+) -> JobList:
     """A page of the journal."""
     jobs, total = scheduler.list_jobs(state=state, limit=limit, offset=offset)
     return JobList(jobs=jobs, total=total)
 
 
-@router.get("/{job_id}", summary="One job: state, timestamps, summary (incl. plate motion in simulation), error",
-            responses={404: {"model": ErrorBody, "description": "no such job"}})
+@router.get(
+    "/{job_id}",
+    summary="One job: state, timestamps, summary (incl. plate motion in simulation), error",
+    responses={404: {"model": ErrorBody, "description": "no such job"}},
+)
 async def get_job(job_id: JobId, scheduler: SchedulerDep, _: ViewerDep) -> Job:
     """The journal's record of the job, with its sequence document."""
     return scheduler.get(job_id)
 
 
-@router.post("/{job_id}/cancel", summary="Drop a queued job, or abort the running one (outputs to 0 V)",
-             responses={404: {"model": ErrorBody, "description": "no such job"},
-                        409: {"model": ErrorBody, "description": "the job has already finished"}})
+@router.post(
+    "/{job_id}/cancel",
+    summary="Drop a queued job, or abort the running one (outputs to 0 V)",
+    responses={
+        404: {"model": ErrorBody, "description": "no such job"},
+        409: {"model": ErrorBody, "description": "the job has already finished"},
+    },
+)
 async def cancel_job(job_id: JobId, scheduler: SchedulerDep, principal: OperatorDep) -> Job:
     """Answers once the job has ended (or after ``cancel_wait_s`` with its state then)."""
     return await scheduler.cancel(job_id, principal=principal)

@@ -30,8 +30,7 @@ class Principal:
     def require(self, role: Role) -> None:
         """Raise :class:`Forbidden` unless this principal has ``role`` (operator includes viewer)."""
         if _RANK[self.role] < _RANK[role]:
-            raise Forbidden(f"this needs the {role} role; token {self.name!r} is a {self.role}",
-                            code="auth.forbidden")
+            raise Forbidden(f"this needs the {role} role; token {self.name!r} is a {self.role}", code="auth.forbidden")
 
 
 @dataclass(frozen=True)
@@ -67,8 +66,7 @@ class TokenAuth:
             Unauthenticated: no token, or it matches none.
         """
         if not token:
-            raise Unauthenticated("a bearer token is required (Authorization: Bearer <token>)",
-                                  code="auth.missing")
+            raise Unauthenticated("a bearer token is required (Authorization: Bearer <token>)", code="auth.missing")
         given = _digest(token)
         found: TokenEntry | None = None
         for entry in self._entries:

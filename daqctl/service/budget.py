@@ -51,12 +51,24 @@ def check_budget(sequence: Sequence, rig: Rig, *, max_duration_s: float, max_seg
     duration_s, segments = sequence_bounds(sequence, len(rig.actuator_ids))
     problems: list[Problem] = []
     if duration_s > max_duration_s:
-        problems.append(Problem(loc="items", message=f"the sequence lasts at least {duration_s:.6g} s, longer than "
-                                f"this service accepts ({max_duration_s:g} s)", value=duration_s,
-                                limit=max_duration_s))
+        problems.append(
+            Problem(
+                loc="items",
+                message=f"the sequence lasts at least {duration_s:.6g} s, longer than "
+                f"this service accepts ({max_duration_s:g} s)",
+                value=duration_s,
+                limit=max_duration_s,
+            )
+        )
     if segments > max_segments:
-        problems.append(Problem(loc="items", message=f"the sequence may expand to {segments} segments, more than "
-                                f"this service compiles ({max_segments})", value=segments, limit=max_segments))
+        problems.append(
+            Problem(
+                loc="items",
+                message=f"the sequence may expand to {segments} segments, more than "
+                f"this service compiles ({max_segments})",
+                value=segments,
+                limit=max_segments,
+            )
+        )
     if problems:
-        raise SequenceTooLarge(f"sequence too large ({len(problems)} problem(s))", problems,
-                               code="sequence.too_large")
+        raise SequenceTooLarge(f"sequence too large ({len(problems)} problem(s))", problems, code="sequence.too_large")

@@ -50,8 +50,9 @@ CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state);
 CREATE TABLE IF NOT EXISTS kv (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 """
 
-_COLUMNS = ("id, state, name, sequence, idempotency_key, submitted_by, created_at, started_at, finished_at, "
-            "summary, error")
+_COLUMNS = (
+    "id, state, name, sequence, idempotency_key, submitted_by, created_at, started_at, finished_at, summary, error"
+)
 
 
 def utc_now() -> str:
@@ -122,8 +123,10 @@ class Journal:
         if value is None:
             self._db.execute("DELETE FROM kv WHERE key = ?", (key,))
         else:
-            self._db.execute("INSERT INTO kv(key, value) VALUES(?, ?) ON CONFLICT(key) DO UPDATE SET value = "
-                             "excluded.value", (key, value))
+            self._db.execute(
+                "INSERT INTO kv(key, value) VALUES(?, ?) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                (key, value),
+            )
 
     def set_estop(self, reason: str | None) -> None:
         """Persist the e-stop latch (``None``: cleared), so a restart cannot clear it silently."""
@@ -154,24 +157,42 @@ class Journal:
             unclean = shutdown == "running" or (shutdown is None and has_jobs)
             rows = self._db.execute("SELECT id FROM jobs WHERE state = 'running' ORDER BY seq").fetchall()
             interrupted = [str(r[0]) for r in rows]
-            err = ErrorInfo(code="service.interrupted",
-                            message="the service stopped while this job was playing; outputs were zeroed on restart")
+            err = ErrorInfo(
+                code="service.interrupted",
+                message="the service stopped while this job was playing; outputs were zeroed on restart",
+            )
             for job_id in interrupted:
-                self._db.execute("UPDATE jobs SET state = 'interrupted', finished_at = ?, error = ? WHERE id = ?",
-                                 (now, err.model_dump_json(), job_id))
-            queued = [str(r[0]) for r in
-                      self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
+                self._db.execute(
+                    "UPDATE jobs SET state = 'interrupted', finished_at = ?, error = ? WHERE id = ?",
+                    (now, err.model_dump_json(), job_id),
+                )
+            queued = [
+                str(r[0])
+                for r in self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()
+            ]
             estop = self._get("estop_reason")
             corners_text = self._get("corners")
             self._put("shutdown", "running")
         corners = json.loads(corners_text) if corners_text else None
-        return Recovery(unclean=unclean, interrupted=interrupted, queued=queued, estop_reason=estop,
-                        corners=corners if isinstance(corners, dict) else None)
+        return Recovery(
+            unclean=unclean,
+            interrupted=interrupted,
+            queued=queued,
+            estop_reason=estop,
+            corners=corners if isinstance(corners, dict) else None,
+        )
 
     # ---- jobs ---------------------------------------------------------------------------
 
-    def add_job(self, *, sequence: dict[str, Any], body_sha256: str, name: str | None,
-                idempotency_key: str | None, submitted_by: str | None) -> tuple[Job, bool]:
+    def add_job(
+        self,
+        *,
+        sequence: dict[str, Any],
+        body_sha256: str,
+        name: str | None,
+        idempotency_key: str | None,
+        submitted_by: str | None,
+    ) -> tuple[Job, bool]:
         """Commit a new queued job, or return the one already submitted under ``idempotency_key``.
 
         Returns:
@@ -182,13 +203,16 @@ class Journal:
         """
         with self._tx():
             if idempotency_key is not None:
-                row = self._db.execute("SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?",
-                                       (idempotency_key,)).fetchone()
+                row = self._db.execute(
+                    "SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?", (idempotency_key,)
+                ).fetchone()
                 if row is not None:  # a concurrent twin committed first
                     if row[1] != body_sha256:
                         raise IdempotencyConflict(
                             f"Idempotency-Key {idempotency_key!r} was already used for job {row[0]} with a "
-                            "different body", code="idempotency.conflict")
+                            "different body",
+                            code="idempotency.conflict",
+                        )
                     job = self._job(str(row[0]))
                     assert job is not None
                     return job, False
@@ -196,8 +220,16 @@ class Journal:
             self._db.execute(
                 "INSERT INTO jobs(id, state, name, sequence, body_sha256, idempotency_key, submitted_by, created_at)"
                 " VALUES(?, 'queued', ?, ?, ?, ?, ?, ?)",
-                (job_id, name, json.dumps(sequence, sort_keys=True), body_sha256, idempotency_key, submitted_by,
-                 utc_now()))
+                (
+                    job_id,
+                    name,
+                    json.dumps(sequence, sort_keys=True),
+                    body_sha256,
+                    idempotency_key,
+                    submitted_by,
+                    utc_now(),
+                ),
+            )
             job = self._job(job_id)
             assert job is not None
             return job, True
@@ -209,21 +241,24 @@ class Journal:
             IdempotencyConflict: it was submitted with a different body.
         """
         with self._lock:
-            row = self._db.execute("SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?",
-                                   (idempotency_key,)).fetchone()
+            row = self._db.execute(
+                "SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?", (idempotency_key,)
+            ).fetchone()
             if row is None:
                 return None
             if row[1] != body_sha256:
                 raise IdempotencyConflict(
                     f"Idempotency-Key {idempotency_key!r} was already used for job {row[0]} with a different body",
-                    code="idempotency.conflict")
+                    code="idempotency.conflict",
+                )
             return self._job(str(row[0]))
 
     def requeue(self, job_id: str) -> Job | None:
         """``running`` → ``queued`` for a job stopped before it touched the hardware."""
         with self._tx():
-            cur = self._db.execute("UPDATE jobs SET state = 'queued', started_at = NULL WHERE id = ? AND "
-                                   "state = 'running'", (job_id,))
+            cur = self._db.execute(
+                "UPDATE jobs SET state = 'queued', started_at = NULL WHERE id = ? AND state = 'running'", (job_id,)
+            )
             return self._job(job_id) if cur.rowcount == 1 else None
 
     def get(self, job_id: str, *, with_sequence: bool = False) -> Job | None:
@@ -236,8 +271,9 @@ class Journal:
         where, args = ("WHERE state = ?", [state]) if state else ("", [])
         with self._lock:
             total = int(self._db.execute(f"SELECT COUNT(*) FROM jobs {where}", args).fetchone()[0])
-            rows = self._db.execute(f"SELECT {_COLUMNS} FROM jobs {where} ORDER BY seq DESC LIMIT ? OFFSET ?",
-                                    [*args, limit, offset]).fetchall()
+            rows = self._db.execute(
+                f"SELECT {_COLUMNS} FROM jobs {where} ORDER BY seq DESC LIMIT ? OFFSET ?", [*args, limit, offset]
+            ).fetchall()
         return [_row_job(r, with_sequence=False) for r in rows], total
 
     def count_by_state(self) -> dict[str, int]:
@@ -249,12 +285,21 @@ class Journal:
     def mark_running(self, job_id: str) -> Job | None:
         """``queued`` → ``running``; ``None`` if the job is no longer queued (cancelled meanwhile)."""
         with self._tx():
-            cur = self._db.execute("UPDATE jobs SET state = 'running', started_at = ? WHERE id = ? AND "
-                                   "state = 'queued'", (utc_now(), job_id))
+            cur = self._db.execute(
+                "UPDATE jobs SET state = 'running', started_at = ? WHERE id = ? AND state = 'queued'",
+                (utc_now(), job_id),
+            )
             return self._job(job_id) if cur.rowcount == 1 else None
 
-    def finish(self, job_id: str, state: JobState, *, summary_json: str | None = None,
-               error: ErrorInfo | None = None, from_states: Iterable[JobState] = ("queued", "running")) -> Job | None:
+    def finish(
+        self,
+        job_id: str,
+        state: JobState,
+        *,
+        summary_json: str | None = None,
+        error: ErrorInfo | None = None,
+        from_states: Iterable[JobState] = ("queued", "running"),
+    ) -> Job | None:
         """Move a job to a terminal state; ``None`` if it was not in one of ``from_states``."""
         froms = list(from_states)
         marks = ", ".join("?" for _ in froms)
@@ -262,25 +307,32 @@ class Journal:
             cur = self._db.execute(
                 f"UPDATE jobs SET state = ?, finished_at = ?, summary = COALESCE(?, summary), error = ? "
                 f"WHERE id = ? AND state IN ({marks})",
-                (state, utc_now(), summary_json, error.model_dump_json() if error else None, job_id, *froms))
+                (state, utc_now(), summary_json, error.model_dump_json() if error else None, job_id, *froms),
+            )
             return self._job(job_id) if cur.rowcount == 1 else None
 
     def fail_queued(self, error: ErrorInfo) -> list[Job]:
         """Fail every queued job at once (the e-stop): one transaction, in submission order."""
         now = utc_now()
         with self._tx():
-            ids = [str(r[0]) for r in
-                   self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
-            self._db.execute("UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued'",
-                             (now, error.model_dump_json()))
+            ids = [
+                str(r[0])
+                for r in self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()
+            ]
+            self._db.execute(
+                "UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued'",
+                (now, error.model_dump_json()),
+            )
             jobs = [self._job(i) for i in ids]
         return [j for j in jobs if j is not None]
 
     def queued_ids(self) -> list[str]:
         """Ids of queued jobs in submission order."""
         with self._lock:
-            return [str(r[0]) for r in
-                    self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
+            return [
+                str(r[0])
+                for r in self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()
+            ]
 
     def _job(self, job_id: str, *, with_sequence: bool = False) -> Job | None:
         row = self._db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id = ?", (job_id,)).fetchone()
@@ -298,10 +350,18 @@ class Journal:
 
 def _row_job(row: tuple[Any, ...], *, with_sequence: bool) -> Job:
     (job_id, state, name, sequence, key, by, created, started, finished, summary, error) = row
-    return Job.model_validate({
-        "id": job_id, "state": state, "name": name, "idempotency_key": key, "submitted_by": by,
-        "created_at": created, "started_at": started, "finished_at": finished,
-        "summary": json.loads(summary) if summary else None,
-        "error": json.loads(error) if error else None,
-        "sequence": json.loads(sequence) if with_sequence else None,
-    })
+    return Job.model_validate(
+        {
+            "id": job_id,
+            "state": state,
+            "name": name,
+            "idempotency_key": key,
+            "submitted_by": by,
+            "created_at": created,
+            "started_at": started,
+            "finished_at": finished,
+            "summary": json.loads(summary) if summary else None,
+            "error": json.loads(error) if error else None,
+            "sequence": json.loads(sequence) if with_sequence else None,
+        }
+    )

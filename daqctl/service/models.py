@@ -28,8 +28,9 @@ class ErrorInfo(BaseModel):
     @classmethod
     def from_error(cls, err: DaqctlError) -> ErrorInfo:
         """The wire form of a daqctl error (the same shape for a 4xx body and a failed job)."""
-        return cls(code=err.code, message=err.message,
-                   problems=[Located.model_validate(p.as_dict()) for p in err.problems])
+        return cls(
+            code=err.code, message=err.message, problems=[Located.model_validate(p.as_dict()) for p in err.problems]
+        )
 
 
 class ErrorBody(BaseModel):
@@ -67,7 +68,8 @@ class Job(BaseModel):
     started_at: str | None = None
     finished_at: str | None = None
     summary: SequenceSummary | None = Field(
-        default=None, description="after a run; its `plate` field is the measured plate motion in simulation")
+        default=None, description="after a run; its `plate` field is the measured plate motion in simulation"
+    )
     error: ErrorInfo | None = None
     sequence: dict[str, Any] | None = Field(default=None, description="the submitted document (GET /jobs/{id})")
 
@@ -100,7 +102,8 @@ class ServiceStatus(BaseModel):
     plate_position_um: list[float] | None = Field(default=None, description="simulator only")
     simulated_corners: dict[str, str] | None = Field(default=None, description="simulator only")
     outputs_v: dict[str, float] | None = Field(
-        default=None, description="simulator only: the voltage each channel generates now")
+        default=None, description="simulator only: the voltage each channel generates now"
+    )
 
 
 class EStopRequest(BaseModel):

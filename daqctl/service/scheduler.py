@@ -88,8 +88,15 @@ class Scheduler:
         limits: Queue and sequence limits.
     """
 
-    def __init__(self, controller: RigController, journal: Journal, bus: EventBus, *, backend: str,
-                 limits: SchedulerLimits | None = None) -> None:
+    def __init__(
+        self,
+        controller: RigController,
+        journal: Journal,
+        bus: EventBus,
+        *,
+        backend: str,
+        limits: SchedulerLimits | None = None,
+    ) -> None:
         self.controller = controller
         self.journal = journal
         self.bus = bus
@@ -129,27 +136,41 @@ class Scheduler:
         if rec.corners is not None and set(rec.corners) == set(self.controller.corners):
             self.controller.corners = dict(rec.corners)
         elif rec.corners is not None:
-            log.warning("journal corners %s do not match rig %s; using the rig's", sorted(rec.corners),
-                        self.controller.rig.name, extra={"event": "recovery.corners_ignored"})
+            log.warning(
+                "journal corners %s do not match rig %s; using the rig's",
+                sorted(rec.corners),
+                self.controller.rig.name,
+                extra={"event": "recovery.corners_ignored"},
+            )
         if rec.estop_reason is not None:
             self.controller.interlocks.latch_estop(rec.estop_reason)
         if rec.unclean:
             self.controller.interlocks.latch_estop(RECOVERY_REASON)
             self.journal.set_estop(self.controller.interlocks.estop_reason)
-            log.warning("unclean shutdown: e-stop latched, %d job(s) interrupted, %d queued kept",
-                        len(rec.interrupted), len(rec.queued),
-                        extra={"event": "recovery.unclean", "interrupted": rec.interrupted})
+            log.warning(
+                "unclean shutdown: e-stop latched, %d job(s) interrupted, %d queued kept",
+                len(rec.interrupted),
+                len(rec.queued),
+                extra={"event": "recovery.unclean", "interrupted": rec.interrupted},
+            )
         for job_id in rec.interrupted:
-            log.warning("job interrupted by the previous shutdown", extra={"event": "job.interrupted",
-                                                                            "job_id": job_id})
+            log.warning(
+                "job interrupted by the previous shutdown", extra={"event": "job.interrupted", "job_id": job_id}
+            )
         for job_id in rec.queued:
             self._queue.put_nowait(job_id)
         if not self.controller.interlocks.estop_latched:
             self._clear.set()
         self._worker = asyncio.create_task(self._work(), name="daqctl-scheduler")
         self.ready = True
-        log.info("scheduler started", extra={"event": "service.started", "queued": len(rec.queued),
-                                              "estop_latched": self.controller.interlocks.estop_latched})
+        log.info(
+            "scheduler started",
+            extra={
+                "event": "service.started",
+                "queued": len(rec.queued),
+                "estop_latched": self.controller.interlocks.estop_latched,
+            },
+        )
         return rec
 
     async def _warm_up(self, sequence: Sequence) -> None:
@@ -189,8 +210,9 @@ class Scheduler:
         loop = asyncio.get_running_loop()
         clean = False
         try:
-            await asyncio.wait_for(loop.run_in_executor(self._daq, self.controller.close),
-                                   timeout=self.limits.stop_wait_s)
+            await asyncio.wait_for(
+                loop.run_in_executor(self._daq, self.controller.close), timeout=self.limits.stop_wait_s
+            )
             clean = self._running_id is None
         except Exception:  # the close must not hide the shutdown; next start zeros again
             log.exception("could not close the controller cleanly", extra={"event": "service.close_failed"})
@@ -213,8 +235,12 @@ class Scheduler:
         Raises:
             SequenceError, InterlockTripped, EStopLatched: with every problem located.
         """
-        check_budget(sequence, self.controller.rig, max_duration_s=self.limits.max_sequence_s,
-                     max_segments=self.limits.max_segments)
+        check_budget(
+            sequence,
+            self.controller.rig,
+            max_duration_s=self.limits.max_sequence_s,
+            max_segments=self.limits.max_segments,
+        )
         return await self._in_check_thread(self.controller.validate, sequence, source="validate")
 
     async def _in_check_thread(self, fn: Callable[[Sequence], _T], sequence: Sequence, *, source: str) -> _T:
@@ -224,12 +250,14 @@ class Scheduler:
             return await loop.run_in_executor(self._check, fn, sequence)
         except InterlockTripped as e:
             if self.controller.interlocks.trips != trips and not isinstance(e, EStopLatched):
-                self.bus.publish("interlock", {"source": source, "job_id": None, **ErrorInfo.from_error(e).model_dump(
-                    mode="json")})
+                self.bus.publish(
+                    "interlock", {"source": source, "job_id": None, **ErrorInfo.from_error(e).model_dump(mode="json")}
+                )
             raise
 
-    async def submit(self, sequence: Sequence, *, principal: Principal,
-                     idempotency_key: str | None = None) -> tuple[Job, bool]:
+    async def submit(
+        self, sequence: Sequence, *, principal: Principal, idempotency_key: str | None = None
+    ) -> tuple[Job, bool]:
         """Check a sequence and commit it as a queued job (before anyone is told it was accepted).
 
         Returns:
@@ -249,18 +277,29 @@ class Scheduler:
             existing = self._lookup_key(idempotency_key, digest)
             if existing is not None:
                 return existing, False
-        check_budget(sequence, self.controller.rig, max_duration_s=self.limits.max_sequence_s,
-                     max_segments=self.limits.max_segments)
+        check_budget(
+            sequence,
+            self.controller.rig,
+            max_duration_s=self.limits.max_sequence_s,
+            max_segments=self.limits.max_segments,
+        )
         try:
             await self._in_check_thread(self.controller.validate, sequence, source="submit")
         except EStopLatched:
             # Held until reset: check what does not depend on the latch (wiring, timing, names).
             await self._in_check_thread(self.controller.compile, sequence, source="submit")
         if self._queue.qsize() >= self.limits.max_queue:
-            raise QueueFull(f"the queue already holds {self._queue.qsize()} jobs (max_queue "
-                            f"{self.limits.max_queue})", code="service.queue_full")
-        job, created = self.journal.add_job(sequence=doc, body_sha256=digest, name=sequence.name,
-                                            idempotency_key=idempotency_key, submitted_by=principal.name)
+            raise QueueFull(
+                f"the queue already holds {self._queue.qsize()} jobs (max_queue {self.limits.max_queue})",
+                code="service.queue_full",
+            )
+        job, created = self.journal.add_job(
+            sequence=doc,
+            body_sha256=digest,
+            name=sequence.name,
+            idempotency_key=idempotency_key,
+            submitted_by=principal.name,
+        )
         if created:
             self.stats.submitted += 1
             self._queue.put_nowait(job.id)
@@ -295,18 +334,20 @@ class Scheduler:
         st = c.status()
         levels = getattr(c.driver, "output_levels", None)
         outputs = {k: float(v) for k, v in levels().items()} if callable(levels) else None
-        return ServiceStatus.model_validate({
-            **st,
-            "backend": self.backend,
-            "ready": self.ready,
-            "running_job": self._running_id,
-            # From the journal: the job the worker holds while the e-stop is latched counts too.
-            "queue_length": self.journal.count_by_state().get("queued", 0),
-            "interlock_trips": c.interlocks.trips,
-            "estops": self.stats.estops,
-            "last_estop_to_zero_s": c.last_estop_to_zero_s,
-            "outputs_v": outputs,
-        })
+        return ServiceStatus.model_validate(
+            {
+                **st,
+                "backend": self.backend,
+                "ready": self.ready,
+                "running_job": self._running_id,
+                # From the journal: the job the worker holds while the e-stop is latched counts too.
+                "queue_length": self.journal.count_by_state().get("queued", 0),
+                "interlock_trips": c.interlocks.trips,
+                "estops": self.stats.estops,
+                "last_estop_to_zero_s": c.last_estop_to_zero_s,
+                "outputs_v": outputs,
+            }
+        )
 
     # ---- cancel ---------------------------------------------------------------------------
 
@@ -321,8 +362,12 @@ class Scheduler:
         if job is None:
             raise JobNotFound(f"no job {job_id!r}", code="job.not_found")
         if job.state == "queued":
-            done = self.journal.finish(job_id, "cancelled", from_states=("queued",), error=ErrorInfo(
-                code="job.cancelled", message=f"cancelled by {principal.name} before it ran"))
+            done = self.journal.finish(
+                job_id,
+                "cancelled",
+                from_states=("queued",),
+                error=ErrorInfo(code="job.cancelled", message=f"cancelled by {principal.name} before it ran"),
+            )
             if done is not None:
                 self._announce(done, by=principal.name)
                 return done
@@ -376,19 +421,43 @@ class Scheduler:
         failed: list[Job] = []
         try:
             self.journal.set_estop(latched_reason)
-            failed = self.journal.fail_queued(ErrorInfo(
-                code="interlock.estop", message=f"emergency stop latched before this job ran ({latched_reason})"))
+            failed = self.journal.fail_queued(
+                ErrorInfo(
+                    code="interlock.estop", message=f"emergency stop latched before this job ran ({latched_reason})"
+                )
+            )
         except Exception:  # the outputs are zero and the latch is held in memory: report, do not raise
             log.exception("could not journal the e-stop", extra={"event": "estop.journal_failed"})
-        log.warning("e-stop latched", extra={"event": "estop", "by": principal.name, "reason": latched_reason,
-                                              "outputs_zeroed_s": dt, "job_id": aborted,
-                                              "failed_jobs": [j.id for j in failed]})
-        self.bus.publish("estop", {"latched": True, "reason": latched_reason, "outputs_zeroed_s": dt,
-                                   "aborted_job": aborted, "by": principal.name})
+        log.warning(
+            "e-stop latched",
+            extra={
+                "event": "estop",
+                "by": principal.name,
+                "reason": latched_reason,
+                "outputs_zeroed_s": dt,
+                "job_id": aborted,
+                "failed_jobs": [j.id for j in failed],
+            },
+        )
+        self.bus.publish(
+            "estop",
+            {
+                "latched": True,
+                "reason": latched_reason,
+                "outputs_zeroed_s": dt,
+                "aborted_job": aborted,
+                "by": principal.name,
+            },
+        )
         for job in failed:
             self._announce(job, by=principal.name)
-        return EStopResult(latched=True, reason=latched_reason, outputs_zeroed_s=dt, aborted_job=aborted,
-                           failed_jobs=[j.id for j in failed])
+        return EStopResult(
+            latched=True,
+            reason=latched_reason,
+            outputs_zeroed_s=dt,
+            aborted_job=aborted,
+            failed_jobs=[j.id for j in failed],
+        )
 
     def reset_estop(self, *, principal: Principal) -> ServiceStatus:
         """Clear the latch (an operator's explicit act); held jobs then run."""
@@ -412,8 +481,7 @@ class Scheduler:
             try:
                 await self._run_one(job_id)
             except Exception:  # a journal or bookkeeping fault must not kill the only worker
-                log.exception("scheduler failed around a job", extra={"event": "job.scheduler_error",
-                                                                      "job_id": job_id})
+                log.exception("scheduler failed around a job", extra={"event": "job.scheduler_error", "job_id": job_id})
 
     async def _run_one(self, job_id: str) -> None:
         job = self.journal.mark_running(job_id)
@@ -446,15 +514,22 @@ class Scheduler:
         try:
             self.journal.set_corners(self.controller.corners)
         finally:
-            final = self.journal.finish(job_id, state, error=info,
-                                        summary_json=summary.model_dump_json() if summary is not None else None,
-                                        from_states=("running",))
+            final = self.journal.finish(
+                job_id,
+                state,
+                error=info,
+                summary_json=summary.model_dump_json() if summary is not None else None,
+                from_states=("running",),
+            )
             self._cancel_requested.discard(job_id)
             self._run_done.set()
         if final is not None:
             self._announce(final)
-        if (isinstance(error, InterlockTripped) and not isinstance(error, EStopLatched)
-                and self.controller.interlocks.trips != trips):
+        if (
+            isinstance(error, InterlockTripped)
+            and not isinstance(error, EStopLatched)
+            and self.controller.interlocks.trips != trips
+        ):
             self.stats.runtime_interlock_trips += 1
             assert info is not None
             self.bus.publish("interlock", {"source": "run", "job_id": job_id, **info.model_dump(mode="json")})
@@ -465,8 +540,9 @@ class Scheduler:
             raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
         return self.controller.run(sequence)
 
-    def _classify(self, job_id: str, summary: SequenceSummary | None, error: BaseException | None, *,
-                  estop_changed: bool) -> tuple[JobState, ErrorInfo | None]:
+    def _classify(
+        self, job_id: str, summary: SequenceSummary | None, error: BaseException | None, *, estop_changed: bool
+    ) -> tuple[JobState, ErrorInfo | None]:
         cancelled = job_id in self._cancel_requested
         reason = self.controller.interlocks.estop_reason
         estop_info = ErrorInfo(code="interlock.estop", message=f"aborted by the emergency stop ({reason})")
@@ -479,8 +555,9 @@ class Scheduler:
             if cancelled:
                 return "cancelled", ErrorInfo(code="job.cancelled", message="cancelled while running; outputs zeroed")
             if self._stopping:
-                return "interrupted", ErrorInfo(code="service.interrupted",
-                                                message="the service was stopped while this job played")
+                return "interrupted", ErrorInfo(
+                    code="service.interrupted", message="the service was stopped while this job played"
+                )
             return "failed", ErrorInfo(code="job.aborted", message="the generation was aborted")
         if isinstance(error, _NotStarted):
             return "cancelled", ErrorInfo(code="job.cancelled", message="cancelled before it played")
@@ -491,15 +568,18 @@ class Scheduler:
             # from the driver's state check; the outputs are zero either way.
             return "cancelled", ErrorInfo(code="job.cancelled", message="cancelled while running; outputs zeroed")
         if self._stopping and isinstance(error, DaqError):
-            return "interrupted", ErrorInfo(code="service.interrupted",
-                                            message="the service was stopped while this job played")
+            return "interrupted", ErrorInfo(
+                code="service.interrupted", message="the service was stopped while this job played"
+            )
         if isinstance(error, DaqctlError):
             if not isinstance(error, (SequenceError, InterlockTripped)):
-                log.error("job failed: %s", error, extra={"event": "job.daq_error", "job_id": job_id,
-                                                          "code": error.code})
+                log.error(
+                    "job failed: %s", error, extra={"event": "job.daq_error", "job_id": job_id, "code": error.code}
+                )
             return "failed", ErrorInfo.from_error(error)
-        log.error("job failed with an internal error", exc_info=error, extra={"event": "job.internal_error",
-                                                                               "job_id": job_id})
+        log.error(
+            "job failed with an internal error", exc_info=error, extra={"event": "job.internal_error", "job_id": job_id}
+        )
         return "failed", ErrorInfo(code="service.internal", message=f"internal error: {type(error).__name__}")
 
     def _announce(self, job: Job, *, by: str | None = None) -> None:
@@ -509,7 +589,14 @@ class Scheduler:
         if job.summary is not None:
             data["outcome"] = job.summary.outcome
             data["pulses"] = job.summary.pulse_count
-        log.info("job %s", job.state, extra={"event": f"job.{job.state}", "job_id": job.id,
-                                              **({"by": by} if by else {}),
-                                              **({"code": job.error.code} if job.error else {})})
+        log.info(
+            "job %s",
+            job.state,
+            extra={
+                "event": f"job.{job.state}",
+                "job_id": job.id,
+                **({"by": by} if by else {}),
+                **({"code": job.error.code} if job.error else {}),
+            },
+        )
         self.bus.publish("job", data)

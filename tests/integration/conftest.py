@@ -41,9 +41,20 @@ def free_port() -> int:
 
 def step_sequence(repeat: int, *, direction: str = "+", name: str | None = None) -> dict[str, Any]:
     """A 2×2 stepping sequence lasting ``repeat`` × 0.1 s of device time."""
-    doc: dict[str, Any] = {"pulse_ms": 20, "items": [{"type": "step", "axis": "x", "direction": direction,
-                                                      "driving_a": 3, "holding_a": 1, "return_a": 7,
-                                                      "repeat": repeat}]}
+    doc: dict[str, Any] = {
+        "pulse_ms": 20,
+        "items": [
+            {
+                "type": "step",
+                "axis": "x",
+                "direction": direction,
+                "driving_a": 3,
+                "holding_a": 1,
+                "return_a": 7,
+                "repeat": repeat,
+            }
+        ],
+    }
     if name:
         doc["name"] = name
     return doc
@@ -80,16 +91,33 @@ class LiveServer:
 
     def start(self) -> LiveServer:
         env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
-        env["DAQCTL_TOKENS"] = json.dumps([{"name": role, "role": role, "token": tok}
-                                           for role, tok in TOKENS.items()])
+        env["DAQCTL_TOKENS"] = json.dumps([{"name": role, "role": role, "token": tok} for role, tok in TOKENS.items()])
         env["DAQCTL_SSE_KEEPALIVE_S"] = "1"
         env.update(self.env_extra)
         self._log = self.log_path.open("a", encoding="utf-8")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "api", "--backend", "sim", "--rig", str(ROOT / "deploy/rigs/daa-2x2.toml"),
-             "--host", "127.0.0.1", "--port", str(self.port), "--state-dir", str(self.state_dir),
-             "--sim-speed", str(self.sim_speed)],
-            cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+            [
+                sys.executable,
+                "-m",
+                "api",
+                "--backend",
+                "sim",
+                "--rig",
+                str(ROOT / "deploy/rigs/daa-2x2.toml"),
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--state-dir",
+                str(self.state_dir),
+                "--sim-speed",
+                str(self.sim_speed),
+            ],
+            cwd=ROOT,
+            env=env,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
         self.starts += 1
         deadline = time.monotonic() + STARTUP_S
         while time.monotonic() < deadline:

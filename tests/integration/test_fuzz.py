@@ -36,10 +36,12 @@ from schemathesis.specs.openapi.checks import (
 from tests.integration.conftest import TOKENS, LiveServer, ServerFactory
 
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
-PER_OPERATION = settings(max_examples=60, deadline=None, database=None, derandomize=True,
-                         suppress_health_check=list(HealthCheck))
-FUZZ = settings(max_examples=300, deadline=None, database=None, derandomize=True,
-                suppress_health_check=list(HealthCheck))
+PER_OPERATION = settings(
+    max_examples=60, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck)
+)
+FUZZ = settings(
+    max_examples=300, deadline=None, database=None, derandomize=True, suppress_health_check=list(HealthCheck)
+)
 
 
 def _schema(srv: LiveServer) -> Any:
@@ -64,8 +66,10 @@ def test_fuzz_every_operation_with_the_estop_latched(start_server: ServerFactory
         assert len(operations) >= 8
 
         for operation in operations:  # each operation on its own, so none is left unsampled
-            strategy = st.one_of(operation.as_strategy(generation_mode=GenerationMode.POSITIVE),
-                                 operation.as_strategy(generation_mode=GenerationMode.NEGATIVE))
+            strategy = st.one_of(
+                operation.as_strategy(generation_mode=GenerationMode.POSITIVE),
+                operation.as_strategy(generation_mode=GenerationMode.NEGATIVE),
+            )
 
             @PER_OPERATION
             @given(case=strategy, who=role)

@@ -90,29 +90,55 @@ def test_events_follow_a_job(server: LiveServer) -> None:
 BAD_BODIES: list[tuple[str, bytes, int, str]] = [
     ("malformed JSON", b'{"sequence": {"items": [', 400, "request.json"),
     ("unknown field", json.dumps({"sequence": {**step_sequence(1), "colour": "red"}}).encode(), 422, "colour"),
-    ("NaN", b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}}', 422,
-     "current_a"),
+    ("NaN", b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}}', 422, "current_a"),
     ("Infinity", b'{"sequence": {"items": [{"type": "wait", "ms": Infinity}]}}', 422, "ms"),
-    ("over the model's limit", json.dumps({"sequence": {"items": [
-        {"type": "pulse", "coils": ["A1.x"], "current_a": 12}]}}).encode(), 422, "current_a"),
-    ("unknown coil", json.dumps({"sequence": {"items": [
-        {"type": "pulse", "coils": ["Z9.x"], "current_a": 1}]}}).encode(), 422, "items[0].coils"),
-    ("over an interlock", json.dumps({"sequence": {"items": [
-        {"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 500}]}}).encode(), 422, "items[0]"),
-    ("too long for the service", json.dumps({"sequence": {"items": [
-        {"type": "wait", "ms": 3_600_000}, {"type": "wait", "ms": 1000}]}}).encode(), 422, "sequence.too_large"),
-    ("a string for a number", json.dumps({"sequence": {"items": [
-        {"type": "pulse", "coils": ["A1.x"], "current_a": "3"}]}}).encode(), 422, "current_a"),
-    ("not an object", b'[1, 2, 3]', 422, "request.invalid"),
-    ("oversized", b'{"sequence": {"items": [' + b'{"type": "wait", "ms": 1},' * 200_000 + b"]}}", 413,
-     "request.too_large"),
+    (
+        "over the model's limit",
+        json.dumps({"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 12}]}}).encode(),
+        422,
+        "current_a",
+    ),
+    (
+        "unknown coil",
+        json.dumps({"sequence": {"items": [{"type": "pulse", "coils": ["Z9.x"], "current_a": 1}]}}).encode(),
+        422,
+        "items[0].coils",
+    ),
+    (
+        "over an interlock",
+        json.dumps(
+            {"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 500}]}}
+        ).encode(),
+        422,
+        "items[0]",
+    ),
+    (
+        "too long for the service",
+        json.dumps({"sequence": {"items": [{"type": "wait", "ms": 3_600_000}, {"type": "wait", "ms": 1000}]}}).encode(),
+        422,
+        "sequence.too_large",
+    ),
+    (
+        "a string for a number",
+        json.dumps({"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": "3"}]}}).encode(),
+        422,
+        "current_a",
+    ),
+    ("not an object", b"[1, 2, 3]", 422, "request.invalid"),
+    (
+        "oversized",
+        b'{"sequence": {"items": [' + b'{"type": "wait", "ms": 1},' * 200_000 + b"]}}",
+        413,
+        "request.too_large",
+    ),
 ]
 
 
 @pytest.mark.parametrize(("what", "body", "status", "located"), BAD_BODIES, ids=[b[0] for b in BAD_BODIES])
 @pytest.mark.parametrize("path", ["/api/v1/jobs", "/api/v1/sequences/validate"])
-def test_bad_input_is_refused_and_plays_nothing(server: LiveServer, what: str, body: bytes, status: int,
-                                                located: str, path: str) -> None:
+def test_bad_input_is_refused_and_plays_nothing(
+    server: LiveServer, what: str, body: bytes, status: int, located: str, path: str
+) -> None:
     with server.http() as h:
         before = h.get("/api/v1/status").json()
         jobs_before = h.get("/api/v1/jobs").json()["total"]
@@ -128,9 +154,13 @@ def test_bad_input_is_refused_and_plays_nothing(server: LiveServer, what: str, b
 
 
 def test_validate_locates_every_problem(server: LiveServer) -> None:
-    doc = {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 500},
-                     {"type": "wait", "ms": 10},
-                     {"type": "pulse", "coils": ["A2.y"], "current_a": -9.5, "width_ms": 300}]}
+    doc = {
+        "items": [
+            {"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 500},
+            {"type": "wait", "ms": 10},
+            {"type": "pulse", "coils": ["A2.y"], "current_a": -9.5, "width_ms": 300},
+        ]
+    }
     with server.client("viewer") as c, pytest.raises(InterlockRefused) as e:
         c.validate(doc)
     assert isinstance(e.value, InterlockTripped) and e.value.status_code == 422
@@ -140,8 +170,7 @@ def test_validate_locates_every_problem(server: LiveServer) -> None:
     with server.client("viewer") as c, pytest.raises(SequenceRejected) as e2:
         c.validate({"items": [{"type": "step", "axis": "x", "direction": "+", "driving_a": 30, "return_a": -1}]})
     assert isinstance(e2.value, SequenceError)
-    assert {p.loc for p in e2.value.problems} >= {"sequence.items[0].step.driving_a",
-                                                    "sequence.items[0].step.return_a"}
+    assert {p.loc for p in e2.value.problems} >= {"sequence.items[0].step.driving_a", "sequence.items[0].step.return_a"}
 
 
 # ---- idempotency ------------------------------------------------------------------------------
@@ -153,8 +182,9 @@ def test_idempotent_submission(server: LiveServer) -> None:
         r1 = h.post("/api/v1/jobs", json=body, headers={"Idempotency-Key": "run-42"})
         # Same key, same document (other key order and whitespace): the same job.
         text = json.dumps({"sequence": dict(reversed(list(step_sequence(1, name="idem").items())))}, indent=2)
-        r2 = h.post("/api/v1/jobs", content=text, headers={"Idempotency-Key": "run-42",
-                                                              "Content-Type": "application/json"})
+        r2 = h.post(
+            "/api/v1/jobs", content=text, headers={"Idempotency-Key": "run-42", "Content-Type": "application/json"}
+        )
         assert r1.status_code == r2.status_code == 202
         assert r1.json()["id"] == r2.json()["id"]
         assert r2.headers["Idempotent-Replayed"] == "true"
@@ -185,7 +215,7 @@ def test_cancel_queued_and_running(start_server: ServerFactory) -> None:
         assert time.monotonic() - t0 < 3.0
         assert cr.state == "cancelled", cr
         assert cr.summary is not None and cr.summary.outcome == "aborted"
-        assert 0 < cr.summary.pulse_count
+        assert cr.summary.pulse_count > 0
         st = c.status()
         assert st.running_job is None and all(v == 0.0 for v in (st.outputs_v or {}).values())
         # No e-stop is involved: the next job runs; the cancelled ones stay cancelled.
@@ -261,8 +291,7 @@ def _hot_sequence() -> dict[str, Any]:
     """~2 s at 60 % duty of 9.5 A on A1.x: within the I²t budget from cold, not from warm."""
     items: list[dict[str, Any]] = []
     for _ in range(20):
-        items += [{"type": "pulse", "coils": ["A1.x"], "current_a": 9.5, "width_ms": 60},
-                  {"type": "wait", "ms": 40}]
+        items += [{"type": "pulse", "coils": ["A1.x"], "current_a": 9.5, "width_ms": 60}, {"type": "wait", "ms": 40}]
     return {"name": "hot", "items": items}
 
 
@@ -275,8 +304,9 @@ def test_job_revalidated_before_it_runs(start_server: ServerFactory) -> None:
         job = c.wait(second, timeout=30)
         assert job.state == "failed"
         assert job.error is not None and job.error.code.startswith("interlock.")
-        assert any("I²t" in p.message and p.loc.startswith("items[") and p.limit is not None
-                   for p in job.error.problems)
+        assert any(
+            "I²t" in p.message and p.loc.startswith("items[") and p.limit is not None for p in job.error.problems
+        )
         assert job.summary is None  # nothing played
         assert c.status().interlock_trips >= 1
     with srv.http("viewer") as h:
@@ -294,13 +324,21 @@ def test_metrics_and_structured_logs(server: LiveServer) -> None:
     with server.http("viewer") as h:
         r = h.get("/metrics")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
-    for name in ("daqctl_jobs{state=\"succeeded\"}", "daqctl_pulses_played_total", "daqctl_estops_total",
-                 "daqctl_interlock_trips_total", "daqctl_http_request_duration_seconds_bucket",
-                 'route="/api/v1/jobs"'):
+    for name in (
+        'daqctl_jobs{state="succeeded"}',
+        "daqctl_pulses_played_total",
+        "daqctl_estops_total",
+        "daqctl_interlock_trips_total",
+        "daqctl_http_request_duration_seconds_bucket",
+        'route="/api/v1/jobs"',
+    ):
         assert name in r.text, name
     lines = [e for e in server.log_events() if e.get("job_id") == job_id]
-    assert [e["event"] for e in lines if e["event"].startswith("job.")] == ["job.queued", "job.running",
-                                                                            "job.succeeded"]
+    assert [e["event"] for e in lines if e["event"].startswith("job.")] == [
+        "job.queued",
+        "job.running",
+        "job.succeeded",
+    ]
 
 
 def test_sigterm_interrupts_the_running_job_and_zeros(start_server: ServerFactory) -> None:
