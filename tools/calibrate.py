@@ -103,7 +103,17 @@ def fit(rig: Rig) -> FrictionConfig:
 
     assert rig.physics is not None
     base = rig.physics.friction
-    x0 = np.array([0.8, 1.15, 0.5, 0.1, math.log(0.05)])
+    # start from the rig file's table (a refit after a model change starts where the last fit ended)
+    pl = base.plate
+    x0 = np.array(
+        [
+            pl.mu_k,
+            max(1.0, pl.mu_s / pl.mu_k) if pl.mu_k > 0 else 1.15,
+            base.wall.mu_k,
+            max(base.glass.mu_k, 0.02),
+            math.log(base.stribeck.zeta_s_per_mm),
+        ]
+    )
     calls = [0]
 
     def cost(v: np.ndarray) -> float:

@@ -49,7 +49,8 @@ QUIET_STEPS = 50
 V_BOUNCE = 1e-4
 #: Distance from a wall (m) within which it is a contact of the MPM.
 WALL_NEAR = 2e-6
-#: Plate or MPM travel (m) after which the support forces are solved again.
+#: Plate or MPM travel (m) after which the support forces are solved again (10 µm: the load shifts by
+#: well under 0.1 % of the plate weight per 10 µm on a 9.9 mm pitch).
 SUPPORT_RESOLVE_M = 1e-5
 PGS_ITERATIONS = 16
 #: A converter output this close to its target (A) counts as settled and snaps to it.
@@ -70,41 +71,34 @@ C_PLATE = 1
 C_WALL = 2
 
 
-@njit(cache=True)
-def _interp(grid: F64, x0: float, dx: float, n: int, x: float, y: float, out: F64, scale: float, add: bool) -> None:
-    """Bilinear interpolation of a (n, n, 3) map at (x, y), clamped to the grid."""
+@njit(cache=True, error_model="numpy")
+def _forces(table: F64, x0: float, dx: float, n: int, x: float, y: float, ix: float, iy: float, out: F64) -> None:
+    """Force on an MPM at (x, y): FPMs + ix · x coil + iy · y coil, bilinear in the (n, n, 9) table."""
     fx = (x - x0) / dx
     fy = (y - x0) / dx
-    if fx < 0.0:
-        fx = 0.0
-    if fy < 0.0:
-        fy = 0.0
-    if fx > n - 1.0:
-        fx = n - 1.0
-    if fy > n - 1.0:
-        fy = n - 1.0
-    ix = int(fx)
-    iy = int(fy)
-    if ix > n - 2:
-        ix = n - 2
-    if iy > n - 2:
-        iy = n - 2
-    tx = fx - ix
-    ty = fy - iy
+    fx = min(max(fx, 0.0), n - 1.0)
+    fy = min(max(fy, 0.0), n - 1.0)
+    i = min(int(fx), n - 2)
+    j = min(int(fy), n - 2)
+    tx = fx - i
+    ty = fy - j
+    w00 = (1.0 - tx) * (1.0 - ty)
+    w10 = tx * (1.0 - ty)
+    w01 = (1.0 - tx) * ty
+    w11 = tx * ty
     for c in range(3):
-        v = (
-            (1.0 - tx) * (1.0 - ty) * grid[ix, iy, c]
-            + tx * (1.0 - ty) * grid[ix + 1, iy, c]
-            + (1.0 - tx) * ty * grid[ix, iy + 1, c]
-            + tx * ty * grid[ix + 1, iy + 1, c]
-        )
-        if add:
-            out[c] += scale * v
-        else:
-            out[c] = scale * v
+        v = 0.0
+        for k, s in ((c, 1.0), (c + 3, ix), (c + 6, iy)):
+            v += s * (
+                w00 * table[i, j, k]
+                + w10 * table[i + 1, j, k]
+                + w01 * table[i, j + 1, k]
+                + w11 * table[i + 1, j + 1, k]
+            )
+        out[c] = v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _det3(m: F64) -> float:
     return float(
         m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
@@ -113,7 +107,7 @@ def _det3(m: F64) -> float:
     )
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve3(m: F64, r: F64, det: float) -> tuple[float, float, float]:
     """Cramer's rule for the 3×3 support system (symmetric, positive definite when it is called)."""
     x0 = (
@@ -134,7 +128,7 @@ def _solve3(m: F64, r: F64, det: float) -> tuple[float, float, float]:
     return x0, x1, x2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def solve_support(
     px: float,
     py: float,
@@ -259,7 +253,7 @@ def solve_support(
     return touching
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mu_slip(model: int, mus: float, muk: float, v: float, v0: float, zeta: float) -> float:
     """Friction coefficient of a slipping contact at relative speed ``v``."""
     if model == MODEL_STRIBECK:
@@ -273,7 +267,7 @@ def _mu_slip(model: int, mus: float, muk: float, v: float, v0: float, zeta: floa
     return muk
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
     m = math.sqrt(px * px + py * py)
     if m > r:
@@ -284,7 +278,7 @@ def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
     return px, py, False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(
     volts: F64,
     n_samples: int,
@@ -292,9 +286,7 @@ def advance(
     ist: I64,
     maps_axis0: float,
     maps_dx: float,
-    mag: F64,
-    cxm: F64,
-    cym: F64,
+    table: F64,
     prm: F64,
     iprm: I64,
     mu_s: F64,
@@ -313,7 +305,7 @@ def advance(
     """
     nch = volts.shape[0]
     n_mpm = cav.shape[0]
-    ngrid = mag.shape[0]
+    ngrid = table.shape[0]
     # ---- parameters
     dt = prm[0]
     m = prm[1]
@@ -504,9 +496,7 @@ def advance(
             for i in range(n_mpm):
                 x = st[o_pos + 2 * i]
                 y = st[o_pos + 2 * i + 1]
-                _interp(mag, maps_axis0, maps_dx, ngrid, x, y, frc, 1.0, False)
-                _interp(cxm, maps_axis0, maps_dx, ngrid, x, y, frc, st[o_cur + 2 * i], True)
-                _interp(cym, maps_axis0, maps_dx, ngrid, x, y, frc, st[o_cur + 2 * i + 1], True)
+                _forces(table, maps_axis0, maps_dx, ngrid, x, y, st[o_cur + 2 * i], st[o_cur + 2 * i + 1], frc)
                 s_i = st[o_sup + i]
                 lift = frc[2] - m * g
                 if lift > s_i:
@@ -533,7 +523,7 @@ def advance(
                             vry = st[o_vel + 2 * i + 1] - st[o_plate + 3]
                             nn = nt[i]
                         sp = math.sqrt(vrx * vrx + vry * vry)
-                        gv = mu_k[i, c] + (mu_s[i, c] - mu_k[i, c]) * math.exp(-(sp / vs) * (sp / vs))
+                        gv = max(mu_k[i, c] + (mu_s[i, c] - mu_k[i, c]) * math.exp(-(sp / vs) * (sp / vs)), 1e-12)
                         den = 1.0 + dt * sig0 * sp / gv
                         zx0 = st[o_z + 6 * i + 2 * c]
                         zy0 = st[o_z + 6 * i + 2 * c + 1]

@@ -62,6 +62,10 @@ class ArrayPlant:
         self.physics: PhysicsConfig = rig.physics
         self.seed = self.physics.seed if seed is None else seed
         self.maps: ForceMaps = load_maps(self.physics)
+        # one contiguous (n, n, 9) table: FPM force, x coil and y coil force per ampere
+        self._table = np.ascontiguousarray(
+            np.concatenate([self.maps.magnetic_n, self.maps.coil_x_n_per_a, self.maps.coil_y_n_per_a], axis=2)
+        )
         ph = self.physics
         self.actuators = list(rig.actuator_ids)
         n = len(self.actuators)
@@ -266,9 +270,7 @@ class ArrayPlant:
             self._ist,
             float(m.axis_m[0]),
             float(m.axis_m[1] - m.axis_m[0]),
-            m.magnetic_n,
-            m.coil_x_n_per_a,
-            m.coil_y_n_per_a,
+            self._table,
             self._prm,
             self._iprm,
             self._mu_s,
