@@ -159,6 +159,28 @@ def test_return_phase_moves_the_plate_less_than_a_tenth_of_the_step(
     assert abs(returned) < 0.1 * end_of_driving, (end_of_driving, returned)
 
 
+def test_uneven_load_gives_a_small_backward_return_displacement(daa: Rig) -> None:
+    """Seed 001 §5.2: a return step appears with an uneven load and heterogeneous friction."""
+    assert daa.physics is not None
+    ph = daa.physics
+    uneven = daa.model_copy(
+        update={
+            "physics": ph.model_copy(
+                update={
+                    "friction": ph.friction.model_copy(update={"spread": 0.3}),
+                    "plate": ph.plate.model_copy(update={"start_center_mm": (8.0, 7.0)}),
+                }
+            )
+        }
+    )
+    plant, compiled, motion = play_on_plant(uneven, step_seq("x", 4.0))
+    seg = next(s for s in compiled.segments() if s.kind == "driving")
+    t, x, _ = plant.history()
+    end_of_driving = float(np.interp((seg.start + seg.n) / compiled.sample_rate_hz, t, x))
+    returned = float(motion["steps_um"][0][0]) - end_of_driving  # type: ignore[index]
+    assert -0.1 * end_of_driving < returned < -0.1  # backwards, and small
+
+
 def test_return_current_above_8a_makes_the_mpm_jump(daa: Rig) -> None:
     """Seed 001 §5.2: above ~7–9 A the Lorentz z force lifts the returning MPM off the glass.
 
