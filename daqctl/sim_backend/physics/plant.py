@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -421,11 +422,32 @@ def step_boundaries(compiled: CompiledSequence) -> list[int]:
     return starts
 
 
-def plate_motion(plant: ArrayPlant, compiled: CompiledSequence, *, t0_s: float | None = None) -> dict[str, object]:
+class PlateSource(Protocol):
+    """What :func:`plate_motion` reads: an :class:`ArrayPlant`, or a proxy of one on a device server."""
+
+    @property
+    def first_block_s(self) -> float | None:
+        """Device time of the first sample the plant was given."""
+        ...
+
+    def positions_at_um(self, times_s: F64) -> tuple[F64, F64]:
+        """Plate positions at device times, µm."""
+        ...
+
+    def plate_position_um(self) -> tuple[float, float]:
+        """True plate position, µm."""
+        ...
+
+    def camera_position_um(self) -> tuple[float, float]:
+        """Camera reading of the plate position, µm."""
+        ...
+
+
+def plate_motion(plant: PlateSource, compiled: CompiledSequence, *, t0_s: float | None = None) -> dict[str, object]:
     """The plate's motion over a played sequence, as the CLI's ``"plate"`` report.
 
     Args:
-        plant: The plant the sequence was played on.
+        plant: The plant the sequence was played on (or anything with the same read-outs).
         compiled: The sequence that was played.
         t0_s: Device time of the sequence's first sample (``PlayResult.start_s``). Default: the
             first block the plant received, i.e. the sequence was the first generation after
