@@ -142,9 +142,15 @@ class RigController:
             DaqError: the backend failed; every channel is at 0 V.
         """
         with self._play_lock:
-            checked = self.check(sequence)
+            # The gate exists before the compile: a cancel or e-stop that arrives while the
+            # sequence is still being compiled and checked stops it before it starts.
             gate = StartGate()
             self._gate = gate
+            try:
+                checked = self.check(sequence)
+            except BaseException:
+                self._gate = None
+                raise
             self._running = checked.compiled
             result: PlayResult | None = None
             t_fail = self.driver.clock_s()

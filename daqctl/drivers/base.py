@@ -158,6 +158,8 @@ class AnalogOutputBase(ABC):
         self._state = GenerationState.CLOSED
         self._timing: Timing | None = None
         self._written = 0
+        #: Set by abort(), cleared by configure(): tells a late wait() it was aborted, not misused.
+        self._aborted = False
         self._lock = threading.RLock()
 
     # ---- public API: check, then act -------------------------------------------------
@@ -229,6 +231,7 @@ class AnalogOutputBase(ABC):
             self._guarded(lambda: self._configure(timing))
             self._timing = timing
             self._written = 0
+            self._aborted = False
             self._state = GenerationState.CONFIGURED
 
     def write(self, block: Volts) -> None:
@@ -275,6 +278,8 @@ class AnalogOutputBase(ABC):
         """Block until done; raise :class:`GenerationAborted`, a timeout or a fault otherwise."""
         self._require_timing()
         if self._state is not GenerationState.RUNNING:
+            if self._aborted:  # another thread aborted between start and this wait
+                raise GenerationAborted("generation aborted", code="daq.aborted")
             raise DaqError(f"cannot wait in state {self._state.value}", code="daq.state")
         self._guarded(lambda: self._wait(timeout_s))
         with self._lock:
@@ -285,6 +290,7 @@ class AnalogOutputBase(ABC):
         """Stop now and write 0 V everywhere. Safe from any thread; never raises for a closed driver."""
         if self._state is GenerationState.CLOSED:
             return
+        self._aborted = True
         try:
             self._abort()
         finally:

@@ -283,7 +283,10 @@ class SimDaq(AnalogOutputBase):
             self._raise_pending()
             if self._played >= total:
                 break
-            if time.monotonic() > deadline or (not self.realtime and self._queued < total):
+            # Only a sample clock that has not reached the end in time is a timeout: listeners
+            # (the physics) catching up on samples already due are computing, not late.
+            clock_short = not self.realtime or self._played_wall_target() < min(self._queued, total)
+            if (time.monotonic() > deadline and clock_short) or (not self.realtime and self._queued < total):
                 raise DaqTimeout(
                     f"generation not done after {timeout_s:.3f} s ({self._played}/{total} samples played)",
                     code="daq.timeout",

@@ -219,3 +219,60 @@ def test_corners_after_abort_count_only_whole_pulses(rig_2x2: Rig) -> None:
     assert compiled.corners_after(1999)["A1"] == "x-y-"  # driving pulse not finished
     assert compiled.corners_after(2000) == {a: "x+y-" for a in rig_2x2.actuator_ids}
     assert compiled.corners_after(4000)["A1"] == "x-y-" and compiled.corners_after(4000)["A2"] == "x+y-"
+
+
+def test_slow_listener_is_not_a_timeout_once_the_clock_reached_the_end() -> None:
+    # A cold physics JIT can take seconds inside the first block: the samples were due, the
+    # card was not late. Only a sample clock that falls short of the end is a timeout.
+    d = opened(speed=1.0)
+    calls: list[int] = []
+
+    def slow(t: float, rate: float, channels: tuple[str, ...], v: np.ndarray) -> None:
+        if not calls:
+            time.sleep(0.8)
+        calls.append(v.shape[1])
+
+    d.add_listener(slow)
+    d.configure(Timing(CH, 10_000.0, 1000))  # 0.1 s
+    d.write(np.zeros((2, 1000)))
+    d.start()
+    d.wait(timeout_s=0.3)
+    assert sum(calls) == 1000
+
+
+def test_a_short_timeout_is_still_a_timeout() -> None:
+    d = opened(speed=1.0)
+    d.configure(Timing(CH, 1000.0, 1000))  # 1 s
+    d.write(np.zeros((2, 1000)))
+    d.start()
+    with pytest.raises(DaqTimeout, match=r"not done after 0\.200 s"):
+        d.wait(timeout_s=0.2)
+    assert d.all_zero()
+
+
+def test_abort_between_start_and_wait_reads_as_aborted() -> None:
+    from daqctl.drivers.base import GenerationAborted
+
+    d = opened(speed=1.0)
+    d.configure(Timing(CH, 1000.0, 1000))
+    d.write(np.zeros((2, 1000)))
+    d.start()
+    d.abort()
+    with pytest.raises(GenerationAborted):
+        d.wait(timeout_s=5.0)
+
+
+def test_cancel_while_compiling_stops_before_a_sample_is_written(rig_2x2: Rig) -> None:
+    c = build_simulator(rig_2x2, physics=False, record=True)
+    with c:
+        # long enough that compiling + checking takes a moment: cancel lands before the start
+        long = seq(dict(STEP_X, repeat=3000), {"type": "wait", "ms": 600_000})
+        th, out = _run_in_thread(c, long)
+        deadline = time.monotonic() + 5
+        while not c.cancel() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert c.running is None  # accepted while still compiling: nothing had started
+        th.join(30)
+        assert out and out[0].outcome == "aborted"
+        assert c.driver.recorded()[1].shape[1] == 0
+        assert c.driver.all_zero()
