@@ -215,6 +215,33 @@ def test_conveyor8_stops_at_the_array_edge(conveyor: Rig) -> None:
     assert s[:first_zero].sum() / 1000 > 3.0
 
 
+def test_conveyor8_step_falls_from_5_to_7_a_as_in_seed000_fig9(conveyor: Rig) -> None:
+    steps = []
+    for current in (5.0, 6.0, 7.0):
+        _, _, motion = play_on_plant(conveyor, step_seq("x", current, return_a=current))
+        steps.append(float(motion["steps_um"][0][0]))  # type: ignore[index]
+    assert steps[0] == pytest.approx(40.88, rel=0.25)  # measured 40.88 µm, the paper's model 35.96 µm
+    assert steps[2] == pytest.approx(21.61, rel=0.30)  # measured 21.61 µm, the paper's model 21.46 µm
+    assert steps[0] > steps[1] > steps[2]
+
+
+def test_the_seed_draws_the_friction_heterogeneity_and_the_camera_noise(daa: Rig) -> None:
+    assert daa.physics is not None
+    ph = daa.physics
+    varied = daa.model_copy(
+        update={"physics": ph.model_copy(update={"friction": ph.friction.model_copy(update={"spread": 0.2})})}
+    )
+    _, _, ma = play_on_plant(varied, step_seq("x", 3.0), seed=1)
+    _, _, mb = play_on_plant(varied, step_seq("x", 3.0), seed=2)
+    assert ma["steps_um"] != mb["steps_um"]
+    plain_a, _, _ = play_on_plant(daa, step_seq("x", 3.0), seed=1)
+    plain_b, _, _ = play_on_plant(daa, step_seq("x", 3.0), seed=2)
+    assert plain_a.plate_position_um() == plain_b.plate_position_um()  # spread 0: identical EDAs
+    reads_a = [plain_a.camera_position_um() for _ in range(5)]
+    reads_b = [plain_b.camera_position_um() for _ in range(5)]
+    assert reads_a != reads_b  # seeded camera noise (0.3 µm on this rig)
+
+
 def test_same_sequence_rig_and_seed_are_bit_identical(daa: Rig) -> None:
     seq = step_seq("y", 2.5, 1.0, repeat=2)
     a, _, ma = play_on_plant(daa, seq, seed=7)
