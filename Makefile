@@ -12,8 +12,10 @@ $(STAMP): pyproject.toml constraints.txt
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
+# The service on the simulated PCI-6733 with the 2x2 rig, in real time, journal in ./state (SQLite).
+# With no token configured it writes an operator token to state/api-token.
 run: $(STAMP)
-	$(BIN)/daqctl run examples/sequences/steps-2x2.json --rig deploy/rigs/daa-2x2.toml --backend sim
+	$(BIN)/daqctl serve --rig deploy/rigs/daa-2x2.toml --backend sim --state-dir state
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

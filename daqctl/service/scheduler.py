@@ -123,8 +123,8 @@ class Scheduler:
 
         Args:
             warm_up: Simulator only: a 0 A sequence played once before anything else, so the
-                physics' JIT compilation happens now and not inside the first job's wait
-                deadline (a cold compile takes longer than the player's 5 s margin).
+                physics' JIT compilation (seconds when the cache is cold) happens now, and the
+                first job's simulated plate keeps pace with real time.
         """
         loop = asyncio.get_running_loop()
         # Outputs first: open() writes 0 V on every channel before anything else happens.
@@ -176,12 +176,10 @@ class Scheduler:
     async def _warm_up(self, sequence: Sequence) -> None:
         loop = asyncio.get_running_loop()
         t0 = time.monotonic()
-        for attempt in (1, 2):  # the first may time out while compiling; the second runs warm
-            try:
-                await loop.run_in_executor(self._daq, self.controller.run, sequence)
-                break
-            except DaqError as e:
-                log.warning("warm-up attempt %d: %s", attempt, e, extra={"event": "service.warm_up", "code": e.code})
+        try:
+            await loop.run_in_executor(self._daq, self.controller.run, sequence)
+        except DaqError as e:
+            log.warning("warm-up failed: %s", e, extra={"event": "service.warm_up", "code": e.code})
         log.info("warm-up done in %.3f s", time.monotonic() - t0, extra={"event": "service.warm_up"})
 
     def begin_shutdown(self) -> None:
