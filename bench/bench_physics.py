@@ -6,15 +6,13 @@ CLI does:
 * one 2×2 step on ``daa-2x2`` (driving pulse + four returns: 100 ms of device time);
 * seed 000's long-range run on ``conveyor-8``: 400 sequences at 5 A (72 s of device time).
 
-Prints the ratios and what the wall time went to (integrator kernel vs. the card, the
-compiler and the report; integrator steps taken vs. skipped at rest). Not a test: no
+Prints the ratios and what the wall time went to (the integrator alone vs. the card, the
+compiler and the report; integrator steps taken vs. skipped at rest, cost per step). Not a test: no
 timing is asserted. ``python bench/bench_physics.py``
 """
 
 from __future__ import annotations
 
-import cProfile
-import pstats
 import sys
 import time
 from pathlib import Path
@@ -25,6 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from daqctl.config import load_rig  # noqa: E402
 from daqctl.sim_backend.physics import kernel  # noqa: E402
+from daqctl.sim_backend.physics.plant import ArrayPlant  # noqa: E402
 from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402
 
 
@@ -53,29 +52,32 @@ def run(name: str, rig_file: str, seq: dict[str, Any], repeats: int) -> None:
     best = float("inf")
     for _ in range(repeats):
         t = time.perf_counter()
-        plant, compiled, _ = play_on_plant(rig, seq)
+        plant, compiled, motion = play_on_plant(rig, seq)
         best = min(best, time.perf_counter() - t)
     device = compiled.summary.duration_s
-    prof = cProfile.Profile()
-    prof.enable()
-    plant, compiled, motion = play_on_plant(rig, seq)
-    prof.disable()
-    stats = pstats.Stats(prof)
-    total = sum(v[3] for k, v in stats.stats.items() if k[2] == "play_on_plant")  # type: ignore[attr-defined]
-    kern = sum(v[3] for k, v in stats.stats.items() if k[2] == "advance")  # type: ignore[attr-defined]
+    # The integrator alone: the same samples handed to a fresh plant in one block.
+    volts = compiled.volts()
+    kern = float("inf")
+    for _ in range(repeats):
+        fresh = ArrayPlant(rig)
+        t = time.perf_counter()
+        fresh.on_played(0.0, compiled.sample_rate_hz, compiled.channels, volts)
+        kern = min(kern, time.perf_counter() - t)
     c = plant.counters()
     possible = device / plant.dt_s
     print(
         f"{name}: {device:.3f} s of device time in {best * 1e3:.1f} ms wall -> real-time factor {device / best:.0f}x"
         f"  (first run incl. force maps/JIT: {warm:.2f} s)"
     )
-    share = kern / total
-    print(f"  time: integrator kernel {100 * share:.0f} %, card + compiler + report {100 * (1 - share):.0f} %")
+    print(
+        f"  integrator alone: {kern * 1e3:.1f} ms ({device / kern:.0f}x, {100 * kern / best:.0f} % of the run); "
+        f"the rest is the simulated card, the compiler and the report"
+    )
     print(
         f"  integrator: {c['steps']} of {possible:.0f} steps of {plant.dt_s * 1e6:.0f} µs taken "
         f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest), "
         f"{c['pgs_sweeps'] / max(c['steps'], 1):.1f} Gauss–Seidel sweeps/step (max {kernel.PGS_ITERATIONS}), "
-        f"{c['support_solves']} support solves"
+        f"{c['support_solves']} support solves; {1e9 * kern / max(c['steps'], 1):.0f} ns per step taken"
     )
     steps = motion["steps_um"]
     assert isinstance(steps, list)
