@@ -7,9 +7,10 @@ Coordinates (every EDA alike): x, y in the plane of the array, z up; z = 0 is th
 the glass layer the MPM slides on (seed 001 Fig. 1, seed 000 Fig. 1b). An MPM position is
 its offset from the centre of its cavity; the stroke limits it to ``±stroke/2`` per axis.
 
-Every default is seed 001's 2×2 DAA (the default rig); a rig file overrides what differs.
-Values printed in the papers are cited; the rest (friction, restitution, the wire layout,
-which the papers do not give) are marked as chosen or fitted.
+Geometry and magnet defaults are seed 001's 2×2 DAA (the default rig); a rig file overrides
+what differs. Values printed in the papers are cited; the rest (the wire layout, the FPM
+height, restitution) are marked as chosen. The friction defaults are generic placeholders:
+each rig carries its own, fitted (``tools/calibrate.py`` for daa-2x2).
 """
 
 from __future__ import annotations
@@ -47,18 +48,20 @@ class GeometryConfig(_Frozen):
     #: Seed 001 shares FPMs between neighbours at a 9.9 mm pitch, so 4.95 mm; the printed
     #: d1 = 2.6 mm (MPM side to FPM) does not add up with that pitch (1 + 2.6 + 1.1 = 4.7).
     fpm_center_distance_mm: Pos = 4.95
-    #: Height of the FPMs' centre above the glass layer top, mm (seed 001: FPM 1.0 mm in a
-    #: 1.0 mm silicon wafer resting on the glass layer's level; centred at the MPM's mid-height
-    #: the FPMs pull neither up nor down).
-    fpm_z_center_mm: Finite = 0.6
+    #: Height of the FPMs' centre above the glass layer top, mm. Not printed: 0.58 mm puts them
+    #: just below the MPM's mid-height (0.6 mm), a slight downward pull, with which the return
+    #: "jump" sets in at 8–9 A as seed 001 §5.2 reports (at the MPM's mid-height they pull
+    #: neither up nor down).
+    fpm_z_center_mm: Finite = 0.58
     #: Depth of the x wires below the MPM's bottom face (seed 001 d2 = 0.185 mm).
     x_wire_depth_mm: Pos = 0.185
     #: Depth of the y wires below the MPM's bottom face (seed 001 d3 = 0.253 mm).
     y_wire_depth_mm: Pos = 0.253
-    #: Offsets of the parallel wires of one coil across their length, from the cavity centre, mm.
-    #: Not printed: a pair straddling the cavity centre (chosen; the same for x and y, so the
-    #: x/y asymmetry comes only from the two depths).
-    wire_offsets_mm: tuple[Finite, ...] = (-0.5, 0.5)
+    #: Offsets of the thin filaments of one coil across their length, from the cavity centre, mm,
+    #: each carrying the coil current. Not printed: two 2-filament wires (chosen; the same for x
+    #: and y, so the x/y asymmetry comes only from the two depths). A single pair gives at most
+    #: 1.2 mN/A, too little to beat the 2 mN corner force at the published 1.5 A.
+    wire_offsets_mm: tuple[Finite, ...] = (-0.6, -0.2, 0.2, 0.6)
     #: Half length of each thin-filament wire segment integrated in Eq. 2, mm.
     wire_half_length_mm: Pos = 5.0
     #: Height of the MPM top above the structure's top face (seed 001 d4 = 0.2 mm): where a
