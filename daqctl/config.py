@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import re
 import tomllib
+from collections.abc import Mapping
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -228,6 +229,13 @@ class Rig(_Strict):
 
     # ---- look-ups used everywhere -------------------------------------------------
 
+    def model_copy(self, *, update: Mapping[str, Any] | None = None, deep: bool = False) -> Rig:
+        """A copy with ``update`` applied; the cached look-ups are dropped so they follow the update."""
+        copy = super().model_copy(update=update, deep=deep)
+        for name in _CACHED_LOOKUPS:
+            copy.__dict__.pop(name, None)
+        return copy
+
     @cached_property
     def coil_by_name(self) -> dict[str, CoilConfig]:
         """Coils by name, in rig order."""
@@ -266,6 +274,9 @@ class Rig(_Strict):
     def initial_corners(self) -> dict[str, str]:
         """Each MPM's corner at power-up, as declared in the rig."""
         return {a.id: a.initial_corner for a in self.array.actuators}
+
+
+_CACHED_LOOKUPS = ("coil_by_name", "converter_by_channel", "actuator_ids", "channel_index")
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:

@@ -97,3 +97,11 @@ def test_missing_rig_file_is_config_error(tmp_path: Path) -> None:
 def test_shipped_rigs_all_load() -> None:
     for path in RIGS.glob("*.toml"):
         assert load_rig(path).name
+
+
+def test_model_copy_refreshes_cached_lookups(rig_series: Rig) -> None:
+    assert rig_series.converter_by_channel["ao0"].gain_a_per_v == 0.5  # fills the cache
+    conv = [c.model_copy(update={"gain_a_per_v": 2.0}) if c.channel == "ao0" else c for c in rig_series.converters]
+    copy = rig_series.model_copy(update={"converters": conv})
+    assert copy.converter_by_channel["ao0"].gain_a_per_v == 2.0
+    assert rig_series.converter_by_channel["ao0"].gain_a_per_v == 0.5
