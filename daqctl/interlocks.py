@@ -290,51 +290,25 @@ class Interlocks:
 
     def _scan(self, tr: _CoilTrack, chunk: Chunk, problems: list[Problem]) -> None:
         v = chunk.volts[tr.row]
-        n_all = v.shape[0]
+        n = v.shape[0]
         changes = np.flatnonzero(v[1:] != v[:-1]) + 1
-        if len(changes) * RUN_FAST_PATH_RATIO < n_all:
+        if len(changes) * RUN_FAST_PATH_RATIO < n:
             # Few runs of constant current (pulses, waits): each in closed form.
-            bounds = [0, *changes.tolist(), n_all]
+            bounds = [0, *changes.tolist(), n]
             for a, b in pairwise(bounds):
                 self._scan_constant(tr, chunk, a, b - a, float(v[a]), problems)
             return
         current = (tr.gain * v + tr.offset) * tr.sign
         mag = np.abs(current)
-        n = mag.shape[0]
-        lim = tr.limits
-        # |I|
-        peak = float(mag.max()) if n else 0.0
-        if peak > lim.max_current_a + tr.tolerance_a and "current" not in tr.tripped:
-            k = int(np.argmax(mag > lim.max_current_a + tr.tolerance_a))
-            tr.tripped.add("current")
-            problems.append(
-                Problem(
-                    loc=_locate(chunk, k),
-                    message=f"coil {tr.name} current {peak:.4g} A exceeds its limit {lim.max_current_a:g} A",
-                    value=round(peak, 6),
-                    limit=lim.max_current_a,
-                )
-            )
+        over = mag > tr.limits.max_current_a + tr.tolerance_a
+        if over.any():
+            k = int(np.argmax(over))
+            self._check_current(tr, chunk, k, float(mag.max()), problems)
         # I²t: H[k] = a·H[k−1] + I[k]²·Δt (exact discretisation of dH/dt = I² − H/τ).
         h, zf = lfilter([tr.dt], [1.0, -tr.a], current * current, zi=[tr.a * tr.i2t])
         tr.i2t = float(zf[0]) / tr.a if tr.a else float(h[-1])
-        hmax = float(h.max()) if n else tr.i2t
-        if hmax > tr.peak_i2t:
-            tr.peak_i2t = hmax
-        if hmax > lim.i2t_budget_a2s and "i2t" not in tr.tripped:
-            k = int(np.argmax(h > lim.i2t_budget_a2s))
-            tr.tripped.add("i2t")
-            problems.append(
-                Problem(
-                    loc=_locate(chunk, k),
-                    message=(
-                        f"coil {tr.name} I²t {hmax:.4g} A²s exceeds its budget "
-                        f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
-                    ),
-                    value=round(hmax, 6),
-                    limit=lim.i2t_budget_a2s,
-                )
-            )
+        k = int(np.argmax(h))
+        self._check_i2t(tr, chunk, k, float(h[k]), problems)
         # Runs of flowing current: pulse width and duty.
         flowing = mag > tr.flow_a
         edges = np.flatnonzero(np.diff(flowing.astype(np.int8)))
@@ -349,11 +323,8 @@ class Interlocks:
                 tr.run_item = _item_at(chunk, idx)
             elif tr.run_start is not None:
                 self._close_run(tr, chunk.start + idx, problems)
-        # An open run already longer than allowed is caught now, not at its end.
-        if tr.run_start is not None:
-            length = chunk.start + n - tr.run_start
-            if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
-                self._width_problem(tr, length, problems)
+        if tr.run_start is not None:  # an open run already too long is caught now, not at its end
+            self._check_width(tr, chunk.start + n - tr.run_start, problems)
 
     def _scan_constant(
         self, tr: _CoilTrack, chunk: Chunk, offset: int, n: int, volts: float, problems: list[Problem]
@@ -364,40 +335,13 @@ class Interlocks:
         H[n] = aⁿ·H[0] + I²·Δt·(1 − aⁿ)/(1 − a), monotonically towards I²·Δt/(1 − a), so its
         peak over the run is at one of its ends.
         """
-        lim = tr.limits
         start = chunk.start + offset
         current = (tr.gain * volts + tr.offset) * tr.sign
         mag = abs(current)
-        if mag > lim.max_current_a + tr.tolerance_a and "current" not in tr.tripped:
-            tr.tripped.add("current")
-            problems.append(
-                Problem(
-                    loc=_locate(chunk, offset),
-                    message=f"coil {tr.name} current {mag:.4g} A exceeds its limit {lim.max_current_a:g} A",
-                    value=round(mag, 6),
-                    limit=lim.max_current_a,
-                )
-            )
-        x = tr.dt / lim.cooling_tau_s
-        decay = math.exp(-n * x)
-        h0 = tr.i2t
-        h_n = decay * h0 + current * current * tr.dt * math.expm1(-n * x) / math.expm1(-x)
-        tr.i2t = h_n
-        if h_n > tr.peak_i2t:
-            tr.peak_i2t = h_n
-        if h_n > lim.i2t_budget_a2s and "i2t" not in tr.tripped:
-            tr.tripped.add("i2t")
-            problems.append(
-                Problem(
-                    loc=_locate(chunk, offset + n - 1),
-                    message=(
-                        f"coil {tr.name} I²t {h_n:.4g} A²s exceeds its budget "
-                        f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
-                    ),
-                    value=round(h_n, 6),
-                    limit=lim.i2t_budget_a2s,
-                )
-            )
+        self._check_current(tr, chunk, offset, mag, problems)
+        x = tr.dt / tr.limits.cooling_tau_s
+        tr.i2t = math.exp(-n * x) * tr.i2t + current * current * tr.dt * math.expm1(-n * x) / math.expm1(-x)
+        self._check_i2t(tr, chunk, offset + n - 1, tr.i2t, problems)
         flowing = mag > tr.flow_a
         if flowing and tr.run_start is None:
             tr.run_start = start
@@ -405,9 +349,60 @@ class Interlocks:
         elif not flowing and tr.run_start is not None:
             self._close_run(tr, start, problems)
         if tr.run_start is not None:
-            length = start + n - tr.run_start
-            if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
-                self._width_problem(tr, length, problems)
+            self._check_width(tr, start + n - tr.run_start, problems)
+
+    # ---- the checks both paths share ----------------------------------------------------
+
+    @staticmethod
+    def _check_current(tr: _CoilTrack, chunk: Chunk, offset: int, peak: float, problems: list[Problem]) -> None:
+        lim = tr.limits.max_current_a
+        if peak > lim + tr.tolerance_a and "current" not in tr.tripped:
+            tr.tripped.add("current")
+            problems.append(
+                Problem(
+                    loc=_locate(chunk, offset),
+                    message=f"coil {tr.name} current {peak:.4g} A exceeds its limit {lim:g} A",
+                    value=round(peak, 6),
+                    limit=lim,
+                )
+            )
+
+    @staticmethod
+    def _check_i2t(tr: _CoilTrack, chunk: Chunk, offset: int, value: float, problems: list[Problem]) -> None:
+        """``value`` is the accumulator's highest value in the span, reached at ``offset``."""
+        tr.peak_i2t = max(tr.peak_i2t, value)
+        lim = tr.limits
+        if value > lim.i2t_budget_a2s and "i2t" not in tr.tripped:
+            tr.tripped.add("i2t")
+            problems.append(
+                Problem(
+                    loc=_locate(chunk, offset),
+                    message=(
+                        f"coil {tr.name} I²t {value:.4g} A²s exceeds its budget "
+                        f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
+                    ),
+                    value=round(value, 6),
+                    limit=lim.i2t_budget_a2s,
+                )
+            )
+
+    @staticmethod
+    def _check_width(tr: _CoilTrack, length: int, problems: list[Problem]) -> None:
+        """A run of ``length`` samples of flowing current against the coil's pulse-width limit."""
+        if length > tr.limits.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
+            tr.tripped.add("width")
+            width_ms = length * tr.dt * 1e3
+            problems.append(
+                Problem(
+                    loc=f"items[{tr.run_item}]",
+                    message=(
+                        f"coil {tr.name} carries current for {width_ms:.4g} ms without a break, "
+                        f"longer than its {tr.limits.max_pulse_ms:g} ms limit"
+                    ),
+                    value=round(width_ms, 6),
+                    limit=tr.limits.max_pulse_ms,
+                )
+            )
 
     def _close_run(self, tr: _CoilTrack, end: int, problems: list[Problem]) -> None:
         start = tr.run_start
@@ -416,8 +411,7 @@ class Interlocks:
         length = end - start
         tr.longest_run = max(tr.longest_run, length)
         lim = tr.limits
-        if length > lim.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
-            self._width_problem(tr, length, problems)
+        self._check_width(tr, length, problems)
         # Duty over the window ending at this run's end: on-time only grows while current flows,
         # so the worst window of any sequence ends at the end of one of its runs.
         tr.intervals.append((start, end))
@@ -441,22 +435,6 @@ class Interlocks:
             )
         if start >= 0 or end > 0:
             tr.kept.append((max(start, 0), end))
-
-    @staticmethod
-    def _width_problem(tr: _CoilTrack, length: int, problems: list[Problem]) -> None:
-        tr.tripped.add("width")
-        width_ms = length * tr.dt * 1e3
-        problems.append(
-            Problem(
-                loc=f"items[{tr.run_item}]",
-                message=(
-                    f"coil {tr.name} carries current for {width_ms:.4g} ms without a break, "
-                    f"longer than its {tr.limits.max_pulse_ms:g} ms limit"
-                ),
-                value=round(width_ms, 6),
-                limit=tr.limits.max_pulse_ms,
-            )
-        )
 
 
 def _item_at(chunk: Chunk, offset: int) -> int:

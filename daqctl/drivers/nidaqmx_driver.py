@@ -57,6 +57,7 @@ import numpy as np
 
 from daqctl.config import DaqConfig
 from daqctl.drivers.base import AnalogOutputBase, Capabilities, GenerationAborted, GenerationState, Timing, Volts
+from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import DaqctlError, DaqError, DaqTimeout, DeviceLost
 
 log = logging.getLogger(__name__)
@@ -65,8 +66,6 @@ log = logging.getLogger(__name__)
 GRPC_MAX_MESSAGE_BYTES = 4 * 1024 * 1024
 #: Room left for the request's other fields and protobuf framing.
 _GRPC_HEADROOM_BYTES = 64 * 1024
-#: Largest finite generation written before start, samples per channel (256 MB of float64 on 8 channels).
-MAX_FINITE_SAMPLES = 4_000_000
 #: Output buffer of a streamed generation: at least this many seconds of samples ...
 STREAM_BUFFER_S = 2.0
 #: ... and at least this many samples per channel.
@@ -85,16 +84,7 @@ _RESOURCE_RESERVED = -50103
 
 def nidaqmx_capabilities(daq: DaqConfig) -> Capabilities:
     """Capabilities of the PCI-6733 named by the rig's ``[daq]`` table."""
-    return Capabilities(
-        model=daq.model,
-        channels=tuple(f"ao{i}" for i in range(8)),
-        min_v=daq.min_v,
-        max_v=daq.max_v,
-        resolution_bits=daq.resolution_bits,
-        max_rate_hz=daq.max_update_rate_hz,
-        max_finite_samples=MAX_FINITE_SAMPLES,
-        even_channel_count=True,
-    )
+    return pci6733_capabilities(daq)
 
 
 def max_samples_per_write(n_channels: int, message_bytes: int = GRPC_MAX_MESSAGE_BYTES) -> int:

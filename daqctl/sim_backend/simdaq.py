@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqctl.config import DaqConfig
 from daqctl.drivers.base import (
     AnalogOutputBase,
     Capabilities,
@@ -39,7 +38,10 @@ from daqctl.drivers.base import (
     Timing,
     Volts,
 )
+from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
+
+__all__ = ["Fault", "PlayedBlock", "SimDaq", "pci6733_capabilities"]
 
 Listener = Callable[[float, float, tuple[str, ...], Volts], None]
 
@@ -71,21 +73,6 @@ class PlayedBlock:
     sample_rate_hz: float
     channels: tuple[str, ...]
     volts: Volts
-
-
-def pci6733_capabilities(daq: DaqConfig | None = None) -> Capabilities:
-    """Capabilities of a PCI-6733 (from the rig's ``[daq]`` table when given)."""
-    d = daq or DaqConfig()
-    return Capabilities(
-        model=d.model,
-        channels=tuple(f"ao{i}" for i in range(8)),
-        min_v=d.min_v,
-        max_v=d.max_v,
-        resolution_bits=d.resolution_bits,
-        max_rate_hz=d.max_update_rate_hz,
-        max_finite_samples=4_000_000,
-        even_channel_count=True,
-    )
 
 
 class SimDaq(AnalogOutputBase):
