@@ -126,9 +126,11 @@ def _six_x_steps_y_deviation(rig: Rig, holding_a: float) -> float:
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "not reproduced: in this model an MPM never leaves its y wall (the FPM corner force, ~2 mN, "
-        "holds it), so the only y drift is the plate sliding under a tilt, which a holding current "
-        "does not reduce; the paper's 37.8 -> 2.55 um needs an imperfection the model lacks"
+        "not reproduced (measured 1.44 um free, 2.27 um held): an MPM that only translates never "
+        "leaves its y wall, the FPMs hold it with 2.02 mN over the whole x stroke and no credible "
+        "imperfection gives that much y force (PCB rotation would need 16 deg at 3 A); the likely "
+        "mechanism, yaw after a corner impact on the far wall, needs a rotational degree of "
+        "freedom: docs/physics.md, 'Holding current and straightness'"
     ),
 )
 def test_holding_current_reduces_y_deviation_of_six_x_steps(daa: Rig) -> None:
