@@ -340,7 +340,8 @@ class SimDaq(AnalogOutputBase):
         rows = [self._caps.channels.index(c) for c in timing.channels]
         self._levels[rows] = part[:, -1]
         if self.record:
-            self.recording.append(PlayedBlock(t_start, timing.sample_rate_hz, timing.channels, part.copy()))
+            # part views this card's own copy of the written block: nothing else can change it
+            self.recording.append(PlayedBlock(t_start, timing.sample_rate_hz, timing.channels, part))
             self._recorded += part.shape[1]
             while self._recorded > self.max_record_samples and len(self.recording) > 1:
                 self._recorded -= self.recording.pop(0).volts.shape[1]
