@@ -74,9 +74,12 @@ def test_ramp_current_limit_is_checked_at_its_peak() -> None:
 
 def test_value_exactly_at_the_limit_passes_despite_rounding() -> None:
     rig = limited_rig(max_current_a=7.0)
-    Interlocks(rig).check(
-        compile_sequence(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 7.0})), 0.0
-    )
+    compiled = compile_sequence(rig, seq({"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 7.0}))
+    played = compiled.coil_currents(compiled.volts())["A1.x"].max()
+    assert played > 7.0  # the DAC's nearest code is above the commanded 7 A ...
+    checked = Interlocks(rig).check(compiled, 0.0)  # ... and that half code is not a trip
+    tau = rig.coil_limits("A1.x").cooling_tau_s  # leaky during the pulse: I² τ (1 − e^(−T/τ))
+    assert checked.i2t_peak["A1.x"] == pytest.approx(played**2 * tau * -math.expm1(-0.02 / tau), rel=1e-4)
 
 
 def test_pulse_width_limit_counts_back_to_back_pulses_as_one() -> None:
