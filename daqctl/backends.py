@@ -8,8 +8,8 @@ concrete backend.
 
 from __future__ import annotations
 
-import importlib
 import math
+from collections.abc import Callable
 from typing import Any, Literal
 
 from daqctl.config import Rig
@@ -17,6 +17,17 @@ from daqctl.controller import PlateReporter, RigController
 from daqctl.errors import ConfigError
 
 Backend = Literal["sim", "nidaqmx"]
+
+
+def _plate_reporter(plant: Any, t0_of: Callable[[float], float | None]) -> PlateReporter:
+    """Report a run's plate motion from ``plant``; ``t0_of`` maps the driver's start time to the plant's clock."""
+    from daqctl.sim_backend.physics import plate_motion
+
+    def reporter(compiled: Any, start_s: float) -> dict[str, Any]:
+        motion: dict[str, Any] = plate_motion(plant, compiled, t0_s=t0_of(start_s))
+        return motion
+
+    return reporter
 
 
 def build_simulator(
@@ -31,21 +42,13 @@ def build_simulator(
         record: Keep every played sample in memory (tests, plots).
         seed: Noise seed of the simulated camera (default: the rig's).
     """
+    from daqctl.sim_backend.physics import attach_plant
     from daqctl.sim_backend.simdaq import SimDaq, pci6733_capabilities
 
     daq = SimDaq(pci6733_capabilities(rig.daq), speed=speed, record=record)
-    plant: Any = None
-    reporter: PlateReporter | None = None
-    if physics and rig.physics is not None:
-        phys: Any = importlib.import_module("daqctl.sim_backend.physics")
-        if phys is not None and hasattr(phys, "attach_plant"):
-            plant = phys.attach_plant(daq, rig, seed=seed)
-            if plant is not None:
-
-                def reporter(compiled: Any, start_s: float) -> dict[str, Any]:
-                    motion: dict[str, Any] = phys.plate_motion(plant, compiled, t0_s=start_s)
-                    return motion
-
+    plant = attach_plant(daq, rig, seed=seed) if physics else None
+    # The plant listens to this very card: the driver's start time is the plant's.
+    reporter = _plate_reporter(plant, lambda start_s: start_s) if plant is not None else None
     return RigController(rig, daq, plant=plant, plate_reporter=reporter, speed=speed if math.isfinite(speed) else 1e9)
 
 
@@ -56,21 +59,16 @@ def build_nidaqmx(rig: Rig, *, grpc: str | None = None, session_name: str = "daq
     except ImportError as e:
         raise ConfigError(f"the nidaqmx backend is not available: {e}", code="config.backend") from None
     driver = NidaqmxDriver(rig.daq, grpc_address=grpc, session_name=session_name)
-    plant: Any = None
-    reporter: PlateReporter | None = None
+    plant = None
+    reporter = None
     if grpc is not None and rig.physics is not None:
         # A simulated device server also answers for its plant; a real one does not (None).
-        from daqctl.sim_backend.physics import plate_motion
         from daqctl.sim_backend.plant_service import RemotePlant
 
         plant = RemotePlant.connect(grpc)
         if plant is not None:
-            remote = plant
-
-            def reporter(compiled: Any, start_s: float) -> dict[str, Any]:
-                motion: dict[str, Any] = plate_motion(remote, compiled, t0_s=remote.generation_start_s)
-                return motion
-
+            remote = plant  # the server's clock: its own record of when the generation started
+            reporter = _plate_reporter(remote, lambda _start_s: remote.generation_start_s)
     return RigController(rig, driver, plant=plant, plate_reporter=reporter)
 
 
