@@ -1,4 +1,8 @@
-"""ASGI middleware: body-size limit, request latency metrics and one JSON access-log line per request.
+"""ASGI middleware: token first, body-size limit, request latency metrics and one JSON access-log line per request.
+
+A request that carries a body is authenticated here, before the body is read: a caller without
+a valid token learns nothing about the body it sent (no 400/413/422 before the 401). The role
+is still checked by each route's dependency (403).
 
 Why pure ASGI and not ``BaseHTTPMiddleware``: the event stream must pass
 through unbuffered, and the body limit must hold for chunked uploads that carry
@@ -16,6 +20,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.errors import error_response
 from api.metrics import Metrics
+from daqctl.service.errors import Unauthenticated
 from daqctl.service.models import ErrorInfo
 
 log = logging.getLogger("daqctl.access")
@@ -56,6 +61,11 @@ class RequestMiddleware:
 
         try:
             if scope["method"] in _BODY_METHODS:
+                denied = self._unauthenticated(scope)
+                if denied is not None:
+                    status[0] = 401
+                    await error_response(401, denied, {"WWW-Authenticate": "Bearer"})(scope, receive, send_wrapper)
+                    return
                 body = await self._read_limited(scope, receive)
                 if body is None:
                     status[0] = 413
@@ -95,6 +105,23 @@ class RequestMiddleware:
                     "client": (scope.get("client") or ("", 0))[0],
                 },
             )
+
+    def _unauthenticated(self, scope: Scope) -> ErrorInfo | None:
+        """Why the request's bearer token is refused, or ``None`` when it is valid (or the service is not up)."""
+        container = getattr(scope["app"].state, "container", None) if "app" in scope else None
+        if container is None:
+            return None  # starting or stopping: the routes answer for themselves
+        token = None
+        for name, value in scope.get("headers", []):
+            if name == b"authorization":
+                scheme, _, credentials = value.decode("latin-1").partition(" ")
+                if scheme.lower() == "bearer":
+                    token = credentials.strip()
+        try:
+            container.auth.authenticate(token)
+        except Unauthenticated as e:
+            return ErrorInfo.from_error(e)
+        return None
 
     async def _read_limited(self, scope: Scope, receive: Receive) -> bytes | None:
         for name, value in scope.get("headers", []):

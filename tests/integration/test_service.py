@@ -153,6 +153,22 @@ def test_bad_input_is_refused_and_plays_nothing(
         assert all(v == 0.0 for v in after["outputs_v"].values())
 
 
+@pytest.mark.parametrize(("what", "body", "status", "located"), BAD_BODIES, ids=[b[0] for b in BAD_BODIES])
+@pytest.mark.parametrize("token", [None, "not-a-token-of-this-service"])
+def test_without_a_valid_token_any_body_is_401(
+    server: LiveServer, what: str, body: bytes, status: int, located: str, token: str | None
+) -> None:
+    # Authentication comes before the body is read: no 400/413/422 tells an outsider about it.
+    headers = {"Content-Type": "application/json"}
+    if token is not None:
+        headers["Authorization"] = f"Bearer {token}"
+    with httpx.Client(base_url=server.url, timeout=30) as h:
+        r = h.post("/api/v1/jobs", content=body, headers=headers)
+    assert r.status_code == 401, r.text
+    assert r.headers["WWW-Authenticate"] == "Bearer"
+    assert r.json()["error"]["code"] in ("auth.missing", "auth.invalid")
+
+
 def test_validate_locates_every_problem(server: LiveServer) -> None:
     doc = {
         "items": [
