@@ -16,6 +16,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from daqctl.config import format_loc
 from daqctl.errors import ConfigError, DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
 from daqctl.models import Located
 from daqctl.service.errors import (
@@ -77,16 +78,8 @@ def error_response(status: int, info: ErrorInfo, headers: dict[str, str] | None 
 
 
 def _format_loc(loc: tuple[int | str, ...]) -> str:
-    parts = list(loc)
-    if parts and parts[0] == "body":
-        parts = parts[1:]
-    out = ""
-    for part in parts:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out
+    """The key path inside the request body (FastAPI prefixes body errors with ``"body"``)."""
+    return format_loc(loc[1:] if loc and loc[0] == "body" else loc)
 
 
 _LIMIT_KEYS = ("le", "ge", "lt", "gt", "max_length", "min_length", "pattern", "expected")

@@ -279,7 +279,8 @@ class Rig(_Strict):
 _CACHED_LOOKUPS = ("coil_by_name", "converter_by_channel", "actuator_ids", "channel_index")
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
+def format_loc(loc: tuple[int | str, ...]) -> str:
+    """A pydantic location as a key path: ``("coils", 3, "channel")`` → ``coils[3].channel``."""
     out = ""
     for part in loc:
         if isinstance(part, int):
@@ -293,7 +294,7 @@ def validation_problems(err: ValidationError) -> list[Problem]:
     """Turn a pydantic error into located problems (``coils[3].channel: …``)."""
     problems = []
     for e in err.errors():
-        loc = _format_loc(tuple(p for p in e["loc"] if not (isinstance(p, str) and p.startswith("function-"))))
+        loc = format_loc(tuple(p for p in e["loc"] if not (isinstance(p, str) and p.startswith("function-"))))
         msg = e["msg"].removeprefix("Value error, ")
         value = e.get("input")
         if not isinstance(value, (int, float, str, bool)) or isinstance(value, dict):
