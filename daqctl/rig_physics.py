@@ -159,6 +159,21 @@ class ForceMapConfig(_Frozen):
     wire_segments: Annotated[int, Field(ge=10, le=5000)] = 200
 
 
+class YawConfig(_Frozen):
+    """In-plane rotation of each MPM about z (experimental; issue 3, "Holding current and straightness").
+
+    With it, an MPM is a rigid square with a yaw angle and rate: its corners are the contact
+    points with the four cavity walls, wall impulses at a corner give it torque, the plate and
+    glass contacts add friction torques, and the FPMs a small-angle torque (magpylib).
+    """
+
+    enabled: bool = False
+    #: Largest face-angle error of an MPM (out of square), mrad; each MPM draws its x-face and
+    #: y-face errors uniformly in ±this (seeded). Seed 000 §2.4: MPM sides 8–16 µm short, i.e.
+    #: up to ~4 mrad between opposite sides over 2 mm.
+    face_error_mrad: NonNeg = 4.0
+
+
 class PhysicsConfig(BaseModel):
     """Parameters of the simulated actuator array and plate (seed 001 by default)."""
 
@@ -173,6 +188,7 @@ class PhysicsConfig(BaseModel):
     plate: PlateConfig = PlateConfig()
     camera: CameraConfig = CameraConfig()
     force_map: ForceMapConfig = ForceMapConfig()
+    yaw: YawConfig = YawConfig()
     #: MPM Young's modulus (seed 000: 160 GPa), for the support forces (seed 000 Eq. 13).
     mpm_young_gpa: Pos = 160.0
     #: Integrator step, µs; the played samples are averaged (or sub-stepped) onto it.

@@ -148,3 +148,16 @@ def test_maps_are_cached_by_parameters(tmp_path: Path) -> None:
     assert forcemap.map_key(other) != first.key
     forcemap.load_maps(other, directory=tmp_path)
     assert len(list(tmp_path.glob("forcemap-*.npz"))) == 2
+
+
+def test_fpm_yaw_torque_is_a_small_negative_stiffness() -> None:
+    """magpylib's FPM torque about z on a yawed MPM: linear in small angles, and destabilising.
+
+    Attracting side magnets pull the square's corners towards them, so the FPMs alone would
+    turn the MPM away from square (the walls keep it square): ``τ_z = −k ψ`` with ``k < 0``.
+    """
+    ph = load_rig(RIGS / "daa-2x2.toml").physics
+    assert ph is not None
+    k = forcemap.fpm_yaw_stiffness(ph)
+    assert -6e-6 < k < -2e-6  # N·m/rad; the FPM hold (2 mN at 1 mm) gives 2e-6 N·m, 40× the torque at 0.01 rad
+    assert forcemap.fpm_yaw_stiffness(ph) == k  # memoised

@@ -127,10 +127,11 @@ def _six_x_steps_y_deviation(rig: Rig, holding_a: float) -> float:
     strict=True,
     reason=(
         "not reproduced (measured 1.44 um free, 2.27 um held): an MPM that only translates never "
-        "leaves its y wall, the FPMs hold it with 2.02 mN over the whole x stroke and no credible "
-        "imperfection gives that much y force (PCB rotation would need 16 deg at 3 A); the likely "
-        "mechanism, yaw after a corner impact on the far wall, needs a rotational degree of "
-        "freedom: docs/physics.md, 'Holding current and straightness'"
+        "leaves its y wall (the FPMs hold it with 2.02 mN over the whole x stroke). The experimental "
+        "MPM yaw ([physics.yaw], off) does not make it hold either: the yaw stays at a few mrad (the "
+        "leading face seats flush on the far wall) and whether 1 A holding reduces the y drift depends "
+        "on the seeded face errors (5 mrad tilt, 12 draws: 7 reduce, mean 8.9 um free vs 9.0 um "
+        "held): docs/physics.md, 'Holding current and straightness'"
     ),
 )
 def test_holding_current_reduces_y_deviation_of_six_x_steps(daa: Rig) -> None:
@@ -143,6 +144,45 @@ def test_holding_current_reduces_y_deviation_of_six_x_steps(daa: Rig) -> None:
     held = _six_x_steps_y_deviation(tilted, 1.0)
     assert free > 0.1
     assert held < free
+
+
+def _with_yaw(rig: Rig, face_error_mrad: float) -> Rig:
+    assert rig.physics is not None
+    ph = rig.physics
+    yaw = ph.yaw.model_copy(update={"enabled": True, "face_error_mrad": face_error_mrad})
+    return rig.model_copy(update={"physics": ph.model_copy(update={"yaw": yaw})})
+
+
+def test_yaw_is_off_by_default_and_a_perfect_square_does_not_yaw(daa: Rig) -> None:
+    """Experimental MPM yaw: a square MPM (no face-angle error) behaves as the translating one."""
+    assert daa.physics is not None and not daa.physics.yaw.enabled
+    seq = step_seq("x", 3.0, repeat=2)
+    _, _, plain = play_on_plant(daa, seq)
+    plant, _, square = play_on_plant(_with_yaw(daa, 0.0), seq)
+    for a, b in zip(plain["steps_um"], square["steps_um"], strict=True):  # type: ignore[call-overload]
+        assert b[0] == pytest.approx(a[0], rel=0.03)
+        assert abs(b[1]) < 0.05
+    assert all(c.startswith("x-y-") for c in plant.corners().values())
+
+
+def test_yaw_with_face_errors_is_deterministic_and_block_independent(daa: Rig) -> None:
+    rig = _with_yaw(daa, 4.0)
+    compiled = compile_sequence(rig, parse_sequence(step_seq("x", 3.0)))
+    volts = compiled.volts()
+    whole = ArrayPlant(rig)
+    whole.on_played(0.0, compiled.sample_rate_hz, compiled.channels, volts)
+    pieces = ArrayPlant(rig)
+    edges = [0, 3, 2000, 2001, 5555, volts.shape[1]]
+    for a, b in itertools.pairwise(edges):
+        pieces.on_played(a / compiled.sample_rate_hz, compiled.sample_rate_hz, compiled.channels, volts[:, a:b])
+    assert whole.plate_position_um() == pieces.plate_position_um()
+    np.testing.assert_array_equal(whole.mpm_history()["mpm_um"], pieces.mpm_history()["mpm_um"])
+    # the corners keep the MPM in its cavity and its yaw stays far below the cavity's ~0.1 rad
+    # (centre ~100 µm off its y wall): ~10 mrad at most here
+    y = whole.mpm_history()["mpm_um"][:, :, 1]
+    assert np.all(y >= -100.0 - 1e-9)
+    assert np.all(y + 100.0 < 30.0)
+    assert whole.plate_position_um()[0] > 10.0
 
 
 @pytest.mark.parametrize(("axis", "driving_a", "holding_a"), [("x", 2.0, 0.0), ("y", 3.0, 0.0), ("x", 6.0, 1.0)])

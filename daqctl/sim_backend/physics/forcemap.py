@@ -168,6 +168,46 @@ def build_maps(physics: PhysicsConfig) -> ForceMaps:
     return ForceMaps(axis, f_mag.reshape(n, n, 3), maps[0], maps[1], map_key(physics))
 
 
+#: Yaw angle (rad) of the finite difference for the FPMs' torque stiffness.
+YAW_PROBE_RAD = 0.01
+_YAW_STIFFNESS: dict[str, float] = {}
+
+
+def fpm_yaw_stiffness(physics: PhysicsConfig) -> float:
+    """FPM torque about z on an MPM per radian of yaw, N·m/rad (``τ_z = −k ψ``), at its starting corner.
+
+    The torque of the four FPMs on the meshed MPM (charge model, seed 001 Eq. 1, through
+    :func:`magpylib.getFT` about the MPM's centroid), by a central difference at ±``YAW_PROBE_RAD``.
+    On the seed 001 geometry ``k`` is *negative* (≈ −3.5 µN·m/rad, nearly the same at the
+    centre and in a corner): attracting side magnets pull a square's corners towards them,
+    so the square orientation is an unstable equilibrium of the FPMs alone and the walls
+    (with the FPMs' pull towards them) are what keep the MPM square. Small-angle linear
+    law, memoised per process (one build costs well under a second).
+    """
+    key = map_key(physics)
+    hit = _YAW_STIFFNESS.get(key)
+    if hit is not None:
+        return hit
+    magpy = _magpylib()
+    rotation = importlib.import_module("scipy.spatial.transform").Rotation
+    fm = physics.force_map
+    a, b, h = physics.mpm.dimensions_mm
+    cells = max(2, round(fm.magnet_mesh * h / max(a, b)))
+    half = physics.geometry.stroke_mm / 2 * MM
+    torque = []
+    for ang in (YAW_PROBE_RAD, -YAW_PROBE_RAD):
+        mpm = _magnet(physics.mpm, physics.mpm.polarization_t, (-half, -half, mpm_center_z_m(physics)))
+        mpm.orientation = rotation.from_rotvec((0.0, 0.0, ang))  # type: ignore[attr-defined]
+        tz = 0.0
+        for src in fpm_sources(physics):
+            _, t = magpy.getFT(src, mpm, meshing=(fm.magnet_mesh, fm.magnet_mesh, cells), eps=1e-5 * a * MM)
+            tz += float(np.asarray(t, dtype=np.float64)[2])
+        torque.append(tz)
+    k = -(torque[0] - torque[1]) / (2 * YAW_PROBE_RAD)
+    _YAW_STIFFNESS[key] = k
+    return k
+
+
 #: Maps already loaded in this process, by file (a plant per run must not re-read the disk).
 _LOADED: dict[Path, ForceMaps] = {}
 

@@ -23,6 +23,9 @@ physics, per integrator step of ``dt``:
 5. positions; impacts on the walls: ``v_a = −c_r u_a`` (seed 001 Eq. 4 with the
    structure static, ``u_b = 0``, ``m_b ≫ m_a``), c_r constant or Weir–Tallon (Eq. 5).
 
+With ``[physics.yaw]`` on (experimental, docs/physics.md "MPM yaw"), each MPM also yaws: its
+corners replace the face contacts with the walls, so wall impulses spin it.
+
 A step taken from a state at rest (every velocity below ``V_REST``, every contact
 stuck) under currents that have not moved since would reproduce that state: it is
 skipped (the converters are still advanced), which is most of the device time of
@@ -53,6 +56,9 @@ WALL_NEAR = 2e-6
 #: well under 0.1 % of the plate weight per 10 µm on a 9.9 mm pitch).
 SUPPORT_RESOLVE_M = 1e-5
 PGS_ITERATIONS = 16
+#: Sweep cap with MPM yaw on: corner contacts couple translation and rotation, and 16 sweeps leave
+#: the y drift of a step sequence unconverged (−7.7 µm at 16, −27.0 at 64, −26.9 at 256 on daa-2x2).
+PGS_ITERATIONS_YAW = 64
 #: A converter output this close to its target (A) counts as settled and snaps to it.
 SETTLED_A = 1e-9
 #: At rest, steps are skipped until some converter output has moved this far (A) since the
@@ -278,6 +284,171 @@ def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
     return px, py, False
 
 
+#: Corner sign pairs (body frame) of the MPM square.
+_CORNERS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _corner(psi: float, ex: float, ey: float, hx: float, hy: float, sx: float, sy: float) -> tuple[float, float]:
+    """Offset of one corner from the MPM centre in the cavity frame.
+
+    Body frame: x faces ``x = ±hx + ex·y``, y faces ``y = ±hy + ey·x`` (face-angle errors
+    ex, ey, first order: seed 000 §2.4's size errors make a real MPM slightly out of square),
+    rotated by the yaw ψ.
+    """
+    bx = sx * hx + ex * sy * hy
+    by = sy * hy + ey * sx * hx
+    c = math.cos(psi)
+    s = math.sin(psi)
+    return c * bx - s * by, s * bx + c * by
+
+
+@njit(cache=True, error_model="numpy")
+def _yaw_contacts(
+    i: int,
+    st: F64,
+    o_pos: int,
+    o_vel: int,
+    o_yaw: int,
+    face_err: F64,
+    half: float,
+    hx: float,
+    hy: float,
+    dt: float,
+    inv_m: float,
+    inv_i: float,
+    dv: F64,
+    restit: float,
+    wt_c: float,
+    collision_model: int,
+    c_cnt: I64,
+    c_ax: I64,
+    c_sd: F64,
+    c_ln: F64,
+    c_lt: F64,
+    c_kn: F64,
+    c_kt: F64,
+    c_bias: F64,
+    c_slot: I64,
+) -> None:
+    """Corner contacts of a yawing MPM with the four cavity walls (speculative, velocity level).
+
+    A corner ``r`` of an MPM at ``p`` moving at ``(u, ω)`` has the velocity ``u + ω ẑ × r``; each
+    wall is a unilateral constraint on the normal component of that velocity at its corner,
+    with an effective inverse mass ``1/m + l²/I`` (``l`` the lever of the impulse), so a
+    normal or friction impulse at a corner both translates and spins the MPM. An impact
+    (seed 001 Eq. 4, u_b = 0, m_b ≫ m_a) reverses the corner's normal speed times c_r
+    (constant or Weir–Tallon, Eq. 5).
+    """
+    ex = face_err[i, 0]
+    ey = face_err[i, 1]
+    psi = st[o_yaw + 2 * i]
+    w0 = st[o_yaw + 2 * i + 1]
+    ux = st[o_vel + 2 * i]
+    uy = st[o_vel + 2 * i + 1]
+    spd = abs(ux) + abs(uy) + abs(w0) * 1.5 * (hx + hy) + abs(dv[i, 0]) + abs(dv[i, 1])
+    reach = WALL_NEAR + 2.0 * dt * spd
+    n = 0
+    for ax in range(2):
+        lim = half + (hx if ax == 0 else hy)  # cavity half width
+        for sdi in range(2):
+            sd = -1.0 if sdi == 0 else 1.0
+            for k in range(4):
+                rx, ry = _corner(psi, ex, ey, hx, hy, _CORNERS[k][0], _CORNERS[k][1])
+                pa = st[o_pos + 2 * i + ax] + (rx if ax == 0 else ry)
+                gp = lim - sd * pa
+                if gp >= reach:
+                    continue
+                if gp < 0.0:
+                    gp = 0.0
+                ln = -ry if ax == 0 else rx
+                lt = rx if ax == 0 else -ry
+                c_ax[i, n] = ax
+                c_sd[i, n] = sd
+                c_ln[i, n] = ln
+                c_lt[i, n] = lt
+                c_kn[i, n] = inv_m + ln * ln * inv_i
+                c_kt[i, n] = inv_m + lt * lt * inv_i
+                u0 = ux if ax == 0 else uy
+                impact = sd * (u0 + w0 * ln)
+                bias = gp / dt
+                if gp <= 1e-12 and impact > V_BOUNCE + 2.0 * abs(dv[i, ax]):
+                    cr = restit
+                    if collision_model == 1:
+                        cr = min(restit, wt_c * impact**-0.25)
+                    bias = -cr * impact
+                c_bias[i, n] = bias
+                c_slot[i, n] = (2 * ax + sdi) * 4 + k
+                n += 1
+    c_cnt[i] = n
+
+
+@njit(cache=True, error_model="numpy")
+def _yaw_sweep(
+    i: int,
+    ustar: F64,
+    wstar: F64,
+    c_cnt: I64,
+    c_ax: I64,
+    c_sd: F64,
+    c_ln: F64,
+    c_lt: F64,
+    c_kn: F64,
+    c_kt: F64,
+    c_bias: F64,
+    c_pn: F64,
+    c_pt: F64,
+    mu_wall: float,
+    inv_m: float,
+    inv_i: float,
+) -> float:
+    """One Gauss–Seidel sweep over the corner contacts of MPM ``i`` (normal, then wall friction F_f3).
+
+    Returns the sum of the impulse changes, N·s.
+    """
+    change = 0.0
+    for j in range(c_cnt[i]):
+        ax = c_ax[i, j]
+        sd = c_sd[i, j]
+        ln = c_ln[i, j]
+        vn = sd * (ustar[i, ax] + wstar[i] * ln) - c_bias[i, j]
+        old = c_pn[i, j]
+        new = max(old + vn / c_kn[i, j], 0.0)
+        d = new - old
+        c_pn[i, j] = new
+        change += abs(d)
+        ustar[i, ax] -= d * sd * inv_m
+        wstar[i] -= d * sd * ln * inv_i
+        t = 1 - ax
+        lt = c_lt[i, j]
+        vt = ustar[i, t] + wstar[i] * lt
+        r = mu_wall * new
+        old = c_pt[i, j]
+        new = min(max(old - vt / c_kt[i, j], -r), r)
+        d = new - old
+        c_pt[i, j] = new
+        change += abs(d)
+        ustar[i, t] += d * inv_m
+        wstar[i] += d * lt * inv_i
+    return change
+
+
+@njit(cache=True, error_model="numpy")
+def yaw_project(i: int, st: F64, o_pos: int, o_yaw: int, face_err: F64, half: float, hx: float, hy: float) -> None:
+    """Push the MPM back inside its cavity by what a corner overshot a wall (rounding of the solver)."""
+    psi = st[o_yaw + 2 * i]
+    for ax in range(2):
+        lim = half + (hx if ax == 0 else hy)
+        lo = 0.0
+        hi = 0.0
+        for k in range(4):
+            rx, ry = _corner(psi, face_err[i, 0], face_err[i, 1], hx, hy, _CORNERS[k][0], _CORNERS[k][1])
+            pa = st[o_pos + 2 * i + ax] + (rx if ax == 0 else ry)
+            hi = max(hi, pa - lim)
+            lo = max(lo, -lim - pa)
+        st[o_pos + 2 * i + ax] += lo - hi
+
+
 @njit(cache=True, error_model="numpy")
 def advance(
     volts: F64,
@@ -292,6 +463,7 @@ def advance(
     mu_s: F64,
     mu_k: F64,
     cav: F64,
+    face_err: F64,
     hist_every: int,
     hist_plate: F64,
     hist_mpm: F64,
@@ -330,6 +502,10 @@ def advance(
     vs = prm[20]
     mus_struct = prm[21]
     muk_struct = prm[22]
+    yaw_on = prm[23] > 0.5
+    inertia = prm[24]
+    k_yaw = prm[25]
+    r_tor = prm[26]
     model = iprm[0]
     group = iprm[1]
     substeps = iprm[2]
@@ -351,6 +527,8 @@ def advance(
     o_nb = o_cur + 2 * n_mpm
     o_imp = o_nb + n_mpm  # last step's contact impulses (warm start): 8 per MPM, 2 for the structure
     o_nbmin = o_imp + 8 * n_mpm + 2  # smallest glass normal force since the last history row
+    o_yaw = o_nbmin + n_mpm  # yaw angle and rate per MPM
+    o_cimp = o_yaw + 2 * n_mpm  # last step's corner impulses (warm start): normal, friction × 16 slots per MPM
     # int state: 0 acc count, 1 rest, 2 sample counter (mod hist_every), 3 support valid,
     # 4.. stuck flags (3 per MPM), then structure stuck
     i_set = ist.shape[0] - 5  # converters settled flag (ist[-6] counts Gauss–Seidel sweeps)
@@ -374,6 +552,20 @@ def advance(
     r_glass = np.empty(n_mpm)
     r_plate = np.empty(n_mpm)
     mu_wall = np.empty(n_mpm)
+    # yaw: corner contacts of each MPM (up to 4 walls × 4 corners), angular velocities, torsion impulses
+    c_cnt = np.zeros(n_mpm, dtype=np.int64)
+    c_slot = np.zeros((n_mpm, 16), dtype=np.int64)
+    c_ax = np.zeros((n_mpm, 16), dtype=np.int64)
+    c_sd = np.zeros((n_mpm, 16))
+    c_ln = np.zeros((n_mpm, 16))
+    c_lt = np.zeros((n_mpm, 16))
+    c_kn = np.zeros((n_mpm, 16))
+    c_kt = np.zeros((n_mpm, 16))
+    c_bias = np.zeros((n_mpm, 16))
+    c_pn = np.zeros((n_mpm, 16))
+    c_pt = np.zeros((n_mpm, 16))
+    wstar = np.zeros(n_mpm)
+    inv_i = 1.0 / inertia if yaw_on else 0.0
     vin = np.empty(nch)
     rows = 0
     inv_m = 1.0 / m
@@ -541,6 +733,9 @@ def advance(
                 dv[i, 0] = dt * fx * inv_m
                 dv[i, 1] = dt * fy * inv_m
                 for ax in range(2):
+                    if yaw_on:
+                        side[i, ax] = 0  # the corner contacts below replace the face contacts
+                        continue
                     # The nearer wall of this axis is a contact when within WALL_NEAR: a
                     # speculative constraint u·side ≤ gap/dt lets the MPM close the gap, never cross it.
                     p = st[o_pos + 2 * i + ax]
@@ -615,6 +810,56 @@ def advance(
                     else:
                         p_wn[i, ax] = 0.0
                         p_wt[i, ax] = 0.0
+                if yaw_on:
+                    _yaw_contacts(
+                        i,
+                        st,
+                        o_pos,
+                        o_vel,
+                        o_yaw,
+                        face_err,
+                        half,
+                        mpm_hx,
+                        mpm_hy,
+                        dt,
+                        inv_m,
+                        inv_i,
+                        dv,
+                        restit,
+                        wt_c,
+                        collision_model,
+                        c_cnt,
+                        c_ax,
+                        c_sd,
+                        c_ln,
+                        c_lt,
+                        c_kn,
+                        c_kt,
+                        c_bias,
+                        c_slot,
+                    )
+                    # free yaw rate: the FPMs' torque −k ψ (small-angle, magpylib; k < 0 on seed 001)
+                    wstar[i] = st[o_yaw + 2 * i + 1] - dt * k_yaw * st[o_yaw + 2 * i] * inv_i
+                    # friction torques of the glass and the plate (the plate does not rotate): Coulomb
+                    # over the face (seed 000 Eq. 8 / seed 001 Eq. 3 per area element), lever r_tor, with
+                    # the translational discs' μ N dt. Applied once on the free yaw rate, before the
+                    # contacts: in the Gauss–Seidel sweeps a torque row next to a face flush with a wall
+                    # makes the impulses non-unique and the sweeps stop converging.
+                    lim = (r_glass[i] + r_plate[i]) * r_tor
+                    wstar[i] += min(max(-inertia * wstar[i], -lim), lim) * inv_i
+                    for j in range(c_cnt[i]):
+                        # warm start from last step's impulse of the same wall and corner
+                        b2 = o_cimp + 32 * i + 2 * c_slot[i, j]
+                        pn = st[b2]
+                        r = mu_wall[i] * pn
+                        pt = min(max(st[b2 + 1], -r), r)
+                        c_pn[i, j] = pn
+                        c_pt[i, j] = pt
+                        ax = c_ax[i, j]
+                        ustar[i, ax] -= pn * c_sd[i, j] * inv_m
+                        wstar[i] -= pn * c_sd[i, j] * c_ln[i, j] * inv_i
+                        ustar[i, 1 - ax] += pt * inv_m
+                        wstar[i] += pt * c_lt[i, j] * inv_i
             vpl_x = st[o_plate + 2] + dt * gtx + vpl_wx
             vpl_y = st[o_plate + 3] + dt * gty + vpl_wy
             ist_s = 4 + 3 * n_mpm
@@ -628,7 +873,7 @@ def advance(
             vpl_x += ps_x * inv_mp
             vpl_y += ps_y * inv_mp
             # ---- 4b. projected Gauss–Seidel on the contact impulses
-            for _it in range(PGS_ITERATIONS):
+            for _it in range(PGS_ITERATIONS_YAW if yaw_on else PGS_ITERATIONS):
                 ist[ist.shape[0] - 6] += 1  # Gauss–Seidel sweeps
                 change = 0.0
                 for i in range(n_mpm):
@@ -660,6 +905,25 @@ def advance(
                                 p_wt[i, ax] = new
                                 ustar[i, t] += d * inv_m
                                 change += abs(d)
+                    if yaw_on:
+                        change += _yaw_sweep(
+                            i,
+                            ustar,
+                            wstar,
+                            c_cnt,
+                            c_ax,
+                            c_sd,
+                            c_ln,
+                            c_lt,
+                            c_kn,
+                            c_kt,
+                            c_bias,
+                            c_pn,
+                            c_pt,
+                            mu_wall[i],
+                            inv_m,
+                            inv_i,
+                        )
                     # glass layer under the MPM
                     if r_glass[i] > 0.0:
                         ox = p_glass[i, 0]
@@ -703,6 +967,14 @@ def advance(
                 st[b8 + 5] = p_wn[i, 1]
                 st[b8 + 6] = p_wt[i, 0]
                 st[b8 + 7] = p_wt[i, 1]
+            if yaw_on:
+                for i in range(n_mpm):
+                    for j in range(32):
+                        st[o_cimp + 32 * i + j] = 0.0
+                    for j in range(c_cnt[i]):
+                        b2 = o_cimp + 32 * i + 2 * c_slot[i, j]
+                        st[b2] = c_pn[i, j]
+                        st[b2 + 1] = c_pt[i, j]
             st[o_imp + 8 * n_mpm] = ps_x
             st[o_imp + 8 * n_mpm + 1] = ps_y
             # ---- stick/slip states: stuck when the impulse stayed strictly inside its disc
@@ -720,6 +992,9 @@ def advance(
                     if stuck == 0 and nt[i] > 0.0:
                         all_stuck = False
                     wstuck = 1
+                    for j in range(c_cnt[i] if yaw_on else 0):
+                        if c_pn[i, j] > 0.0 and not (abs(c_pt[i, j]) < mu_wall[i] * c_pn[i, j] * (1.0 - 1e-9)):
+                            wstuck = 0
                     for ax in range(2):
                         if side[i, ax] != 0:
                             r = mu_wall[i] * p_wn[i, ax]
@@ -743,6 +1018,14 @@ def advance(
                     st[o_vel + 2 * i + ax] = u
                     if abs(u) > V_REST:
                         fast = True
+            if yaw_on:
+                for i in range(n_mpm):
+                    w = wstar[i]
+                    st[o_yaw + 2 * i] += dt * w
+                    st[o_yaw + 2 * i + 1] = w
+                    if abs(w) * mpm_hx > V_REST:
+                        fast = True
+                    yaw_project(i, st, o_pos, o_yaw, face_err, half, mpm_hx, mpm_hy)
             st[o_plate + 2] = vpl_x
             st[o_plate + 3] = vpl_y
             st[o_plate] += dt * vpl_x
@@ -761,6 +1044,7 @@ def advance(
                 for i in range(n_mpm):
                     st[o_vel + 2 * i] = 0.0
                     st[o_vel + 2 * i + 1] = 0.0
+                    st[o_yaw + 2 * i + 1] = 0.0
                 st[o_plate + 2] = 0.0
                 st[o_plate + 3] = 0.0
             ist[1] = 1 if rest else 0

@@ -20,7 +20,7 @@ from daqctl.compiler import CompiledSequence
 from daqctl.config import Rig
 from daqctl.rig_physics import PhysicsConfig
 from daqctl.sim_backend.physics import kernel
-from daqctl.sim_backend.physics.forcemap import ForceMaps, load_maps
+from daqctl.sim_backend.physics.forcemap import ForceMaps, fpm_yaw_stiffness, load_maps
 from daqctl.sim_backend.simdaq import SimDaq
 
 F64 = NDArray[np.float64]
@@ -85,6 +85,11 @@ class ArrayPlant:
         self._mu_s = mu_s
         self._mu_k = mu_k
         self._camera_rng = np.random.default_rng([self.seed, 1])
+        # Face-angle errors of each MPM (x faces, y faces), rad: their own seeded stream, so that
+        # switching yaw on leaves the friction and camera draws as they were.
+        emax = ph.yaw.face_error_mrad * 1e-3
+        self._face_err = np.ascontiguousarray(np.random.default_rng([self.seed, 2]).uniform(-emax, emax, (n, 2)))
+        self._yaw_k = fpm_yaw_stiffness(ph) if ph.yaw.enabled else 0.0
         self._channels: tuple[str, ...] | None = None
         self._rate: float | None = None
         self._prm = np.zeros(0)
@@ -128,6 +133,8 @@ class ArrayPlant:
             ("nb", n),
             ("imp", 8 * n + 2),
             ("nbmin", n),
+            ("yaw", 2 * n),  # per MPM: yaw angle (rad), yaw rate (rad/s)
+            ("cimp", 32 * n),  # per MPM: corner impulses (normal, friction) of 4 walls × 4 corners
         ]
         out: dict[str, tuple[int, int]] = {}
         o = 0
@@ -142,6 +149,13 @@ class ArrayPlant:
         lay = self._layout(nch)
         st = np.zeros(lay["_len"][0])
         st[lay["pos"][0] : lay["pos"][0] + 2 * self._n] = (self._corner_signs * self._half).ravel()
+        if self.physics.yaw.enabled:
+            # each MPM starts with its y faces flush with the y walls (ψ = −e_y) and every corner inside
+            oy = lay["yaw"][0]
+            st[oy : oy + 2 * self._n : 2] = -self._face_err[:, 1]
+            hx, hy = (d / 2 * MM for d in self.physics.mpm.dimensions_mm[:2])
+            for i in range(self._n):
+                kernel.yaw_project(i, st, lay["pos"][0], oy, self._face_err, self._half, hx, hy)
         st[lay["plate"][0] : lay["plate"][0] + 2] = self._plate_start
         # flags (see kernel.advance); sweeps counter; settled, equal-samples, quiet steps; counters: steps,
         # support solves
@@ -159,7 +173,7 @@ class ArrayPlant:
         """A generation on other channels or at another rate: keep the mechanics, remap the inputs."""
         old, old_lay, old_ch, old_ist = self._st, self._lay, self._channels or (), self._ist
         self._init_state(channels, rate)
-        for name in ("pos", "vel", "plate", "sup", "struct", "ref", "z", "cur", "nb", "imp"):
+        for name in ("pos", "vel", "plate", "sup", "struct", "ref", "z", "cur", "nb", "imp", "yaw", "cimp"):
             a, size = old_lay[name]
             b, _ = self._lay[name]
             self._st[b : b + size] = old[a : a + size]
@@ -213,6 +227,15 @@ class ArrayPlant:
             lg.vs_mm_s * MM,
             ph.friction.structure.mu_s,
             ph.friction.structure.mu_k,
+            1.0 if ph.yaw.enabled else 0.0,
+            # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
+            ph.mpm.mass_mg * 1e-6 * ((a * MM) ** 2 + (b * MM) ** 2) / 12
+            if ph.mpm.shape == "cuboid"
+            else ph.mpm.mass_mg * 1e-6 * (a * MM / 2) ** 2 / 2,
+            self._yaw_k,
+            # lever of the friction torque of a face under uniform pressure: the mean distance of
+            # its points from the centre, a (√2 + asinh 1) / 6 for a square of side a
+            (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM,
         ]
         prm[: len(vals)] = vals
         for c, ch in enumerate(channels):
@@ -277,6 +300,7 @@ class ArrayPlant:
             self._mu_s,
             self._mu_k,
             self._cav,
+            self._face_err,
             he,
             hp,
             hm,
