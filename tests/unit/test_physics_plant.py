@@ -118,8 +118,8 @@ def test_6a_with_1a_holding_gives_the_fine_x_step(daa: Rig) -> None:
     assert step_um(daa, "x", 6.0, 1.0) == pytest.approx(26.86, rel=0.30)
 
 
-def _six_x_steps_y_deviation(rig: Rig, holding_a: float) -> float:
-    _, _, motion = play_on_plant(rig, step_seq("x", 3.0, holding_a, repeat=6))
+def _six_x_steps_y_deviation(rig: Rig, holding_a: float, seed: int | None = None) -> float:
+    _, _, motion = play_on_plant(rig, step_seq("x", 3.0, holding_a, repeat=6), seed=seed)
     return abs(float(motion["displacement_um"][1]))  # type: ignore[index]
 
 
@@ -127,11 +127,10 @@ def _six_x_steps_y_deviation(rig: Rig, holding_a: float) -> float:
     strict=True,
     reason=(
         "not reproduced (measured 1.44 um free, 2.27 um held): an MPM that only translates never "
-        "leaves its y wall (the FPMs hold it with 2.02 mN over the whole x stroke). The experimental "
-        "MPM yaw ([physics.yaw], off) does not make it hold either: the yaw stays at a few mrad (the "
-        "leading face seats flush on the far wall) and whether 1 A holding reduces the y drift depends "
-        "on the seeded face errors (5 mrad tilt, 12 draws: 7 reduce, mean 8.9 um free vs 9.0 um "
-        "held): docs/physics.md, 'Holding current and straightness'"
+        "leaves its y wall (the FPMs hold it with 2.02 mN over the whole x stroke). With the "
+        "experimental MPM yaw ([physics.yaw], off: 7x real time on a 2x2 step, below the 10x floor) "
+        "holding halves the drift on average over face-error draws but not for every draw, and the "
+        "drift is not converged in the solver or the step: docs/physics.md, 'MPM yaw'"
     ),
 )
 def test_holding_current_reduces_y_deviation_of_six_x_steps(daa: Rig) -> None:
@@ -179,10 +178,29 @@ def test_yaw_with_face_errors_is_deterministic_and_block_independent(daa: Rig) -
     np.testing.assert_array_equal(whole.mpm_history()["mpm_um"], pieces.mpm_history()["mpm_um"])
     # the corners keep the MPM in its cavity and its yaw stays far below the cavity's ~0.1 rad
     # (centre ~100 µm off its y wall): ~10 mrad at most here
+    # (with a face error the centre may pass ±100 µm by up to half a side times that error)
     y = whole.mpm_history()["mpm_um"][:, :, 1]
-    assert np.all(y >= -100.0 - 1e-9)
+    assert np.all(y >= -101.0)
     assert np.all(y + 100.0 < 30.0)
     assert whole.plate_position_um()[0] > 10.0
+
+
+def test_with_yaw_holding_reduces_the_mean_y_drift_over_face_error_draws(daa: Rig) -> None:
+    """Experimental MPM yaw: 1 A holding reduces the y drift of six +x steps on average (not per draw).
+
+    Twelve seeded draws of the MPMs' face errors, array tilted 5 mrad about x. Measured
+    2026-12-12: mean 5.3 µm free, 2.9 µm held; 8 of 12 draws reduced (docs/physics.md, "MPM yaw").
+    """
+    rig = _with_yaw(daa, 4.0)
+    assert rig.physics is not None
+    ph = rig.physics
+    tilted = rig.model_copy(
+        update={"physics": ph.model_copy(update={"plate": ph.plate.model_copy(update={"tilt_mrad": (0.0, 5.0)})})}
+    )
+    free = np.array([_six_x_steps_y_deviation(tilted, 0.0, seed) for seed in range(12)])
+    held = np.array([_six_x_steps_y_deviation(tilted, 1.0, seed) for seed in range(12)])
+    assert free.mean() > 1.0
+    assert held.mean() < free.mean(), (free, held)
 
 
 @pytest.mark.parametrize(("axis", "driving_a", "holding_a"), [("x", 2.0, 0.0), ("y", 3.0, 0.0), ("x", 6.0, 1.0)])

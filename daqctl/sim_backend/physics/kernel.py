@@ -57,7 +57,7 @@ WALL_NEAR = 2e-6
 SUPPORT_RESOLVE_M = 1e-5
 PGS_ITERATIONS = 16
 #: Sweep cap with MPM yaw on: corner contacts couple translation and rotation, and 16 sweeps leave
-#: the y drift of a step sequence unconverged (−7.7 µm at 16, −27.0 at 64, −26.9 at 256 on daa-2x2).
+#: the y drift of a step sequence unconverged (daa-2x2, six +x steps: −4.2 µm at 16, −9.1 at 64, −9.4 at 256).
 PGS_ITERATIONS_YAW = 64
 #: A converter output this close to its target (A) counts as settled and snaps to it.
 SETTLED_A = 1e-9
@@ -289,17 +289,17 @@ _CORNERS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
 
 
 @njit(cache=True, error_model="numpy")
-def _corner(psi: float, ex: float, ey: float, hx: float, hy: float, sx: float, sy: float) -> tuple[float, float]:
+def _corner(
+    c: float, s: float, ex: float, ey: float, hx: float, hy: float, sx: float, sy: float
+) -> tuple[float, float]:
     """Offset of one corner from the MPM centre in the cavity frame.
 
     Body frame: x faces ``x = ±hx + ex·y``, y faces ``y = ±hy + ey·x`` (face-angle errors
     ex, ey, first order: seed 000 §2.4's size errors make a real MPM slightly out of square),
-    rotated by the yaw ψ.
+    rotated by the yaw ψ (``c, s = cos ψ, sin ψ``).
     """
     bx = sx * hx + ex * sy * hy
     by = sy * hy + ey * sx * hx
-    c = math.cos(psi)
-    s = math.sin(psi)
     return c * bx - s * by, s * bx + c * by
 
 
@@ -343,6 +343,8 @@ def _yaw_contacts(
     ex = face_err[i, 0]
     ey = face_err[i, 1]
     psi = st[o_yaw + 2 * i]
+    cp = math.cos(psi)
+    sp = math.sin(psi)
     w0 = st[o_yaw + 2 * i + 1]
     ux = st[o_vel + 2 * i]
     uy = st[o_vel + 2 * i + 1]
@@ -354,7 +356,7 @@ def _yaw_contacts(
         for sdi in range(2):
             sd = -1.0 if sdi == 0 else 1.0
             for k in range(4):
-                rx, ry = _corner(psi, ex, ey, hx, hy, _CORNERS[k][0], _CORNERS[k][1])
+                rx, ry = _corner(cp, sp, ex, ey, hx, hy, _CORNERS[k][0], _CORNERS[k][1])
                 pa = st[o_pos + 2 * i + ax] + (rx if ax == 0 else ry)
                 gp = lim - sd * pa
                 if gp >= reach:
@@ -437,12 +439,14 @@ def _yaw_sweep(
 def yaw_project(i: int, st: F64, o_pos: int, o_yaw: int, face_err: F64, half: float, hx: float, hy: float) -> None:
     """Push the MPM back inside its cavity by what a corner overshot a wall (rounding of the solver)."""
     psi = st[o_yaw + 2 * i]
+    cp = math.cos(psi)
+    sp = math.sin(psi)
     for ax in range(2):
         lim = half + (hx if ax == 0 else hy)
         lo = 0.0
         hi = 0.0
         for k in range(4):
-            rx, ry = _corner(psi, face_err[i, 0], face_err[i, 1], hx, hy, _CORNERS[k][0], _CORNERS[k][1])
+            rx, ry = _corner(cp, sp, face_err[i, 0], face_err[i, 1], hx, hy, _CORNERS[k][0], _CORNERS[k][1])
             pa = st[o_pos + 2 * i + ax] + (rx if ax == 0 else ry)
             hi = max(hi, pa - lim)
             lo = max(lo, -lim - pa)
@@ -1012,7 +1016,9 @@ def advance(
                 for ax in range(2):
                     u = ustar[i, ax]
                     p = st[o_pos + 2 * i + ax] + dt * u
-                    if p > half or p < -half:  # rounding only: the wall constraint forbids crossing
+                    # rounding only: the wall constraint forbids crossing (with yaw the corners set the
+                    # limits, a face error lets the centre go slightly past ±half: yaw_project below)
+                    if (p > half or p < -half) and not yaw_on:
                         p = half if p > half else -half
                     st[o_pos + 2 * i + ax] = p
                     st[o_vel + 2 * i + ax] = u
