@@ -54,6 +54,9 @@ class Segment:
         kind: What it is, for summaries, plots and error messages.
         coil_currents: Coil → (current at the first sample, current at the last sample), A.
         actuator: The actuator a return or repositioning pulse is for.
+        switches: (actuator, axis, side) of every MPM this segment moves to the other side of
+            its stroke once it has played whole. Decided once, here: the compiler's summary, the
+            corners after an abort and the corners carried to the next sequence all apply these.
     """
 
     start: int
@@ -62,6 +65,12 @@ class Segment:
     kind: SegmentKind
     coil_currents: dict[str, tuple[float, float]] = field(default_factory=dict)
     actuator: str | None = None
+    switches: tuple[tuple[str, str, str], ...] = ()
+
+    def apply(self, corners: dict[str, str]) -> None:
+        """Move the MPMs this segment switches, in ``corners`` (segment played whole)."""
+        for act, axis, side in self.switches:
+            corners[act] = with_side(corners[act], axis, side)
 
     @property
     def is_ramp(self) -> bool:
@@ -155,28 +164,39 @@ class CompiledSequence:
         probs: list[Problem] = [] if problems is None else problems
         seq = self.sequence
         actuators = self.rig.actuator_ids
+        # The corners as the segments yielded so far leave them: the reposition and holding
+        # decisions of a step read them.
         corners = dict(self.initial_corners)
-        self.final_corners = corners
         pos = 0
         pulse_n = self._samples(seq.pulse_ms, "pulse_ms", probs)
         settle_n = 0 if seq.settle_ms == 0 else self._samples(seq.settle_ms, "settle_ms", probs)
         switch_a = self.rig.array.switch_current_a
 
         def seg(
-            n: int, idx: int, kind: SegmentKind, currents: dict[str, tuple[float, float]], actuator: str | None = None
+            n: int,
+            idx: int,
+            kind: SegmentKind,
+            currents: dict[str, tuple[float, float]],
+            actuator: str | None = None,
+            switches: tuple[tuple[str, str, str], ...] = (),
         ) -> Segment:
             nonlocal pos
-            s = Segment(pos, n, idx, kind, currents, actuator)
+            s = Segment(pos, n, idx, kind, currents, actuator, switches)
+            s.apply(corners)
             pos += n
             return s
 
-        def track(coils: list[str], current: float) -> None:
+        def raw_switches(coils: list[str], current: float) -> tuple[tuple[str, str, str], ...]:
+            # A raw pulse or ramp is assumed to switch an MPM when it reaches the rig's switching
+            # current (seed 001 Fig. 9: 1.5 A is the least that moves it along x).
             if abs(current) < switch_a:
-                return
-            for c in coils:
-                act, _, axis = c.partition(".")
-                if act in corners and axis in ("x", "y"):
-                    corners[act] = with_side(corners[act], axis, "+" if current > 0 else "-")
+                return ()
+            side = "+" if current > 0 else "-"
+            return tuple(
+                (act, axis, side)
+                for act, _, axis in (c.partition(".") for c in coils)
+                if act in corners and axis in ("x", "y")
+            )
 
         for idx, item in enumerate(seq.items):
             loc = f"items[{idx}]"
@@ -207,8 +227,9 @@ class CompiledSequence:
                     # other side is brought back alone (as in a return phase) so the plate stays.
                     for a in order:
                         if _side(corners[a], ax) != from_side:
-                            yield seg(pulse_n, idx, "reposition", {f"{a}.{ax}": (back_a, back_a)}, a)
-                            corners[a] = with_side(corners[a], ax, from_side)
+                            yield seg(
+                                pulse_n, idx, "reposition", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),)
+                            )
                             if settle_n:
                                 yield seg(settle_n, idx, "settle", {})
                     # Driving pulse on every actuator together (seed 001 Fig. 3b); the holding
@@ -219,27 +240,25 @@ class CompiledSequence:
                         for a in actuators:
                             h = item.holding_a if _side(corners[a], other) == "+" else -item.holding_a
                             currents[f"{a}.{other}"] = (h, h)
-                    yield seg(pulse_n, idx, "driving", currents)
-                    for a in actuators:
-                        corners[a] = with_side(corners[a], ax, to_side)
+                    yield seg(pulse_n, idx, "driving", currents, switches=tuple((a, ax, to_side) for a in actuators))
                     if settle_n:
                         yield seg(settle_n, idx, "settle", {})
                     if item.skip_return:
                         continue
                     # Return phase: each MPM alone (seed 001 Fig. 3c–d), the others hold the plate.
                     for a in order:
-                        yield seg(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a)
-                        corners[a] = with_side(corners[a], ax, from_side)
+                        yield seg(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),))
                         if settle_n:
                             yield seg(settle_n, idx, "settle", {})
             elif isinstance(item, PulseItem):
                 n = pulse_n if item.width_ms is None else self._samples(item.width_ms, f"{loc}.width_ms", probs)
-                yield seg(n, idx, "pulse", {c: (item.current_a, item.current_a) for c in item.coils})
-                track(item.coils, item.current_a)
+                currents = {c: (item.current_a, item.current_a) for c in item.coils}
+                yield seg(n, idx, "pulse", currents, switches=raw_switches(item.coils, item.current_a))
             elif isinstance(item, RampItem):
                 n = self._samples(item.ms, f"{loc}.ms", probs)
-                yield seg(n, idx, "ramp", {c: (item.from_a, item.to_a) for c in item.coils})
-                track(item.coils, item.to_a if abs(item.to_a) >= abs(item.from_a) else item.from_a)
+                peak = item.to_a if abs(item.to_a) >= abs(item.from_a) else item.from_a
+                currents = {c: (item.from_a, item.to_a) for c in item.coils}
+                yield seg(n, idx, "ramp", currents, switches=raw_switches(item.coils, peak))
             elif isinstance(item, WaitItem):
                 yield seg(self._samples(item.ms, f"{loc}.ms", probs), idx, "wait", {})
             if pos / self.sample_rate_hz > MAX_SEQUENCE_S:
@@ -359,15 +378,10 @@ class CompiledSequence:
     def corners_after(self, played: int) -> dict[str, str]:
         """Each MPM's corner once the first ``played`` samples have played (whole pulses only)."""
         corners = dict(self.initial_corners)
-        switch_a = self.rig.array.switch_current_a
         for s in self.segments():
             if s.start + s.n > played:
                 break
-            for coil, (a0, a1) in s.coil_currents.items():
-                act, _, axis = coil.partition(".")
-                i = a1 if abs(a1) >= abs(a0) else a0
-                if act in corners and abs(i) >= switch_a:
-                    corners[act] = with_side(corners[act], axis, "+" if i > 0 else "-")
+            s.apply(corners)
         return corners
 
     def pulses_in(self, played: int) -> int:
@@ -442,7 +456,9 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
     peak: dict[str, float] = {c.name: 0.0 for c in rig.coils if c.channel is not None}
     pulses = ramps = steps = 0
     total = 0
+    final_corners = dict(start_corners)
     for s in cs.segments(problems):
+        s.apply(final_corners)
         plan = cs.channel_plan(s, problems)
         for row, (v0, v1) in plan.items():
             for v in (v0, v1):
@@ -484,7 +500,7 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
         step_count=steps,
         peak_current_a=peak,
         initial_corners=dict(start_corners),
-        final_corners=dict(cs.final_corners),
+        final_corners=final_corners,
         channels=cs.channels,
     )
     return cs

@@ -163,12 +163,12 @@ class RigController:
                 self._running = None
                 if result is None:  # an error: heating counted as if it all played
                     self.interlocks.commit(checked, t_fail, self.driver.clock_s(), completed=False)
-                    self.corners = self._corners_at(checked.compiled, self.driver.samples_generated())
+                    self.corners = checked.compiled.corners_after(self.driver.samples_generated())
             completed = result.outcome == "completed"
             self.interlocks.commit(checked, result.start_s, result.end_s, completed=completed)
             played = checked.compiled.samples_per_channel if completed else self.driver.samples_generated()
-            self.corners = self._corners_at(checked.compiled, played)
-            self.pulses_played += self._pulses_in(checked.compiled, played)
+            self.corners = checked.compiled.corners_after(played)
+            self.pulses_played += checked.compiled.pulses_in(played)
             plate = None
             if self.plate_reporter is not None:
                 plate = self.plate_reporter(checked.compiled, result.start_s)
@@ -206,13 +206,6 @@ class RigController:
         return self._running
 
     # ---- state --------------------------------------------------------------------------
-
-    def _corners_at(self, compiled: CompiledSequence, played: int) -> dict[str, str]:
-        return compiled.corners_after(played)
-
-    @staticmethod
-    def _pulses_in(compiled: CompiledSequence, played: int) -> int:
-        return compiled.pulses_in(played)
 
     def status(self) -> dict[str, Any]:
         """State for ``GET /status`` and the live view."""

@@ -251,3 +251,21 @@ def test_raw_pulse_tracks_corners(rig_2x2: Rig) -> None:
 def test_sequence_too_long_refused(rig_2x2: Rig) -> None:
     with pytest.raises(SequenceError, match="longer than 24 h"):
         compile_sequence(rig_2x2, seq(*[{"type": "wait", "ms": 3_600_000}] * 25))
+
+
+def test_one_corner_rule_for_the_summary_and_the_next_sequence(rig_2x2: Rig) -> None:
+    # A step commands every MPM across, whatever its driving current (here below switch_current_a):
+    # the summary's final corners and the corners carried to the next sequence must agree.
+    from daqctl.backends import build_simulator
+
+    weak = dict(STEP_X, driving_a=1.2, holding_a=0.0, skip_return=True)
+    c = build_simulator(rig_2x2, physics=False)
+    with c:
+        s = c.run(seq(weak))
+        assert s.final_corners == {a: "x+y-" for a in rig_2x2.actuator_ids}
+        assert c.corners == s.final_corners
+        compiled = compile_sequence(rig_2x2, seq(weak))
+        assert compiled.corners_after(compiled.samples_per_channel) == compiled.summary.final_corners
+        # the next +x step therefore starts with individual repositioning pulses
+        kinds = [x.kind for x in c.compile(seq(dict(STEP_X))).segments()]
+        assert kinds[:4] == ["reposition"] * 4
