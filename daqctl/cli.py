@@ -67,16 +67,25 @@ def _build(args: argparse.Namespace, rig: Rig, *, realtime: bool) -> Any:
     return build_controller(rig, args.backend, grpc=args.grpc, speed=speed)
 
 
-def _progress(controller: Any, total: int, done: threading.Event) -> None:
-    """Draw a progress bar on the terminal while a real-time sequence plays."""
+def _progress(controller: Any, done: threading.Event) -> None:
+    """Draw a progress bar on the terminal while a real-time sequence plays (nothing for a refused one)."""
     width = 40
-    while not done.wait(0.1):
-        n = controller.driver.samples_generated()
-        frac = min(1.0, n / total) if total else 1.0
-        bar = "#" * int(frac * width)
-        sys.stderr.write(f"\r[{bar:<{width}}] {frac:6.1%}")
+    total = 0
+
+    def draw() -> None:
+        frac = min(1.0, controller.driver.samples_generated() / total)
+        sys.stderr.write(f"\r[{'#' * int(frac * width):<{width}}] {frac:6.1%}")
         sys.stderr.flush()
-    sys.stderr.write(f"\r[{'#' * width}] 100.0%\n")
+
+    while not done.wait(0.1):
+        running = controller.running  # set once the sequence passed its checks and is playing
+        if running is not None:
+            total = running.samples_per_channel
+        if total:
+            draw()
+    if total:
+        draw()
+        sys.stderr.write("\n")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -84,15 +93,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     rig, seq = _load_inputs(args)
     controller = _build(args, rig, realtime=args.realtime)
     with controller:
-        # Refuse before the generation exists: the compile + interlock pass runs first.
-        controller.check(seq)
         done = threading.Event()
         bar = None
         if (args.realtime or args.sim_speed) and (sys.stderr.isatty() or args.progress) and not args.json:
-            total = controller.compile(seq).samples_per_channel
-            bar = threading.Thread(target=_progress, args=(controller, total, done), daemon=True)
+            bar = threading.Thread(target=_progress, args=(controller, done), daemon=True)
             bar.start()
         try:
+            # run() compiles and checks every interlock before the first sample is written.
             summary = controller.run(seq)
         finally:
             done.set()
@@ -108,12 +115,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     """Compile and check a sequence without playing it."""
     from daqctl.controller import RigController
-    from daqctl.drivers.base import AnalogOutput
 
     rig, seq = _load_inputs(args)
     # Validation needs no card: only the rig's limits and a clock starting cold.
     controller = RigController(rig, _ColdClock())  # type: ignore[arg-type]  # only clock_s() is used
-    assert not isinstance(controller.driver, AnalogOutput) or True
     summary = controller.validate(seq)
     if args.json:
         print(summary.model_dump_json(indent=2, exclude_none=True))

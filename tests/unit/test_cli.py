@@ -92,3 +92,19 @@ def test_realtime_run_shows_progress(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     assert "100.0%" in r.stderr and "[" in r.stderr
     assert "outcome         completed" in r.stdout
+
+
+def test_refused_realtime_run_draws_no_progress(tmp_path: Path) -> None:
+    p = tmp_path / "hot.json"
+    p.write_text(json.dumps({"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 150}]}))
+    r = subprocess.run(
+        [sys.executable, "-m", "daqctl.cli", "run", str(p), "--rig", RIG, "--realtime", "--progress"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 3
+    assert r.stdout == ""
+    assert r.stderr.strip().splitlines() == [
+        "error: items[0]: coil A1.x carries current for 150 ms without a break, longer than its 100 ms limit"
+    ]
