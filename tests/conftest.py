@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -73,3 +74,15 @@ def sim(rig_2x2: Rig) -> Iterator[RigController]:
     c.open()
     yield c
     c.close()
+
+
+@pytest.fixture(scope="module")
+def empty_forcemap_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Point the force-map cache at a new empty directory for one module (build them as CI does)."""
+    old = os.environ.get("DAQCTL_CACHE_DIR")
+    os.environ["DAQCTL_CACHE_DIR"] = str(tmp_path_factory.mktemp("forcemaps"))
+    yield
+    if old is None:
+        del os.environ["DAQCTL_CACHE_DIR"]
+    else:
+        os.environ["DAQCTL_CACHE_DIR"] = old

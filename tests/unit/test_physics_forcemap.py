@@ -9,8 +9,6 @@ the maps the simulator uses.
 
 from __future__ import annotations
 
-import os
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +23,8 @@ MM = 1e-3
 MU0 = 4e-7 * np.pi
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _empty_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
-    old = os.environ.get("DAQCTL_CACHE_DIR")
-    os.environ["DAQCTL_CACHE_DIR"] = str(tmp_path_factory.mktemp("forcemaps"))
-    yield
-    if old is None:
-        del os.environ["DAQCTL_CACHE_DIR"]
-    else:
-        os.environ["DAQCTL_CACHE_DIR"] = old
+# Every physics module builds its force maps from an empty cache, as a fresh CI machine does.
+pytestmark = pytest.mark.usefixtures("empty_forcemap_cache")
 
 
 def b_cuboid(p: np.ndarray, dims: tuple[float, float, float], j_t: float, centre: np.ndarray) -> np.ndarray:

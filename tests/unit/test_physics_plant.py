@@ -8,8 +8,6 @@ in ``deploy/rigs``. Published values: ``../shared/reference/paper-figures.md``.
 from __future__ import annotations
 
 import itertools
-import os
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -27,16 +25,8 @@ from daqctl.sim_backend.simdaq import SimDaq
 RIGS = Path(__file__).resolve().parents[2] / "deploy" / "rigs"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _empty_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
-    """Build the force maps from an empty cache, as CI does."""
-    old = os.environ.get("DAQCTL_CACHE_DIR")
-    os.environ["DAQCTL_CACHE_DIR"] = str(tmp_path_factory.mktemp("forcemaps"))
-    yield
-    if old is None:
-        del os.environ["DAQCTL_CACHE_DIR"]
-    else:
-        os.environ["DAQCTL_CACHE_DIR"] = old
+# Every physics module builds its force maps from an empty cache, as a fresh CI machine does.
+pytestmark = pytest.mark.usefixtures("empty_forcemap_cache")
 
 
 @pytest.fixture(scope="module")
