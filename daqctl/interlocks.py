@@ -64,7 +64,6 @@ class _CoilTrack:
     run_start: int | None = None
     run_item: int = -1
     worst_duty: float = 0.0
-    longest_run: int = 0
     kept: list[tuple[int, int]] = field(default_factory=list)
     tripped: set[str] = field(default_factory=set)
 
@@ -409,7 +408,6 @@ class Interlocks:
         assert start is not None
         tr.run_start = None
         length = end - start
-        tr.longest_run = max(tr.longest_run, length)
         lim = tr.limits
         self._check_width(tr, length, problems)
         # Duty over the window ending at this run's end: on-time only grows while current flows,

@@ -22,7 +22,7 @@ import enum
 import logging
 import threading
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -330,9 +330,8 @@ class AnalogOutputBase(ABC):
             raise DaqError("no generation is configured", code="daq.state")
         return self._timing
 
-    def _guarded(self, action: object) -> None:
+    def _guarded(self, action: Callable[[], object]) -> None:
         """Run a hook; on any failure zero the outputs, then raise a :class:`DaqctlError`."""
-        assert callable(action)
         try:
             action()
         except DaqctlError:
