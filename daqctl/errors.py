@@ -69,6 +69,14 @@ class SequenceError(DaqctlError):
     """The sequence document is invalid or cannot be compiled on this rig."""
 
 
+class JsonInputError(SequenceError):
+    """JSON input that cannot be read one way only: malformed, a duplicate key, NaN/Infinity.
+
+    A :class:`SequenceError` (the CLI exits 2 on it), kept apart so the service answers 400
+    (the body cannot be read) rather than 422 (read, but invalid).
+    """
+
+
 class InterlockTripped(DaqctlError):
     """A safety limit would be (or was) exceeded; nothing was played past it."""
 

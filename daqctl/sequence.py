@@ -13,13 +13,13 @@ the interlocks, which name the item index.
 
 from __future__ import annotations
 
-import json
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from daqctl.config import Axis, Corner, validation_problems
-from daqctl.errors import Problem, SequenceError
+from daqctl.errors import SequenceError
+from daqctl.jsonio import loads_strict
 
 #: Longest wait or ramp one item may ask for (1 h): a typo like 6e6 ms is caught here.
 MAX_ITEM_MS = 3_600_000.0
@@ -123,16 +123,11 @@ def parse_sequence(data: object, source: str = "<sequence>") -> Sequence:
         ) from None
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a number JSON allows")
-
-
 def parse_sequence_json(text: str | bytes, source: str = "<sequence>") -> Sequence:
-    """Parse JSON text (NaN/Infinity refused) and validate it as a :class:`Sequence`."""
-    try:
-        data = json.loads(text, parse_constant=_reject_constant)
-    except (json.JSONDecodeError, ValueError, UnicodeDecodeError) as e:
-        raise SequenceError(
-            f"{source}: not valid JSON: {e}", [Problem(loc="", message=f"not valid JSON: {e}")], code="sequence.json"
-        ) from None
-    return parse_sequence(data, source)
+    """Parse JSON text strictly (duplicate keys, NaN/Infinity refused) and validate it as a :class:`Sequence`.
+
+    Raises:
+        JsonInputError: the text cannot be read one way only (located).
+        SequenceError: it reads, but is not a valid sequence (located).
+    """
+    return parse_sequence(loads_strict(text, source), source)

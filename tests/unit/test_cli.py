@@ -56,6 +56,11 @@ def test_plot_writes_a_png(tmp_path: Path) -> None:
         ),
         ('{"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}', 2, ["not a number JSON allows"]),
         (
+            '{"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 11, "current_a": 2}]}',
+            2,
+            ["items[0].current_a: key 'current_a' appears twice in one object (line 1, column 66)"],
+        ),
+        (
             '{"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 150}]}',
             3,
             ["items[0]: coil A1.x carries current for 150 ms without a break, longer than its 100 ms limit"],
