@@ -15,6 +15,8 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
+from starlette.types import Scope
 
 from daqctl.config import format_loc
 from daqctl.errors import ConfigError, DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
@@ -114,6 +116,19 @@ def validation_info(exc: RequestValidationError) -> tuple[int, ErrorInfo]:
     )
 
 
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(app: FastAPI, scope: Scope) -> list[str]:
+    """Every method some route serves at the request's path (for the ``Allow`` header of a 405)."""
+    # Asked method by method: routers included under a prefix match (and nest) on their own.
+    return [
+        method
+        for method in _METHODS
+        if any(route.matches({**scope, "method": method})[0] == Match.FULL for route in app.router.routes)
+    ]
+
+
 def install_error_handlers(app: FastAPI) -> None:
     """Register the translation of every error class on ``app``."""
 
@@ -136,10 +151,15 @@ def install_error_handlers(app: FastAPI) -> None:
 
     async def on_http(request: Request, exc: Exception) -> JSONResponse:
         assert isinstance(exc, StarletteHTTPException)
+        headers = dict(exc.headers) if exc.headers else {}
+        if exc.status_code == 405:
+            # Starlette names only the methods of the first route whose path matched; a path
+            # served by several routes (GET and POST /jobs) allows all of theirs.
+            headers["Allow"] = ", ".join(allowed_methods(request.app, request.scope))
         return error_response(
             exc.status_code,
             ErrorInfo(code=f"http.{exc.status_code}", message=str(exc.detail)),
-            dict(exc.headers) if exc.headers else None,
+            headers or None,
         )
 
     async def on_unexpected(request: Request, exc: Exception) -> JSONResponse:

@@ -14,6 +14,7 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from types import FrameType
+from typing import Any
 
 import uvicorn
 from fastapi import FastAPI
@@ -22,7 +23,7 @@ from api.container import Container, open_container
 from api.errors import install_error_handlers
 from api.metrics import Metrics
 from api.middleware import RequestMiddleware
-from api.routers import estop, events, health, jobs, metrics, openapi, sequences, status
+from api.routers import estop, events, health, jobs, metrics, openapi, rig, sequences, session, status, waveform
 from api.settings import ServiceSettings
 from daqctl.config import load_rig
 from daqctl.errors import DaqctlError
@@ -67,14 +68,39 @@ def create_app(settings: ServiceSettings) -> FastAPI:
     app.state.container = None
     app.state.metrics = Metrics()
     install_error_handlers(app)
-    for r in (health.router, status.router, sequences.router, jobs.router, estop.router, events.router):
+    for r in (
+        health.router,
+        session.router,
+        status.router,
+        rig.router,
+        sequences.router,
+        waveform.router,
+        jobs.router,
+        estop.router,
+        events.router,
+    ):
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(openapi.router)
+    _document_event_stream(app)
     app.add_middleware(
         RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics, api_prefix=API_PREFIX
     )
     return app
+
+
+def _document_event_stream(app: FastAPI) -> None:
+    """Build the schema once with the event stream's ``itemSchema`` (one branch per kind of event)."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            events.document_event_stream(schema, f"{API_PREFIX}/events")
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to customise the schema
 
 
 class _Server(uvicorn.Server):

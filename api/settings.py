@@ -59,6 +59,9 @@ class ServiceSettings(BaseSettings):
     max_segments: Annotated[int, Field(ge=100, le=100_000_000)] = 1_000_000
     cancel_wait_s: Annotated[float, Field(ge=0.0, le=120.0)] = 5.0
     sse_keepalive_s: Annotated[float, Field(gt=0.0, le=300.0)] = 15.0
+    sse_max_stream_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = Field(
+        default=3600.0, description="an event stream ends after this long; the client reconnects with Last-Event-ID"
+    )
     log_level: Literal["debug", "info", "warning", "error"] = "info"
 
     @classmethod

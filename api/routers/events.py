@@ -1,64 +1,164 @@
-"""``/events``: Server-Sent Events of job state changes, e-stops and interlock trips."""
+"""``/events``: Server-Sent Events of job state changes, e-stops, interlock trips and (on request) status.
+
+Framing is FastAPI's own (:class:`fastapi.sse.EventSourceResponse`): the route yields
+:class:`fastapi.sse.ServerSentEvent` items and FastAPI writes the ``id:``/``event:``/``data:``
+lines. The documented schema (``itemSchema`` of ``text/event-stream``, OpenAPI 3.2 style) is built
+here from the same pydantic models as the payloads, one ``oneOf`` branch per kind of event, so a
+client (or schemathesis) can check every event it reads against it.
+
+Why an optional ``status`` event: the web page keeps a live view of the rig (corners, I²t
+headroom, outputs, plate pose, the running job's progress) without polling ``/status`` — several
+tabs then see the same state from the same stream. Status snapshots carry no ``id`` (they are not
+replayed: the next one supersedes them) and are sent only when something changed.
+"""
 
 from __future__ import annotations
 
 import asyncio
 import time
 from collections.abc import AsyncIterator
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Header
-from fastapi.responses import StreamingResponse
+from fastapi import APIRouter, Header, Query
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel
+from pydantic.json_schema import models_json_schema
 
-from api.dependencies import BusDep, SettingsDep, ViewerDep
+from api.dependencies import BusDep, SchedulerDep, SettingsDep, ViewerDep
 from api.errors import ERROR_RESPONSES
 from daqctl.service.events import Subscription
+from daqctl.service.models import EStopEvent, EStopResetEvent, InterlockEvent, JobEvent, ServiceStatus
+from daqctl.service.scheduler import Scheduler
 
 router = APIRouter(tags=["events"], responses=ERROR_RESPONSES)
 
-#: A stream ends after this long; the client reconnects with Last-Event-ID and misses nothing.
-MAX_STREAM_S = 3600.0
+#: Milliseconds the browser waits before it reconnects (the ``retry:`` of the first event).
+RETRY_MS = 2000
+
+#: Kind of event → the model of its ``data``, and whether it carries an ``id`` (replayable).
+EVENT_KINDS: dict[str, tuple[type[BaseModel], bool]] = {
+    "job": (JobEvent, True),
+    "estop": (EStopEvent, True),
+    "estop_reset": (EStopResetEvent, True),
+    "interlock": (InterlockEvent, True),
+    "status": (ServiceStatus, False),
+}
 
 
-async def _frames(sub: Subscription, keepalive_s: float) -> AsyncIterator[str]:
+def event_item_schema(ref_template: str = "#/components/schemas/{model}") -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ``itemSchema`` of the stream and the component schemas it refers to.
+
+    Returns:
+        ``(item_schema, components)``: one ``oneOf`` branch per kind, each fixing ``event`` and
+        giving ``data`` as JSON with the payload's schema; the components to merge into the
+        document's ``components.schemas``.
+    """
+    _, top = models_json_schema(
+        [(model, "serialization") for model, _ in EVENT_KINDS.values()], ref_template=ref_template
+    )
+    components: dict[str, Any] = dict(top.get("$defs", {}))
+    branches = []
+    for kind, (model, replayable) in EVENT_KINDS.items():
+        branch: dict[str, Any] = {
+            "type": "object",
+            "properties": {
+                "event": {"const": kind},
+                "data": {
+                    "type": "string",
+                    "contentMediaType": "application/json",
+                    "contentSchema": {"$ref": ref_template.format(model=model.__name__)},
+                },
+                "id": {"type": "string", "pattern": "^[0-9]+$"},
+                "retry": {"type": "integer", "minimum": 0},
+            },
+            "required": ["event", "data", *(["id"] if replayable else [])],
+        }
+        branches.append(branch)
+    return {"oneOf": branches}, components
+
+
+def document_event_stream(openapi: dict[str, Any], path: str) -> None:
+    """Put the event schema into an OpenAPI document built by FastAPI (in place)."""
+    item_schema, components = event_item_schema()
+    content = openapi["paths"][path]["get"]["responses"]["200"]["content"]["text/event-stream"]
+    content.clear()
+    content["itemSchema"] = item_schema
+    schemas = openapi.setdefault("components", {}).setdefault("schemas", {})
+    for name, schema in components.items():
+        schemas.setdefault(name, schema)
+
+
+def _status_event(scheduler: Scheduler) -> ServerSentEvent:
+    return ServerSentEvent(event="status", data=scheduler.status().model_dump(mode="json", exclude_none=True))
+
+
+async def _stream(
+    sub: Subscription, scheduler: Scheduler, *, keepalive_s: float, max_stream_s: float, status_s: float | None
+) -> AsyncIterator[ServerSentEvent]:
     try:
-        yield "retry: 2000\n: connected\n\n"
-        end = time.monotonic() + MAX_STREAM_S
-        while time.monotonic() < end:
+        yield ServerSentEvent(comment="connected", retry=RETRY_MS)
+        end = time.monotonic() + max_stream_s
+        last_status: dict[str, Any] | None = None
+        next_status = time.monotonic()
+        next_keepalive = time.monotonic() + keepalive_s
+        while (now := time.monotonic()) < end:
+            if status_s is not None and now >= next_status:
+                next_status = now + status_s
+                ev = _status_event(scheduler)
+                if ev.data != last_status:
+                    last_status = ev.data
+                    next_keepalive = now + keepalive_s
+                    yield ev
+            wake = min(end, next_keepalive, next_status if status_s is not None else end)
             try:
-                ev = await asyncio.wait_for(sub.queue.get(), timeout=keepalive_s)
+                item = await asyncio.wait_for(sub.queue.get(), timeout=max(0.0, wake - time.monotonic()))
             except TimeoutError:
-                yield ": keepalive\n\n"
+                if time.monotonic() >= next_keepalive:
+                    next_keepalive = time.monotonic() + keepalive_s
+                    yield ServerSentEvent(comment="keepalive")
                 continue
-            if ev is None:
+            if item is None:
                 return
-            yield ev.sse()
+            next_keepalive = time.monotonic() + keepalive_s
+            yield ServerSentEvent(id=str(item.id), event=item.kind, data=item.data)
+            if status_s is not None:
+                next_status = time.monotonic()  # a state change: show its effect on the rig at once
     finally:
         sub.close()
 
 
 @router.get(
     "/events",
-    summary="Live events (text/event-stream): job, estop, estop_reset, interlock",
-    response_class=StreamingResponse,
-    responses={
-        200: {
-            "content": {"text/event-stream": {"schema": {"type": "string"}}},
-            "description": "an endless stream of events",
-        }
-    },
+    summary="Live events (text/event-stream): job, estop, estop_reset, interlock; status on request",
+    response_class=EventSourceResponse,
+    responses={200: {"description": "a stream of events, ended by the server after sse_max_stream_s"}},
 )
 async def events(
     bus: BusDep,
+    scheduler: SchedulerDep,
     settings: SettingsDep,
     _: ViewerDep,
     last_event_id: Annotated[str | None, Header(alias="Last-Event-ID", max_length=20)] = None,
-) -> StreamingResponse:
-    """Each event is ``id``, ``event`` (kind) and ``data`` (JSON); comments keep idle links open."""
+    status_ms: Annotated[
+        int | None,
+        Query(
+            ge=100,
+            le=60_000,
+            description="also send a `status` event (the body of GET /status) at most this often, when it changed",
+        ),
+    ] = None,
+) -> AsyncIterator[ServerSentEvent]:
+    """Each event is ``id``, ``event`` (kind) and ``data`` (JSON); comments keep idle links open.
+
+    ``Last-Event-ID`` replays the events after it that are still in the history (the last 1000).
+    """
     after = int(last_event_id) if last_event_id is not None and last_event_id.isdigit() else None
     sub = bus.subscribe(after)
-    return StreamingResponse(
-        _frames(sub, settings.sse_keepalive_s),
-        media_type="text/event-stream",
-        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
-    )
+    async for ev in _stream(
+        sub,
+        scheduler,
+        keepalive_s=settings.sse_keepalive_s,
+        max_stream_s=settings.sse_max_stream_s,
+        status_s=status_ms / 1000.0 if status_ms is not None else None,
+    ):
+        yield ev

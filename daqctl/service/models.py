@@ -92,6 +92,10 @@ class ServiceStatus(BaseModel):
     estop_latched: bool
     estop_reason: str | None = None
     running_job: str | None = None
+    running_progress: float | None = Field(
+        default=None, description="fraction (0-1) of the running job's samples generated so far"
+    )
+    running_duration_s: float | None = Field(default=None, description="device time the running job lasts")
     queue_length: int
     i2t_headroom: dict[str, float]
     corners: dict[str, str]
@@ -132,3 +136,93 @@ class Health(BaseModel):
 
     status: Literal["ok"] = "ok"
     version: str
+
+
+# ---- the payloads of ``GET /events`` (the ``data`` of each kind of event) -------------------
+
+
+class JobEvent(BaseModel):
+    """``event: job``: a job changed state (committed to the journal before it is announced)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str
+    state: JobState
+    error: ErrorInfo | None = None
+    outcome: str | None = Field(default=None, description="completed | aborted, once it has played")
+    pulses: int | None = Field(default=None, description="pulses in its summary, once it has played")
+
+
+class EStopEvent(BaseModel):
+    """``event: estop``: the e-stop latched (outputs already zeroed)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    latched: Literal[True]
+    reason: str | None
+    outputs_zeroed_s: float | None
+    aborted_job: str | None
+    by: str
+
+
+class EStopResetEvent(BaseModel):
+    """``event: estop_reset``: an operator cleared the e-stop."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    latched: Literal[False]
+    previous_reason: str | None
+    by: str
+
+
+class InterlockEvent(BaseModel):
+    """``event: interlock``: an interlock refused a sequence (validate, submit or right before it played)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    source: Literal["validate", "submit", "run"]
+    job_id: str | None
+    code: str
+    message: str
+    problems: list[Located] = Field(default_factory=list)
+
+
+class WhoAmI(BaseModel):
+    """``GET /whoami``: the token's holder and role."""
+
+    name: str
+    role: Role
+
+
+class RigActuator(BaseModel):
+    """One EDA of the array: where it sits and the coils under its MPM."""
+
+    id: str
+    position_mm: list[float]
+    coils: list[str]
+
+
+class RigCoil(BaseModel):
+    """One coil: its channel (``None``: unwired), wiring sign, current limit and converter (I = gain·V + offset)."""
+
+    name: str
+    channel: str | None
+    sign: int
+    max_current_a: float
+    gain_a_per_v: float | None = None
+    offset_a: float | None = None
+
+
+class RigInfo(BaseModel):
+    """``GET /rig``: the array's layout, for a live view (the full rig file stays on the service)."""
+
+    name: str
+    description: str
+    channels: list[str]
+    pitch_mm: float
+    stroke_mm: float | None = Field(default=None, description="the MPM's stroke in its cavity (simulator rigs)")
+    actuators: list[RigActuator]
+    coils: list[RigCoil]
+    max_duty: float
+    plate_size_mm: list[float] | None = Field(default=None, description="simulator only")
+    plate_start_mm: list[float] | None = Field(default=None, description="simulator only: the plate's centre at 0 µm")

@@ -334,6 +334,11 @@ class Scheduler:
         st = c.status()
         levels = getattr(c.driver, "output_levels", None)
         outputs = {k: float(v) for k, v in levels().items()} if callable(levels) else None
+        playing = c.running
+        progress: dict[str, float] = {}
+        if playing is not None and playing.samples_per_channel:
+            progress["running_progress"] = min(1.0, c.driver.samples_generated() / playing.samples_per_channel)
+            progress["running_duration_s"] = playing.summary.duration_s
         return ServiceStatus.model_validate(
             {
                 **st,
@@ -346,6 +351,7 @@ class Scheduler:
                 "estops": self.stats.estops,
                 "last_estop_to_zero_s": c.last_estop_to_zero_s,
                 "outputs_v": outputs,
+                **progress,
             }
         )
 

@@ -15,8 +15,11 @@ OK = "2xx"
 #: (method, path template) → expected outcome for (no token, viewer, operator).
 MATRIX: dict[tuple[str, str], tuple[int | str, int | str, int | str]] = {
     ("GET", "/api/v1/health"): (OK, OK, OK),
+    ("GET", "/api/v1/whoami"): (401, OK, OK),
     ("GET", "/api/v1/status"): (401, OK, OK),
+    ("GET", "/api/v1/rig"): (401, OK, OK),
     ("POST", "/api/v1/sequences/validate"): (401, OK, OK),
+    ("POST", "/api/v1/sequences/waveform"): (401, OK, OK),
     ("POST", "/api/v1/jobs"): (401, 403, OK),
     ("GET", "/api/v1/jobs"): (401, OK, OK),
     ("GET", "/api/v1/jobs/{job_id}"): (401, OK, OK),
@@ -47,7 +50,7 @@ def _call(server: LiveServer, method: str, template: str, role: str | None, toke
         with server.http(OPERATOR) as h:
             job_id = h.post("/api/v1/jobs", json={"sequence": step_sequence(30)}).json()["id"]
         path = template.replace("{job_id}", job_id)
-    if template in ("/api/v1/jobs", "/api/v1/sequences/validate") and method == "POST":
+    if template in ("/api/v1/jobs", "/api/v1/sequences/validate", "/api/v1/sequences/waveform") and method == "POST":
         body = {"sequence": step_sequence(1)}
     with httpx.Client(base_url=server.url, timeout=30.0) as h:
         if template == "/api/v1/events":
