@@ -23,7 +23,7 @@ from api.container import Container, open_container
 from api.errors import install_error_handlers
 from api.metrics import Metrics
 from api.middleware import RequestMiddleware
-from api.routers import estop, events, health, jobs, metrics, openapi, rig, sequences, session, status, waveform
+from api.routers import estop, events, health, jobs, metrics, openapi, rig, sequences, session, status, ui, waveform
 from api.settings import ServiceSettings
 from daqctl.config import load_rig
 from daqctl.errors import DaqctlError
@@ -82,6 +82,7 @@ def create_app(settings: ServiceSettings) -> FastAPI:
         app.include_router(r, prefix=API_PREFIX)
     app.include_router(metrics.router)
     app.include_router(openapi.router)
+    app.include_router(ui.router)
     _document_event_stream(app)
     app.add_middleware(
         RequestMiddleware, max_body_bytes=settings.max_body_bytes, metrics=app.state.metrics, api_prefix=API_PREFIX

@@ -60,6 +60,8 @@ def test_a_405_names_every_allowed_method(server: LiveServer) -> None:
             ("DELETE", "/api/v1/jobs", "GET, POST"),
             ("PUT", "/api/v1/estop", "POST"),
             ("POST", "/api/v1/events", "GET"),
+            ("POST", "/", "GET"),
+            ("DELETE", "/ui/app.js", "GET"),
             ("POST", "/openapi.json", "GET"),
         ]:
             r = h.request(method, path)

@@ -1,0 +1,350 @@
+// The daqctl control page: sign in, the e-stop (always there), the live rig, the composer, the jobs
+// and the trajectory view. Everything live comes from one event stream (GET /events?status_ms=…),
+// so several tabs and several people see the same state.
+
+import { ApiError, makeApi } from "./api.js";
+import { Composer } from "./composer.js";
+import { JobsView } from "./jobs.js";
+import { RigView } from "./rig.js";
+import { EventStream } from "./stream.js";
+import { TrajectoryView } from "./trajectory.js";
+
+const TOKEN_KEY = "daqctl.token";
+const STATUS_MS = 250;
+
+const $ = (sel) => document.querySelector(sel);
+const state = {
+  token: sessionStorage.getItem(TOKEN_KEY),
+  who: null,
+  status: null,
+  rig: null,
+  health: null,
+  stream: null,
+  estopUrl: null,
+};
+const api = makeApi(() => state.token);
+
+const isOperator = () => state.who?.role === "operator";
+const latched = () => Boolean(state.status?.estop_latched);
+const canRun = () => {
+  if (!isOperator()) return { ok: false, why: "needs an operator token" };
+  if (!state.status) return { ok: false, why: "waiting for the service" };
+  if (latched()) return { ok: false, why: "E-stop latched: an operator must reset it before anything plays" };
+  if (!state.status.ready) return { ok: false, why: "the service is starting or stopping" };
+  return { ok: true, why: "" };
+};
+
+let composer = null;
+let jobs = null;
+let rigView = null;
+let trajectory = null;
+
+// ---- sign in ------------------------------------------------------------------------------
+
+async function signIn(token) {
+  state.token = token;
+  const who = await api.get("/api/v1/whoami");
+  sessionStorage.setItem(TOKEN_KEY, token);
+  state.who = who;
+  return who;
+}
+
+function signOut() {
+  sessionStorage.removeItem(TOKEN_KEY);
+  state.stream?.stop();
+  location.reload();
+}
+
+async function boot() {
+  $("#signin-form").addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const token = $("#token").value.trim();
+    const error = $("#signin-error");
+    error.textContent = "";
+    if (!token) {
+      error.textContent = "Enter your token.";
+      return;
+    }
+    $("#signin-button").disabled = true;
+    try {
+      await signIn(token);
+      $("#token").value = "";
+      await start();
+    } catch (err) {
+      state.token = null;
+      error.textContent =
+        err instanceof ApiError && err.status === 401
+          ? `The token was refused: ${err.message}.`
+          : `Could not sign in: ${err.message}`;
+      $("#token").focus();
+    } finally {
+      $("#signin-button").disabled = false;
+    }
+  });
+  if (state.token) {
+    try {
+      await signIn(state.token);
+      await start();
+      return;
+    } catch {
+      sessionStorage.removeItem(TOKEN_KEY);
+      state.token = null;
+    }
+  }
+  $("#signin").hidden = false;
+  $("#token").focus();
+}
+
+// ---- the signed-in page -------------------------------------------------------------------
+
+async function start() {
+  const [rig, health] = await Promise.all([api.get("/api/v1/rig"), fetch("/api/v1/health").then((r) => r.json())]);
+  state.rig = rig;
+  state.health = health;
+  // The service may advertise an e-stop listener that never queues behind ordinary requests.
+  state.estopUrl = typeof health.estop_url === "string" ? health.estop_url : null;
+  $("#signin").hidden = true;
+  $("#app").hidden = false;
+  $("#who").textContent = `${state.who.name} (${state.who.role})`;
+  $("#rig-name").textContent = `${rig.name} · ${rig.actuators.length} actuators · ${rig.channels.length} channels`;
+  for (const n of document.querySelectorAll(".needs-operator")) n.hidden = !isOperator();
+  $("#signout").addEventListener("click", signOut);
+  setupTabs();
+  setupConfirm();
+
+  rigView = new RigView(document);
+  rigView.setRig(rig);
+  const coils = rig.coils.filter((c) => c.channel).map((c) => c.name);
+  composer = new Composer(document, {
+    api,
+    coils,
+    canRun,
+    onSubmitted: () => {},
+  });
+  jobs = new JobsView(document, {
+    api,
+    isOperator,
+    canRun,
+    confirm,
+    onChange: () => {},
+  });
+  trajectory = new TrajectoryView($("#trajectory"), { api, rig, canRun, isOperator });
+  $("#estop").addEventListener("click", estop);
+  $("#estop-reset").addEventListener("click", resetEstop);
+  document.addEventListener("keydown", (e) => {
+    if (e.key === "Escape" && !document.querySelector("dialog[open]") && !$("#app").hidden) {
+      e.preventDefault();
+      estop();
+    }
+  });
+
+  state.stream = new EventStream({
+    url: `/api/v1/events?status_ms=${STATUS_MS}`,
+    getToken: () => state.token,
+    onEvent,
+    onState: connection,
+    onOpen: refresh,
+  });
+  state.stream.start();
+  $("#estop").focus();
+}
+
+// After every (re)connect: read the state once; events and status snapshots keep it current.
+async function refresh() {
+  try {
+    const [status] = await Promise.all([api.get("/api/v1/status"), jobs.reload()]);
+    applyStatus(status);
+    const last = jobs.sorted().find((j) => j.summary?.duty_peak);
+    if (last) rigView.setDuty(last.summary.duty_peak);
+  } catch (err) {
+    connection("down", `could not read the state: ${err.message}`);
+  }
+}
+
+function onEvent(kind, data) {
+  if (kind === "status") {
+    applyStatus(data);
+    return;
+  }
+  if (kind === "job") {
+    jobs.event(data).then((job) => {
+      if (!job) return;
+      composer.jobUpdate(job);
+      if (job.summary?.duty_peak) rigView.setDuty(job.summary.duty_peak);
+    });
+    return;
+  }
+  if (kind === "estop" || kind === "estop_reset") {
+    // The status snapshot that follows carries the whole state; show the latch at once.
+    if (state.status) applyStatus({ ...state.status, estop_latched: kind === "estop", estop_reason: data.reason ?? null, ...pick(data, ["outputs"]) });
+    return;
+  }
+  if (kind === "trajectory") {
+    trajectory.progress(data);
+    return;
+  }
+}
+
+function pick(obj, keys) {
+  const out = {};
+  for (const k of keys) if (obj[k] !== undefined) out[k] = obj[k];
+  return out;
+}
+
+function applyStatus(status) {
+  state.status = status;
+  const jobName = status.running_job ? jobs.get(status.running_job)?.name : null;
+  rigView.update(status, jobName);
+  jobs.setProgress(status);
+  const s = $("#estop-state");
+  const banner = $("#latch-banner");
+  if (status.estop_latched) {
+    s.textContent = `E-stop LATCHED — ${status.estop_reason || "no reason given"}`;
+    s.className = "estop-state latched";
+    banner.hidden = false;
+    banner.textContent = isOperator()
+      ? "The emergency stop is latched: nothing plays. Every play control is disabled until you reset it (Reset e-stop…)."
+      : "The emergency stop is latched: nothing plays until an operator resets it.";
+  } else {
+    s.textContent = "E-stop clear";
+    s.className = "estop-state clear";
+    banner.hidden = true;
+  }
+  $("#outputs-state").textContent = outputsLine(status);
+  $("#estop-reset").disabled = !status.estop_latched;
+  $("#estop-reset").title = status.estop_latched ? "clear the latched e-stop (asks for a confirmation)" : "the e-stop is not latched";
+  composer.refreshRun();
+  trajectory.refresh();
+  updatePlayGates();
+}
+
+function outputsLine(st) {
+  const outs = st.outputs;
+  if (outs === "zero") return "Outputs at 0 V";
+  if (outs === "unknown") return "Outputs UNKNOWN (the zeroing could not be confirmed)";
+  if (outs === "driven") return "Outputs driven";
+  const v = st.outputs_v;
+  if (v) {
+    const driven = Object.values(v).some((x) => x !== 0);
+    return driven ? "Outputs driven" : "Outputs at 0 V";
+  }
+  return st.running_job ? "Playing" : "";
+}
+
+function updatePlayGates() {
+  const gate = canRun();
+  $("#jobs-why").textContent = isOperator() && !gate.ok ? `Run again is disabled: ${gate.why}.` : "";
+  for (const b of document.querySelectorAll("button.run-again")) {
+    b.disabled = !gate.ok;
+    b.title = gate.ok ? "submit the same sequence as a new job" : gate.why;
+  }
+}
+
+function connection(kind, detail) {
+  const c = $("#conn");
+  c.className = `conn ${kind}`;
+  const text = {
+    connecting: "connecting…",
+    reconnecting: "reconnecting…",
+    live: "live",
+    down: `disconnected — ${detail}`,
+    unauthorized: `signed out — ${detail}`,
+  }[kind];
+  $("#conn-text").textContent = text;
+  c.title = kind === "live" ? "the event stream is open: everything shown is current" : detail;
+}
+
+// ---- e-stop -------------------------------------------------------------------------------
+
+async function estop() {
+  const button = $("#estop");
+  const body = { reason: `e-stop from the web page by ${state.who?.name ?? "?"}` };
+  const headers = { Authorization: `Bearer ${state.token}`, "Content-Type": "application/json" };
+  const urls = [state.estopUrl, "/api/v1/estop"].filter(Boolean);
+  button.classList.add("pressed");
+  let answer = null;
+  let failure = null;
+  for (const url of urls) {
+    try {
+      const r = await fetch(url, { method: "POST", headers, body: JSON.stringify(body), keepalive: true, cache: "no-store" });
+      if (r.ok) {
+        answer = await r.json();
+        break;
+      }
+      failure = `HTTP ${r.status}`;
+    } catch (err) {
+      failure = err.message;
+    }
+  }
+  button.classList.remove("pressed");
+  if (answer) {
+    applyStatus({ ...(state.status || {}), estop_latched: true, estop_reason: answer.reason ?? body.reason, ...pick(answer, ["outputs"]) });
+  } else {
+    $("#estop-state").textContent = `E-STOP NOT CONFIRMED (${failure}) — use the hardware stop`;
+    $("#estop-state").className = "estop-state latched";
+  }
+}
+
+async function resetEstop() {
+  const ok = await confirm({
+    title: "Reset the emergency stop?",
+    text: `Reason it latched: ${state.status?.estop_reason || "—"}. After the reset, queued jobs may start playing.`,
+    yes: "Reset the e-stop",
+  });
+  if (!ok) return;
+  try {
+    applyStatus(await api.post("/api/v1/estop/reset"));
+  } catch (err) {
+    $("#latch-banner").textContent = `Reset refused: ${err.message}`;
+  }
+}
+
+// ---- tabs and the confirmation dialog ------------------------------------------------------
+
+function setupTabs() {
+  const tabs = [...document.querySelectorAll('[role="tab"]')];
+  const select = (tab) => {
+    for (const t of tabs) {
+      const on = t === tab;
+      t.setAttribute("aria-selected", String(on));
+      t.tabIndex = on ? 0 : -1;
+      document.getElementById(t.getAttribute("aria-controls")).hidden = !on;
+    }
+    if (tab.id === "tab-trajectory") trajectory.shown();
+  };
+  tabs.forEach((t, i) => {
+    t.addEventListener("click", () => select(t));
+    t.addEventListener("keydown", (e) => {
+      const d = e.key === "ArrowRight" ? 1 : e.key === "ArrowLeft" ? -1 : 0;
+      if (!d) return;
+      const next = tabs[(i + d + tabs.length) % tabs.length];
+      next.focus();
+      select(next);
+    });
+  });
+}
+
+let confirmResolve = null;
+
+function setupConfirm() {
+  const dialog = $("#confirm");
+  dialog.addEventListener("close", () => {
+    confirmResolve?.(dialog.returnValue === "ok");
+    confirmResolve = null;
+  });
+}
+
+function confirm({ title, text, yes }) {
+  const dialog = $("#confirm");
+  $("#confirm-title").textContent = title;
+  $("#confirm-text").textContent = text;
+  $("#confirm-yes").textContent = yes;
+  dialog.returnValue = "cancel";
+  dialog.showModal();
+  $("#confirm-no").focus();
+  return new Promise((resolve) => {
+    confirmResolve = resolve;
+  });
+}
+
+boot();
