@@ -179,6 +179,10 @@ function onEvent(kind, data) {
     if (state.status) applyStatus({ ...state.status, estop_latched: kind === "estop", estop_reason: data.reason ?? null, ...pick(data, ["outputs"]) });
     return;
   }
+  if (kind === "outputs") {
+    if (state.status) applyStatus({ ...state.status, ...pick(data, ["outputs"]) });
+    return;
+  }
   if (kind === "trajectory") {
     trajectory.progress(data);
     return;
@@ -206,6 +210,7 @@ function applyStatus(status) {
       ? "The emergency stop is latched: nothing plays. Every play control is disabled until you reset it (Reset e-stop…)."
       : "The emergency stop is latched: nothing plays until an operator resets it.";
   } else {
+    $("#reset-error").textContent = "";
     s.textContent = "E-stop clear";
     s.className = "estop-state clear";
     banner.hidden = true;
@@ -292,10 +297,11 @@ async function resetEstop() {
     yes: "Reset the e-stop",
   });
   if (!ok) return;
+  $("#reset-error").textContent = "";
   try {
     applyStatus(await api.post("/api/v1/estop/reset"));
   } catch (err) {
-    $("#latch-banner").textContent = `Reset refused: ${err.message}`;
+    $("#reset-error").textContent = `Reset refused: ${err.message}`;
   }
 }
 

@@ -224,7 +224,7 @@ export class JobsView {
       this.detail.appendChild(svg);
       const pts = [[0, 0]];
       for (const [dx, dy] of s.plate.steps_um) pts.push([pts[pts.length - 1][0] + dx, pts[pts.length - 1][1] + dy]);
-      drawTrail(svg, [{ points: pts, markLast: true }], { minSpan: 10 });
+      drawTrail(svg, [{ points: pts, markLast: true, dots: true }], { minSpan: 10 });
     }
     const pre = document.createElement("details");
     pre.innerHTML = "<summary>sequence document</summary><pre></pre>";

@@ -99,11 +99,12 @@ export function drawTrail(svg, series, opts = {}) {
     el("line", { x1: pad, x2: width - 8, y1: Y(t), y2: Y(t), class: "axis" }, svg);
     text(svg, pad - 4, Y(t) + 3, fmt(t, 4), { class: "tick", "text-anchor": "end" });
   }
-  text(svg, width - 8, height - 6, "x (µm) →   y (µm) ↑", { class: "tick", "text-anchor": "end" });
+  text(svg, width - 8, height - 6, "x, y in µm", { class: "tick", "text-anchor": "end" });
   for (const sr of series) {
     if (!sr.points.length) continue;
     const d = sr.points.map(([px, py], k) => `${k ? "L" : "M"}${X(px).toFixed(1)},${Y(py).toFixed(1)}`).join("");
     el("path", { d, class: sr.cls || "trail", ...(sr.attrs || {}) }, svg);
+    if (sr.dots) for (const [px, py] of sr.points) el("circle", { cx: X(px), cy: Y(py), r: 2.2, class: "now" }, svg);
     if (sr.markLast) {
       const [lx, ly] = sr.points[sr.points.length - 1];
       el("circle", { cx: X(lx), cy: Y(ly), r: 4, class: "now" }, svg);
