@@ -170,6 +170,7 @@ function onEvent(kind, data) {
     jobs.event(data).then((job) => {
       if (!job) return;
       composer.jobUpdate(job);
+      trajectory.jobUpdate(job);
       if (job.summary?.duty_peak) rigView.setDuty(job.summary.duty_peak);
     });
     return;
@@ -219,7 +220,7 @@ function applyStatus(status) {
   $("#estop-reset").disabled = !status.estop_latched;
   $("#estop-reset").title = status.estop_latched ? "clear the latched e-stop (asks for a confirmation)" : "the e-stop is not latched";
   composer.refreshRun();
-  trajectory.refresh();
+  trajectory.refresh(status);
   updatePlayGates();
 }
 

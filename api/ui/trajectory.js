@@ -1,5 +1,29 @@
-// The trajectory view (on the planner's API): targets, obstacles, the planned path, the run.
-// Until the service has POST /api/v1/trajectories/plan, the view says so.
+// The trajectory view, on the planner's API: click targets, draw rectangle obstacles, plan (the
+// inflated obstacles and the planned path come back), run it, and watch the plate follow step by
+// step (the `trajectory` events carry the predicted and the measured position of each step).
+// Positions are µm in the array's frame (the object's centre), as in the trajectory document.
+
+import { clear, el, fmt, text, ticks } from "./svg.js";
+
+const RECTANGLE_001 = [[0, -259], [296, -259], [296, 0], [0, 0]]; // seed 001's rectangle, from the start
+const TERMINAL = new Set(["succeeded", "failed", "cancelled", "interrupted"]);
+
+function uuid() {
+  if (crypto.randomUUID) return crypto.randomUUID();
+  return [...crypto.getRandomValues(new Uint8Array(16))].map((x) => x.toString(16).padStart(2, "0")).join("");
+}
+
+function shapeBox(o) {
+  if (o.rect_um) {
+    const [x0, y0, x1, y1] = o.rect_um;
+    return [Math.min(x0, x1), Math.min(y0, y1), Math.max(x0, x1), Math.max(y0, y1)];
+  }
+  if (o.circle_um) {
+    const [cx, cy, r] = o.circle_um;
+    return [cx - r, cy - r, cx + r, cy + r];
+  }
+  return null;
+}
 
 export class TrajectoryView {
   constructor(root, { api, rig, canRun, isOperator }) {
@@ -9,22 +33,394 @@ export class TrajectoryView {
     this.canRun = canRun;
     this.isOperator = isOperator;
     this.available = null;
+    this.targets = [];
+    this.obstacles = [];
+    this.plan = null;
+    this.planned = null; // the document the plan is for (JSON)
+    this.run = null; // {jobId, steps_total, step, predicted: [], measured: [], state}
+    this.plate = null; // [x, y] µm in the array frame
+    this.extent = null;
+    this.drag = null;
+    this.mode = "target";
   }
 
   async shown() {
-    if (this.available !== null) return;
-    try {
-      const schema = await this.api.get("/openapi.json");
-      this.available = Boolean(schema.paths["/api/v1/trajectories/plan"]);
-    } catch {
-      this.available = false;
+    if (this.available === null) {
+      try {
+        const schema = await this.api.get("/openapi.json");
+        this.available = Boolean(schema.paths["/api/v1/trajectories/plan"]);
+      } catch {
+        this.available = false;
+      }
+      if (!this.available) {
+        this.root.innerHTML = '<p class="muted">This service has no trajectory planner (POST /api/v1/trajectories/plan).</p>';
+        return;
+      }
+      this.build();
     }
-    if (!this.available) {
-      this.root.innerHTML = '<p class="muted">This service has no trajectory planner (POST /api/v1/trajectories/plan).</p>';
+    this.render();
+  }
+
+  build() {
+    this.root.innerHTML = `
+      <div class="traj">
+        <div>
+          <svg id="traj-svg" class="traj-svg" role="application" aria-label="Trajectory canvas: click to add a target, or drag to draw an obstacle"></svg>
+          <p class="muted small" id="traj-hint"></p>
+        </div>
+        <div class="traj-side">
+          <fieldset>
+            <legend>On the canvas</legend>
+            <label><input type="radio" name="traj-mode" value="target" checked> click adds a target</label><br>
+            <label><input type="radio" name="traj-mode" value="obstacle"> drag draws an obstacle</label>
+          </fieldset>
+          <div class="row"><button type="button" id="traj-rect">Seed 001 rectangle</button>
+            <button type="button" id="traj-fit">Fit view</button></div>
+          <details>
+            <summary>Add by coordinates (µm)</summary>
+            <form id="traj-add-target" class="row"><label>x <input id="traj-tx" type="number" step="any" required></label>
+              <label>y <input id="traj-ty" type="number" step="any" required></label><button>Add target</button></form>
+            <form id="traj-add-obstacle" class="row"><label>x0 <input id="traj-ox0" type="number" step="any" required></label>
+              <label>y0 <input id="traj-oy0" type="number" step="any" required></label>
+              <label>x1 <input id="traj-ox1" type="number" step="any" required></label>
+              <label>y1 <input id="traj-oy1" type="number" step="any" required></label><button>Add obstacle</button></form>
+          </details>
+          <div><strong>Targets</strong> <button type="button" class="link" id="traj-clear-targets">clear</button><ol id="traj-targets" class="traj-list"></ol></div>
+          <div><strong>Obstacles</strong> <button type="button" class="link" id="traj-clear-obstacles">clear</button><ol id="traj-obstacles" class="traj-list"></ol></div>
+          <label>Safety margin (µm) <input id="traj-margin" type="number" step="any" min="0" value="100"></label>
+          <label>Holding (A) <input id="traj-holding" type="number" step="any" min="0" value="1"></label>
+          <label>Object footprint (µm) <input id="traj-ow" type="number" step="any" min="0" value="0" aria-label="object width (µm)">
+            × <input id="traj-oh" type="number" step="any" min="0" value="0" aria-label="object height (µm)"></label>
+          <div class="actions">
+            <button type="button" id="traj-plan" class="primary">Plan</button>
+            <button type="button" id="traj-run" class="run needs-operator" disabled aria-describedby="traj-why">Run</button>
+          </div>
+          <span id="traj-why" class="why"></span>
+          <div id="traj-result" aria-live="polite"></div>
+        </div>
+      </div>`;
+    const $ = (s) => this.root.querySelector(s);
+    this.svg = $("#traj-svg");
+    $("#traj-run").hidden = !this.isOperator();
+    for (const r of this.root.querySelectorAll('input[name="traj-mode"]')) r.addEventListener("change", () => { this.mode = r.value; this.hint(); });
+    $("#traj-rect").addEventListener("click", () => {
+      const s = this.startPoint();
+      this.targets = RECTANGLE_001.map(([dx, dy]) => [Math.round(s[0] + dx), Math.round(s[1] + dy)]);
+      this.changed();
+      this.fit();
+    });
+    $("#traj-fit").addEventListener("click", () => this.fit());
+    $("#traj-clear-targets").addEventListener("click", () => { this.targets = []; this.changed(); });
+    $("#traj-clear-obstacles").addEventListener("click", () => { this.obstacles = []; this.changed(); });
+    $("#traj-add-target").addEventListener("submit", (e) => {
+      e.preventDefault();
+      this.targets.push([Number($("#traj-tx").value), Number($("#traj-ty").value)]);
+      this.changed();
+    });
+    $("#traj-add-obstacle").addEventListener("submit", (e) => {
+      e.preventDefault();
+      const v = ["#traj-ox0", "#traj-oy0", "#traj-ox1", "#traj-oy1"].map((s) => Number($(s).value));
+      this.obstacles.push({ rect_um: [Math.min(v[0], v[2]), Math.min(v[1], v[3]), Math.max(v[0], v[2]), Math.max(v[1], v[3])] });
+      this.changed();
+    });
+    for (const id of ["#traj-margin", "#traj-holding", "#traj-ow", "#traj-oh"]) $(id).addEventListener("input", () => this.changed());
+    $("#traj-plan").addEventListener("click", () => this.doPlan());
+    $("#traj-run").addEventListener("click", () => this.doRun());
+    this.svg.addEventListener("pointerdown", (e) => this.pointerDown(e));
+    this.svg.addEventListener("pointermove", (e) => this.pointerMove(e));
+    this.svg.addEventListener("pointerup", (e) => this.pointerUp(e));
+    this.hint();
+  }
+
+  hint() {
+    const h = this.root.querySelector("#traj-hint");
+    if (h) h.textContent = this.mode === "target" ? "Click to add a target (in order)." : "Press, drag and release to draw a rectangle obstacle.";
+  }
+
+  // ---- the document ----------------------------------------------------------------------
+
+  doc() {
+    const $ = (s) => this.root.querySelector(s);
+    const num = (s) => Number($(s).value);
+    const d = {
+      targets_um: this.targets.map(([x, y]) => [x, y]),
+      obstacles: this.obstacles.map((o) => ({ ...o })),
+      safety_margin_um: num("#traj-margin"),
+      holding_a: num("#traj-holding"),
+      object_um: [num("#traj-ow"), num("#traj-oh")],
+    };
+    return d;
+  }
+
+  changed() {
+    if (this.planned !== null && this.planned !== JSON.stringify(this.doc())) {
+      this.plan = null;
+      this.planned = null;
+      this.result("");
+    }
+    this.render();
+  }
+
+  startPoint() {
+    return this.plan?.start_um || this.plate || [0, 0];
+  }
+
+  // ---- live state ------------------------------------------------------------------------
+
+  refresh(status) {
+    if (status?.plate_position_um && this.rig.plate_start_mm) {
+      this.plate = [
+        this.rig.plate_start_mm[0] * 1000 + status.plate_position_um[0],
+        this.rig.plate_start_mm[1] * 1000 + status.plate_position_um[1],
+      ];
+    }
+    if (this.svg && !this.root.closest("[hidden]")) this.render();
+    this.gate();
+  }
+
+  progress(data) {
+    if (!this.run || data.job_id !== this.run.jobId) {
+      this.run = { jobId: data.job_id, predicted: [], measured: [], state: "running" };
+    }
+    this.run.step = data.step;
+    this.run.steps_total = data.steps_total;
+    if (data.predicted_um) this.run.predicted[data.step - 1] = data.predicted_um;
+    if (data.measured_um) this.run.measured[data.step - 1] = data.measured_um;
+    this.result(`Step ${data.step} of ${data.steps_total}: predicted (${fmt(data.predicted_um?.[0], 5)}, ${fmt(data.predicted_um?.[1], 5)}) µm, measured (${fmt(data.measured_um?.[0], 5)}, ${fmt(data.measured_um?.[1], 5)}) µm`);
+    if (this.svg) this.render();
+  }
+
+  jobUpdate(job) {
+    if (!this.run || job.id !== this.run.jobId) return;
+    this.run.state = job.state;
+    const t = job.summary?.trajectory;
+    if (t) {
+      if (t.measured_um) this.run.measured = t.measured_um;
+      if (t.predicted_um) this.run.predicted = t.predicted_um;
+    }
+    if (TERMINAL.has(job.state)) {
+      let line = `Job ${job.id.slice(0, 8)} ${job.state}`;
+      if (t?.final_error_um) line += ` — final error (${fmt(t.final_error_um[0], 3)}, ${fmt(t.final_error_um[1], 3)}) µm`;
+      if (job.error) line += ` — ${job.error.message}`;
+      this.result(`${line}.`, job.state === "succeeded" ? "ok-line" : "bad-line");
+    }
+    this.render();
+    this.gate();
+  }
+
+  gate() {
+    const button = this.root.querySelector("#traj-run");
+    if (!button) return;
+    const g = this.canRun();
+    const planned = this.plan !== null && this.planned === JSON.stringify(this.doc());
+    const why = !g.ok ? g.why : !planned ? "plan it first" : "";
+    button.disabled = Boolean(why) || Boolean(this.submitting);
+    this.root.querySelector("#traj-why").textContent = !g.ok ? why : "";
+  }
+
+  result(textLine, cls = "") {
+    const box = this.root.querySelector("#traj-result");
+    if (!box) return;
+    box.innerHTML = "";
+    if (!textLine) return;
+    const p = document.createElement("p");
+    p.className = cls;
+    p.textContent = textLine;
+    box.appendChild(p);
+  }
+
+  // ---- plan and run -----------------------------------------------------------------------
+
+  async doPlan() {
+    if (!this.targets.length) {
+      this.result("Add at least one target.", "bad-line");
+      return;
+    }
+    const doc = this.doc();
+    const text = JSON.stringify(doc);
+    this.result("Planning…");
+    try {
+      const plan = await this.api.post("/api/v1/trajectories/plan", { trajectory: doc });
+      if (text !== JSON.stringify(this.doc())) return;
+      this.plan = plan;
+      this.planned = text;
+      this.run = null;
+      const steps = Array.isArray(plan.steps) ? plan.steps.length : plan.steps;
+      this.result(`Planned: ${steps} steps, energy ${fmt(plan.energy, 3)}, ends at (${fmt(plan.predicted_um.at(-1)?.[0], 5)}, ${fmt(plan.predicted_um.at(-1)?.[1], 5)}) µm.`, "ok-line");
+      this.fit();
+    } catch (err) {
+      this.plan = null;
+      this.planned = null;
+      const where = (err.problems || []).map((p) => `${p.loc}: ${p.message}`).join("; ");
+      this.result(`Not planned: ${err.message}${where ? ` — ${where}` : ""}`, "bad-line");
+      this.render();
+    }
+    this.gate();
+  }
+
+  async doRun() {
+    if (!this.plan || this.submitting) return;
+    this.submitting = true;
+    this.gate();
+    try {
+      const accepted = await this.api.post("/api/v1/jobs", { trajectory: JSON.parse(this.planned) }, { "Idempotency-Key": uuid() });
+      this.run = { jobId: accepted.id, predicted: [], measured: [], state: accepted.state, step: 0, steps_total: null };
+      this.result(`Job ${accepted.id.slice(0, 8)} ${accepted.state}.`);
+    } catch (err) {
+      this.result(`Not submitted: ${err.message}`, "bad-line");
+    } finally {
+      this.submitting = false;
+      this.gate();
     }
   }
 
-  refresh() {}
+  // ---- the canvas ---------------------------------------------------------------------------
 
-  progress() {}
+  fit() {
+    const pts = [this.startPoint(), ...this.targets];
+    for (const o of this.obstacles) { const b = shapeBox(o); if (b) pts.push([b[0], b[1]], [b[2], b[3]]); }
+    if (this.plan) {
+      for (const p of this.plan.predicted_um || []) pts.push(p);
+      for (const o of this.plan.inflated_obstacles || []) { const b = shapeBox(o); if (b) pts.push([b[0], b[1]], [b[2], b[3]]); }
+    }
+    let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
+    for (const [x, y] of pts) { x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y); }
+    const span = Math.max(x1 - x0, y1 - y0, 600) * 1.25;
+    const cx = (x0 + x1) / 2;
+    const cy = (y0 + y1) / 2;
+    this.extent = [cx - span / 2, cy - span / 2, span];
+    this.render();
+  }
+
+  toUm(e) {
+    const pt = this.svg.createSVGPoint();
+    pt.x = e.clientX;
+    pt.y = e.clientY;
+    const p = pt.matrixTransform(this.svg.getScreenCTM().inverse());
+    return [Math.round(p.x), Math.round(-p.y)];
+  }
+
+  pointerDown(e) {
+    if (!this.extent) return;
+    const p = this.toUm(e);
+    if (this.mode === "target") {
+      this.targets.push(p);
+      this.changed();
+      return;
+    }
+    this.drag = { from: p, to: p };
+    this.svg.setPointerCapture(e.pointerId);
+  }
+
+  pointerMove(e) {
+    if (!this.drag) return;
+    this.drag.to = this.toUm(e);
+    this.render();
+  }
+
+  pointerUp(e) {
+    if (!this.drag) return;
+    const [a, b] = [this.drag.from, this.toUm(e)];
+    this.drag = null;
+    if (Math.abs(a[0] - b[0]) > 2 && Math.abs(a[1] - b[1]) > 2) {
+      this.obstacles.push({ rect_um: [Math.min(a[0], b[0]), Math.min(a[1], b[1]), Math.max(a[0], b[0]), Math.max(a[1], b[1])] });
+    }
+    this.changed();
+  }
+
+  render() {
+    if (!this.svg) return;
+    if (!this.extent) {
+      const s = this.startPoint();
+      this.extent = [s[0] - 600, s[1] - 600, 1200];
+    }
+    const [ex, ey, span] = this.extent;
+    const svg = this.svg;
+    clear(svg);
+    svg.setAttribute("viewBox", `${ex} ${-(ey + span)} ${span} ${span}`);
+    const sw = span / 400; // one screen pixel or so, whatever the zoom
+    // the actuators' cells, for orientation
+    for (const a of this.rig.actuators) {
+      const [cx, cy] = a.position_mm.map((v) => v * 1000);
+      const c = this.rig.pitch_mm * 1000 * 0.86;
+      el("rect", { x: cx - c / 2, y: -cy - c / 2, width: c, height: c, class: "cell", fill: "none", stroke: "currentColor", "stroke-opacity": 0.15, "stroke-width": 1 }, svg);
+    }
+    const box = (o, cls) => {
+      if (o.rect_um) {
+        const [x0, y0, x1, y1] = shapeBox(o);
+        el("rect", { x: x0, y: -y1, width: x1 - x0, height: y1 - y0, class: cls, "stroke-width": 1 }, svg);
+      } else if (o.circle_um) {
+        const [cx, cy, r] = o.circle_um;
+        el("circle", { cx, cy: -cy, r, class: cls, "stroke-width": 1 }, svg);
+      }
+    };
+    const plan = this.plan;
+    if (plan?.boundary_um && plan.boundary_um.length === 4 && typeof plan.boundary_um[0] === "number") {
+      const [bx0, by0, bx1, by1] = plan.boundary_um;
+      el("rect", { x: bx0, y: -by1, width: bx1 - bx0, height: by1 - by0, class: "boundary", "stroke-width": 1.5 }, svg);
+    }
+    for (const o of plan?.inflated_obstacles || []) box(o, "inflated");
+    for (const o of this.obstacles) box(o, "obstacle");
+    if (this.drag) box({ rect_um: [...this.drag.from, ...this.drag.to] }, "obstacle");
+    // ticks in µm
+    for (const t of ticks(ex, ex + span, 5)) {
+      el("line", { x1: t, x2: t, y1: -(ey + span), y2: -ey, stroke: "currentColor", "stroke-opacity": 0.08, "stroke-width": 1 }, svg);
+      text(svg, t + sw * 3, -ey - sw * 6, fmt(t, 5), { class: "tick", "font-size": sw * 11, fill: "currentColor", "fill-opacity": 0.6 });
+    }
+    for (const t of ticks(ey, ey + span, 5)) {
+      el("line", { x1: ex, x2: ex + span, y1: -t, y2: -t, stroke: "currentColor", "stroke-opacity": 0.08, "stroke-width": 1 }, svg);
+      text(svg, ex + sw * 4, -t - sw * 3, fmt(t, 5), { class: "tick", "font-size": sw * 11, fill: "currentColor", "fill-opacity": 0.6 });
+    }
+    const start = this.startPoint();
+    const line = (pts, cls, extra = {}) => {
+      if (pts.length < 2) return;
+      const d = pts.map(([x, y], k) => `${k ? "L" : "M"}${x},${-y}`).join("");
+      el("path", { d, class: cls, "stroke-width": 2, ...extra }, svg);
+    };
+    if (plan?.predicted_um?.length) line([plan.start_um || start, ...plan.predicted_um], "path", { "data-kind": "planned" });
+    if (this.run?.measured?.length) {
+      const m = this.run.measured.filter(Boolean);
+      line([plan?.start_um || start, ...m], "measured", { "data-kind": "measured" });
+      for (const [x, y] of m) el("circle", { cx: x, cy: -y, r: sw * 3, class: "plate-now" }, svg);
+    }
+    el("circle", { cx: start[0], cy: -start[1], r: sw * 5, class: "start" }, svg);
+    this.targets.forEach(([x, y], i) => {
+      el("circle", { cx: x, cy: -y, r: sw * 5, class: "target", "data-target": i }, svg);
+      text(svg, x + sw * 7, -y - sw * 7, String(i + 1), { "font-size": sw * 13, fill: "currentColor" });
+    });
+    if (this.plate) el("circle", { cx: this.plate[0], cy: -this.plate[1], r: sw * 4, class: "plate-now", "data-kind": "plate" }, svg);
+    this.renderLists();
+    this.gate();
+  }
+
+  renderLists() {
+    const tl = this.root.querySelector("#traj-targets");
+    const ol = this.root.querySelector("#traj-obstacles");
+    tl.innerHTML = "";
+    ol.innerHTML = "";
+    this.targets.forEach(([x, y], i) => {
+      const li = document.createElement("li");
+      li.textContent = `(${x}, ${y}) `;
+      const b = document.createElement("button");
+      b.type = "button";
+      b.className = "link";
+      b.textContent = "remove";
+      b.setAttribute("aria-label", `remove target ${i + 1}`);
+      b.addEventListener("click", () => { this.targets.splice(i, 1); this.changed(); });
+      li.appendChild(b);
+      tl.appendChild(li);
+    });
+    this.obstacles.forEach((o, i) => {
+      const li = document.createElement("li");
+      li.textContent = o.rect_um ? `rect ${o.rect_um.join(", ")} ` : `circle ${o.circle_um.join(", ")} `;
+      const b = document.createElement("button");
+      b.type = "button";
+      b.className = "link";
+      b.textContent = "remove";
+      b.setAttribute("aria-label", `remove obstacle ${i + 1}`);
+      b.addEventListener("click", () => { this.obstacles.splice(i, 1); this.changed(); });
+      li.appendChild(b);
+      ol.appendChild(li);
+    });
+  }
 }
