@@ -14,7 +14,9 @@ It runs on virtual time by default (nothing sleeps: a 72 s sequence plays as
 fast as the listeners can follow), and in real time (optionally scaled by
 ``speed``) on request, so a running job can be watched, cancelled and stopped.
 Faults can be injected on demand; after any of them the outputs are 0 V and the
-error names what failed.
+error names what failed. Two more are as unkind as the hardware gets: a card on
+which every 0 V write fails (the outputs then hold their last value, as the real
+card does) and a start that hangs (a slow RPC to NI's gRPC server).
 
 Listeners (the physics of the array and plate) are called with every played
 block, in order, as ``listener(t_start_s, sample_rate_hz, channels, block)``.
@@ -117,7 +119,13 @@ class SimDaq(AnalogOutputBase):
         self._fault: _ArmedFault | None = None
         self._pending_error: DaqError | None = None
         self._lost = False
+        self._zeros_fail = False
+        self._start_hold: threading.Event | None = None
+        self._start_hold_s = 0.0
+        #: Set when a held start is waiting inside the card (see :meth:`hold_next_start`).
+        self.start_entered = threading.Event()
         self.zero_writes = 0
+        self.zero_failures = 0
 
     # ---- simulator controls ------------------------------------------------------------
 
@@ -137,6 +145,24 @@ class SimDaq(AnalogOutputBase):
         ``at_sample`` of the next generation. ``CONVERTER_FAULT`` names ``channel``.
         """
         self._fault = _ArmedFault(kind, at_sample, channel)
+
+    def fail_zeros(self, failing: bool = True) -> None:
+        """Make every 0 V write fail (``True``) until called with ``False``.
+
+        Stands for a converter or card that stopped answering: aborts still stop the sample
+        clock, but the outputs hold the last value they were given, and the write raises.
+        """
+        self._zeros_fail = failing
+
+    def hold_next_start(self, release: threading.Event, *, timeout_s: float = 30.0) -> None:
+        """Make the next start block inside the card until ``release`` is set (at most ``timeout_s``).
+
+        Stands for a start RPC that hangs: the call holds the driver's lock the whole time,
+        and whatever reaches the card meanwhile (an abort) is processed before the start is.
+        """
+        self.start_entered.clear()
+        self._start_hold = release
+        self._start_hold_s = timeout_s
 
     def output_levels(self) -> dict[str, float]:
         """The voltage each channel is generating right now."""
@@ -232,6 +258,10 @@ class SimDaq(AnalogOutputBase):
             self._raise_pending()
 
     def _start(self) -> None:
+        hold, self._start_hold = self._start_hold, None
+        if hold is not None:
+            self.start_entered.set()
+            hold.wait(self._start_hold_s)
         self._check_lost()
         self._running = True
         self._started_once = True
@@ -292,6 +322,9 @@ class SimDaq(AnalogOutputBase):
             self._virtual_s = max(self._virtual_s, self._t0 + self._played / self._timing.sample_rate_hz)
 
     def _write_zeros(self) -> None:
+        if self._zeros_fail:
+            self.zero_failures += 1
+            raise DaqError("simulated fault: the card did not take 0 V (outputs hold their values)", code="daq.zero")
         # A device that is gone cannot be written; the simulated card comes back on the next
         # call (the fault is one-shot), as a replugged card or a reconnected server would.
         self._lost = False
