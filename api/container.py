@@ -75,6 +75,7 @@ async def open_container(settings: ServiceSettings) -> Container:
             max_sequence_s=settings.max_sequence_s,
             max_segments=settings.max_segments,
             cancel_wait_s=settings.cancel_wait_s,
+            estop_zero_wait_s=settings.estop_zero_wait_s,
         ),
     )
     auth = build_auth(settings)

@@ -19,7 +19,15 @@ from starlette.routing import Match
 from starlette.types import Scope
 
 from daqctl.config import format_loc
-from daqctl.errors import ConfigError, DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
+from daqctl.errors import (
+    ConfigError,
+    DaqctlError,
+    DaqError,
+    EStopLatched,
+    InterlockTripped,
+    OutputsUnknown,
+    SequenceError,
+)
 from daqctl.models import Located
 from daqctl.service.errors import (
     BodyTooLarge,
@@ -46,6 +54,7 @@ STATUS_BY_ERROR: tuple[tuple[type[DaqctlError], int], ...] = (
     (QueueFull, 429),
     (NotReady, 503),
     (EStopLatched, 409),
+    (OutputsUnknown, 409),
     (InterlockTripped, 422),
     (SequenceError, 422),
     (DaqError, 503),

@@ -58,6 +58,9 @@ class ServiceSettings(BaseSettings):
     max_sequence_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = 3600.0
     max_segments: Annotated[int, Field(ge=100, le=100_000_000)] = 1_000_000
     cancel_wait_s: Annotated[float, Field(ge=0.0, le=120.0)] = 5.0
+    estop_zero_wait_s: Annotated[float, Field(gt=0.0, le=10.0)] = Field(
+        default=0.5, description="longest an e-stop waits for the abort and 0 V write before answering outputs unknown"
+    )
     sse_keepalive_s: Annotated[float, Field(gt=0.0, le=300.0)] = 15.0
     sse_max_stream_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = Field(
         default=3600.0, description="an event stream ends after this long; the client reconnects with Last-Event-ID"

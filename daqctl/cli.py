@@ -26,6 +26,7 @@ from daqctl.sequence import Sequence, parse_sequence_json
 EXIT_INPUT = 2
 EXIT_INTERLOCK = 3
 EXIT_DAQ = 4
+EXIT_INTERRUPTED = 130
 
 
 def _load_inputs(args: argparse.Namespace) -> tuple[Rig, Sequence]:
@@ -93,19 +94,34 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Play a sequence and print its summary."""
     rig, seq = _load_inputs(args)
     controller = _build(args, rig, realtime=args.realtime)
-    with controller:
-        done = threading.Event()
-        bar = None
-        if (args.realtime or args.sim_speed) and (sys.stderr.isatty() or args.progress) and not args.json:
-            bar = threading.Thread(target=_progress, args=(controller, done), daemon=True)
-            bar.start()
-        try:
-            # run() compiles and checks every interlock before the first sample is written.
-            summary = controller.run(seq)
-        finally:
-            done.set()
-            if bar is not None:
-                bar.join(timeout=1.0)
+    try:
+        with controller:
+            done = threading.Event()
+            bar = None
+            if (args.realtime or args.sim_speed) and (sys.stderr.isatty() or args.progress) and not args.json:
+                bar = threading.Thread(target=_progress, args=(controller, done), daemon=True)
+                bar.start()
+            try:
+                # run() compiles and checks every interlock before the first sample is written.
+                summary = controller.run(seq)
+            finally:
+                done.set()
+                if bar is not None:
+                    bar.join(timeout=1.0)
+    except DaqError:
+        if controller.outputs != "zero":
+            print("error: the outputs could NOT be confirmed at 0 V; switch the converters off", file=sys.stderr)
+        raise
+    except KeyboardInterrupt:
+        # The player aborted and wrote 0 V, and close() wrote it again; say so only if one succeeded.
+        if controller.outputs == "zero":
+            print("interrupted: outputs zeroed", file=sys.stderr)
+        else:
+            print(
+                "interrupted: the outputs could NOT be confirmed at 0 V; switch the converters off and check the rig",
+                file=sys.stderr,
+            )
+        return EXIT_INTERRUPTED
     if args.json:
         print(summary.model_dump_json(indent=2, exclude_none=True))
     else:
@@ -261,9 +277,9 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(e, DaqError):
             return EXIT_DAQ
         return 1
-    except KeyboardInterrupt:
-        print("interrupted: outputs zeroed", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt:  # outside a run nothing drives the outputs (cmd_run reports its own)
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from typing import Any
 
 import httpx
 
-from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, Problem, SequenceError
+from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, OutputsUnknown, Problem, SequenceError
 from daqctl.models import SequenceSummary
 from daqctl.sequence import Sequence
 from daqctl.service.models import (
@@ -63,6 +63,7 @@ __all__ = [
     "InterlockRefused",
     "JobTimeout",
     "NotFoundError",
+    "ResetRefused",
     "SequenceRejected",
     "ServiceUnreachable",
 ]
@@ -99,6 +100,10 @@ class InterlockRefused(ApiError, InterlockTripped):
 
 class EStopRefused(ApiError, EStopLatched):
     """409: the emergency stop is latched; reset it first."""
+
+
+class ResetRefused(ApiError, OutputsUnknown):
+    """409: the e-stop reset was refused: the outputs are not confirmed at 0 V (a zero failed)."""
 
 
 class ServiceUnavailable(ApiError, DaqError):
@@ -144,6 +149,8 @@ def _error_from(response: httpx.Response) -> ApiError:
         cls = NotFoundError
     elif status == 409 and code == "interlock.estop":
         cls = EStopRefused
+    elif status == 409 and code == "estop.outputs_unknown":
+        cls = ResetRefused
     elif status == 409:
         cls = ConflictError
     elif status == 422 and code.startswith("interlock."):
@@ -280,7 +287,11 @@ class Client:
         return EStopResult.model_validate(self._request("POST", f"{API}/estop", json_body=body).json())
 
     def reset(self) -> ServiceStatus:
-        """Clear the emergency stop (operator token)."""
+        """Clear the emergency stop (operator token); the service tries a zero first.
+
+        Raises:
+            ResetRefused: the outputs could not be confirmed at 0 V; the e-stop stays latched.
+        """
         return ServiceStatus.model_validate(self._request("POST", f"{API}/estop/reset").json())
 
     def run(self, sequence: Sequence | Mapping[str, Any], *, timeout: float = 600.0) -> Job:

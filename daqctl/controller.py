@@ -5,6 +5,13 @@ hardware thread. It compiles with the tracked corners, checks the interlocks
 against the current thermal state right before playing, plays, commits the
 thermal state, and keeps the corners. Cancel and e-stop may come from any
 thread.
+
+The e-stop is fail-safe: it latches first (memory, no hardware call), then aborts and
+zeros on a thread of its own, so the caller never waits for the DAQ thread, a lock it
+holds or a hardware call that hangs; :attr:`RigController.outputs` says what the
+outputs are known to be (``zero``, ``unknown``, ``driven``). A device lost, a converter
+fault or a zero that fails latches the e-stop too, and a reset is refused until a zero
+has succeeded.
 """
 
 from __future__ import annotations
@@ -13,14 +20,17 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from daqctl.compiler import CompiledSequence, compile_sequence
 from daqctl.config import Rig
 from daqctl.drivers.base import AnalogOutput
+from daqctl.errors import ConverterFault, DeviceLost, OutputsUnknown
 from daqctl.interlocks import CheckedSequence, Interlocks
 from daqctl.models import PlateMotion, SequenceSummary
-from daqctl.player import PlayResult, StartGate, play
+from daqctl.player import Outputs, OutputState, PlayResult, StartGate, play, zero_outputs
 from daqctl.sequence import Sequence
 
 log = logging.getLogger(__name__)
@@ -39,6 +49,22 @@ class Plant(Protocol):
 
 
 PlateReporter = Callable[[CompiledSequence, float], dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class EStopOutcome:
+    """What an e-stop achieved within the time it may take.
+
+    Attributes:
+        outputs: ``zero`` when the abort and the 0 V write succeeded in time; ``unknown`` when
+            the zero failed, is still running (a hung hardware call) or a start was in flight.
+        zeroed_s: Seconds from the call to the confirmed 0 V (``None`` unless ``zero``).
+        zero_error: Why the outputs are not known to be zero, if they are not.
+    """
+
+    outputs: Outputs
+    zeroed_s: float | None
+    zero_error: str | None = None
 
 
 class RigController:
@@ -71,21 +97,43 @@ class RigController:
         self._play_lock = threading.Lock()
         self._gate: StartGate | None = None
         self._running: CompiledSequence | None = None
+        self._outputs = OutputState()
+        self._zero_lock = threading.Lock()
+        self._zeroing: Future[bool] | None = None
         self.pulses_played = 0
         self.last_estop_to_zero_s: float | None = None
+
+    @property
+    def outputs(self) -> Outputs:
+        """What the outputs are known to be: ``zero``, ``unknown`` or ``driven``."""
+        return self._outputs.state
+
+    def on_outputs_change(self, listener: Callable[[Outputs], None] | None) -> None:
+        """Call ``listener`` with the new state after each change (on the thread that made it)."""
+        self._outputs.on_change = listener
 
     # ---- lifecycle --------------------------------------------------------------------
 
     def open(self) -> None:
         """Open the driver; it writes 0 V to every channel first."""
-        self.driver.open()
+        try:
+            self.driver.open()
+        except BaseException:
+            self._outputs.zeroed(False)
+            raise
+        self._outputs.zeroed(True)
 
     def close(self) -> None:
         """Abort anything running and close the driver (0 V on every channel)."""
         gate = self._gate
         if gate is not None:
             gate.abort(self.driver)
-        self.driver.close()
+        try:
+            self.driver.close()
+        except BaseException:
+            self._outputs.zeroed(False)
+            raise
+        self._outputs.zeroed(True)
 
     def __enter__(self) -> RigController:
         self.open()
@@ -158,7 +206,7 @@ class RigController:
         with self._play_lock:
             # The gate exists before the compile: a cancel or e-stop that arrives while the
             # sequence is still being compiled and checked stops it before it starts.
-            gate = StartGate()
+            gate = StartGate(self._outputs)
             self._gate = gate
             try:
                 checked = self.check(sequence)
@@ -172,6 +220,9 @@ class RigController:
                 if self.interlocks.estop_latched:
                     self.interlocks.require_clear()
                 result = play(self.driver, checked, on_start=on_start, speed=self.speed, gate=gate)
+            except BaseException as e:
+                self._latch_on_fault(e)
+                raise
             finally:
                 self._gate = None
                 self._running = None
@@ -196,23 +247,117 @@ class RigController:
         gate.abort(self.driver)
         return True
 
-    def estop(self, reason: str = "e-stop") -> float:
-        """Latch the emergency stop and abort whatever runs; returns the seconds until 0 V was written."""
-        t0 = time.perf_counter()
+    # ---- e-stop -------------------------------------------------------------------------
+
+    def latch_estop(self, reason: str) -> None:
+        """Latch the e-stop and forbid the running sequence to start; no hardware call, never waits.
+
+        From here on no sequence can start (the interlocks refuse it and the start gate of the
+        one being prepared is closed); the outputs still need :meth:`request_zero`.
+        """
         self.interlocks.latch_estop(reason)
         gate = self._gate
         if gate is not None:
-            gate.abort(self.driver)
-        else:
-            self.driver.abort()
-        dt = time.perf_counter() - t0
-        self.last_estop_to_zero_s = dt
-        log.warning("e-stop latched (%s): outputs zeroed in %.6f s", reason, dt)
-        return dt
+            gate.stop()
+
+    def request_zero(self) -> Future[bool]:
+        """Abort and write 0 V on a thread of its own; the future says whether the 0 V write succeeded.
+
+        A zero already under way is shared rather than queued behind: a hung hardware call
+        holds one thread, not every e-stop after it. The thread is a daemon, so a call that
+        never returns cannot keep the process from exiting.
+        """
+        with self._zero_lock:
+            fut = self._zeroing
+            if fut is not None and not fut.done():
+                return fut
+            fut = Future()
+            fut.set_running_or_notify_cancel()
+            self._zeroing = fut
+            self._outputs.failed()  # "unknown" from the request until the zero says otherwise
+        threading.Thread(target=self._zero_into, args=(fut,), name="daqctl-estop-zero", daemon=True).start()
+        return fut
+
+    def _zero_into(self, fut: Future[bool]) -> None:
+        try:
+            gate = self._gate
+            ok = gate.abort(self.driver) if gate is not None else zero_outputs(self.driver, self._outputs)
+        except BaseException as e:  # zero_outputs does not raise for the hardware; anything else is reported
+            self._outputs.failed()
+            fut.set_exception(e)
+            return
+        fut.set_result(ok)
+
+    def estop(self, reason: str = "e-stop", *, wait_s: float = 0.5) -> EStopOutcome:
+        """Latch the emergency stop, then abort and zero, waiting at most ``wait_s`` for the hardware.
+
+        Returns:
+            What the outputs are known to be when this returns; ``unknown`` while the zero is
+            still running (it goes on, and :attr:`outputs` follows it) or after it failed.
+        """
+        t0 = time.perf_counter()
+        self.latch_estop(reason)
+        return self.await_zero(self.request_zero(), t0, wait_s=wait_s)
+
+    def await_zero(self, fut: Future[bool], t0: float, *, wait_s: float) -> EStopOutcome:
+        """Wait at most ``wait_s`` for a zero started at ``t0`` (perf_counter) and say what it achieved."""
+        try:
+            fut.result(timeout=wait_s)
+        except TimeoutError:
+            pass
+        except Exception:  # reported by zero_outcome
+            log.debug("zero raised", exc_info=True)
+        return self.zero_outcome(fut, t0, wait_s=wait_s)
+
+    def zero_outcome(self, fut: Future[bool], t0: float, *, wait_s: float) -> EStopOutcome:
+        """What a zero started at ``t0`` (perf_counter) achieved, done or not after ``wait_s``."""
+        if not fut.done():
+            log.error("e-stop: the zero did not return within %.3f s: outputs unknown", wait_s)
+            return EStopOutcome("unknown", None, f"the abort/zero did not return within {wait_s:g} s")
+        err = fut.exception()
+        if err is not None:
+            return EStopOutcome("unknown", None, f"{type(err).__name__}: {err}")
+        wrote = fut.result()
+        state = self.outputs
+        if wrote and state == "zero":
+            dt = time.perf_counter() - t0
+            self.last_estop_to_zero_s = dt
+            log.warning("e-stop latched (%s): outputs zeroed in %.6f s", self.interlocks.estop_reason, dt)
+            return EStopOutcome("zero", dt)
+        why = (
+            "0 V was written, but a start was still in flight (it is aborted when it returns)"
+            if wrote
+            else "the 0 V write failed"
+        )
+        log.error("e-stop latched (%s): outputs %s (%s)", self.interlocks.estop_reason, state, why)
+        return EStopOutcome("unknown", None, why)
 
     def reset_estop(self) -> None:
-        """Clear the latched emergency stop."""
+        """Clear the latched emergency stop, only once the outputs are confirmed at 0 V.
+
+        Raises:
+            OutputsUnknown: the last zero failed or never came; the e-stop stays latched.
+        """
+        if self.outputs != "zero":
+            raise OutputsUnknown(
+                "the outputs are not confirmed at 0 V (the last zero failed or is still running); "
+                "the e-stop stays latched until a zero succeeds",
+                code="estop.outputs_unknown",
+            )
         self.interlocks.reset_estop()
+
+    def _latch_on_fault(self, error: BaseException) -> None:
+        """A device lost, a converter fault or outputs left unknown latch the e-stop (in memory)."""
+        if isinstance(error, DeviceLost):
+            reason = f"device lost: {error.message}"
+        elif isinstance(error, ConverterFault):
+            reason = f"converter fault: {error.message}"
+        elif self.outputs != "zero":
+            reason = f"outputs not confirmed at 0 V after: {error}"
+        else:
+            return
+        log.error("e-stop latched by a fault: %s", reason)
+        self.interlocks.latch_estop(reason)
 
     @property
     def running(self) -> CompiledSequence | None:
@@ -228,6 +373,7 @@ class RigController:
             "rig": self.rig.name,
             "estop_latched": self.interlocks.estop_latched,
             "estop_reason": self.interlocks.estop_reason,
+            "outputs": self.outputs,
             "running": self._running is not None,
             "i2t_headroom": {k: round(v, 6) for k, v in self.interlocks.headroom(now).items()},
             "corners": dict(self.corners),

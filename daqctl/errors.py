@@ -105,5 +105,9 @@ class ConverterFault(DaqError):
     """A V→A converter reported a fault (over-temperature, open load, …)."""
 
 
+class OutputsUnknown(DaqError):
+    """The outputs are not confirmed at 0 V (a zero failed or has not returned): the e-stop stays latched."""
+
+
 class PlanningError(DaqctlError):
     """The trajectory planner could not find a path; detail keeps the geometry."""

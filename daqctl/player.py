@@ -4,7 +4,8 @@ Short sequences are one finite generation, written whole before start
 (regeneration off); long ones are streamed chunk by chunk while the card plays,
 so memory stays flat. Whatever happens (error, cancel, e-stop from another
 thread, KeyboardInterrupt) the driver is aborted, which writes 0 V to every
-channel.
+channel; whether that write succeeded is recorded in an :class:`OutputState`
+(the card holds its last value when a zero fails), never assumed.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
-from daqctl.drivers.base import AnalogOutput, GenerationAborted, Timing
+from daqctl.drivers.base import AnalogOutput, GenerationAborted, GenerationState, Timing
 from daqctl.interlocks import CheckedSequence
 
 log = logging.getLogger(__name__)
@@ -30,35 +31,141 @@ WAIT_MARGIN_S = 5.0
 Outcome = Literal["completed", "aborted"]
 
 
-class StartGate:
-    """Closes the race between an abort (cancel, e-stop) from another thread and the start.
+Outputs = Literal["zero", "unknown", "driven"]
 
-    The player starts the card only while holding the gate's lock and only if no abort was
-    asked for; :meth:`abort` takes the same lock, so an abort either stops a generation that
-    has started or prevents it from starting.
+
+class OutputState:
+    """What the card's outputs are known to be, from the outcome of the last hardware calls.
+
+    ``zero``: the last call that set the outputs was a 0 V write (or a generation that played to
+    its 0 V tail) and it succeeded, and no start is in flight. ``driven``: a generation was
+    started. ``unknown``: a zero failed, a call failed without a confirmed zero after it, or a
+    start is still in flight (it may reach the card after any abort did).
+
+    Why a state of its own: the card holds its last value after a stop, an abort or an error,
+    so "aborted" does not mean "at 0 V"; the e-stop, ``/status`` and the CLI report only what a
+    successful call established. The lock guards the bookkeeping only, never a hardware call.
     """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
+        self._state: Outputs = "unknown"
+        self._starts_in_flight = 0
+        #: Called with the new state after each change, on the thread that made it (calls from
+        #: two threads may arrive out of order: a listener that reports should read :attr:`state`).
+        self.on_change: Callable[[Outputs], None] | None = None
+
+    @property
+    def state(self) -> Outputs:
+        """``zero``, ``unknown`` or ``driven``."""
+        return self._state
+
+    def _set(self, state: Outputs | None = None, *, starts: int = 0, only_from: Outputs | None = None) -> None:
+        """Change the state (and the starts in flight) under the lock; tell the listener after it."""
+        with self._lock:
+            self._starts_in_flight += starts
+            if only_from is not None and self._state != only_from:
+                state = None
+            if state == "zero" and self._starts_in_flight:
+                state = "unknown"  # a start still on its way may land after this zero
+            changed = state is not None and state != self._state
+            if state is not None:
+                self._state = state
+            now = self._state
+        listener = self.on_change
+        if changed and listener is not None:
+            listener(now)
+
+    def zeroed(self, ok: bool) -> Outputs:
+        """Record the outcome of a 0 V write (an abort, a close, an open)."""
+        self._set("zero" if ok else "unknown")
+        return self._state
+
+    def completed(self) -> None:
+        """A generation played every sample: its last sample is 0 V on every channel."""
+        self._set("zero", only_from="driven")
+
+    def failed(self) -> None:
+        """A hardware call failed, or a zero was asked for: nothing is known until a zero succeeds."""
+        self._set("unknown")
+
+    def start_begins(self) -> None:
+        """A start is on its way to the card."""
+        self._set("driven", starts=1)
+
+    def start_ends(self, ok: bool) -> None:
+        """The start returned (``ok``) or raised."""
+        self._set("driven" if ok else "unknown", starts=-1)
+
+
+def zero_outputs(driver: AnalogOutput, outputs: OutputState) -> bool:
+    """Abort any generation and write 0 V on every channel; never raises for a hardware failure.
+
+    Returns:
+        Whether the 0 V write succeeded. The outputs are known to be 0 V only if, besides,
+        no start was in flight (``outputs.state == "zero"``).
+    """
+    if driver.state is GenerationState.CLOSED:
+        return outputs.state == "zero"  # close wrote 0 V (and recorded how that went)
+    try:
+        driver.abort()
+        ok = True
+    except Exception:  # the stop or the zero failed: try the zero alone once more
+        log.exception("abort failed; writing 0 V alone")
+        try:
+            driver.write_zeros()
+            ok = True
+        except Exception:
+            log.exception("could not write 0 V: the outputs are unknown")
+            ok = False
+    outputs.zeroed(ok)
+    return ok
+
+
+class StartGate:
+    """Closes the race between an abort (cancel, e-stop) from another thread and the start.
+
+    The gate's lock is held only to check the stop flag and count the start in, never across
+    the hardware call: an e-stop never waits for a ``start()`` that hangs (a slow RPC). After
+    :meth:`stop` no start can begin; a start already on its way when the stop came is aborted
+    by the player as soon as it returns (it may have reached the card after the e-stop's own
+    abort), and until then the outputs are reported ``unknown``.
+    """
+
+    def __init__(self, outputs: OutputState | None = None) -> None:
+        self._lock = threading.Lock()
         self._stopped = threading.Event()
+        self.outputs = outputs or OutputState()
 
     @property
     def stopped(self) -> bool:
         """Whether an abort was requested."""
         return self._stopped.is_set()
 
-    def abort(self, driver: AnalogOutput) -> None:
-        """Forbid any start, then abort the driver (zeros every channel)."""
+    def stop(self) -> None:
+        """Forbid any start from now on; no hardware call, never waits for one."""
         with self._lock:
             self._stopped.set()
-            driver.abort()
+
+    def abort(self, driver: AnalogOutput) -> bool:
+        """Forbid any start, then abort the driver (0 V on every channel); whether the 0 V write succeeded."""
+        self.stop()
+        return zero_outputs(driver, self.outputs)
 
     def start(self, driver: AnalogOutput) -> None:
-        """Start the driver unless an abort was requested."""
+        """Start the driver unless an abort was requested; abort again if one came during the start."""
         with self._lock:
             if self._stopped.is_set():
                 raise GenerationAborted("aborted before start", code="daq.aborted")
+            self.outputs.start_begins()
+        try:
             driver.start()
+        except BaseException:
+            self.outputs.start_ends(ok=False)
+            raise
+        self.outputs.start_ends(ok=True)
+        if self._stopped.is_set():
+            raise GenerationAborted("aborted while starting", code="daq.aborted")
 
 
 @dataclass(frozen=True)
@@ -92,7 +199,8 @@ def play(
         ``completed``, or ``aborted`` when another thread aborted the driver (cancel, e-stop).
 
     Raises:
-        DaqError: any backend failure; the outputs are at 0 V when it propagates.
+        DaqError: any backend failure; the driver was aborted and 0 V written before it
+            propagates, and ``gate.outputs`` says whether that write succeeded.
         ValueError: ``checked`` is a validation-only check (nothing is written).
     """
     if not checked.playable:
@@ -120,13 +228,17 @@ def play(
             start_s = _start(driver, gate, on_start)
         remaining = (n / compiled.sample_rate_hz) / max(speed, 1e-9)
         driver.wait(timeout_s=remaining + WAIT_MARGIN_S)
+        gate.outputs.completed()
         return PlayResult("completed", start_s, start_s + n / compiled.sample_rate_hz, written)
     except GenerationAborted:
         log.info("generation aborted after %d samples written", written)
-        driver.abort()
+        gate.outputs.failed()
+        zero_outputs(driver, gate.outputs)
         return PlayResult("aborted", start_s, driver.clock_s(), written)
     except BaseException:
-        driver.abort()
+        # The original error propagates; whether the zero after it worked is in gate.outputs.
+        gate.outputs.failed()
+        zero_outputs(driver, gate.outputs)
         raise
 
 

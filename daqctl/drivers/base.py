@@ -351,10 +351,19 @@ class AnalogOutputBase(ABC):
         self._mark_idle()
 
     def _mark_idle(self) -> None:
-        """Back to idle after an abort or a failure, unless another thread closed the driver meanwhile."""
-        with self._lock:
+        """Back to idle after an abort or a failure, unless another thread closed the driver meanwhile.
+
+        Never waits: an abort from another thread (the e-stop) must not block behind a start or
+        a configure that holds the lock in a hardware call that hangs. That call sets the state
+        itself when it returns, and the player aborts a start that returns after an abort.
+        """
+        if not self._lock.acquire(blocking=False):
+            return
+        try:
             if self._state is not GenerationState.CLOSED:
                 self._state = GenerationState.IDLE
+        finally:
+            self._lock.release()
 
     def _stop_quietly(self) -> None:
         try:

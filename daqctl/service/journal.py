@@ -8,8 +8,10 @@ WAL) rather than merely atomic.
 
 The journal also keeps the small facts that must outlive the process: whether
 the last shutdown was clean, the e-stop latch and the MPMs' tracked corners.
-All access goes through one connection under one lock; the scheduler calls it
-from the event loop only.
+Access goes through one connection under one lock, from the event loop; the
+e-stop's own writes (the latch, failing the queue) have a second connection and
+lock of their own, so an e-stop arriving on its own thread never waits behind
+the loop's use of the first (SQLite's WAL orders the two writers).
 """
 
 from __future__ import annotations
@@ -55,6 +57,15 @@ _COLUMNS = (
 )
 
 
+def _connect(path: Path) -> sqlite3.Connection:
+    # isolation_level=None: explicit BEGIN/COMMIT, so each method is one transaction.
+    db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False, timeout=10.0)
+    db.execute("PRAGMA journal_mode=WAL")
+    db.execute("PRAGMA synchronous=FULL")
+    db.execute("PRAGMA foreign_keys=ON")
+    return db
+
+
 def utc_now() -> str:
     """Now, ISO 8601 UTC with milliseconds (sortable as text)."""
     return datetime.now(UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
@@ -82,31 +93,35 @@ class Journal:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._lock = threading.Lock()
-        # isolation_level=None: explicit BEGIN/COMMIT, so each method is one transaction.
-        self._db = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False, timeout=10.0)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db = _connect(path)
         version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
         if version > SCHEMA_VERSION:
             raise RuntimeError(f"{path}: journal schema {version} is newer than this daqctl ({SCHEMA_VERSION})")
         self._db.executescript(_SCHEMA)
         self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
+        self._estop_lock = threading.Lock()
+        self._estop_db = _connect(path)
 
     @contextmanager
-    def _tx(self) -> Iterator[None]:
-        """One write transaction under the lock: BEGIN IMMEDIATE … COMMIT (ROLLBACK on error)."""
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
+    def _tx(self, *, estop: bool = False) -> Iterator[None]:
+        """One write transaction under the lock: BEGIN IMMEDIATE … COMMIT (ROLLBACK on error).
+
+        ``estop``: on the e-stop's own connection and lock (see the module docstring).
+        """
+        lock, db = (self._estop_lock, self._estop_db) if estop else (self._lock, self._db)
+        with lock:
+            db.execute("BEGIN IMMEDIATE")
             try:
                 yield
             except BaseException:
-                self._db.execute("ROLLBACK")
+                db.execute("ROLLBACK")
                 raise
-            self._db.execute("COMMIT")
+            db.execute("COMMIT")
 
     def close(self) -> None:
         """Checkpoint and close (the WAL is folded back into the database file)."""
+        with self._estop_lock:
+            self._estop_db.close()
         with self._lock:
             try:
                 self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
@@ -119,19 +134,28 @@ class Journal:
         row = self._db.execute("SELECT value FROM kv WHERE key = ?", (key,)).fetchone()
         return None if row is None else str(row[0])
 
-    def _put(self, key: str, value: str | None) -> None:
+    def _put(self, key: str, value: str | None, *, db: sqlite3.Connection | None = None) -> None:
+        db = db or self._db
         if value is None:
-            self._db.execute("DELETE FROM kv WHERE key = ?", (key,))
+            db.execute("DELETE FROM kv WHERE key = ?", (key,))
         else:
-            self._db.execute(
+            db.execute(
                 "INSERT INTO kv(key, value) VALUES(?, ?) ON CONFLICT(key) DO UPDATE SET value = excluded.value",
                 (key, value),
             )
 
     def set_estop(self, reason: str | None) -> None:
-        """Persist the e-stop latch (``None``: cleared), so a restart cannot clear it silently."""
-        with self._tx():
-            self._put("estop_reason", reason)
+        """Persist the e-stop latch (``None``: cleared), so a restart cannot clear it silently.
+
+        On the e-stop's own connection: callable from any thread, never behind the loop's writes.
+        """
+        with self._tx(estop=True):
+            self._put("estop_reason", reason, db=self._estop_db)
+
+    def estop_reason(self) -> str | None:
+        """The latch as committed (``None``: not latched)."""
+        with self._lock:
+            return self._get("estop_reason")
 
     def set_corners(self, corners: dict[str, str]) -> None:
         """Persist the MPMs' tracked corners (the compiler starts the next sequence from them)."""
@@ -311,20 +335,29 @@ class Journal:
             )
             return self._job(job_id) if cur.rowcount == 1 else None
 
-    def fail_queued(self, error: ErrorInfo) -> list[Job]:
-        """Fail every queued job at once (the e-stop): one transaction, in submission order."""
-        now = utc_now()
-        with self._tx():
-            ids = [
-                str(r[0])
-                for r in self._db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()
-            ]
-            self._db.execute(
-                "UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued'",
-                (now, error.model_dump_json()),
-            )
-            jobs = [self._job(i) for i in ids]
-        return [j for j in jobs if j is not None]
+    def latch_estop(self, reason: str, error: ErrorInfo) -> list[Job]:
+        """The e-stop: persist the latch and fail every queued job, in one transaction.
+
+        Nothing queued can start once this has committed, and a restart comes up latched. On
+        the e-stop's own connection, like :meth:`set_estop`.
+
+        Returns:
+            The jobs failed, in submission order.
+        """
+        with self._tx(estop=True):
+            self._put("estop_reason", reason, db=self._estop_db)
+            return self._fail_queued(self._estop_db, error)
+
+    @staticmethod
+    def _fail_queued(db: sqlite3.Connection, error: ErrorInfo) -> list[Job]:
+        """Inside a transaction on ``db``: every queued job to ``failed``, in submission order."""
+        ids = [str(r[0]) for r in db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
+        db.execute(
+            "UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued'",
+            (utc_now(), error.model_dump_json()),
+        )
+        rows = [db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id = ?", (i,)).fetchone() for i in ids]
+        return [_row_job(r, with_sequence=False) for r in rows if r is not None]
 
     def queued_ids(self) -> list[str]:
         """Ids of queued jobs in submission order."""

@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from daqctl.errors import DaqctlError
 from daqctl.models import Located, SequenceSummary
+from daqctl.player import Outputs
 from daqctl.sequence import Sequence
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
@@ -91,6 +92,10 @@ class ServiceStatus(BaseModel):
     ready: bool
     estop_latched: bool
     estop_reason: str | None = None
+    outputs: Outputs = Field(
+        description="zero: confirmed 0 V on every channel; driven: a generation is playing; unknown: a zero "
+        "failed or has not returned (the e-stop then stays latched until a zero succeeds)"
+    )
     running_job: str | None = None
     running_progress: float | None = Field(
         default=None, description="fraction (0-1) of the running job's samples generated so far"
@@ -122,11 +127,18 @@ class EStopRequest(BaseModel):
 
 
 class EStopResult(BaseModel):
-    """What an e-stop did."""
+    """What an e-stop did: always latched; the outputs as far as the hardware confirmed them."""
 
     latched: bool
     reason: str | None
-    outputs_zeroed_s: float | None = Field(description="controller time from the call to 0 V on every channel")
+    outputs: Outputs = Field(
+        description="zero: the abort and 0 V write succeeded; unknown: the zero failed or did not return in time "
+        "(the e-stop stays latched; an `outputs` event follows a late zero)"
+    )
+    outputs_zeroed_s: float | None = Field(
+        description="time from the e-stop's arrival to confirmed 0 V on every channel (null unless outputs is zero)"
+    )
+    zero_error: str | None = Field(default=None, description="why the outputs are not confirmed at 0 V")
     aborted_job: str | None = None
     failed_jobs: list[str] = Field(default_factory=list)
 

@@ -11,9 +11,17 @@ Why it is built this way:
   nor waits behind a playing job.
 * Every state change is committed to the journal before it is announced (event
   bus, HTTP answer, log).
-* The e-stop is synchronous and runs on the loop: the hardware is zeroed first,
-  then the latch and the failed queue are committed, then announced. It never
-  waits for the DAQ thread, the queue or the thread pool.
+* The e-stop latches first, in memory and then in the journal (its own
+  connection), before any hardware call; then the controller aborts and zeros on
+  a thread of its own, and the answer waits for that at most
+  ``estop_zero_wait_s``: a zero that fails or hangs leaves the e-stop latched
+  with the outputs reported ``unknown``. It runs on whichever event loop received
+  it (the e-stop listener's own, see :mod:`api.estop_listener`) and never waits
+  for the main loop, the DAQ thread, a lock either holds, or a slow RPC; what
+  belongs to the main loop (the worker's hold, the event bus) is handed to it.
+* A device lost, a converter fault or a failed zero during a job latches the
+  e-stop too (journaled, the queue failed, announced). A reset tries a zero first
+  and is refused until one succeeds.
 * While the e-stop is latched the queue is held: jobs submitted after an e-stop
   wait for the reset (the e-stop failed the ones queued before it).
 """
@@ -31,9 +39,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from daqctl.controller import RigController
+from daqctl.controller import EStopOutcome, RigController
 from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
 from daqctl.models import SequenceSummary
+from daqctl.player import Outputs
 from daqctl.sequence import Sequence, parse_sequence
 from daqctl.service.auth import Principal
 from daqctl.service.budget import check_budget
@@ -62,6 +71,9 @@ class SchedulerLimits:
     max_segments: int = 1_000_000
     cancel_wait_s: float = 5.0
     stop_wait_s: float = 10.0
+    #: Longest an e-stop (or a reset) waits for the abort and 0 V write before it answers
+    #: with the outputs ``unknown`` (the zero goes on, and an ``outputs`` event follows it).
+    estop_zero_wait_s: float = 0.5
 
 
 @dataclass
@@ -116,6 +128,8 @@ class Scheduler:
         self._cancel_requested: set[str] = set()
         self._stopping = False
         self._aborters: set[asyncio.Task[None]] = set()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._announced_outputs: Outputs | None = None
 
     # ---- lifecycle --------------------------------------------------------------------
 
@@ -128,11 +142,14 @@ class Scheduler:
                 first job's simulated plate keeps pace with real time.
         """
         loop = asyncio.get_running_loop()
+        self._loop = loop
+        self.controller.on_outputs_change(lambda _state: self._on_loop(self._announce_outputs))
         # Outputs first: open() writes 0 V on every channel before anything else happens.
         await loop.run_in_executor(self._daq, self.controller.open)
         if warm_up is not None:
             await self._warm_up(warm_up)
         rec = self.journal.recover()
+        fault_reason = self.controller.interlocks.estop_reason  # a fault during the warm-up latched it
         self.recovery = rec
         if rec.corners is not None and set(rec.corners) == set(self.controller.corners):
             self.controller.corners = dict(rec.corners)
@@ -145,6 +162,8 @@ class Scheduler:
             )
         if rec.estop_reason is not None:
             self.controller.interlocks.latch_estop(rec.estop_reason)
+        if fault_reason is not None and rec.estop_reason is None:
+            self.journal.set_estop(self.controller.interlocks.estop_reason)
         if rec.unclean:
             self.controller.interlocks.latch_estop(RECOVERY_REASON)
             self.journal.set_estop(self.controller.interlocks.estop_reason)
@@ -416,65 +435,142 @@ class Scheduler:
 
     # ---- e-stop ---------------------------------------------------------------------------
 
-    def estop(self, reason: str | None, *, principal: Principal) -> EStopResult:
-        """Latch the e-stop: zero the outputs first, then fail the queue; never refused, never waits."""
-        why = reason or f"e-stop by {principal.name}"
-        dt = self.controller.estop(why)
-        self.stats.estops += 1
-        self._clear.clear()
-        latched_reason = self.controller.interlocks.estop_reason
+    async def estop(self, reason: str | None, *, principal: Principal) -> EStopResult:
+        """Latch the e-stop, then abort and zero, then fail the queue; never refused, never waits.
+
+        Order: the latch in memory (nothing can start from here on), the latch in the journal,
+        then the hardware, on a thread of its own, waited for at most ``estop_zero_wait_s``.
+        Callable from any event loop; what belongs to the main loop is handed to it.
+        """
+        t0 = time.perf_counter()
+        c = self.controller
         aborted = self._running_id
-        failed: list[Job] = []
+        c.latch_estop(reason or f"e-stop by {principal.name}")
+        latched_reason = c.interlocks.estop_reason or "e-stop"
+        failed = self._journal_latch(latched_reason)
+        outcome = await self._zero(t0)
+        self.stats.estops += 1
+        return self._after_latch(latched_reason, outcome, failed, aborted=aborted, by=principal.name)
+
+    async def _zero(self, t0: float) -> EStopOutcome:
+        """Abort and zero on the controller's e-stop thread; wait at most ``estop_zero_wait_s``."""
+        fut = self.controller.request_zero()
+        wait_s = self.limits.estop_zero_wait_s
+        if not fut.done():
+            await asyncio.wait([asyncio.wrap_future(fut)], timeout=wait_s)
+        return self.controller.zero_outcome(fut, t0, wait_s=wait_s)
+
+    def _journal_latch(self, reason: str) -> list[Job]:
+        """Commit the latch and fail the queue in one transaction (before any hardware call)."""
         try:
-            self.journal.set_estop(latched_reason)
-            failed = self.journal.fail_queued(
-                ErrorInfo(
-                    code="interlock.estop", message=f"emergency stop latched before this job ran ({latched_reason})"
-                )
+            return self.journal.latch_estop(
+                reason,
+                ErrorInfo(code="interlock.estop", message=f"emergency stop latched before this job ran ({reason})"),
             )
-        except Exception:  # the outputs are zero and the latch is held in memory: report, do not raise
+        except Exception:  # the latch holds in memory; the next start latches after an unclean stop anyway
             log.exception("could not journal the e-stop", extra={"event": "estop.journal_failed"})
+            return []
+
+    def _after_latch(
+        self, reason: str, outcome: EStopOutcome, failed: list[Job], *, aborted: str | None, by: str
+    ) -> EStopResult:
+        """Log, and hand the announcements to the main loop."""
         log.warning(
             "e-stop latched",
             extra={
                 "event": "estop",
-                "by": principal.name,
-                "reason": latched_reason,
-                "outputs_zeroed_s": dt,
+                "by": by,
+                "reason": reason,
+                "outputs": outcome.outputs,
+                "outputs_zeroed_s": outcome.zeroed_s,
+                "zero_error": outcome.zero_error,
                 "job_id": aborted,
                 "failed_jobs": [j.id for j in failed],
             },
         )
-        self.bus.publish(
-            "estop",
-            {
-                "latched": True,
-                "reason": latched_reason,
-                "outputs_zeroed_s": dt,
-                "aborted_job": aborted,
-                "by": principal.name,
-            },
-        )
-        for job in failed:
-            self._announce(job, by=principal.name)
+        data: dict[str, Any] = {
+            "latched": True,
+            "reason": reason,
+            "outputs": outcome.outputs,
+            "outputs_zeroed_s": outcome.zeroed_s,
+            "aborted_job": aborted,
+            "by": by,
+        }
+        if outcome.zero_error is not None:
+            data["zero_error"] = outcome.zero_error
+        self._on_loop(self._announce_estop, data, failed, by)
         return EStopResult(
             latched=True,
-            reason=latched_reason,
-            outputs_zeroed_s=dt,
+            reason=reason,
+            outputs=outcome.outputs,
+            outputs_zeroed_s=outcome.zeroed_s,
+            zero_error=outcome.zero_error,
             aborted_job=aborted,
             failed_jobs=[j.id for j in failed],
         )
 
-    def reset_estop(self, *, principal: Principal) -> ServiceStatus:
-        """Clear the latch (an operator's explicit act); held jobs then run."""
-        was = self.controller.interlocks.estop_reason
-        self.controller.reset_estop()
+    def _on_loop(self, fn: Callable[..., object], *args: Any) -> None:
+        """Run ``fn`` on the main loop (from any thread); dropped once the loop is gone (shutdown)."""
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # closed between the check and the call
+            log.debug("main loop closed; announcement dropped")
+
+    def _announce_estop(self, data: dict[str, Any], failed: list[Job], by: str) -> None:
+        # A reset that came in between must not be undone by a late hold.
+        if self.controller.interlocks.estop_latched:
+            self._clear.clear()
+        self.bus.publish("estop", data)
+        for job in failed:
+            self._announce(job, by=by)
+
+    def _announce_outputs(self) -> None:
+        """What the outputs are known to be changed (a job started or ended, a late zero returned).
+
+        Reads the state now rather than trusting the order the changes were handed over in.
+        """
+        state = self.controller.outputs
+        if state != self._announced_outputs:
+            self._announced_outputs = state
+            self.bus.publish("outputs", {"outputs": state})
+
+    async def reset_estop(self, *, principal: Principal) -> ServiceStatus:
+        """Clear the latch (an operator's explicit act) once a zero has succeeded; held jobs then run.
+
+        Raises:
+            OutputsUnknown: the zero tried first failed or did not return; the e-stop stays latched.
+        """
+        c = self.controller
+        was = c.interlocks.estop_reason
+        outcome = await self._zero(time.perf_counter())
+        if outcome.outputs != "zero":
+            log.error(
+                "e-stop reset refused: outputs not confirmed at 0 V",
+                extra={"event": "estop.reset_refused", "by": principal.name, "zero_error": outcome.zero_error},
+            )
+        c.reset_estop()  # raises OutputsUnknown unless the outputs are zero
         self.journal.set_estop(None)
         log.warning("e-stop reset", extra={"event": "estop.reset", "by": principal.name, "reason": was})
         self.bus.publish("estop_reset", {"latched": False, "previous_reason": was, "by": principal.name})
         if not self._stopping:
             self._clear.set()
         return self.status()
+
+    def _latched_by_fault(self) -> None:
+        """A job's fault (device lost, converter fault, failed zero) latched the e-stop: journal and announce."""
+        reason = self.controller.interlocks.estop_reason or "fault"
+        failed = self._journal_latch(reason)
+        self.stats.estops += 1
+        state = self.controller.outputs
+        outcome = EStopOutcome(
+            "zero" if state == "zero" else "unknown",
+            None,
+            None if state == "zero" else "the zero after the fault failed",
+        )
+        self._after_latch(reason, outcome, failed, aborted=None, by="fault")
 
     # ---- the worker ---------------------------------------------------------------------
 
@@ -497,6 +593,7 @@ class Scheduler:
         self._run_done.clear()
         self._announce(job)
         estops = self.stats.estops
+        latched_before = self.controller.interlocks.estop_latched
         trips = self.controller.interlocks.trips
         summary: SequenceSummary | None = None
         error: BaseException | None = None
@@ -516,7 +613,10 @@ class Scheduler:
                 self._announce(requeued)
             self._run_done.set()
             return
-        state, info = self._classify(job_id, summary, error, estop_changed=self.stats.estops != estops)
+        estop_changed = self.stats.estops != estops
+        if not latched_before and self.controller.interlocks.estop_latched and not estop_changed:
+            self._latched_by_fault()
+        state, info = self._classify(job_id, summary, error, estop_changed=estop_changed)
         try:
             self.journal.set_corners(self.controller.corners)
         finally:

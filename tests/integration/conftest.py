@@ -3,6 +3,10 @@
 Why a subprocess and not an in-process TestClient: the "Must show" items are
 about the real thing — a process that can be SIGTERM'd and ``kill -9``'d, a
 journal that must survive it, and the event stream over a real socket.
+
+:class:`InProcessServer` is the same app under the same uvicorn on a real socket,
+in the test's own process, for the tests that must reach the simulated card to
+inject a fault (a zero that fails, a start that hangs) while requests arrive.
 """
 
 from __future__ import annotations
@@ -13,17 +17,22 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import httpx
 import pytest
 
 from daqctl.client import Client
 from tests.conftest import step_seq
+
+if TYPE_CHECKING:
+    from api.container import Container
+    from daqctl.sim_backend.simdaq import SimDaq
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKENS = {
@@ -204,3 +213,94 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float, what: str, poll_
             return
         time.sleep(poll_s)
     pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@dataclass
+class InProcessServer:
+    """The service under real uvicorn on 127.0.0.1, in this process (its simulated card within reach)."""
+
+    state_dir: Path
+    sim_speed: float
+    port: int = field(default_factory=free_port)
+    _server: Any = None
+    _thread: threading.Thread | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    def headers(self, role: str | None) -> dict[str, str]:
+        return {"Authorization": f"Bearer {TOKENS[role]}"} if role else {}
+
+    def http(self, role: str | None = "operator") -> httpx.Client:
+        return httpx.Client(base_url=self.url, headers=self.headers(role), timeout=30.0)
+
+    def client(self, role: str = "operator") -> Client:
+        return Client(self.url, TOKENS[role], timeout_s=30.0)
+
+    @property
+    def container(self) -> Container:
+        container: Container | None = self._server.config.app.state.container
+        assert container is not None, "the service is not running"
+        return container
+
+    @property
+    def card(self) -> SimDaq:
+        from daqctl.sim_backend.simdaq import SimDaq
+
+        driver = self.container.scheduler.controller.driver
+        assert isinstance(driver, SimDaq)
+        return driver
+
+    def start(self) -> InProcessServer:
+        import uvicorn
+
+        from api.server import create_app
+        from api.settings import ServiceSettings, TokenConfig
+
+        settings = ServiceSettings(
+            rig_path=ROOT / "deploy/rigs/daa-2x2.toml",
+            backend="sim",
+            host="127.0.0.1",
+            port=self.port,
+            state_dir=self.state_dir,
+            sim_speed=self.sim_speed,
+            sse_keepalive_s=1.0,
+            tokens=[TokenConfig.model_validate({"name": r, "role": r, "token": t}) for r, t in TOKENS.items()],
+        )
+        app = create_app(settings)
+        config = uvicorn.Config(app, host="127.0.0.1", port=self.port, log_config=None, access_log=False)
+        self._server = uvicorn.Server(config)
+        self._thread = threading.Thread(target=self._server.run, name="test-uvicorn", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + STARTUP_S
+        while not self._server.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("the in-process server did not start")
+            time.sleep(0.05)
+        return self
+
+    def stop(self) -> None:
+        if self._server is not None and self._thread is not None:
+            if self._server.config.app.state.container is not None:
+                self.card.fail_zeros(False)  # a failed test must not leave the card unable to zero
+            self._server.should_exit = True
+            self._thread.join(30)
+            assert not self._thread.is_alive(), "the in-process server did not stop"
+        self._thread = None
+
+
+@pytest.fixture
+def inprocess_server(tmp_path: Path) -> Iterator[Callable[..., InProcessServer]]:
+    """Start in-process servers; each is stopped at the end (outputs zeroed, journal closed)."""
+    servers: list[InProcessServer] = []
+
+    def start(*, sim_speed: float = 2.0) -> InProcessServer:
+        s = InProcessServer(tmp_path / f"state-{len(servers)}", sim_speed)
+        servers.append(s)
+        return s.start()
+
+    yield start
+    for s in servers:
+        s.stop()

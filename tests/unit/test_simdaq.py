@@ -14,7 +14,7 @@ from daqctl.compiler import compile_sequence
 from daqctl.config import Rig
 from daqctl.controller import RigController
 from daqctl.drivers.base import AnalogOutput, GenerationState, Timing
-from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
+from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost, EStopLatched
 from daqctl.sequence import parse_sequence
 from daqctl.sim_backend.simdaq import Fault, SimDaq
 
@@ -151,6 +151,12 @@ def test_injected_faults_leave_zero_and_name_what_failed(
             _, v = d.recorded()
             assert v.shape[1] == 3000  # the card stopped where the fault struck
             assert np.any(v[:, -1] != 0)  # mid-pulse: only the zeroing brought it to 0 V
+        if fault in (Fault.DEVICE_LOST, Fault.CONVERTER_FAULT):
+            # a lost device or a converter fault latches the e-stop: nothing runs until a reset
+            assert c.interlocks.estop_latched and c.outputs == "zero"
+            with pytest.raises(EStopLatched):
+                c.run(seq(dict(STEP_X)))
+            c.reset_estop()
         # the rig is usable again after the fault
         assert c.run(seq(dict(STEP_X))).outcome == "completed"
         assert d.all_zero()
@@ -196,10 +202,10 @@ def test_estop_mid_run_zeros_and_latches(rig_2x2: Rig) -> None:
     with c:
         th, out = _run_in_thread(c, seq(dict(STEP_X, repeat=20)))
         _wait_running(c)
-        dt = c.estop("operator pressed e-stop")
+        stopped = c.estop("operator pressed e-stop")
         th.join(5)
         assert out[0].outcome == "aborted" and c.driver.all_zero()
-        assert dt < 0.1
+        assert stopped.outputs == "zero" and stopped.zeroed_s is not None and stopped.zeroed_s < 0.1
         assert c.status()["estop_latched"] and c.status()["estop_reason"] == "operator pressed e-stop"
 
 

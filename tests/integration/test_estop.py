@@ -1,0 +1,170 @@
+"""The fail-safe e-stop over HTTP, with the simulated card failing as the hardware can.
+
+Each test injects its fault into the very card the service drives (the server runs
+in this process, under real uvicorn on a real socket) and checks what the service
+says and does: the latch in the journal before anything else, the outputs reported
+``unknown`` unless a zero was confirmed, the queue failed, no reset without a zero.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import httpx
+import pytest
+
+from daqctl.client import Event, ResetRefused, _parse_sse
+from tests.integration.conftest import InProcessServer, step_sequence, wait_until
+
+Start = Callable[..., InProcessServer]
+
+
+def journal_estop(state_dir: Path) -> str | None:
+    """The latch as committed in the service's SQLite journal (read on a connection of our own)."""
+    with sqlite3.connect(f"file:{state_dir / 'journal.sqlite3'}?mode=ro", uri=True) as db:
+        row = db.execute("SELECT value FROM kv WHERE key = 'estop_reason'").fetchone()
+    return None if row is None else str(row[0])
+
+
+def replay_events(srv: InProcessServer) -> list[Event]:
+    """Every event still in the service's history (Last-Event-ID 0), read until the first keep-alive."""
+    out: list[Event] = []
+    with (
+        httpx.Client(base_url=srv.url, headers=srv.headers("viewer"), timeout=10) as h,
+        h.stream("GET", "/api/v1/events", headers={"Last-Event-ID": "0"}) as r,
+    ):
+        for ev in _parse_sse(r.iter_lines()):
+            if ev.kind == "" and out:
+                break
+            if ev.kind:
+                out.append(ev)
+    return out
+
+
+def playing(h: httpx.Client, job_id: str) -> bool:
+    st = h.get("/api/v1/status").json()
+    return bool(st["running_job"] == job_id and any(v != 0.0 for v in st["outputs_v"].values()))
+
+
+@pytest.mark.timeout(90)
+def test_estop_with_zeroing_failing_stays_latched_with_outputs_unknown(inprocess_server: Start) -> None:
+    srv = inprocess_server(sim_speed=1.0)
+    with srv.http() as h:
+        running = h.post("/api/v1/jobs", json={"sequence": step_sequence(60)}).json()["id"]
+        queued = [h.post("/api/v1/jobs", json={"sequence": step_sequence(2)}).json()["id"] for _ in range(2)]
+        wait_until(lambda: playing(h, running), 10, "the job to play")
+        srv.card.fail_zeros(True)
+
+        r = h.post("/api/v1/estop", json={"reason": "converter smoking"})
+        assert r.status_code == 200, r.text
+        answer = r.json()
+        assert answer["latched"] is True and answer["outputs"] == "unknown"
+        assert answer["outputs_zeroed_s"] is None and answer["zero_error"]
+        assert answer["aborted_job"] == running and sorted(answer["failed_jobs"]) == sorted(queued)
+        # The latch is committed in the journal (it was written before any hardware call).
+        assert journal_estop(srv.state_dir) == "converter smoking"
+        st = h.get("/api/v1/status").json()
+        assert st["estop_latched"] and st["outputs"] == "unknown"
+        for q in queued:
+            assert h.get(f"/api/v1/jobs/{q}").json()["state"] == "failed"
+        wait_until(lambda: h.get(f"/api/v1/jobs/{running}").json()["state"] == "failed", 10, "the job to end")
+        # The card holds what it was generating: the zero really did fail.
+        assert srv.card.zero_failures >= 1
+        estop_events = [e for e in replay_events(srv) if e.kind == "estop"]
+        assert estop_events and estop_events[-1].data["outputs"] == "unknown"
+
+        # Reset tries a zero first, and is refused while zeroing fails; the latch holds.
+        refused = h.post("/api/v1/estop/reset")
+        assert refused.status_code == 409, refused.text
+        assert refused.json()["error"]["code"] == "estop.outputs_unknown"
+        st = h.get("/api/v1/status").json()
+        assert st["estop_latched"] and st["outputs"] == "unknown"
+        assert journal_estop(srv.state_dir) == "converter smoking"
+        with srv.client() as c, pytest.raises(ResetRefused):
+            c.reset()
+
+        srv.card.fail_zeros(False)
+        ok = h.post("/api/v1/estop/reset")
+        assert ok.status_code == 200, ok.text
+        assert ok.json()["estop_latched"] is False and ok.json()["outputs"] == "zero"
+        assert all(v == 0.0 for v in ok.json()["outputs_v"].values())
+        assert journal_estop(srv.state_dir) is None
+        after = h.post("/api/v1/jobs", json={"sequence": step_sequence(1)}).json()["id"]
+        with srv.client() as c:
+            assert c.wait(after, timeout=30).state == "succeeded"
+        assert h.get("/api/v1/status").json()["outputs"] == "zero"
+
+
+@pytest.mark.timeout(90)
+def test_estop_returns_while_the_daq_thread_hangs_in_start(inprocess_server: Start) -> None:
+    srv = inprocess_server(sim_speed=1.0)
+    release = threading.Event()
+    srv.card.hold_next_start(release, timeout_s=20.0)
+    try:
+        with srv.http() as h:
+            warm_up_start = srv.card.generation_start_s  # the service's warm-up played before this test
+            job = h.post("/api/v1/jobs", json={"sequence": step_sequence(20)}).json()["id"]
+            assert srv.card.start_entered.wait(10), "the DAQ thread did not enter start()"
+            assert srv.card.generation_start_s == warm_up_start  # still inside the held start
+            t0 = time.perf_counter()
+            r = h.post("/api/v1/estop", json={"reason": "start hangs"})
+            dt = time.perf_counter() - t0
+            assert r.status_code == 200, r.text
+            assert dt < 2.0, f"the e-stop waited {dt:.3f} s for the DAQ thread"
+            # The abort reached the card before the start did: until the start returns and is
+            # aborted in its turn, nobody can say the outputs are zero.
+            assert r.json()["outputs"] == "unknown"
+            assert journal_estop(srv.state_dir) == "start hangs"
+            assert h.get("/api/v1/status").json()["outputs"] == "unknown"
+            release.set()
+            wait_until(lambda: h.get(f"/api/v1/jobs/{job}").json()["state"] == "failed", 10, "the job to end")
+            st = h.get("/api/v1/status").json()
+            assert st["outputs"] == "zero" and all(v == 0.0 for v in st["outputs_v"].values())
+            assert st["estop_latched"]
+            wait_until(lambda: any(e.kind == "outputs" for e in replay_events(srv)), 5, "the outputs event")
+            outputs = [e.data["outputs"] for e in replay_events(srv) if e.kind == "outputs"]
+            assert outputs[-1] == "zero"
+    finally:
+        release.set()
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("fault", ["device_lost", "converter_fault"])
+def test_a_device_lost_or_converter_fault_latches_the_estop(inprocess_server: Start, fault: str) -> None:
+    from daqctl.sim_backend.simdaq import Fault
+
+    srv = inprocess_server(sim_speed=5.0)
+    srv.card.inject_fault(Fault(fault), at_sample=20_000, channel="ao2")
+    with srv.http() as h, srv.client() as c:
+        first = h.post("/api/v1/jobs", json={"sequence": step_sequence(10)}).json()["id"]
+        nxt = h.post("/api/v1/jobs", json={"sequence": step_sequence(1)}).json()["id"]
+        job = c.wait(first, timeout=30)
+        assert job.state == "failed" and job.error is not None
+        assert job.error.code == f"daq.{fault}"
+        st = h.get("/api/v1/status").json()
+        assert st["estop_latched"] and fault.split("_")[0] in st["estop_reason"]
+        assert st["outputs"] == "zero"
+        assert journal_estop(srv.state_dir) == st["estop_reason"]
+        # The next job did not run: the queue was failed with the latch.
+        assert c.get_job(nxt).state == "failed"
+        assert [e.data["by"] for e in replay_events(srv) if e.kind == "estop"] == ["fault"]
+        c.reset()
+        assert c.run(step_sequence(1), timeout=30).state == "succeeded"
+
+
+def test_estop_answer_and_status_say_zero_when_the_zero_worked(inprocess_server: Start) -> None:
+    srv = inprocess_server(sim_speed=2.0)
+    with srv.http() as h:
+        job = h.post("/api/v1/jobs", json={"sequence": step_sequence(40)}).json()["id"]
+        wait_until(lambda: playing(h, job), 10, "the job to play")
+        assert h.get("/api/v1/status").json()["outputs"] == "driven"
+        r = h.post("/api/v1/estop").json()
+        assert r["outputs"] == "zero" and r["outputs_zeroed_s"] is not None and r["zero_error"] is None
+        st = h.get("/api/v1/status").json()
+        assert st["outputs"] == "zero" and all(v == 0.0 for v in st["outputs_v"].values())
+        assert json.loads(json.dumps(st))["estop_latched"]
