@@ -27,7 +27,14 @@ from pydantic.json_schema import models_json_schema
 from api.dependencies import BusDep, SchedulerDep, SettingsDep, ViewerDep
 from api.errors import ERROR_RESPONSES
 from daqctl.service.events import Subscription
-from daqctl.service.models import EStopEvent, EStopResetEvent, InterlockEvent, JobEvent, ServiceStatus
+from daqctl.service.models import (
+    EStopEvent,
+    EStopResetEvent,
+    InterlockEvent,
+    JobEvent,
+    OutputsEvent,
+    ServiceStatus,
+)
 from daqctl.service.scheduler import Scheduler
 
 router = APIRouter(tags=["events"], responses=ERROR_RESPONSES)
@@ -40,6 +47,7 @@ EVENT_KINDS: dict[str, tuple[type[BaseModel], bool]] = {
     "job": (JobEvent, True),
     "estop": (EStopEvent, True),
     "estop_reset": (EStopResetEvent, True),
+    "outputs": (OutputsEvent, True),
     "interlock": (InterlockEvent, True),
     "status": (ServiceStatus, False),
 }

@@ -166,15 +166,25 @@ class JobEvent(BaseModel):
 
 
 class EStopEvent(BaseModel):
-    """``event: estop``: the e-stop latched (outputs already zeroed)."""
+    """``event: estop``: the e-stop latched (an operator, or a fault: ``by: "fault"``); the outputs as confirmed."""
 
     model_config = ConfigDict(extra="forbid")
 
     latched: Literal[True]
     reason: str | None
+    outputs: Outputs
     outputs_zeroed_s: float | None
+    zero_error: str | None = None
     aborted_job: str | None
     by: str
+
+
+class OutputsEvent(BaseModel):
+    """``event: outputs``: what the outputs are known to be changed (a job played or ended, a late zero returned)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    outputs: Outputs
 
 
 class EStopResetEvent(BaseModel):
