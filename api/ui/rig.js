@@ -106,7 +106,7 @@ export class RigView {
       const dx = known ? (corner[1] === "+" ? 1 : -1) * (cav / 2 - r) : 0;
       const dy = known ? (corner[3] === "+" ? 1 : -1) * (cav / 2 - r) : 0;
       el("circle", { cx: cx + dx, cy: -(cy + dy), r, class: known ? "mpm" : "mpm unknown" }, g);
-      text(g, cx - cell / 2 + 0.5, -cy - cell / 2 + 1.6, a.id, { class: "label" });
+      text(g, cx - cell / 2 + 0.5, -cy - cell / 2 + 2.0, a.id, { class: "label" });
       text(g, cx - cell / 2 + 0.5, -cy + cell / 2 - 0.6, known ? corner : "unknown", { class: known ? "corner" : "corner unknown" });
     }
     if (plate && st.plate_position_um && rig.plate_start_mm) {

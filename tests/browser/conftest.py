@@ -98,6 +98,11 @@ class Pages:
     server: LiveServer
     name: str
     contexts: list[tuple[BrowserContext, Guard]] = field(default_factory=list)
+    expected: list[re.Pattern[str]] = field(default_factory=list)
+
+    def expect_console(self, pattern: str) -> None:
+        """A console error this test provokes on purpose (e.g. a refused connection while the service is down)."""
+        self.expected.append(re.compile(pattern))
 
     def open(self, *, viewport: dict[str, int] | None = None, dark: bool = False) -> Page:
         ctx = self.browser.new_context(
@@ -117,7 +122,11 @@ class Pages:
         def console(msg: ConsoleMessage) -> None:
             # Chromium logs every 4xx answer as a console error; a refused token or an invalid
             # sequence is one the tests provoke and check. 5xx answers are caught below.
-            if msg.type == "error" and not _EXPECTED_4XX.match(msg.text):
+            if (
+                msg.type == "error"
+                and not _EXPECTED_4XX.match(msg.text)
+                and not any(p.search(msg.text) for p in self.expected)
+            ):
                 guard.errors.append(f"console: {msg.text}")
 
         page.on("console", console)

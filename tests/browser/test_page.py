@@ -259,6 +259,7 @@ def test_the_page_says_when_the_stream_drops_and_reconnects(pages: Pages, web_se
     page = pages.open()
     sign_in(page)
     assert web_server.proc is not None
+    pages.expect_console(r"net::ERR_CONNECTION_REFUSED")  # its reconnection attempts while the service is down
     web_server.stop()  # SIGTERM: the stream ends, the page must say so
     expect(page.locator("#conn")).to_have_class(re.compile(r"\bdown\b"), timeout=15_000)
     expect(page.locator("#conn-text")).to_contain_text("disconnected")
