@@ -127,6 +127,10 @@ def test_a_sequence_over_a_limit_shows_the_problem_at_its_field_and_cannot_run(
     page.locator("#json").fill(
         '{"name": "too long a pulse", "items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 9, "width_ms": 500}]}'
     )
+    # the form follows the JSON editor
+    expect(page.locator('[data-path="items.0.type"]')).to_have_value("pulse")
+    expect(page.locator('[data-path="items.0.width_ms"]')).to_have_value("500")
+    expect(page.locator("#f-name")).to_have_value("too long a pulse")
     page.get_by_role("button", name="Validate").click()
     item = page.locator("#items > li").first
     expect(item).to_have_attribute("aria-invalid", "true")
@@ -187,6 +191,31 @@ def test_estop_during_a_long_sequence_latches_disables_play_and_reset_restores(
     page.get_by_role("tab", name="Compose").click()
     expect(page.locator("#run")).to_be_enabled()
     pages.shot(page, "after-reset")
+
+
+def test_cancel_asks_for_a_confirmation_then_aborts_the_running_job(
+    pages: Pages, web_server: LiveServer, clean: None
+) -> None:
+    page = pages.open()
+    sign_in(page)
+    _long_sequence(page)
+    page.locator("#run").click()
+    expect(page.locator("#running")).to_contain_text("Playing", timeout=20_000)
+    job_id = page.locator("#submitted p").get_attribute("data-job")
+    page.get_by_role("tab", name=re.compile("Jobs")).click()
+    row = page.locator(f'#jobs tr[data-job="{job_id}"]')
+    row.get_by_role("button", name=re.compile("^cancel job")).click()
+    expect(page.locator("#confirm")).to_contain_text("Cancel this job?")
+    page.get_by_role("button", name="Keep as it is").click()
+    expect(row.locator(".state")).to_have_text("running")
+    row.get_by_role("button", name=re.compile("^cancel job")).click()
+    page.get_by_role("button", name="Cancel the job").click()
+    expect(row.locator(".state")).to_have_text("cancelled", timeout=10_000)
+    expect(page.locator("#estop-state")).to_have_text("E-stop clear")  # a cancel is not an e-stop
+    with web_server.client() as c:
+        assert c.get_job(job_id or "").state == "cancelled"
+        st = c.status()
+        assert st.outputs_v is not None and all(v == 0.0 for v in st.outputs_v.values())
 
 
 def test_a_viewer_sees_no_run_or_reset_control_but_can_estop_from_the_keyboard(
