@@ -1,10 +1,16 @@
-"""Compile throughput and peak memory of a 10-minute, 8-channel sequence at 100 kS/s.
+"""Compile throughput and peak memory of a 10-minute, 8-channel sequence at 100 kS/s; validation cost.
 
 Prints samples/s of the compiler (and of the interlock pass over the same
-stream) as a ratio against a baseline measured in the same process: filling the
+sequence) as a ratio against a baseline measured in the same process: filling the
 same chunks with ``np.zeros`` + one multiply (the memory bandwidth floor of
 producing float64 samples at all). Peak memory is traced with tracemalloc and
 compared with the size the whole buffer would have.
+
+Then the cost of validating (parse + compile + interlocks + summary), which must
+grow with the segments and not with the duration (issue 10): a 137-byte step
+document repeated 35 000 times (3500 s of device time), a single 3599 s wait, and
+75 000 one-millisecond waits (1.7 MB), each against a one-step document measured
+in the same process.
 
 Run: ``.venv/bin/python bench/bench_compile.py [minutes]``
 """
@@ -21,7 +27,7 @@ import numpy as np
 from daqctl.compiler import compile_sequence
 from daqctl.config import load_rig
 from daqctl.interlocks import Interlocks
-from daqctl.sequence import parse_sequence
+from daqctl.sequence import parse_sequence, parse_sequence_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -98,7 +104,7 @@ def main() -> None:
         f"ratio to baseline {rate_compile / rate_base:.3f}"
     )
     print(
-        f"interlocks (compile+check): {rate_check / 1e6:9.1f} Msamples/s   "
+        f"interlocks (check):         {rate_check / 1e6:9.1f} Msamples/s   "
         f"ratio to baseline {rate_check / rate_base:.3f}"
     )
     print(
@@ -106,6 +112,38 @@ def main() -> None:
         f"(whole buffer would be {whole_mib:.0f} MiB; ratio {peak / 2**20 / whole_mib:.4f})"
     )
     print(f"lowest I2t headroom: {min(checked.i2t_headroom.values()):.1%}")
+    validation(rig)
+
+
+def _validate_s(controller: object, text: str, runs: int) -> float:
+    best = float("inf")
+    for _ in range(runs):
+        t = time.perf_counter()
+        controller.validate(parse_sequence_json(text))  # type: ignore[attr-defined]
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def validation(rig: object) -> None:
+    """Validation time of long documents against a one-step document (best of a few runs)."""
+    from daqctl.backends import build_simulator
+
+    controller = build_simulator(rig, physics=False)  # type: ignore[arg-type]
+    step = '{"type": "step", "axis": "x", "direction": "+", "driving_a": 3, "holding_a": 1, "return_a": 7'
+    one = '{"items": [' + step + ', "repeat": 1}]}'
+    long_steps = '{"items": [' + step + ', "repeat": 35000}], "name": "h"}'
+    long_wait = '{"items": [{"type": "wait", "ms": 3599000}]}'
+    many = '{"items": [' + ", ".join(['{"type": "wait", "ms": 1}'] * 75_000) + "]}"
+    controller.validate(parse_sequence_json(one))  # compile the scan once (numba)
+    base = _validate_s(controller, one, 20)
+    print(f"validate, one step (0.1 s of device time):  {base * 1e3:8.2f} ms   baseline")
+    for label, text, runs in (
+        (f"{len(long_steps)}-byte step x 35000 (3500 s)", long_steps, 3),
+        ("one 3599 s wait", long_wait, 5),
+        (f"75 000 waits of 1 ms ({len(many) / 1e6:.1f} MB)", many, 2),
+    ):
+        t = _validate_s(controller, text, runs)
+        print(f"validate, {label:<32} {t * 1e3:8.2f} ms   ratio to baseline {t / base:8.1f}")
 
 
 if __name__ == "__main__":

@@ -1,19 +1,26 @@
 """Sequence compiler: a sequence document and a rig → hardware-timed voltage samples.
 
-The compiler works in three layers, each lazy so that memory stays flat however
-long the sequence is:
+The compiler works in layers, each lazy so that memory stays flat however long
+the sequence is:
 
-1. **expansion** (:meth:`CompiledSequence.segments`): items become *segments* of
-   whole samples, each holding a constant or linearly ramped current on some
-   coils. A ``step`` expands as in seed 001 Fig. 3 / Fig. 7: individual
-   repositioning pulses for MPMs on the wrong side, one driving (+ holding)
-   pulse on every actuator, then one return pulse per actuator.
+1. **expansion** (:meth:`CompiledSequence.blocks`, :meth:`~CompiledSequence.segments`):
+   items become *segments* of whole samples, each holding a constant or linearly
+   ramped current on some coils. A ``step`` expands as in seed 001 Fig. 3 / Fig. 7:
+   individual repositioning pulses for MPMs on the wrong side, one driving (+
+   holding) pulse on every actuator, then one return pulse per actuator. Segments
+   come in *blocks*: one repetition of an item, played ``repeat`` times back to
+   back. A step's repetitions after its first are identical (the corners they
+   start from are a fixed point), so a ``repeat: 35000`` is one block, not 175 000
+   segments.
 2. **wiring**: coil currents become channel currents (coils in series on one
    channel must all be driven, with consistent currents), then channel voltages
-   through each converter's calibration (``V = (I - offset) / gain``). A channel
-   that no item drives is at exactly 0 V.
+   through each converter's calibration (``V = (I - offset) / gain``), quantised to
+   the DAC's codes. A channel that no item drives is at exactly 0 V. The result is
+   the :class:`Plan`: each distinct level once, and a record (samples, item, level)
+   per segment of a block — what the interlocks check in closed form, and what the
+   samples are rendered from.
 3. **samples** (:meth:`CompiledSequence.chunks`): bounded ``(channels, n)``
-   float64 chunks, quantised to the DAC's codes, ending with an all-zero sample.
+   float64 chunks rendered from the plan, ending with an all-zero sample.
 
 :func:`compile_sequence` runs layers 1–2 once to find every problem and the
 summary; nothing is allocated per sample until :meth:`~CompiledSequence.chunks`.
@@ -21,6 +28,7 @@ summary; nothing is allocated per sample until :meth:`~CompiledSequence.chunks`.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -42,13 +50,16 @@ MAX_SEQUENCE_S = 24 * 3600.0
 TAIL_SAMPLES = 1
 _EPS_V = 1e-9
 
+I64 = np.ndarray
+
 
 @dataclass(frozen=True)
 class Segment:
     """A run of whole samples with a constant or linear current on some coils.
 
     Attributes:
-        start: Index of the first sample in the sequence.
+        start: Index of the first sample in the sequence (in a :class:`Block`: from the
+            start of its repetition).
         n: Number of samples.
         item_index: Index of the item (in ``items``) that produced it; -1 for the tail.
         kind: What it is, for summaries, plots and error messages.
@@ -79,6 +90,60 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class Block:
+    """One repetition of an item's segments, played ``repeat`` times back to back.
+
+    Attributes:
+        start: First sample of the block in the sequence.
+        period: Samples of one repetition.
+        repeat: Repetitions.
+        item_index: The item it comes from (-1: the tail).
+        segments: One repetition; each segment's ``start`` counts from the repetition's start.
+    """
+
+    start: int
+    period: int
+    repeat: int
+    item_index: int
+    segments: tuple[Segment, ...]
+
+    @property
+    def n(self) -> int:
+        """Samples of the whole block."""
+        return self.period * self.repeat
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The compiled sequence as the card will play it, each distinct level once.
+
+    Record ``j`` is ``rec_n[j]`` samples of item ``rec_item[j]`` at level ``rec_ref[j]``: a row
+    of :attr:`levels` (``ref ≥ 0``, quantised volts per channel, constant), or ramp ``-1 - ref``
+    (volts per channel at its first and last sample, before quantisation: a ramp is
+    quantised sample by sample). Block ``b`` plays records ``blk_first[b] …
+    blk_first[b] + blk_count[b] - 1`` ``blk_repeat[b]`` times.
+    """
+
+    levels: np.ndarray
+    ramp_v0: np.ndarray
+    ramp_v1: np.ndarray
+    rec_n: I64
+    rec_item: I64
+    rec_ref: I64
+    blk_first: I64
+    blk_count: I64
+    blk_repeat: I64
+    #: Each distinct set of commanded currents: coil → its largest commanded |current|, A.
+    commanded: tuple[dict[str, float], ...] = ()
+    #: Index into :attr:`commanded` of each record.
+    rec_commanded: I64 = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def ramp_q(self, quantiser: Quantiser) -> tuple[np.ndarray, np.ndarray]:
+        """Each ramp's quantised volts at its first and last sample (its extremes: the ramp is monotone)."""
+        return quantiser.array(self.ramp_v0), quantiser.array(self.ramp_v1)
+
+
+@dataclass(frozen=True)
 class Chunk:
     """A bounded block of samples ready for the card, and where it sits in the sequence."""
 
@@ -98,6 +163,8 @@ class Summary:
     pulse_count: int
     ramp_count: int
     step_count: int
+    #: Largest |current| each wired coil carries in the samples the card will play (quantised
+    #: level through the converter, its offset included), A.
     peak_current_a: dict[str, float]
     initial_corners: dict[str, str]
     final_corners: dict[str, str]
@@ -112,8 +179,36 @@ def with_side(corner: str, axis: str, side: str) -> str:
     return f"x{side}y{corner[3]}" if axis == "x" else f"{corner[:2]}y{side}"
 
 
+class _Rep:
+    """Collects one repetition's segments (starts from the repetition's start), moving ``corners`` as it goes."""
+
+    def __init__(self, corners: dict[str, str], settle_n: int) -> None:
+        self.corners = corners
+        self.settle_n = settle_n
+        self.segments: list[Segment] = []
+        self.n = 0
+
+    def add(
+        self,
+        n: int,
+        idx: int,
+        kind: SegmentKind,
+        currents: dict[str, tuple[float, float]],
+        actuator: str | None = None,
+        switches: tuple[tuple[str, str, str], ...] = (),
+    ) -> None:
+        s = Segment(self.n, n, idx, kind, currents, actuator, switches)
+        s.apply(self.corners)
+        self.segments.append(s)
+        self.n += n
+        # settle_ms: 0 A after each pulse of a step (driving, each return, each repositioning).
+        if self.settle_n and kind in PULSE_KINDS and kind != "pulse":
+            self.segments.append(Segment(self.n, self.settle_n, idx, "settle", {}))
+            self.n += self.settle_n
+
+
 class CompiledSequence:
-    """A sequence compiled for one rig: its summary and a lazy stream of sample chunks.
+    """A sequence compiled for one rig: its summary, its plan and a lazy stream of sample chunks.
 
     Build it with :func:`compile_sequence`, which guarantees the wiring, range and
     timing are valid; the interlocks then check it before it reaches a driver.
@@ -125,13 +220,21 @@ class CompiledSequence:
         self.sample_rate_hz = rig.daq.sample_rate_hz
         self.channels: tuple[str, ...] = tuple(rig.daq.channels)
         self.initial_corners = dict(initial_corners)
+        self.quantiser = Quantiser(rig.daq.lsb_v, rig.daq.resolution_bits)
         self._summary: Summary | None = None
+        self._plan: Plan | None = None
 
     @property
     def summary(self) -> Summary:
         """The summary computed when the sequence was compiled."""
         assert self._summary is not None, "use compile_sequence()"
         return self._summary
+
+    @property
+    def plan(self) -> Plan:
+        """The levels and records computed when the sequence was compiled."""
+        assert self._plan is not None, "use compile_sequence()"
+        return self._plan
 
     @property
     def samples_per_channel(self) -> int:
@@ -154,8 +257,8 @@ class CompiledSequence:
             return max(n, 1)
         return n
 
-    def segments(self, problems: list[Problem] | None = None) -> Iterator[Segment]:
-        """Expand the items into segments, in time order, tracking every MPM's corner.
+    def blocks(self, problems: list[Problem] | None = None) -> Iterator[Block]:
+        """Expand the items into blocks of segments, in time order, tracking every MPM's corner.
 
         Args:
             problems: Where to collect item-level problems (unknown actuators, bad
@@ -163,8 +266,7 @@ class CompiledSequence:
         """
         probs: list[Problem] = [] if problems is None else problems
         seq = self.sequence
-        actuators = self.rig.actuator_ids
-        # The corners as the segments yielded so far leave them: the reposition and holding
+        # The corners as the segments built so far leave them: the reposition and holding
         # decisions of a step read them.
         corners = dict(self.initial_corners)
         pos = 0
@@ -172,19 +274,14 @@ class CompiledSequence:
         settle_n = 0 if seq.settle_ms == 0 else self._samples(seq.settle_ms, "settle_ms", probs)
         switch_a = self.rig.array.switch_current_a
 
-        def seg(
-            n: int,
-            idx: int,
-            kind: SegmentKind,
-            currents: dict[str, tuple[float, float]],
-            actuator: str | None = None,
-            switches: tuple[tuple[str, str, str], ...] = (),
-        ) -> Segment:
+        def new_rep() -> _Rep:
+            return _Rep(corners, settle_n)
+
+        def block(rep: _Rep, idx: int, repeat: int = 1) -> Block:
             nonlocal pos
-            s = Segment(pos, n, idx, kind, currents, actuator, switches)
-            s.apply(corners)
-            pos += n
-            return s
+            b = Block(pos, rep.n, repeat, idx, tuple(rep.segments))
+            pos += b.n
+            return b
 
         def raw_switches(coils: list[str], current: float) -> tuple[tuple[str, str, str], ...]:
             # A raw pulse or ramp is assumed to switch an MPM when it reaches the rig's switching
@@ -201,66 +298,47 @@ class CompiledSequence:
         for idx, item in enumerate(seq.items):
             loc = f"items[{idx}]"
             if isinstance(item, StepItem):
-                order = item.return_order or actuators
-                bad = [a for a in order if a not in actuators]
-                if bad or sorted(order) != sorted(actuators):
-                    probs.append(
-                        Problem(
-                            loc=f"{loc}.return_order",
-                            message=(
-                                f"unknown actuator(s) {', '.join(bad)}"
-                                if bad
-                                else f"must list every actuator once ({', '.join(actuators)})"
-                            ),
-                            value=",".join(order),
-                        )
-                    )
-                    order = actuators
-                ax = item.axis
-                other = "y" if ax == "x" else "x"
-                to_side = item.direction
-                from_side = "-" if to_side == "+" else "+"
-                back_a = item.return_a if from_side == "+" else -item.return_a
-                drive_a = item.driving_a if to_side == "+" else -item.driving_a
-                for _ in range(item.repeat):
-                    # Before a step every MPM must rest on the side it leaves from; one on the
-                    # other side is brought back alone (as in a return phase) so the plate stays.
-                    for a in order:
-                        if _side(corners[a], ax) != from_side:
-                            yield seg(
-                                pulse_n, idx, "reposition", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),)
-                            )
-                            if settle_n:
-                                yield seg(settle_n, idx, "settle", {})
-                    # Driving pulse on every actuator together (seed 001 Fig. 3b); the holding
-                    # current pushes each MPM against the wall it rests on along the other axis,
-                    # so it slides along that straight wall (seed 001 §2.1).
-                    currents: dict[str, tuple[float, float]] = {f"{a}.{ax}": (drive_a, drive_a) for a in actuators}
-                    if item.holding_a > 0:
-                        for a in actuators:
-                            h = item.holding_a if _side(corners[a], other) == "+" else -item.holding_a
-                            currents[f"{a}.{other}"] = (h, h)
-                    yield seg(pulse_n, idx, "driving", currents, switches=tuple((a, ax, to_side) for a in actuators))
-                    if settle_n:
-                        yield seg(settle_n, idx, "settle", {})
-                    if item.skip_return:
-                        continue
-                    # Return phase: each MPM alone (seed 001 Fig. 3c–d), the others hold the plate.
-                    for a in order:
-                        yield seg(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),))
-                        if settle_n:
-                            yield seg(settle_n, idx, "settle", {})
+                order = self._return_order(item, loc, probs)
+                yield block(self._step(new_rep(), item, idx, order, pulse_n), idx)
+                left = item.repeat - 1
+                while left > 0:
+                    before = dict(corners)
+                    rep = self._step(new_rep(), item, idx, order, pulse_n)
+                    if corners == before:
+                        # The corners this repetition starts from are a fixed point of it: every
+                        # further repetition is this one again.
+                        yield block(rep, idx, left)
+                        left = 0
+                    else:
+                        yield block(rep, idx)
+                        left -= 1
             elif isinstance(item, PulseItem):
+                rep = new_rep()
                 n = pulse_n if item.width_ms is None else self._samples(item.width_ms, f"{loc}.width_ms", probs)
                 currents = {c: (item.current_a, item.current_a) for c in item.coils}
-                yield seg(n, idx, "pulse", currents, switches=raw_switches(item.coils, item.current_a))
+                rep.add(n, idx, "pulse", currents, switches=raw_switches(item.coils, item.current_a))
+                yield block(rep, idx)
             elif isinstance(item, RampItem):
+                rep = new_rep()
                 n = self._samples(item.ms, f"{loc}.ms", probs)
+                if n < 2:
+                    probs.append(
+                        Problem(
+                            loc=f"{loc}.ms",
+                            message=f"a ramp's first and last sample are its end points: {item.ms:g} ms at "
+                            f"{self.sample_rate_hz:g} Hz is a single sample",
+                            value=item.ms,
+                        )
+                    )
+                    n = 2
                 peak = item.to_a if abs(item.to_a) >= abs(item.from_a) else item.from_a
                 currents = {c: (item.from_a, item.to_a) for c in item.coils}
-                yield seg(n, idx, "ramp", currents, switches=raw_switches(item.coils, peak))
+                rep.add(n, idx, "ramp", currents, switches=raw_switches(item.coils, peak))
+                yield block(rep, idx)
             elif isinstance(item, WaitItem):
-                yield seg(self._samples(item.ms, f"{loc}.ms", probs), idx, "wait", {})
+                rep = new_rep()
+                rep.add(self._samples(item.ms, f"{loc}.ms", probs), idx, "wait", {})
+                yield block(rep, idx)
             if pos / self.sample_rate_hz > MAX_SEQUENCE_S:
                 probs.append(
                     Problem(
@@ -270,7 +348,66 @@ class CompiledSequence:
                     )
                 )
                 return
-        yield seg(TAIL_SAMPLES, -1, "tail", {})
+        tail = new_rep()
+        tail.add(TAIL_SAMPLES, -1, "tail", {})
+        yield block(tail, -1)
+
+    def _step(self, rep: _Rep, item: StepItem, idx: int, order: list[str], pulse_n: int) -> _Rep:
+        """One repetition of a displacement step, from the corners ``rep`` tracks."""
+        corners = rep.corners
+        actuators = self.rig.actuator_ids
+        ax = item.axis
+        other = "y" if ax == "x" else "x"
+        to_side = item.direction
+        from_side = "-" if to_side == "+" else "+"
+        back_a = item.return_a if from_side == "+" else -item.return_a
+        drive_a = item.driving_a if to_side == "+" else -item.driving_a
+        # Before a step every MPM must rest on the side it leaves from; one on the other side
+        # is brought back alone (as in a return phase) so the plate stays.
+        for a in order:
+            if _side(corners[a], ax) != from_side:
+                rep.add(pulse_n, idx, "reposition", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),))
+        # Driving pulse on every actuator together (seed 001 Fig. 3b); the holding current
+        # pushes each MPM against the wall it rests on along the other axis, so it slides along
+        # that straight wall (seed 001 §2.1).
+        currents: dict[str, tuple[float, float]] = {f"{a}.{ax}": (drive_a, drive_a) for a in actuators}
+        if item.holding_a > 0:
+            for a in actuators:
+                h = item.holding_a if _side(corners[a], other) == "+" else -item.holding_a
+                currents[f"{a}.{other}"] = (h, h)
+        rep.add(pulse_n, idx, "driving", currents, switches=tuple((a, ax, to_side) for a in actuators))
+        if not item.skip_return:
+            # Return phase: each MPM alone (seed 001 Fig. 3c–d), the others hold the plate.
+            for a in order:
+                rep.add(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),))
+        return rep
+
+    def _return_order(self, item: StepItem, loc: str, problems: list[Problem]) -> list[str]:
+        actuators = self.rig.actuator_ids
+        order = item.return_order or actuators
+        bad = [a for a in order if a not in actuators]
+        if bad or sorted(order) != sorted(actuators):
+            problems.append(
+                Problem(
+                    loc=f"{loc}.return_order",
+                    message=(
+                        f"unknown actuator(s) {', '.join(bad)}"
+                        if bad
+                        else f"must list every actuator once ({', '.join(actuators)})"
+                    ),
+                    value=",".join(order),
+                )
+            )
+            return actuators
+        return order
+
+    def segments(self) -> Iterator[Segment]:
+        """Every segment in time order, with its absolute ``start`` (blocks expanded)."""
+        for b in self.blocks():
+            for r in range(b.repeat):
+                base = b.start + r * b.period
+                for s in b.segments:
+                    yield dataclasses.replace(s, start=base + s.start)
 
     # ---- layer 2: wiring -----------------------------------------------------------
 
@@ -339,54 +476,87 @@ class CompiledSequence:
     def chunks(self, chunk_samples: int | None = None) -> Iterator[Chunk]:
         """Yield the quantised samples in chunks of at most ``chunk_samples`` per channel.
 
-        A constant level is quantised once per segment (a scalar) and filled; only ramps
-        are quantised sample by sample. Undriven channels are exactly 0 V.
+        Rendered from the :attr:`plan` the interlocks checked: a constant level is filled from
+        its quantised row; only ramps are quantised sample by sample. Undriven channels are
+        exactly 0 V.
         """
         size = chunk_samples or self.rig.daq.chunk_samples
+        plan = self.plan
+        q = self.quantiser
         nch = len(self.channels)
-        q = Quantiser(self.rig.daq.lsb_v, self.rig.daq.resolution_bits)
         total = self.samples_per_channel
+        levels = plan.levels
+        rq0, _ = plan.ramp_q(q)
+        rec_n, rec_item, rec_ref = plan.rec_n.tolist(), plan.rec_item.tolist(), plan.rec_ref.tolist()
         start = 0
         buf = np.zeros((nch, min(size, total)))
         spans: list[tuple[int, int, int]] = []
         fill = 0
-        for s in self.segments():
-            plan = {row: (q.scalar(v0), q.scalar(v1), v0, v1) for row, (v0, v1) in self.channel_plan(s).items()}
-            done = 0
-            while done < s.n:
-                take = min(s.n - done, buf.shape[1] - fill)
-                view = buf[:, fill : fill + take]
-                view[:] = 0.0
-                for row, (q0, _q1, v0, v1) in plan.items():
-                    if v0 == v1:
-                        view[row] = q0
-                    else:
-                        k = np.arange(done, done + take, dtype=np.float64)
-                        view[row] = q.array(v0 + (v1 - v0) * (k / max(s.n - 1, 1)))
-                spans.append((fill, take, s.item_index))
-                fill += take
-                done += take
-                if fill == buf.shape[1]:
-                    yield Chunk(start, buf, tuple(spans))
-                    start += fill
-                    fill = 0
-                    spans = []
-                    buf = np.zeros((nch, min(size, total - start))) if start < total else buf
+        for first, count, repeat in zip(
+            plan.blk_first.tolist(), plan.blk_count.tolist(), plan.blk_repeat.tolist(), strict=True
+        ):
+            for _ in range(repeat):
+                for j in range(first, first + count):
+                    n, ref = rec_n[j], rec_ref[j]
+                    done = 0
+                    while done < n:
+                        take = min(n - done, buf.shape[1] - fill)
+                        view = buf[:, fill : fill + take]
+                        if ref >= 0:
+                            view[:] = levels[ref][:, None]
+                        else:
+                            r = -1 - ref
+                            for row in range(nch):
+                                v0, v1 = float(plan.ramp_v0[r, row]), float(plan.ramp_v1[r, row])
+                                if v0 == v1:
+                                    view[row] = rq0[r, row]
+                                else:
+                                    view[row] = q.array(ramp_volts(v0, v1, n, done, take))
+                        spans.append((fill, take, rec_item[j]))
+                        fill += take
+                        done += take
+                        if fill == buf.shape[1]:
+                            yield Chunk(start, buf, tuple(spans))
+                            start += fill
+                            fill = 0
+                            spans = []
+                            buf = np.zeros((nch, min(size, total - start))) if start < total else buf
         if fill:
             yield Chunk(start, buf[:, :fill], tuple(spans))
 
     def corners_after(self, played: int) -> dict[str, str]:
         """Each MPM's corner once the first ``played`` samples have played (whole pulses only)."""
         corners = dict(self.initial_corners)
-        for s in self.segments():
-            if s.start + s.n > played:
+        for b in self.blocks():
+            if b.start >= played:
                 break
-            s.apply(corners)
+            full = min(b.repeat, (played - b.start) // b.period)
+            if full >= 1:  # every repetition after the first leaves the corners as it found them
+                for s in b.segments:
+                    s.apply(corners)
+            if full < b.repeat:
+                base = b.start + full * b.period
+                for s in b.segments:
+                    if base + s.start + s.n > played:
+                        break
+                    s.apply(corners)
+                break
         return corners
 
     def pulses_in(self, played: int) -> int:
         """Pulses that played whole within the first ``played`` samples."""
-        return sum(1 for s in self.segments() if s.kind in PULSE_KINDS and s.start + s.n <= played)
+        pulses = 0
+        for b in self.blocks():
+            if b.start >= played:
+                break
+            per_rep = sum(1 for s in b.segments if s.kind in PULSE_KINDS)
+            full = min(b.repeat, (played - b.start) // b.period)
+            pulses += per_rep * full
+            if full < b.repeat:
+                base = b.start + full * b.period
+                pulses += sum(1 for s in b.segments if s.kind in PULSE_KINDS and base + s.start + s.n <= played)
+                break
+        return pulses
 
     def volts(self) -> Volts:
         """The whole buffer at once (short sequences, tests, plots)."""
@@ -402,6 +572,17 @@ class CompiledSequence:
             row = self.rig.channel_index[coil.channel]
             out[coil.name] = (conv.gain_a_per_v * volts[row] + conv.offset_a) * coil.sign
         return out
+
+
+def ramp_volts(v0: float, v1: float, n: int, first: int, count: int) -> Volts:
+    """Samples ``first … first + count - 1`` of an ``n``-sample ramp from ``v0`` to ``v1`` (both ends are samples).
+
+    The interlocks' kernel computes each sample with this very expression, so what they
+    check is bit for bit what is rendered.
+    """
+    k = np.arange(first, first + count, dtype=np.float64)
+    out: Volts = v0 + (v1 - v0) * (k / max(n - 1, 1))
+    return out
 
 
 class Quantiser:
@@ -421,7 +602,7 @@ class Quantiser:
         code = min(max(round(float(v) / self.lsb), self.min_code), self.max_code)
         return float(code * self.lsb + 0.0)  # + 0.0: -0.0 → 0.0, so a zero sample is exactly zero
 
-    def array(self, v: Volts) -> Volts:
+    def array(self, v: np.ndarray) -> np.ndarray:
         """Quantise a ramp, sample by sample."""
         codes = np.rint(v / self.lsb)
         np.clip(codes, self.min_code, self.max_code, out=codes)
@@ -430,8 +611,90 @@ class Quantiser:
         return out
 
 
+class _PlanBuilder:
+    """Interns each distinct level once and lists the records of every block."""
+
+    def __init__(self, cs: CompiledSequence) -> None:
+        self.cs = cs
+        self.nch = len(cs.channels)
+        self._levels: dict[tuple[tuple[int, float], ...], int] = {}
+        self._ramps: dict[tuple[tuple[int, float, float], ...], int] = {}
+        self.levels: list[list[float]] = []
+        self.ramp_v0: list[list[float]] = []
+        self.ramp_v1: list[list[float]] = []
+        self.rec: list[tuple[int, int, int, int]] = []
+        self._commanded: dict[tuple[tuple[str, tuple[float, float]], ...], int] = {}
+        self.commanded: list[dict[str, float]] = []
+        self.blk: list[tuple[int, int, int]] = []
+        self._plans: dict[tuple[str, tuple[tuple[str, tuple[float, float]], ...]], dict[int, tuple[float, float]]] = {}
+
+    def channel_plan(self, s: Segment, problems: list[Problem]) -> dict[int, tuple[float, float]]:
+        # Segments with the same currents wire the same way: most of a step's are repeats.
+        key = (s.kind, tuple(sorted(s.coil_currents.items())))
+        plan = self._plans.get(key)
+        if plan is None:
+            mine: list[Problem] = []
+            plan = self.cs.channel_plan(s, mine)
+            if mine:
+                problems.extend(mine)
+            else:
+                self._plans[key] = plan
+        return plan
+
+    def commanded_ref(self, s: Segment) -> int:
+        key = tuple(sorted(s.coil_currents.items()))
+        ref = self._commanded.get(key)
+        if ref is None:
+            ref = self._commanded[key] = len(self.commanded)
+            self.commanded.append({c: max(abs(a0), abs(a1)) for c, (a0, a1) in key})
+        return ref
+
+    def ref(self, plan: dict[int, tuple[float, float]]) -> int:
+        if all(v0 == v1 for v0, v1 in plan.values()):
+            key = tuple(sorted((row, v0) for row, (v0, _) in plan.items()))
+            ref = self._levels.get(key)
+            if ref is None:
+                row_v = [0.0] * self.nch
+                for row, v in key:
+                    row_v[row] = self.cs.quantiser.scalar(v)
+                ref = self._levels[key] = len(self.levels)
+                self.levels.append(row_v)
+            return ref
+        rkey = tuple(sorted((row, v0, v1) for row, (v0, v1) in plan.items()))
+        r = self._ramps.get(rkey)
+        if r is None:
+            v0s, v1s = [0.0] * self.nch, [0.0] * self.nch
+            for row, v0, v1 in rkey:
+                v0s[row], v1s[row] = v0, v1
+            r = self._ramps[rkey] = len(self.ramp_v0)
+            self.ramp_v0.append(v0s)
+            self.ramp_v1.append(v1s)
+        return -1 - r
+
+    def build(self) -> Plan:
+        nch = self.nch
+        rec = np.array(self.rec, dtype=np.int64).reshape(-1, 4)
+        blk = np.array(self.blk, dtype=np.int64).reshape(-1, 3)
+        return Plan(
+            levels=np.array(self.levels, dtype=np.float64).reshape(-1, nch),
+            ramp_v0=np.array(self.ramp_v0, dtype=np.float64).reshape(-1, nch),
+            ramp_v1=np.array(self.ramp_v1, dtype=np.float64).reshape(-1, nch),
+            rec_n=np.ascontiguousarray(rec[:, 0]),
+            rec_item=np.ascontiguousarray(rec[:, 1]),
+            rec_ref=np.ascontiguousarray(rec[:, 2]),
+            blk_first=np.ascontiguousarray(blk[:, 0]),
+            blk_count=np.ascontiguousarray(blk[:, 1]),
+            blk_repeat=np.ascontiguousarray(blk[:, 2]),
+            commanded=tuple(self.commanded),
+            rec_commanded=np.ascontiguousarray(rec[:, 3]),
+        )
+
+
 def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | None = None) -> CompiledSequence:
     """Compile ``sequence`` for ``rig``, finding every problem before any sample exists.
+
+    The work grows with the number of distinct segments, not with the duration or the
+    repeat counts: a block is wired once however often it repeats.
 
     Args:
         rig: The setup.
@@ -452,36 +715,36 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
         else:
             start_corners[a] = c
     cs = CompiledSequence(rig, sequence, start_corners)
+    builder = _PlanBuilder(cs)
     lo, hi = rig.daq.min_v, rig.daq.max_v
-    peak: dict[str, float] = {c.name: 0.0 for c in rig.coils if c.channel is not None}
     pulses = ramps = steps = 0
     total = 0
     final_corners = dict(start_corners)
-    for s in cs.segments(problems):
-        s.apply(final_corners)
-        plan = cs.channel_plan(s, problems)
-        for row, (v0, v1) in plan.items():
-            for v in (v0, v1):
-                if not (lo - _EPS_V <= v <= hi + _EPS_V) or not math.isfinite(v):
-                    ch = cs.channels[row]
-                    problems.append(
-                        Problem(
-                            loc=f"items[{s.item_index}]",
-                            message=f"channel {ch} would need {v:.4g} V, outside the card's [{lo:g}, {hi:g}] V",
-                            value=round(v, 6),
-                            limit=[lo, hi],
+    for b in cs.blocks(problems):
+        builder.blk.append((len(builder.rec), len(b.segments), b.repeat))
+        for s in b.segments:
+            s.apply(final_corners)  # once: a repeated block's corners are a fixed point of it
+            plan = builder.channel_plan(s, problems)
+            for row, (v0, v1) in plan.items():
+                for v in (v0, v1):
+                    if not (lo - _EPS_V <= v <= hi + _EPS_V) or not math.isfinite(v):
+                        ch = cs.channels[row]
+                        problems.append(
+                            Problem(
+                                loc=f"items[{s.item_index}]",
+                                message=f"channel {ch} would need {v:.4g} V, outside the card's [{lo:g}, {hi:g}] V",
+                                value=round(v, 6),
+                                limit=[lo, hi],
+                            )
                         )
-                    )
-        for coil, (a0, a1) in s.coil_currents.items():
-            if coil in peak:
-                peak[coil] = max(peak[coil], abs(a0), abs(a1))
-        if s.kind in PULSE_KINDS:
-            pulses += 1
-        elif s.kind == "ramp":
-            ramps += 1
-        if s.kind == "driving":
-            steps += 1
-        total = s.start + s.n
+            builder.rec.append((s.n, s.item_index, builder.ref(plan), builder.commanded_ref(s)))
+            if s.kind in PULSE_KINDS:
+                pulses += b.repeat
+            elif s.kind == "ramp":
+                ramps += b.repeat
+            if s.kind == "driving":
+                steps += b.repeat
+        total = b.start + b.n
         if len(problems) > 200:
             problems.append(Problem(loc="", message="too many problems; stopped here"))
             break
@@ -491,6 +754,7 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
             _dedupe(problems),
             code="sequence.compile",
         )
+    cs._plan = builder.build()
     cs._summary = Summary(
         duration_s=total / cs.sample_rate_hz,
         samples_per_channel=total,
@@ -498,12 +762,33 @@ def compile_sequence(rig: Rig, sequence: Sequence, corners: dict[str, str] | Non
         pulse_count=pulses,
         ramp_count=ramps,
         step_count=steps,
-        peak_current_a=peak,
+        peak_current_a=_played_peaks(cs),
         initial_corners=dict(start_corners),
         final_corners=final_corners,
         channels=cs.channels,
     )
     return cs
+
+
+def _played_peaks(cs: CompiledSequence) -> dict[str, float]:
+    """Largest |current| of each wired coil over the samples the card will play.
+
+    Each constant level once, and each ramp at its ends (quantisation is monotone, so a
+    linear ramp's extreme samples are its first and last); undriven samples are 0 V and
+    carry the converter's offset.
+    """
+    plan = cs.plan
+    rq0, rq1 = plan.ramp_q(cs.quantiser)
+    volts = np.concatenate([plan.levels, rq0, rq1], axis=0)
+    rig = cs.rig
+    out: dict[str, float] = {}
+    for coil in rig.coils:
+        if coil.channel is None:
+            continue
+        conv = rig.converter_by_channel[coil.channel]
+        current = conv.gain_a_per_v * volts[:, rig.channel_index[coil.channel]] + conv.offset_a
+        out[coil.name] = float(np.abs(current).max())
+    return out
 
 
 def _dedupe(problems: list[Problem]) -> list[Problem]:

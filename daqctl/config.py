@@ -12,6 +12,7 @@ fault, each carrying the key path (``coils[3].channel``) and the reason.
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from collections.abc import Mapping
@@ -42,6 +43,17 @@ COIL_RE = re.compile(r"^(?P<actuator>[A-Za-z][A-Za-z0-9_]*)\.(?P<axis>[xy])$")
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+#: A coil carries current, for the pulse-width and duty interlocks, when |I| exceeds this, A.
+#: A fixed physical threshold (not scaled by anything the rig declares), so no current above
+#: it can hide from those checks; 10 mA is 0.1 % of the converters' 10 A range and 33 codes
+#: of the 16-bit card at 1 A/V.
+FLOW_THRESHOLD_A = 0.01
+#: Largest converter offset a rig may declare, A. With 0 V at its input (every wait, the
+#: tail sample of every buffer, every zero and e-stop) a converter still delivers
+#: ``offset_a``; beyond the flow threshold that idle current would be a pulse that never
+#: ends (100 % duty for ever). A calibrated V→A converter's zero error is well inside it.
+MAX_OFFSET_A = FLOW_THRESHOLD_A
 
 
 class _Strict(BaseModel):
@@ -94,16 +106,29 @@ class ConverterConfig(_Strict):
 
     channel: str
     gain_a_per_v: FiniteFloat = 1.0
+    #: Current delivered with 0 V at the input, A (|offset_a| ≤ MAX_OFFSET_A).
     offset_a: FiniteFloat = 0.0
     max_current_a: Annotated[float, Field(gt=0, le=10.0, allow_inf_nan=False)] = 10.0
-    #: First-order lag of the converter's output current (simulator only), ms.
-    lag_ms: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    #: First-order lag of the converter's output current, ms: the simulator models it, and the
+    #: interlocks derive each coil's default minimum off-time from it (``min_off_ms``).
+    lag_ms: Annotated[float, Field(ge=0, le=100.0, allow_inf_nan=False)] = 0.0
 
     @field_validator("gain_a_per_v")
     @classmethod
     def _gain_nonzero(cls, v: float) -> float:
         if v == 0:
             raise ValueError("gain_a_per_v must not be zero")
+        return v
+
+    @field_validator("offset_a")
+    @classmethod
+    def _offset_bounded(cls, v: float) -> float:
+        if abs(v) > MAX_OFFSET_A:
+            raise ValueError(
+                f"offset {v:g} A is beyond ±{MAX_OFFSET_A:g} A: with 0 V at its input (every wait, zero and "
+                f"e-stop) the converter would drive {abs(v):g} A, above the {FLOW_THRESHOLD_A:g} A at which a coil "
+                "counts as carrying current; calibrate the converter's zero"
+            )
         return v
 
     def volts_for(self, current_a: float) -> float:
@@ -127,6 +152,9 @@ class CoilLimits(_Strict):
     duty_window_s: PositiveFloat = 1.0
     #: Largest fraction of any ``duty_window_s`` window with current flowing.
     max_duty: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] = 0.6
+    #: A gap in a coil's current shorter than this does not end its pulse (pulse width, duty), ms.
+    #: ``None``: derived from the converter's lag (:meth:`Rig.min_off_ms`).
+    min_off_ms: Annotated[float, Field(ge=0, le=10_000.0, allow_inf_nan=False)] | None = None
 
 
 class CoilLimitsOverride(_Strict):
@@ -138,6 +166,7 @@ class CoilLimitsOverride(_Strict):
     cooling_tau_s: PositiveFloat | None = None
     duty_window_s: PositiveFloat | None = None
     max_duty: Annotated[float, Field(gt=0, le=1.0, allow_inf_nan=False)] | None = None
+    min_off_ms: Annotated[float, Field(ge=0, le=10_000.0, allow_inf_nan=False)] | None = None
 
 
 class CoilConfig(_Strict):
@@ -270,6 +299,24 @@ class Rig(_Strict):
             conv = self.converter_by_channel[coil.channel]
             merged["max_current_a"] = min(merged["max_current_a"], conv.max_current_a)
         return CoilLimits(**merged)
+
+    def min_off_ms(self, name: str) -> float:
+        """A coil's minimum off-time: a gap in its current shorter than this does not end a pulse, ms.
+
+        Unless the rig sets ``min_off_ms``, it is the time the converter's first-order lag τ
+        takes to bring the coil's largest current down to the flow threshold once the card
+        drops to 0 V: ``i(t) = I·exp(−t/τ)`` falls below ``FLOW_THRESHOLD_A`` after
+        ``τ·ln(I / FLOW_THRESHOLD_A)`` (3.45 ms for τ = 0.5 ms and 10 A). Through a shorter gap
+        the coil never stops carrying current, so two pulses either side of it are one.
+        """
+        limits = self.coil_limits(name)
+        if limits.min_off_ms is not None:
+            return limits.min_off_ms
+        coil = self.coil_by_name[name]
+        if coil.channel is None:
+            return 0.0
+        lag_ms = self.converter_by_channel[coil.channel].lag_ms
+        return lag_ms * math.log(max(limits.max_current_a / FLOW_THRESHOLD_A, 1.0))
 
     def initial_corners(self) -> dict[str, str]:
         """Each MPM's corner at power-up, as declared in the rig."""

@@ -1,16 +1,28 @@
 """Safety interlocks: every limit checked on the whole compiled sequence before a sample is written.
 
-Checks, per coil, on the very samples the card will play (quantised volts turned
-back into coil current through the converter's calibration):
+Checks, per coil, on the very levels the card will play (quantised volts turned
+back into coil current through the converter's calibration, ``I = gain·V + offset``,
+its idle current at 0 V included):
 
 * ``|I|`` against the coil's ``max_current_a`` (and its converter's);
 * the output range of the card;
-* pulse width: the longest run of flowing current against ``max_pulse_ms``;
+* pulse width: the longest run of flowing current (``|I|`` above
+  :data:`~daqctl.config.FLOW_THRESHOLD_A`) against ``max_pulse_ms``, where a gap
+  shorter than the coil's minimum off-time (:meth:`~daqctl.config.Rig.min_off_ms`,
+  from the converter's lag) does not end a pulse: through the lag the coil never
+  stops carrying current;
 * heating: a leaky I²t accumulator per coil, ``dH/dt = I² − H/τ``, discretised
   exactly per sample as ``H[k] = a·H[k−1] + I[k]²·Δt`` with ``a = exp(−Δt/τ)``,
-  carried across sequences and cooled by the device clock between them;
+  carried across sequences and, between them, fed by the converter's idle current
+  (``H → I₀²·τ``) and cooled by the device clock. It is judged on the commanded
+  current: the lag's slower rise and tail together carry less than that
+  (``∫i² ≈ I²·(T − τ_lag)`` for a pulse of width ``T``), so this errs on the safe side;
 * duty cycle: the largest fraction of any ``duty_window_s`` window with current
-  flowing, across sequence boundaries.
+  flowing (pulses as above), across sequence boundaries.
+
+Checking costs what the sequence has segments, not what it lasts: constant levels
+are judged in closed form and repeated blocks are walked without being expanded
+(:mod:`daqctl.interlock_scan`).
 
 A latched emergency stop refuses every sequence until :meth:`Interlocks.reset`.
 
@@ -23,49 +35,23 @@ from __future__ import annotations
 
 import math
 import threading
-from collections import deque
 from dataclasses import dataclass, field
-from itertools import pairwise
 
 import numpy as np
-from scipy.signal import lfilter
 
-from daqctl.compiler import Chunk, CompiledSequence
-from daqctl.config import CoilLimits, Rig
+from daqctl.compiler import CompiledSequence
+from daqctl.config import FLOW_THRESHOLD_A, CoilLimits, Rig
 from daqctl.errors import EStopLatched, InterlockTripped, Problem
-
-#: Current below this (plus the converter's offset) counts as "not flowing", A.
-FLOW_THRESHOLD_A = 0.01
-#: A chunk with fewer than one change of level per this many samples is checked run by run in
-#: closed form; ramps (a new level every sample) take the vectorised per-sample path.
-RUN_FAST_PATH_RATIO = 64
+from daqctl.interlock_scan import NO_TRIP, TRIP_CURRENT, TRIP_DUTY, TRIP_I2T, TRIP_WIDTH, WIDTH_GAPS, scan_coil
 
 
-@dataclass
-class _CoilTrack:
-    """Per-coil state of one sample pass."""
+@dataclass(frozen=True)
+class _ScanStart:
+    """A coil's state at the start of a checked sequence: what an abort's recount starts from."""
 
-    name: str
-    row: int
-    sign: int
-    gain: float
-    offset: float
-    limits: CoilLimits
-    a: float
-    dt: float
     i2t: float
-    peak_i2t: float
-    tolerance_a: float
-    flow_a: float
-    window: int
-    #: Closed on-intervals [start, end) in sample indices (may be negative: previous sequences).
-    intervals: deque[tuple[int, int]] = field(default_factory=deque)
-    on_total: int = 0
-    run_start: int | None = None
-    run_item: int = -1
-    worst_duty: float = 0.0
-    kept: list[tuple[int, int]] = field(default_factory=list)
-    tripped: set[str] = field(default_factory=set)
+    hist_s: np.ndarray
+    hist_e: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -81,18 +67,32 @@ class CheckedSequence:
     i2t_headroom: dict[str, float]
     #: Highest duty over any window, per coil.
     duty_peak: dict[str, float]
-    #: On-intervals of each coil (s, relative to the sequence's start) to carry forward.
+    #: Pulses of each coil (s from the sequence's start; a negative start: a pulse of an earlier
+    #: sequence this one continues) within the last duty window, to carry forward.
     on_intervals_s: dict[str, list[tuple[float, float]]]
     checked_at_s: float
     #: ``False`` for a validation-only check (made even while the e-stop is latched):
     #: :func:`~daqctl.player.play` refuses it, so only a check with the e-stop clear plays.
     playable: bool = True
+    _start: dict[str, _ScanStart] = field(default_factory=dict, repr=False)
 
 
 @dataclass
-class _Thermal:
-    i2t: float = 0.0
-    t_s: float = 0.0
+class _CoilState:
+    """One coil's thermal state: the accumulator at ``t_s`` and its recent pulses (device time)."""
+
+    i2t: float
+    t_s: float
+    on_s: list[tuple[float, float]] = field(default_factory=list)
+
+
+def cool(i2t: float, dt_s: float, idle_a: float, tau_s: float) -> float:
+    """The accumulator ``dt_s`` later with the coil carrying its idle current ``idle_a`` meanwhile.
+
+    ``dH/dt = I₀² − H/τ`` from ``H``: ``H·e^(−t/τ) + I₀²·τ·(1 − e^(−t/τ))``.
+    """
+    decay = math.exp(-max(0.0, dt_s) / tau_s)
+    return i2t * decay + idle_a * idle_a * tau_s * (1.0 - decay)
 
 
 class Interlocks:
@@ -104,8 +104,12 @@ class Interlocks:
     def __init__(self, rig: Rig) -> None:
         self.rig = rig
         self._lock = threading.Lock()
-        self._thermal: dict[str, _Thermal] = {c.name: _Thermal() for c in rig.coils if c.channel is not None}
-        self._history: dict[str, list[tuple[float, float]]] = {name: [] for name in self._thermal}
+        wired = [c for c in rig.coils if c.channel is not None]
+        self._idle_a = {c.name: rig.converter_by_channel[c.channel].offset_a for c in wired if c.channel}
+        # Before anything is known the coils have idled for ever: H = I₀²·τ, no pulses.
+        self._state: dict[str, _CoilState] = {
+            c.name: _CoilState(self._idle_a[c.name] ** 2 * rig.coil_limits(c.name).cooling_tau_s, 0.0) for c in wired
+        }
         self._estop_reason: str | None = None
         self.trips = 0
 
@@ -145,12 +149,12 @@ class Interlocks:
     # ---- thermal state ------------------------------------------------------------------
 
     def i2t_now(self, now_s: float) -> dict[str, float]:
-        """Each coil's accumulator cooled to ``now_s``, A²·s."""
-        out = {}
-        for name, th in self._thermal.items():
-            tau = self.rig.coil_limits(name).cooling_tau_s
-            out[name] = th.i2t * math.exp(-max(0.0, now_s - th.t_s) / tau)
-        return out
+        """Each coil's accumulator at ``now_s`` (idle since its last sequence), A²·s."""
+        with self._lock:
+            return {
+                name: cool(st.i2t, now_s - st.t_s, self._idle_a[name], self.rig.coil_limits(name).cooling_tau_s)
+                for name, st in self._state.items()
+            }
 
     def headroom(self, now_s: float) -> dict[str, float]:
         """Fraction of each coil's I²t budget left at ``now_s``."""
@@ -164,22 +168,32 @@ class Interlocks:
             start_s: Device time of its first sample.
             end_s: Device time it ended (or was aborted).
             completed: ``False`` after an abort: the accumulator is then set to the
-                sequence's *peak* at ``end_s`` and every on-interval is kept, which
-                over-estimates the heating (the safe side).
+                sequence's *peak* at ``end_s`` (over-estimating the heating: the safe side),
+                and the pulses are recounted up to the abort.
         """
+        compiled = checked.compiled
+        rate = compiled.sample_rate_hz
+        if completed:
+            pulses = checked.on_intervals_s
+        else:
+            played = min(compiled.samples_per_channel, max(0, math.ceil((end_s - start_s) * rate)))
+            pulses = {}
+            for name, start in checked._start.items():
+                *_, out_s, out_e = self._scan(compiled, name, start, played)
+                pulses[name] = [(a / rate, b / rate) for a, b in zip(out_s.tolist(), out_e.tolist(), strict=True)]
         with self._lock:
-            for name, th in self._thermal.items():
-                th.i2t = checked.i2t_end[name] if completed else max(checked.i2t_peak[name], checked.i2t_end[name])
-                th.t_s = end_s
-                window = self.rig.coil_limits(name).duty_window_s
-                hist = [iv for iv in self._history[name] if iv[1] > end_s - window]
-                for a, b in checked.on_intervals_s[name]:
-                    if not completed and start_s + a > end_s:
-                        continue
-                    iv = (start_s + a, min(start_s + b, end_s) if not completed else start_s + b)
-                    if iv[1] > end_s - window:
-                        hist.append(iv)
-                self._history[name] = hist
+            for name, st in self._state.items():
+                st.i2t = checked.i2t_end[name] if completed else max(checked.i2t_peak[name], checked.i2t_end[name])
+                st.t_s = end_s
+                history = list(st.on_s)
+                for a, b in pulses.get(name, []):
+                    if b <= 0:
+                        continue  # an earlier sequence's, already in the history
+                    if a < 0 and history:  # the history's last pulse, continued by this sequence
+                        history[-1] = (history[-1][0], start_s + b)
+                    else:
+                        history.append((start_s + a, start_s + b))
+                st.on_s = _recent(history, end_s - self.rig.coil_limits(name).duty_window_s)
 
     # ---- the check ----------------------------------------------------------------------
 
@@ -188,7 +202,7 @@ class Interlocks:
 
         Args:
             compiled: The sequence.
-            now_s: Device time the thermal state is cooled to.
+            now_s: Device time the thermal state is cooled to (the earliest the sequence can start).
             validation_only: Check the limits even while the e-stop is latched, so that a lab
                 can pre-check a sequence during a stop; the result is never playable.
 
@@ -198,263 +212,216 @@ class Interlocks:
         """
         if not validation_only:
             self.require_clear()
-        rig = self.rig
-        problems: list[Problem] = []
-        # Segment level first: reports every item asking a coil for too much current.
-        for s in compiled.segments():
-            for coil, (a0, a1) in s.coil_currents.items():
-                if coil not in self._thermal:
-                    continue
-                lim = rig.coil_limits(coil).max_current_a
-                peak = max(abs(a0), abs(a1))
-                if peak > lim + 1e-9:
-                    problems.append(
-                        Problem(
-                            loc=f"items[{s.item_index}]",
-                            message=f"coil {coil} current {peak:g} A exceeds its limit {lim:g} A",
-                            value=peak,
-                            limit=lim,
-                        )
-                    )
+        problems = self._commanded_currents(compiled) + self._output_range(compiled)
         if problems:
             self.trips += 1
             raise InterlockTripped(
                 f"interlock: {len(problems)} problem(s)", _unique(problems), code="interlock.current"
             )
-        tracks = self._tracks(compiled, now_s)
-        lo, hi = rig.daq.min_v, rig.daq.max_v
-        for chunk in compiled.chunks():
-            v = chunk.volts
-            if v.size and (v.min() < lo or v.max() > hi):
-                row = int(np.argmax(np.abs(v).max(axis=1)))
-                problems.append(
-                    Problem(
-                        loc=_locate(chunk, int(np.argmax(np.abs(v[row])))),
-                        message=f"channel {compiled.channels[row]} outside [{lo:g}, {hi:g}] V",
-                        value=float(np.abs(v[row]).max()),
-                        limit=[lo, hi],
-                    )
-                )
-            for tr in tracks:
-                self._scan(tr, chunk, problems)
-        # Close runs still open at the end (the tail sample is 0 V, so none should be).
+        starts = self._starts(compiled, now_s)
+        rate = compiled.sample_rate_hz
         total = compiled.samples_per_channel
-        for tr in tracks:
-            if tr.run_start is not None:
-                self._close_run(tr, total, problems)
-        if problems:
+        i2t_end: dict[str, float] = {}
+        i2t_peak: dict[str, float] = {}
+        duty: dict[str, float] = {}
+        pulses: dict[str, list[tuple[float, float]]] = {}
+        found: list[tuple[int, int, int, Problem]] = []
+        for order, (name, start) in enumerate(starts.items()):
+            h_end, h_peak, duty_peak, trip_item, trip_value, out_s, out_e = self._scan(compiled, name, start, total)
+            i2t_end[name], i2t_peak[name], duty[name] = float(h_end), float(h_peak), float(duty_peak)
+            pulses[name] = [(a / rate, b / rate) for a, b in zip(out_s.tolist(), out_e.tolist(), strict=True)]
+            for kind in (TRIP_CURRENT, TRIP_I2T, TRIP_WIDTH, TRIP_DUTY):
+                item = int(trip_item[kind])
+                if item != NO_TRIP:
+                    p = self._problem(name, kind, item, float(trip_value[kind]), rate, int(trip_value[WIDTH_GAPS]))
+                    found.append((item, order, kind, p))
+        if found:
             self.trips += 1
+            problems = [p for *_, p in sorted(found, key=lambda f: f[:3])]
             raise InterlockTripped(
                 f"interlock: {len(problems)} problem(s)", _unique(problems), code="interlock.tripped"
             )
-        rate = compiled.sample_rate_hz
         return CheckedSequence(
             compiled=compiled,
-            i2t_end={t.name: t.i2t for t in tracks},
-            i2t_peak={t.name: t.peak_i2t for t in tracks},
-            i2t_headroom={t.name: 1.0 - t.peak_i2t / t.limits.i2t_budget_a2s for t in tracks},
-            duty_peak={t.name: t.worst_duty for t in tracks},
-            on_intervals_s={t.name: [(a / rate, b / rate) for a, b in t.kept] for t in tracks},
+            i2t_end=i2t_end,
+            i2t_peak=i2t_peak,
+            i2t_headroom={n: 1.0 - i2t_peak[n] / self.rig.coil_limits(n).i2t_budget_a2s for n in i2t_peak},
+            duty_peak=duty,
+            on_intervals_s=pulses,
             checked_at_s=now_s,
             playable=not validation_only,
+            _start=starts,
         )
 
-    def _tracks(self, compiled: CompiledSequence, now_s: float) -> list[_CoilTrack]:
-        rig = self.rig
-        dt = 1.0 / compiled.sample_rate_hz
-        start_i2t = self.i2t_now(now_s)
-        lsb = rig.daq.lsb_v
-        tracks = []
-        for coil in rig.coils:
-            if coil.channel is None:
+    def _commanded_currents(self, compiled: CompiledSequence) -> list[Problem]:
+        """Every item asking a coil for more than its limit (each distinct set of currents judged once)."""
+        plan = compiled.plan
+        problems: list[Problem] = []
+        for ref, currents in enumerate(plan.commanded):
+            over = [
+                (coil, peak, lim)
+                for coil, peak in currents.items()
+                if coil in self._state and peak > (lim := self.rig.coil_limits(coil).max_current_a) + 1e-9
+            ]
+            if not over:
                 continue
-            conv = rig.converter_by_channel[coil.channel]
-            lim = rig.coil_limits(coil.name)
-            window = max(1, round(lim.duty_window_s * compiled.sample_rate_hz))
-            tr = _CoilTrack(
-                name=coil.name,
-                row=rig.channel_index[coil.channel],
-                sign=coil.sign,
-                gain=conv.gain_a_per_v,
-                offset=conv.offset_a,
-                limits=lim,
-                a=math.exp(-dt / lim.cooling_tau_s),
-                dt=dt,
-                i2t=start_i2t[coil.name],
-                peak_i2t=start_i2t[coil.name],
-                # The DAC rounds to the nearest code: a commanded value exactly at the limit may
-                # come out half a code above it.
-                tolerance_a=abs(conv.gain_a_per_v) * lsb * 0.5 + 1e-9,
-                flow_a=max(FLOW_THRESHOLD_A, 1.5 * abs(conv.offset_a)),
-                window=window,
-            )
-            # Duty history of earlier sequences, as sample indices before this one's start.
-            for a, b in self._history[coil.name]:
-                ia = round((a - now_s) * compiled.sample_rate_hz)
-                ib = round((b - now_s) * compiled.sample_rate_hz)
-                if ib > -window:
-                    tr.intervals.append((ia, min(ib, 0)))
-                    tr.on_total += min(ib, 0) - ia
-            tracks.append(tr)
-        return tracks
+            items = np.unique(plan.rec_item[plan.rec_commanded == ref]).tolist()
+            for item in items:
+                for coil, peak, lim in over:
+                    problems.append(
+                        Problem(
+                            loc=f"items[{item}]",
+                            message=f"coil {coil} current {peak:g} A exceeds its limit {lim:g} A",
+                            value=peak,
+                            limit=lim,
+                        )
+                    )
+        problems.sort(key=lambda p: int(p.loc[6:-1]))
+        return problems
 
-    def _scan(self, tr: _CoilTrack, chunk: Chunk, problems: list[Problem]) -> None:
-        v = chunk.volts[tr.row]
-        n = v.shape[0]
-        changes = np.flatnonzero(v[1:] != v[:-1]) + 1
-        if len(changes) * RUN_FAST_PATH_RATIO < n:
-            # Few runs of constant current (pulses, waits): each in closed form.
-            bounds = [0, *changes.tolist(), n]
-            for a, b in pairwise(bounds):
-                self._scan_constant(tr, chunk, a, b - a, float(v[a]), problems)
-            return
-        current = (tr.gain * v + tr.offset) * tr.sign
-        mag = np.abs(current)
-        over = mag > tr.limits.max_current_a + tr.tolerance_a
-        if over.any():
-            k = int(np.argmax(over))
-            self._check_current(tr, chunk, k, float(mag.max()), problems)
-        # I²t: H[k] = a·H[k−1] + I[k]²·Δt (exact discretisation of dH/dt = I² − H/τ).
-        h, zf = lfilter([tr.dt], [1.0, -tr.a], current * current, zi=[tr.a * tr.i2t])
-        tr.i2t = float(zf[0]) / tr.a if tr.a else float(h[-1])
-        k = int(np.argmax(h))
-        self._check_i2t(tr, chunk, k, float(h[k]), problems)
-        # Runs of flowing current: pulse width and duty.
-        flowing = mag > tr.flow_a
-        edges = np.flatnonzero(np.diff(flowing.astype(np.int8)))
-        starts = [int(e) + 1 for e in edges if flowing[e + 1]]
-        ends = [int(e) + 1 for e in edges if not flowing[e + 1]]
-        if n and flowing[0] and tr.run_start is None:
-            starts.insert(0, 0)
-        events = sorted([(s, 1) for s in starts] + [(e, 0) for e in ends])
-        for idx, is_start in events:
-            if is_start:
-                tr.run_start = chunk.start + idx
-                tr.run_item = _item_at(chunk, idx)
-            elif tr.run_start is not None:
-                self._close_run(tr, chunk.start + idx, problems)
-        if tr.run_start is not None:  # an open run already too long is caught now, not at its end
-            self._check_width(tr, chunk.start + n - tr.run_start, problems)
-
-    def _scan_constant(
-        self, tr: _CoilTrack, chunk: Chunk, offset: int, n: int, volts: float, problems: list[Problem]
-    ) -> None:
-        """The same checks in closed form for ``n`` samples from ``offset`` where the current does not change.
-
-        Sequences are mostly constant pulses and waits; the accumulator then evolves as
-        H[n] = aⁿ·H[0] + I²·Δt·(1 − aⁿ)/(1 − a), monotonically towards I²·Δt/(1 − a), so its
-        peak over the run is at one of its ends.
-        """
-        start = chunk.start + offset
-        current = (tr.gain * volts + tr.offset) * tr.sign
-        mag = abs(current)
-        self._check_current(tr, chunk, offset, mag, problems)
-        x = tr.dt / tr.limits.cooling_tau_s
-        tr.i2t = math.exp(-n * x) * tr.i2t + current * current * tr.dt * math.expm1(-n * x) / math.expm1(-x)
-        self._check_i2t(tr, chunk, offset + n - 1, tr.i2t, problems)
-        flowing = mag > tr.flow_a
-        if flowing and tr.run_start is None:
-            tr.run_start = start
-            tr.run_item = _item_at(chunk, offset)
-        elif not flowing and tr.run_start is not None:
-            self._close_run(tr, start, problems)
-        if tr.run_start is not None:
-            self._check_width(tr, start + n - tr.run_start, problems)
-
-    # ---- the checks both paths share ----------------------------------------------------
-
-    @staticmethod
-    def _check_current(tr: _CoilTrack, chunk: Chunk, offset: int, peak: float, problems: list[Problem]) -> None:
-        lim = tr.limits.max_current_a
-        if peak > lim + tr.tolerance_a and "current" not in tr.tripped:
-            tr.tripped.add("current")
+    def _output_range(self, compiled: CompiledSequence) -> list[Problem]:
+        """The card's range, on every quantised level and ramp end (a ramp's samples lie between its ends)."""
+        plan = compiled.plan
+        lo, hi = self.rig.daq.min_v, self.rig.daq.max_v
+        rq0, rq1 = plan.ramp_q(compiled.quantiser)
+        volts = np.concatenate([plan.levels, rq0, rq1], axis=0)
+        problems = []
+        for row in np.flatnonzero((volts < lo).any(axis=0) | (volts > hi).any(axis=0)).tolist():
+            worst = float(np.abs(volts[:, row]).max())
             problems.append(
                 Problem(
-                    loc=_locate(chunk, offset),
-                    message=f"coil {tr.name} current {peak:.4g} A exceeds its limit {lim:g} A",
-                    value=round(peak, 6),
-                    limit=lim,
+                    loc="items",
+                    message=f"channel {compiled.channels[row]} outside [{lo:g}, {hi:g}] V",
+                    value=worst,
+                    limit=[lo, hi],
                 )
             )
+        return problems
 
-    @staticmethod
-    def _check_i2t(tr: _CoilTrack, chunk: Chunk, offset: int, value: float, problems: list[Problem]) -> None:
-        """``value`` is the accumulator's highest value in the span, reached at ``offset``."""
-        tr.peak_i2t = max(tr.peak_i2t, value)
-        lim = tr.limits
-        if value > lim.i2t_budget_a2s and "i2t" not in tr.tripped:
-            tr.tripped.add("i2t")
-            problems.append(
-                Problem(
-                    loc=_locate(chunk, offset),
-                    message=(
-                        f"coil {tr.name} I²t {value:.4g} A²s exceeds its budget "
-                        f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
-                    ),
-                    value=round(value, 6),
-                    limit=lim.i2t_budget_a2s,
+    def _starts(self, compiled: CompiledSequence, now_s: float) -> dict[str, _ScanStart]:
+        """Each coil's accumulator cooled to ``now_s`` and its recent pulses, in samples before it."""
+        rate = compiled.sample_rate_hz
+        i2t = self.i2t_now(now_s)
+        out = {}
+        with self._lock:
+            for name, st in self._state.items():
+                window = self.rig.coil_limits(name).duty_window_s
+                recent = _recent(st.on_s, now_s - window)
+                out[name] = _ScanStart(
+                    i2t=i2t[name],
+                    hist_s=np.array([min(0, round((a - now_s) * rate)) for a, _ in recent], dtype=np.int64),
+                    hist_e=np.array([min(0, round((b - now_s) * rate)) for _, b in recent], dtype=np.int64),
                 )
+        return out
+
+    def _scan(
+        self, compiled: CompiledSequence, name: str, start: _ScanStart, until: int
+    ) -> tuple[float, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One coil through :func:`~daqctl.interlock_scan.scan_coil` over the first ``until`` samples."""
+        rig = self.rig
+        coil = rig.coil_by_name[name]
+        assert coil.channel is not None
+        conv = rig.converter_by_channel[coil.channel]
+        row = rig.channel_index[coil.channel]
+        lim: CoilLimits = rig.coil_limits(name)
+        plan = compiled.plan
+        q = compiled.quantiser
+        rate = compiled.sample_rate_hz
+        window = max(1, round(lim.duty_window_s * rate))
+        level_a = coil.sign * (conv.gain_a_per_v * plan.levels[:, row] + conv.offset_a)
+        # Room for every pulse one duty window can hold (each takes a sample and a gap), or for
+        # every pulse the plan can make at all, whichever is fewer.
+        per_rec = np.where(plan.rec_ref >= 0, 1, plan.rec_n // 2 + 1)
+        cum = np.concatenate([[0], np.cumsum(per_rec)])
+        pulses_max = int(np.sum((cum[plan.blk_first + plan.blk_count] - cum[plan.blk_first]) * plan.blk_repeat))
+        capacity = min(window // 2 + 3, pulses_max + 3) + len(start.hist_s) + 2
+        result: tuple[float, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = scan_coil(
+            np.ascontiguousarray(level_a),
+            np.ascontiguousarray(plan.ramp_v0[:, row]),
+            np.ascontiguousarray(plan.ramp_v1[:, row]),
+            plan.rec_n,
+            plan.rec_ref,
+            plan.rec_item,
+            plan.blk_first,
+            plan.blk_count,
+            plan.blk_repeat,
+            until,
+            conv.gain_a_per_v,
+            conv.offset_a,
+            float(coil.sign),
+            q.lsb,
+            float(q.min_code),
+            float(q.max_code),
+            1.0 / rate,
+            lim.cooling_tau_s,
+            start.i2t,
+            # The DAC rounds to the nearest code: a commanded value exactly at the limit may come
+            # out half a code above it.
+            lim.max_current_a + abs(conv.gain_a_per_v) * q.lsb * 0.5 + 1e-9,
+            lim.i2t_budget_a2s,
+            lim.max_pulse_ms * 1e-3 * rate + 0.5,
+            rig.min_off_ms(name) * 1e-3 * rate,
+            window,
+            lim.max_duty,
+            FLOW_THRESHOLD_A,
+            start.hist_s,
+            start.hist_e,
+            capacity,
+        )
+        return result
+
+    def _problem(self, name: str, kind: int, item: int, value: float, rate: float, gaps: int) -> Problem:
+        lim = self.rig.coil_limits(name)
+        loc = f"items[{item}]"
+        if kind == TRIP_CURRENT:
+            return Problem(
+                loc=loc,
+                message=f"coil {name} current {value:.4g} A exceeds its limit {lim.max_current_a:g} A",
+                value=round(value, 6),
+                limit=lim.max_current_a,
             )
-
-    @staticmethod
-    def _check_width(tr: _CoilTrack, length: int, problems: list[Problem]) -> None:
-        """A run of ``length`` samples of flowing current against the coil's pulse-width limit."""
-        if length > tr.limits.max_pulse_ms * 1e-3 / tr.dt + 0.5 and "width" not in tr.tripped:
-            tr.tripped.add("width")
-            width_ms = length * tr.dt * 1e3
-            problems.append(
-                Problem(
-                    loc=f"items[{tr.run_item}]",
-                    message=(
-                        f"coil {tr.name} carries current for {width_ms:.4g} ms without a break, "
-                        f"longer than its {tr.limits.max_pulse_ms:g} ms limit"
-                    ),
-                    value=round(width_ms, 6),
-                    limit=tr.limits.max_pulse_ms,
-                )
+        if kind == TRIP_I2T:
+            return Problem(
+                loc=loc,
+                message=(
+                    f"coil {name} I²t {value:.4g} A²s exceeds its budget "
+                    f"{lim.i2t_budget_a2s:g} A²s (τ {lim.cooling_tau_s:g} s)"
+                ),
+                value=round(value, 6),
+                limit=lim.i2t_budget_a2s,
             )
-
-    def _close_run(self, tr: _CoilTrack, end: int, problems: list[Problem]) -> None:
-        start = tr.run_start
-        assert start is not None
-        tr.run_start = None
-        length = end - start
-        lim = tr.limits
-        self._check_width(tr, length, problems)
-        # Duty over the window ending at this run's end: on-time only grows while current flows,
-        # so the worst window of any sequence ends at the end of one of its runs.
-        tr.intervals.append((start, end))
-        tr.on_total += length
-        lo = end - tr.window
-        while tr.intervals and tr.intervals[0][1] <= lo:
-            a, b = tr.intervals.popleft()
-            tr.on_total -= b - a
-        on = tr.on_total - max(0, lo - tr.intervals[0][0]) if tr.intervals else 0
-        duty = on / tr.window
-        tr.worst_duty = max(tr.worst_duty, duty)
-        if duty > lim.max_duty + 1e-12 and "duty" not in tr.tripped:
-            tr.tripped.add("duty")
-            problems.append(
-                Problem(
-                    loc=f"items[{tr.run_item}]",
-                    message=(f"coil {tr.name} duty {duty:.1%} over {lim.duty_window_s:g} s exceeds {lim.max_duty:.0%}"),
-                    value=round(duty, 6),
-                    limit=lim.max_duty,
-                )
+        if kind == TRIP_WIDTH:
+            width_ms = value / rate * 1e3
+            min_off = self.rig.min_off_ms(name)
+            bridged = (
+                f" ({gaps} gap(s) shorter than its {min_off:.3g} ms minimum off-time do not end a pulse: "
+                "through the converter's lag the coil still carries current)"
+                if gaps
+                else ""
             )
-        if start >= 0 or end > 0:
-            tr.kept.append((max(start, 0), end))
+            return Problem(
+                loc=loc,
+                message=(
+                    f"coil {name} carries current for {width_ms:.4g} ms without a break, "
+                    f"longer than its {lim.max_pulse_ms:g} ms limit{bridged}"
+                ),
+                value=round(width_ms, 6),
+                limit=lim.max_pulse_ms,
+            )
+        return Problem(
+            loc=loc,
+            message=f"coil {name} duty {value:.1%} over {lim.duty_window_s:g} s exceeds {lim.max_duty:.0%}",
+            value=round(value, 6),
+            limit=lim.max_duty,
+        )
 
 
-def _item_at(chunk: Chunk, offset: int) -> int:
-    for off, n, item in chunk.spans:
-        if off <= offset < off + n:
-            return item
-    return -1
-
-
-def _locate(chunk: Chunk, offset: int) -> str:
-    return f"items[{_item_at(chunk, offset)}]"
+def _recent(pulses: list[tuple[float, float]], since_s: float) -> list[tuple[float, float]]:
+    """The pulses ending after ``since_s``, and the last one in any case (a short gap may continue it)."""
+    out = [p for p in pulses[:-1] if p[1] > since_s]
+    if pulses:
+        out.append(pulses[-1])
+    return out
 
 
 def _unique(problems: list[Problem]) -> list[Problem]:

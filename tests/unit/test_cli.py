@@ -22,7 +22,10 @@ def test_run_json_summary(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["duration_s"] == pytest.approx(0.93001)
     assert out["samples_per_channel"] == 93001 and out["sample_rate_hz"] == 100000
     assert out["pulse_count"] == 44
-    assert out["peak_current_a"]["A1.x"] == 7.0 and out["peak_current_a"]["A1.y"] == 1.0
+    # the current the card plays: the DAC's nearest code to 7 A and to 1 A (at 1 A/V, no offset)
+    lsb = 20 / 65536
+    assert out["peak_current_a"]["A1.x"] == round(7.0 / lsb) * lsb == pytest.approx(7.0, abs=lsb / 2)
+    assert out["peak_current_a"]["A1.y"] == round(1.0 / lsb) * lsb
     assert 0.8 < out["i2t_headroom"]["A1.x"] < 1.0
     assert out["final_corners"] == {"A1": "x+y-", "A2": "x+y-", "A3": "x+y-", "A4": "x+y-"}
     assert out["outcome"] == "completed"

@@ -43,6 +43,26 @@ def test_quantised_to_16_bit_codes(rig_2x2: Rig) -> None:
     assert abs(v[0, 0] - -3.3) <= LSB / 2 and abs(v[0, c.samples_per_channel - 2] - 9.7) <= LSB / 2
 
 
+def test_peak_current_is_what_the_card_plays(rig_2x2: Rig, rig_series: Rig) -> None:
+    # Issue 10, item 4: the DAC's nearest code to 7 A, not the commanded 7 A.
+    c = compile_sequence(rig_2x2, seq({"type": "pulse", "coils": ["A1.x"], "current_a": -7.0}))
+    assert c.summary.peak_current_a["A1.x"] == round(7.0 / LSB) * LSB != 7.0
+    assert c.summary.peak_current_a["A1.x"] == np.abs(c.coil_currents(c.volts())["A1.x"]).max()
+    # a coil that is never driven still carries its converter's offset at 0 V (ao1: 2 mA)
+    idle = compile_sequence(rig_series, seq({"type": "wait", "ms": 5}))
+    assert idle.summary.peak_current_a == {"A1.x": 0.0, "A2.x": 0.0, "A1.y": 0.002, "A2.y": 0.002}
+    ramp = compile_sequence(
+        rig_series, seq({"type": "ramp", "coils": ["A1.x", "A2.x"], "from_a": 0.0, "to_a": 1, "ms": 1})
+    )
+    assert ramp.summary.peak_current_a["A1.y"] == 0.002
+
+
+def test_a_ramp_of_one_sample_is_refused(rig_2x2: Rig) -> None:
+    # both end points must be samples: one sample would play only from_a
+    with pytest.raises(SequenceError, match=r"items\[0\]\.ms: a ramp's first and last sample are its end points"):
+        compile_sequence(rig_2x2, seq({"type": "ramp", "coils": ["A1.x"], "from_a": 0, "to_a": 7, "ms": 0.01}))
+
+
 def test_every_buffer_ends_with_an_all_zero_sample(rig_2x2: Rig) -> None:
     c = compile_sequence(rig_2x2, seq({"type": "pulse", "coils": ["A1.x", "A2.y"], "current_a": -4, "width_ms": 5}))
     assert np.all(c.volts()[:, -1] == 0.0)

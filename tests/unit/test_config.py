@@ -105,3 +105,30 @@ def test_model_copy_refreshes_cached_lookups(rig_series: Rig) -> None:
     copy = rig_series.model_copy(update={"converters": conv})
     assert copy.converter_by_channel["ao0"].gain_a_per_v == 2.0
     assert rig_series.converter_by_channel["ao0"].gain_a_per_v == 0.5
+
+
+def test_a_converter_offset_beyond_the_flow_threshold_is_refused() -> None:
+    # Issue 10, item 2: with 0 V in, a 3 A offset would drive 3 A through every wait, zero and
+    # e-stop. Refused (rather than counted) because such a current never ends: the coil would
+    # be "carrying current" 100 % of the time, and no sequence could ever pass the duty check.
+    text = SERIES_RIG.replace("offset_a = 0.002", "offset_a = 3.0")
+    with pytest.raises(ConfigError) as e:
+        load_rig_text(text, "offset.toml")
+    (line,) = e.value.lines()
+    assert line.startswith("converters[1].offset_a: offset 3 A is beyond ±0.01 A")
+    assert "calibrate the converter's zero" in line
+    for ok in ("0.01", "-0.01", "0.0"):
+        assert load_rig_text(SERIES_RIG.replace("offset_a = 0.002", f"offset_a = {ok}")).converters[
+            1
+        ].offset_a == float(ok)
+
+
+def test_min_off_time_derives_from_the_converter_lag_or_is_set(rig_2x2: Rig, rig_series: Rig) -> None:
+    # τ·ln(I_max / 10 mA): 0.5 ms · ln(1000) on the shipped rig's 10 A coils
+    assert rig_2x2.min_off_ms("A1.x") == pytest.approx(3.4539, abs=1e-4)
+    assert rig_series.min_off_ms("A1.x") == 0.0  # no lag declared: the current follows the card
+    text = SERIES_RIG.replace(
+        'name = "A1.x"\nchannel = "ao0"', 'name = "A1.x"\nchannel = "ao0"\nlimits = {min_off_ms = 7}'
+    )
+    rig = load_rig_text(text + "\n[limits]\nmin_off_ms = 2.5\n")
+    assert rig.min_off_ms("A1.x") == 7.0 and rig.min_off_ms("A2.x") == 2.5

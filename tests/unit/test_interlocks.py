@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 from typing import Any
 
+import numpy as np
 import pytest
 
 from daqctl.compiler import compile_sequence
@@ -13,7 +16,8 @@ from daqctl.controller import RigController
 from daqctl.errors import EStopLatched, InterlockTripped
 from daqctl.interlocks import Interlocks
 from daqctl.player import play
-from daqctl.sequence import parse_sequence
+from daqctl.sequence import parse_sequence, parse_sequence_json
+from tests.interlock_oracle import judge
 
 #: One coil per channel, unity-gain converters: limits are the only thing that can refuse.
 PLAIN_RIG = """
@@ -95,13 +99,73 @@ def test_pulse_width_limit_counts_back_to_back_pulses_as_one() -> None:
     p = err.problems[0]
     assert p.loc == "items[0]" and p.value == pytest.approx(40.0) and p.limit == 30.0
     assert "carries current for 40 ms without a break" in p.message
-    # a 1 ms gap makes them two pulses of 20 ms
-    ok = seq(
+    # Converters without lag (lag_ms = 0): the current follows the card at once, so a 1 ms gap
+    # makes them two pulses of 20 ms.
+    gap_1ms = seq(
         {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 2, "width_ms": 20},
         {"type": "wait", "ms": 1},
         {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": -2, "width_ms": 20},
     )
-    Interlocks(rig).check(compile_sequence(rig, ok), 0.0)
+    Interlocks(rig).check(compile_sequence(rig, gap_1ms), 0.0)
+
+
+def lagged_rig(**limits: float) -> Rig:
+    """The shipped rigs' converters: a 0.5 ms first-order lag (min off-time 0.5 ms · ln(10 A / 10 mA) = 3.45 ms)."""
+    extra = "\n".join(f"{k} = {v}" for k, v in limits.items())
+    text = PLAIN_RIG.replace('channel = "ao0"\n[[converters]]', 'channel = "ao0"\nlag_ms = 0.5\n[[converters]]')
+    text = text.replace('channel = "ao1"\n[array]', 'channel = "ao1"\nlag_ms = 0.5\n[array]')
+    return load_rig_text(text + f"\n[limits]\n{extra}\n")
+
+
+def test_a_gap_shorter_than_the_converters_lag_allows_does_not_end_a_pulse() -> None:
+    # Through a 0.5 ms lag, 2 A decays to 2·e^(−1/0.5) = 0.27 A in a 1 ms gap: the coil never stops
+    # carrying current, so the two 20 ms pulses are one of 41 ms (the old assertion that a 1 ms
+    # gap makes two pulses held only for converters without lag).
+    rig = lagged_rig(max_pulse_ms=30.0)
+    assert rig.min_off_ms("A1.x") == pytest.approx(0.5 * math.log(1000))
+    pulse = {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 2, "width_ms": 20}
+    err = tripped(rig, seq(pulse, {"type": "wait", "ms": 1}, dict(pulse, current_a=-2)))
+    assert {(p.loc, p.value, p.limit) for p in err.problems} == {("items[0]", 41.0, 30.0)}
+    assert "3.45 ms minimum off-time" in err.problems[0].message
+    # 4 ms is longer than the minimum off-time: two pulses.
+    Interlocks(rig).check(compile_sequence(rig, seq(pulse, {"type": "wait", "ms": 4}, dict(pulse, current_a=-2))), 0.0)
+    # A rig may set its own minimum off-time, per coil.
+    strict = load_rig_text(
+        PLAIN_RIG.replace('name = "A1.x"\nchannel = "ao0"', 'name = "A1.x"\nchannel = "ao0"\nlimits = {min_off_ms = 5}')
+        + "\n[limits]\nmax_pulse_ms = 30.0\n"
+    )
+    err = tripped(strict, seq(pulse, {"type": "wait", "ms": 4}, dict(pulse, current_a=-2)))
+    assert [p.message.split(" carries")[0] for p in err.problems] == ["coil A1.x"]
+
+
+def test_five_100ms_pulses_with_10us_gaps_are_one_pulse_of_500ms(rig_2x2: Rig) -> None:
+    # Issue 10, item 1: duty 0.5 and I²t well inside, but the coil carries 5 A for 500 ms.
+    pulse = {"type": "pulse", "coils": ["A1.x"], "current_a": 5, "width_ms": 100}
+    gap = {"type": "wait", "ms": 0.01}
+    err = tripped(rig_2x2, seq(pulse, gap, pulse, gap, pulse, gap, pulse, gap, pulse))
+    (p,) = err.problems
+    assert p.loc == "items[0]" and p.limit == 100.0 and p.value == pytest.approx(500.04)
+    assert p.message.startswith("coil A1.x carries current for 500 ms without a break, longer than its 100 ms limit")
+    # gaps longer than the minimum off-time (3.45 ms on this rig): five pulses, accepted
+    wide = {"type": "wait", "ms": 4}
+    ok = Interlocks(rig_2x2).check(
+        compile_sequence(rig_2x2, seq(pulse, wide, pulse, wide, pulse, wide, pulse, wide, pulse)), 0.0
+    )
+    assert ok.duty_peak["A1.x"] == pytest.approx(0.5)
+
+
+def test_a_pulse_continues_across_sequences_through_a_short_gap(rig_2x2: Rig) -> None:
+    from daqctl.backends import build_simulator
+
+    c = build_simulator(rig_2x2, physics=False)
+    with c:
+        sixty = seq({"type": "pulse", "coils": ["A1.x"], "current_a": 5, "width_ms": 60})
+        c.run(sixty)
+        c.driver.advance_idle(0.001)  # 1 ms later: the coil still carries current (min off-time 3.45 ms)
+        with pytest.raises(InterlockTripped, match=r"coil A1\.x carries current for 121 ms without a break"):
+            c.run(sixty)
+        c.driver.advance_idle(0.004)
+        c.run(sixty)
 
 
 def test_i2t_trips_within_one_sequence_at_the_right_item() -> None:
@@ -193,21 +257,99 @@ def test_summary_headroom_is_the_fraction_left(sim: RigController) -> None:
     assert s.i2t_headroom["A1.y"] == pytest.approx(1 - 0.02 / 100, abs=0.0002)
 
 
-def test_closed_form_runs_agree_with_the_per_sample_path(monkeypatch: pytest.MonkeyPatch, rig_2x2: Rig) -> None:
-    import daqctl.interlocks as il_mod
-
-    doc = seq(
-        dict(STEP_X, repeat=3),
-        {"type": "ramp", "coils": ["A1.x"], "from_a": 0, "to_a": 5, "ms": 30},
-        {"type": "wait", "ms": 300},
-        dict(STEP_X, direction="-", repeat=2),
+def test_the_closed_form_check_agrees_with_a_per_sample_oracle() -> None:
+    # Steps, a ramp through zero, waits and raw pulses on a rig with offsets, lag and tight limits.
+    text = PLAIN_RIG.replace(
+        'channel = "ao0"\n[[converters]]', 'channel = "ao0"\noffset_a = 0.008\nlag_ms = 0.3\n[[converters]]'
     )
-    compiled = compile_sequence(rig_2x2, doc)
-    fast = Interlocks(rig_2x2).check(compiled, 0.0)
-    monkeypatch.setattr(il_mod, "RUN_FAST_PATH_RATIO", 10**12)  # every chunk per sample
-    slow = Interlocks(rig_2x2).check(compiled, 0.0)
-    for coil in fast.i2t_end:
-        assert fast.i2t_end[coil] == pytest.approx(slow.i2t_end[coil], rel=1e-9)
-        assert fast.i2t_peak[coil] == pytest.approx(slow.i2t_peak[coil], rel=1e-9)
-        assert fast.duty_peak[coil] == slow.duty_peak[coil]
-        assert fast.on_intervals_s[coil] == slow.on_intervals_s[coil]
+    text = text.replace('channel = "ao1"\n[array]', 'channel = "ao1"\ngain_a_per_v = 0.7\noffset_a = -0.01\n[array]')
+    rig = load_rig_text(
+        text + "\n[limits]\nmax_pulse_ms = 1000\ni2t_budget_a2s = 1000\nmax_duty = 1.0\ncooling_tau_s = 0.05\n"
+    )
+    doc = seq(
+        {"type": "ramp", "coils": ["A1.x", "A2.x"], "from_a": -3, "to_a": 5, "ms": 30},
+        {"type": "wait", "ms": 300},
+        {"type": "pulse", "coils": ["A1.x"], "current_a": 0.012, "width_ms": 7},
+        {"type": "wait", "ms": 1},
+        {"type": "pulse", "coils": ["A2.x"], "current_a": 6.5, "width_ms": 35},
+        {"type": "wait", "ms": 0.5},
+        {"type": "ramp", "coils": ["A1.x"], "from_a": 4, "to_a": 0, "ms": 12},
+    )
+    compiled = compile_sequence(rig, doc)
+    checked = Interlocks(rig).check(compiled, 0.0)
+    for coil, v in judge(rig, compiled.volts()).items():
+        assert checked.i2t_peak[coil] == pytest.approx(v.i2t_peak, rel=1e-9)
+        assert checked.i2t_end[coil] == pytest.approx(v.i2t_end, rel=1e-9)
+        assert checked.duty_peak[coil] == pytest.approx(v.duty_peak, abs=1e-12)
+        assert compiled.summary.peak_current_a[coil] == pytest.approx(v.peak_a, abs=1e-12)
+
+
+def test_repeated_blocks_are_judged_as_if_expanded(rig_2x2: Rig) -> None:
+    # The same steps as one repeated block and as separate items: the same verdict, to rounding.
+    one = compile_sequence(rig_2x2, seq(dict(STEP_X, repeat=40)))
+    many = compile_sequence(rig_2x2, seq(*[dict(STEP_X)] * 40))
+    assert len(one.plan.rec_n) < 20 < len(many.plan.rec_n)
+    a, b = Interlocks(rig_2x2).check(one, 0.0), Interlocks(rig_2x2).check(many, 0.0)
+    for coil in a.i2t_end:
+        assert a.i2t_peak[coil] == pytest.approx(b.i2t_peak[coil], rel=1e-12)
+        assert a.duty_peak[coil] == b.duty_peak[coil]
+    assert one.summary == dataclasses.replace(many.summary)
+    assert np.array_equal(one.volts(), many.volts())
+
+
+def offset_rig(offset_a: float, **limits: float) -> Rig:
+    text = PLAIN_RIG.replace(
+        'channel = "ao0"\n[[converters]]', f'channel = "ao0"\noffset_a = {offset_a}\n[[converters]]'
+    )
+    extra = "\n".join(f"{k} = {v}" for k, v in limits.items())
+    return load_rig_text(text + f"\n[limits]\n{extra}\n")
+
+
+def test_the_idle_current_is_counted_in_i2t_within_and_between_sequences() -> None:
+    # 0 V is not 0 A: with 0 V in, the converter on ao0 delivers its 10 mA offset for ever.
+    rig = offset_rig(0.01, i2t_budget_a2s=1e-3, cooling_tau_s=5.0, max_duty=1.0, max_pulse_ms=1000)
+    idle = 0.01**2 * 5.0  # the steady state of dH/dt = I₀² − H/τ: 5e-4 A²s, half this coil's budget
+    from daqctl.backends import build_simulator
+
+    c = build_simulator(rig, physics=False)
+    with c:
+        assert c.status()["i2t_headroom"]["A1.x"] == pytest.approx(1 - idle / 1e-3, rel=1e-9)
+        wait = c.validate(seq({"type": "wait", "ms": 5000}))  # a 5 s wait carries the offset throughout
+        assert wait.i2t_headroom["A1.x"] == pytest.approx(0.5, rel=1e-6)
+        assert wait.peak_current_a["A1.x"] == pytest.approx(0.01, abs=1e-15)
+        assert wait.i2t_headroom["A2.x"] == 1.0  # ao1's converter has no offset
+        # 30 mA for 1 s on top of the idle heat: refused (a cold coil would take it: 8.2e-4 A²s)
+        with pytest.raises(InterlockTripped, match=r"coil A1\.x I²t"):
+            c.run(seq({"type": "pulse", "coils": ["A1.x"], "current_a": 0.03, "width_ms": 1000}))
+        c.run(seq({"type": "pulse", "coils": ["A1.x"], "current_a": 0.012, "width_ms": 200}))
+        c.driver.advance_idle(100.0)  # 20 τ later: back to the idle level, not to zero
+        assert c.status()["i2t_headroom"]["A1.x"] == pytest.approx(1 - idle / 1e-3, rel=1e-6)
+
+
+def test_no_threshold_scaled_by_the_offset_hides_a_small_current() -> None:
+    # 12 mA for 150 ms on a converter with a 10 mA offset: above the 10 mA flow threshold, so a
+    # 150 ms pulse (a threshold of 1.5·|offset| = 15 mA would have hidden it).
+    rig = offset_rig(0.01, max_pulse_ms=100)
+    err = tripped(rig, seq({"type": "pulse", "coils": ["A1.x"], "current_a": 0.012, "width_ms": 150}))
+    assert [(p.loc, p.value, p.limit) for p in err.problems] == [("items[0]", 150.0, 100.0)]
+
+
+def test_checking_costs_segments_not_duration(sim: RigController) -> None:
+    # Issue 10, item 7: this 137-byte document is 3500 s of device time (175 000 pulses).
+    text = (
+        '{"items": [{"type": "step", "axis": "x", "direction": "+", "driving_a": 3, "holding_a": 1, '
+        '"return_a": 7, "repeat": 35000}], "name": "h"}'
+    )
+    assert len(text) == 137
+    sim.validate(seq({"type": "wait", "ms": 1}))  # the scan is compiled (numba, cached on disk) once
+    t0 = time.perf_counter()
+    long = sim.validate(parse_sequence_json(text))
+    t_steps = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    wait = sim.validate(seq({"type": "wait", "ms": 3_599_000}))
+    t_wait = time.perf_counter() - t0
+    assert long.duration_s == pytest.approx(3500.00001) and long.pulse_count == 175_000
+    assert wait.duration_s == pytest.approx(3599.00001)
+    assert t_steps < 1.0 and t_wait < 1.0, (t_steps, t_wait)
+    # continuous 3 A / 7 A stepping settles near its steady I²t: the whole hour is judged
+    assert 0.3 < long.i2t_headroom["A1.x"] < 0.5

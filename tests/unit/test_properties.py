@@ -1,11 +1,15 @@
 """Property tests over random sequences: nothing emitted exceeds a limit, every buffer ends at 0 V,
-and a rejected sequence writes nothing."""
+and a rejected sequence writes nothing. An independent per-sample oracle (tests/interlock_oracle.py)
+judges every sequence: the interlocks refuse exactly what it finds over a limit, and a played
+sequence's I²t headroom, duty and peak current are the oracle's, on rigs with converter offsets too."""
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
@@ -14,21 +18,33 @@ from daqctl.config import Rig, load_rig, load_rig_text
 from daqctl.errors import DaqctlError, InterlockTripped, SequenceError
 from daqctl.sequence import parse_sequence
 from tests.conftest import RIGS, SERIES_RIG
+from tests.interlock_oracle import borderline, breaches, judge
 
 RIG_2X2 = load_rig(RIGS / "daa-2x2.toml")
 # Tight limits so that random sequences trip every interlock often.
 _text = (RIGS / "daa-2x2.toml").read_text()
-TIGHT = load_rig_text(
+TIGHT_TEXT = (
     _text[: _text.index("[limits]")] + "[limits]\nmax_current_a = 6.0\nmax_pulse_ms = 30\n"
     "i2t_budget_a2s = 1.5\ncooling_tau_s = 0.5\nduty_window_s = 0.1\nmax_duty = 0.45\n"
     + _text[_text.index("[array]") :]
 )
+TIGHT = load_rig_text(TIGHT_TEXT)
 SERIES = load_rig_text(SERIES_RIG)
+# Converters with offsets up to the bound (idle current), gains off unity, and the tight limits.
+_offsets = iter([0.01, -0.004, 0.0, 0.007, -0.01, 0.003, 0.0, -0.0065])
+_gains = iter([1.0, 1.25, 0.9, 1.0, 1.1, 1.0, 1.3, 0.95])
+OFFSET = load_rig_text(
+    re.sub(
+        r"gain_a_per_v = 1\.0\noffset_a = 0\.0",
+        lambda _: f"gain_a_per_v = {next(_gains)}\noffset_a = {next(_offsets)}",
+        TIGHT_TEXT,
+    )
+)
 COILS_2X2 = [c.name for c in RIG_2X2.coils]
 COILS_SERIES = [c.name for c in SERIES.coils] + ["Z9.x"]
 
 amps = st.floats(min_value=-10, max_value=10, allow_nan=False).map(lambda a: round(a, 3))
-ms = st.sampled_from([0.5, 1.0, 5.0, 10.0, 20.0, 25.0, 40.0, 0.123])
+ms = st.sampled_from([0.01, 0.5, 1.0, 3.0, 4.0, 5.0, 10.0, 20.0, 25.0, 40.0, 0.123])
 
 
 def items(coils: list[str]) -> st.SearchStrategy[dict[str, Any]]:
@@ -72,17 +88,40 @@ def sequences(coils: list[str]) -> st.SearchStrategy[dict[str, Any]]:
     )
 
 
+#: Problem message → the limit it reports.
+_KINDS = (("I²t", "i2t"), ("without a break", "width"), ("duty", "duty"), ("exceeds its limit", "current"))
+
+
+def _reported(e: InterlockTripped) -> set[tuple[str, str]]:
+    out = set()
+    for p in e.problems:
+        coil = p.message.split()[1]
+        out.add((coil, next(kind for needle, kind in _KINDS if needle in p.message)))
+    return out
+
+
 def _check_played(rig: Rig, doc: dict[str, Any]) -> None:
     c = build_simulator(rig, physics=False, record=True)
     with c:
         zeros_after_open = c.driver.zero_writes
+        verdicts = None
         try:
             sequence = parse_sequence(doc)
+            # The oracle judges, sample by sample, what the card would play (tests/interlock_oracle.py).
+            verdicts = judge(rig, c.compile(sequence).volts())
             summary = c.run(sequence)
         except (SequenceError, InterlockTripped) as e:
             event(f"refused: {type(e).__name__}")
             assert e.problems, "a refusal must say what and where"
             assert all(p.loc or p.message for p in e.problems)
+            if isinstance(e, InterlockTripped):
+                assert verdicts is not None
+                if not borderline(rig, verdicts):
+                    expected = breaches(rig, verdicts)
+                    if e.code == "interlock.current":  # refused on the commanded currents, before the scan
+                        assert {b for b in expected if b[1] == "current"} == _reported(e)
+                    else:
+                        assert expected == _reported(e), (expected, e.problems)
             # rejected: not one sample reached the card, and it never left 0 V
             assert c.driver.recorded()[1].shape[1] == 0
             assert c.driver.all_zero()
@@ -97,20 +136,13 @@ def _check_played(rig: Rig, doc: dict[str, Any]) -> None:
         assert np.all(volts[:, -1] == 0.0), "every buffer ends at 0 V"
         assert c.driver.all_zero()
         assert volts.min() >= rig.daq.min_v and volts.max() <= rig.daq.max_v
-        lsb = rig.daq.lsb_v
-        for coil in rig.coils:
-            if coil.channel is None:
-                continue
-            conv = rig.converter_by_channel[coil.channel]
-            current = conv.gain_a_per_v * volts[rig.channel_index[coil.channel]] + conv.offset_a
-            limit = rig.coil_limits(coil.name)
-            assert np.abs(current).max() <= limit.max_current_a + abs(conv.gain_a_per_v) * lsb / 2 + 1e-9
-            # longest run of flowing current within the pulse-width limit
-            flowing = np.abs(current) > max(0.01, 1.5 * abs(conv.offset_a))
-            if flowing.any():
-                edges = np.flatnonzero(np.diff(np.concatenate([[0], flowing.astype(np.int8), [0]])))
-                runs = edges[1::2] - edges[::2]
-                assert runs.max() / rig.daq.sample_rate_hz * 1e3 <= limit.max_pulse_ms + 1e-6
+        assert verdicts is not None and verdicts == judge(rig, volts)  # checked what was played
+        assert borderline(rig, verdicts) or not breaches(rig, verdicts)
+        for coil, v in verdicts.items():
+            budget = rig.coil_limits(coil).i2t_budget_a2s
+            assert summary.i2t_headroom[coil] == pytest.approx(1 - v.i2t_peak / budget, abs=2e-6)
+            assert summary.duty_peak[coil] == pytest.approx(v.duty_peak, abs=1e-6)
+            assert summary.peak_current_a[coil] == pytest.approx(v.peak_a, abs=1e-12)
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -129,6 +161,14 @@ def test_random_sequences_against_tight_limits(doc: dict[str, Any]) -> None:
 @given(sequences(COILS_SERIES))
 def test_random_sequences_on_a_series_wired_rig(doc: dict[str, Any]) -> None:
     _check_played(SERIES, doc)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(sequences(COILS_2X2))
+def test_random_sequences_on_converters_with_offsets(doc: dict[str, Any]) -> None:
+    # Every converter delivers its offset at 0 V: the oracle counts it in I²t, duty and peak.
+    assert {c.offset_a for c in OFFSET.converters} >= {0.01, -0.01, 0.007}
+    _check_played(OFFSET, doc)
 
 
 @settings(max_examples=60, deadline=None)

@@ -1,0 +1,293 @@
+# mypy: disable-error-code="misc,untyped-decorator"
+# (numba's @njit is untyped: "untyped-decorator" and "misc" are the only codes relaxed here.)
+"""The interlocks' scan of one coil over a compiled plan: one numba-compiled loop over its records.
+
+Why compiled, and why over records: the cost of checking must grow with the number
+of segments, not with the duration. A constant level (a pulse, a wait, the idle
+0 V) is judged in closed form however long it lasts; only a ramp is walked sample
+by sample, on the very codes the card will play (:func:`daqctl.compiler.ramp_volts`
+and :class:`~daqctl.compiler.Quantiser`, computed here with the same expressions).
+A block repeated 35 000 times is 35 000 passes over its few records, a few ns each.
+
+What one scan judges, on the coil current ``I = sign·(gain·V + offset)``:
+
+* ``|I|`` against the coil's limit (plus half a DAC code of rounding);
+* the leaky I²t accumulator ``dH/dt = I² − H/τ``, exact per sample:
+  ``H[k] = a·H[k−1] + I[k]²·Δt``, ``a = exp(−Δt/τ)``; over ``n`` samples of a constant
+  ``I``: ``H ← aⁿ·H + I²·Δt·(1 − aⁿ)/(1 − a)``, monotone, so its peak is at an end;
+* pulses: runs where ``|I|`` exceeds the flow threshold; a gap shorter than the coil's
+  minimum off-time does not end a run (through the converter's lag the coil still
+  carries current), so the width of a pulse spans such gaps;
+* duty: the on-time of the pulses in the window ending at each pulse's end (the worst
+  window of any history ends at the end of a pulse), against ``max_duty``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Indices into the integer state of one scan.
+RUN_OPEN = 0  # 1 while a pulse is open
+RUN_START = 1  # its first sample
+RUN_END = 2  # one past its last sample with current flowing
+RUN_ITEM = 3  # item it started in (CARRIED: an earlier sequence's)
+HEAD = 4  # ring buffer of closed pulses within the duty window: first entry
+COUNT = 5  # entries
+ON_TOTAL = 6  # their summed length, samples
+RUN_GAPS = 7  # gaps shorter than the minimum off-time inside the open pulse
+_STATE = 8
+
+#: Indices of the limits a scan reports the first breach of.
+TRIP_CURRENT = 0
+TRIP_I2T = 1
+TRIP_WIDTH = 2
+TRIP_DUTY = 3
+#: Slot of the values array holding the gaps the width breach's pulse spans.
+WIDTH_GAPS = 4
+NO_TRIP = -2
+#: Item of a pulse carried over from an earlier sequence (accepted then; judged again only if extended).
+CARRIED = -1
+
+
+@njit(cache=True, error_model="numpy")
+def _push(st: np.ndarray, buf_s: np.ndarray, buf_e: np.ndarray, start: int, end: int) -> None:
+    cap = buf_s.shape[0]
+    k = (st[HEAD] + st[COUNT]) % cap
+    buf_s[k] = start
+    buf_e[k] = end
+    st[COUNT] += 1
+    st[ON_TOTAL] += end - start
+
+
+@njit(cache=True, error_model="numpy")
+def _close(
+    st: np.ndarray,
+    buf_s: np.ndarray,
+    buf_e: np.ndarray,
+    window: int,
+    max_width: float,
+    max_duty: float,
+    trip_item: np.ndarray,
+    trip_value: np.ndarray,
+    duty_peak: np.ndarray,
+) -> None:
+    """End the open pulse: its width, then the duty of the window ending with it."""
+    start, end, item = st[RUN_START], st[RUN_END], st[RUN_ITEM]
+    st[RUN_OPEN] = 0
+    _push(st, buf_s, buf_e, start, end)
+    if item == CARRIED:
+        return
+    if end - start > max_width and trip_item[TRIP_WIDTH] == NO_TRIP:
+        trip_item[TRIP_WIDTH] = item
+        trip_value[TRIP_WIDTH] = end - start
+        trip_value[WIDTH_GAPS] = st[RUN_GAPS]
+    lo = end - window
+    cap = buf_s.shape[0]
+    while st[COUNT] > 0 and buf_e[st[HEAD]] <= lo:
+        h = st[HEAD]
+        st[ON_TOTAL] -= buf_e[h] - buf_s[h]
+        st[HEAD] = (h + 1) % cap
+        st[COUNT] -= 1
+    on = st[ON_TOTAL]
+    if st[COUNT] > 0:
+        on -= max(0, lo - buf_s[st[HEAD]])
+    duty = on / window
+    if duty > duty_peak[0]:
+        duty_peak[0] = duty
+    if duty > max_duty + 1e-12 and trip_item[TRIP_DUTY] == NO_TRIP:
+        trip_item[TRIP_DUTY] = item
+        trip_value[TRIP_DUTY] = duty
+
+
+@njit(cache=True, error_model="numpy")
+def _flowing(
+    st: np.ndarray,
+    buf_s: np.ndarray,
+    buf_e: np.ndarray,
+    start: int,
+    end: int,
+    item: int,
+    min_off: float,
+    window: int,
+    max_width: float,
+    max_duty: float,
+    trip_item: np.ndarray,
+    trip_value: np.ndarray,
+    duty_peak: np.ndarray,
+) -> None:
+    """Samples ``start … end - 1`` carry current: extend the open pulse across a short gap, or begin one."""
+    if st[RUN_OPEN] == 1:
+        gap = start - st[RUN_END]
+        if gap == 0 or gap < min_off:
+            st[RUN_END] = end
+            if gap > 0:
+                st[RUN_GAPS] += 1
+            if st[RUN_ITEM] == CARRIED:
+                st[RUN_ITEM] = item
+            return
+        _close(st, buf_s, buf_e, window, max_width, max_duty, trip_item, trip_value, duty_peak)
+    st[RUN_OPEN] = 1
+    st[RUN_START] = start
+    st[RUN_END] = end
+    st[RUN_ITEM] = item
+    st[RUN_GAPS] = 0
+
+
+@njit(cache=True, error_model="numpy")
+def scan_coil(
+    level_a: np.ndarray,
+    ramp_v0: np.ndarray,
+    ramp_v1: np.ndarray,
+    rec_n: np.ndarray,
+    rec_ref: np.ndarray,
+    rec_item: np.ndarray,
+    blk_first: np.ndarray,
+    blk_count: np.ndarray,
+    blk_repeat: np.ndarray,
+    until: int,
+    gain: float,
+    offset: float,
+    sign: float,
+    lsb: float,
+    min_code: float,
+    max_code: float,
+    dt: float,
+    tau_s: float,
+    i2t0: float,
+    max_a: float,
+    budget: float,
+    max_width: float,
+    min_off: float,
+    window: int,
+    max_duty: float,
+    flow_a: float,
+    hist_s: np.ndarray,
+    hist_e: np.ndarray,
+    capacity: int,
+) -> tuple[float, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Judge one coil over the first ``until`` samples of a plan (see :class:`daqctl.compiler.Plan`).
+
+    Args:
+        level_a: The coil's current at each constant level of the plan, A.
+        ramp_v0, ramp_v1: Its channel's volts at each ramp's first and last sample.
+        hist_s, hist_e: Pulses of earlier sequences, in samples before this one's start
+            (``≤ 0``), in time order; the last may be continued across a short gap.
+        capacity: Room for the pulses that can lie within one duty window.
+
+    Returns:
+        The accumulator at the end and its peak (A²·s), the highest duty, per limit the item
+        of its first breach (``NO_TRIP``) and the value (A, A²·s, samples, fraction; then the
+        short gaps inside the pulse that broke the width limit), and the
+        pulses to carry forward (start, end samples; the last one is the last pulse).
+    """
+    st = np.zeros(_STATE, np.int64)
+    buf_s = np.empty(capacity, np.int64)
+    buf_e = np.empty(capacity, np.int64)
+    trip_item = np.full(4, NO_TRIP, np.int64)
+    trip_value = np.zeros(5)
+    duty_peak = np.zeros(1)
+    nh = hist_s.shape[0]
+    for k in range(nh - 1):
+        _push(st, buf_s, buf_e, hist_s[k], hist_e[k])
+    if nh > 0:
+        st[RUN_OPEN] = 1
+        st[RUN_START] = hist_s[nh - 1]
+        st[RUN_END] = hist_e[nh - 1]
+        st[RUN_ITEM] = CARRIED
+        st[RUN_GAPS] = 0
+    x = dt / tau_s
+    a = math.exp(-x)
+    one_minus_a = -math.expm1(-x)
+    h = i2t0
+    peak = i2t0
+    pos = 0
+    for b in range(blk_first.shape[0]):
+        if pos >= until:
+            break
+        for _ in range(blk_repeat[b]):
+            if pos >= until:
+                break
+            for j in range(blk_first[b], blk_first[b] + blk_count[b]):
+                if pos >= until:
+                    break
+                full = rec_n[j]
+                n = min(full, until - pos)
+                ref = rec_ref[j]
+                item = rec_item[j]
+                constant = ref >= 0
+                v0 = 0.0
+                v1 = 0.0
+                if constant:
+                    cur = level_a[ref]
+                else:
+                    r = -1 - ref
+                    v0 = ramp_v0[r]
+                    v1 = ramp_v1[r]
+                    if v0 == v1:  # this coil's channel holds still while others ramp
+                        constant = True
+                        code = min(max(np.rint(v0 / lsb), min_code), max_code)
+                        cur = sign * (gain * (code * lsb + 0.0) + offset)
+                if constant:
+                    mag = abs(cur)
+                    if mag > max_a:
+                        if trip_item[TRIP_CURRENT] == NO_TRIP:
+                            trip_item[TRIP_CURRENT] = item
+                        trip_value[TRIP_CURRENT] = max(trip_value[TRIP_CURRENT], mag)
+                    h = math.exp(-n * x) * h + cur * cur * dt * (-math.expm1(-n * x)) / one_minus_a
+                    if h > peak:
+                        peak = h
+                    if h > budget and trip_item[TRIP_I2T] == NO_TRIP:
+                        trip_item[TRIP_I2T] = item
+                        trip_value[TRIP_I2T] = h
+                    if mag > flow_a:
+                        _flowing(
+                            st, buf_s, buf_e, pos, pos + n, item, min_off, window, max_width, max_duty,
+                            trip_item, trip_value, duty_peak,
+                        )  # fmt: skip
+                else:
+                    den = max(full - 1, 1)
+                    on_from = -1
+                    for k in range(n):
+                        # The renderer's sample k (compiler.ramp_volts, Quantiser.array), bit for bit.
+                        v = v0 + (v1 - v0) * (k / den)
+                        code = min(max(np.rint(v / lsb), min_code), max_code)
+                        cur = sign * (gain * (code * lsb + 0.0) + offset)
+                        mag = abs(cur)
+                        if mag > max_a:
+                            if trip_item[TRIP_CURRENT] == NO_TRIP:
+                                trip_item[TRIP_CURRENT] = item
+                            trip_value[TRIP_CURRENT] = max(trip_value[TRIP_CURRENT], mag)
+                        h = a * h + cur * cur * dt
+                        if h > peak:
+                            peak = h
+                        if h > budget and trip_item[TRIP_I2T] == NO_TRIP:
+                            trip_item[TRIP_I2T] = item
+                            trip_value[TRIP_I2T] = h
+                        if mag > flow_a:
+                            if on_from < 0:
+                                on_from = pos + k
+                        elif on_from >= 0:
+                            _flowing(
+                                st, buf_s, buf_e, on_from, pos + k, item, min_off, window, max_width, max_duty,
+                                trip_item, trip_value, duty_peak,
+                            )  # fmt: skip
+                            on_from = -1
+                    if on_from >= 0:
+                        _flowing(
+                            st, buf_s, buf_e, on_from, pos + n, item, min_off, window, max_width, max_duty,
+                            trip_item, trip_value, duty_peak,
+                        )  # fmt: skip
+                pos += n
+    if st[RUN_OPEN] == 1:
+        _close(st, buf_s, buf_e, window, max_width, max_duty, trip_item, trip_value, duty_peak)
+    count = st[COUNT]
+    out_s = np.empty(count, np.int64)
+    out_e = np.empty(count, np.int64)
+    cap = buf_s.shape[0]
+    for k in range(count):
+        out_s[k] = buf_s[(st[HEAD] + k) % cap]
+        out_e[k] = buf_e[(st[HEAD] + k) % cap]
+    return h, peak, duty_peak[0], trip_item, trip_value, out_s, out_e
