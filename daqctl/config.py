@@ -31,6 +31,7 @@ from pydantic import (
 
 from daqctl.errors import ConfigError, Problem
 from daqctl.rig_physics import PhysicsConfig
+from daqctl.rig_planner import PlannerConfig
 
 #: The four stable corners of an MPM in its cavity: the side of the stroke it
 #: rests on along x and along y (seed 001 §2.1: "four equilibrium positions").
@@ -226,6 +227,8 @@ class Rig(_Strict):
     coils: list[CoilConfig] = Field(min_length=1)
     limits: CoilLimits = Field(default_factory=CoilLimits)
     physics: PhysicsConfig | None = None
+    #: How trajectories are planned (step table, object, reachable area): :mod:`daqctl.rig_planner`.
+    planner: PlannerConfig | None = None
 
     @model_validator(mode="after")
     def _cross_check(self) -> Rig:

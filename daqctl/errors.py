@@ -111,3 +111,10 @@ class OutputsUnknown(DaqError):
 
 class PlanningError(DaqctlError):
     """The trajectory planner could not find a path; detail keeps the geometry."""
+
+    def within(self, prefix: str) -> PlanningError:
+        """The same error with every problem located inside ``prefix`` (``trajectory.targets_um[1]``)."""
+        problems = [
+            Problem(f"{prefix}.{p.loc}" if p.loc else prefix, p.message, p.value, p.limit) for p in self.problems
+        ]
+        return type(self)(self.message, problems, code=self.code)

@@ -1,0 +1,125 @@
+"""The trajectory document: where the object is, where it must go, what to avoid (JSON; CLI, REST, page).
+
+::
+
+    {"start_um": [4950, 4950], "targets_um": [[4950, 4691], [5246, 4691]],
+     "obstacles": [{"rect_um": [6000, 3000, 7000, 8000]}, {"circle_um": [3000, 3000, 500]}],
+     "safety_margin_um": 1000, "holding_a": 1.0, "object_um": [22000, 22000],
+     "replan_every_steps": null}
+
+Positions are the object's centre in µm in the array's frame (the frame of the rig's
+``array.actuators[*].position_mm``). Checked here: types, finiteness, ordering of the
+rectangles' corners, unknown fields; what depends on the rig and the step table (reachable
+area, holding currents the table has) is checked by the planner, which names the field.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from daqctl.config import validation_problems
+from daqctl.errors import PlanningError, Problem
+from daqctl.jsonio import loads_strict
+
+#: Largest coordinate accepted, µm (10 m): a typo in units is caught here.
+MAX_UM = 1e7
+
+Um = Annotated[float, Field(ge=-MAX_UM, le=MAX_UM, allow_inf_nan=False)]
+PosUm = Annotated[float, Field(gt=0, le=MAX_UM, allow_inf_nan=False)]
+Point = tuple[Um, Um]
+
+
+class Obstacle(BaseModel):
+    """A region the object's footprint must stay out of: a rectangle or a circle, µm."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: ``[x0, y0, x1, y1]`` with x0 < x1, y0 < y1.
+    rect_um: tuple[Um, Um, Um, Um] | None = None
+    #: ``[cx, cy, r]``.
+    circle_um: tuple[Um, Um, PosUm] | None = None
+    #: A label for messages and the page ("screw", "gripper").
+    name: Annotated[str, Field(min_length=1, max_length=100)] | None = None
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> Obstacle:
+        if (self.rect_um is None) == (self.circle_um is None):
+            raise ValueError("give exactly one of rect_um or circle_um")
+        r = self.rect_um
+        if r is not None and not (r[0] < r[2] and r[1] < r[3]):
+            raise ValueError("rect_um: must be [x0, y0, x1, y1] with x0 < x1 and y0 < y1")
+        return self
+
+    def describe(self, index: int) -> str:
+        """``obstacles[1] 'screw' (circle at (3000, 3000) µm, r 500 µm)`` for messages."""
+        label = f"obstacles[{index}]" + (f" {self.name!r}" if self.name else "")
+        if self.rect_um is not None:
+            x0, y0, x1, y1 = self.rect_um
+            return f"{label} (rectangle [{x0:g}, {y0:g}, {x1:g}, {y1:g}] µm)"
+        assert self.circle_um is not None
+        cx, cy, rr = self.circle_um
+        return f"{label} (circle at ({cx:g}, {cy:g}) µm, r {rr:g} µm)"
+
+
+class Trajectory(BaseModel):
+    """Targets to visit in order, obstacles to avoid, and how to drive (seed 001 §4.2)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: Annotated[str, Field(max_length=200)] | None = None
+    #: Where the object's centre is now; omit it when the service knows the plate's position.
+    start_um: Point | None = None
+    targets_um: list[Point] = Field(min_length=1, max_length=1000)
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=200)
+    #: Distance the object's footprint keeps from every obstacle (1 mm in seed 001 Fig. 8).
+    safety_margin_um: Annotated[float, Field(ge=0, le=MAX_UM, allow_inf_nan=False)] = 1000.0
+    #: Holding current of every step (1 A in seed 001 §5.3–5.4: straighter steps).
+    holding_a: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 1.0
+    #: The object's footprint ``[w, h]`` µm (default: the rig's conveyed object; ``[0, 0]``: a point).
+    object_um: tuple[Annotated[float, Field(ge=0, le=MAX_UM)], Annotated[float, Field(ge=0, le=MAX_UM)]] | None = None
+    #: Closed loop: measure the position after every N steps and re-plan the rest from it.
+    replan_every_steps: Annotated[int, Field(ge=1, le=100_000)] | None = None
+    #: What the search minimises: ``energy`` (Σ I²·t, ties by step count) or ``steps`` (ties by energy).
+    objective: Literal["energy", "steps"] = "energy"
+
+
+def parse_trajectory(data: object, source: str = "<trajectory>") -> Trajectory:
+    """Validate a decoded JSON document as a :class:`Trajectory`, in strict mode.
+
+    Strict: ``"3"`` is not 3 µm and ``true`` is not 1 A; a document means one thing only.
+
+    Raises:
+        PlanningError: one problem per fault, located as ``targets_um[2][0]``.
+    """
+    try:
+        text = json.dumps(data, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise PlanningError(
+            f"{source}: not a JSON document: {e}", [Problem(loc="", message=str(e))], code="trajectory.json"
+        ) from None
+    return _validate(text, source)
+
+
+def _validate(text: str | bytes, source: str) -> Trajectory:
+    try:
+        return Trajectory.model_validate_json(text, strict=True)
+    except ValidationError as e:
+        problems = validation_problems(e)
+        raise PlanningError(
+            f"{source}: invalid trajectory ({len(problems)} problem(s))", problems, code="trajectory.invalid"
+        ) from None
+
+
+def parse_trajectory_json(text: str | bytes, source: str = "<trajectory>") -> Trajectory:
+    """Parse JSON text with the one strict reader (duplicate keys, NaN/Infinity refused, located)
+    and validate it strictly as a :class:`Trajectory`.
+
+    Raises:
+        JsonInputError: the text is not JSON that reads one way only.
+        PlanningError: the document is not a valid trajectory.
+    """
+    loads_strict(text, source)
+    return _validate(text, source)
