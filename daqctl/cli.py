@@ -4,7 +4,8 @@ Bad input (malformed JSON, unknown coil, over-limit current, NaN, a bad rig) exi
 non-zero with one clear line per problem, before any driver is opened: nothing
 is written to any channel.
 
-Exit codes: 0 ok; 2 bad input (rig or sequence); 3 an interlock refused it;
+Exit codes: 0 ok; 2 bad input (rig, sequence, trajectory, step table; an unreachable target);
+3 an interlock refused it;
 4 the DAQ failed (outputs left at 0 V); 1 anything else.
 """
 
@@ -19,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from daqctl.config import Rig, load_rig
-from daqctl.errors import ConfigError, DaqctlError, DaqError, InterlockTripped, SequenceError
+from daqctl.errors import ConfigError, DaqctlError, DaqError, InterlockTripped, PlanningError, SequenceError
 from daqctl.models import SequenceSummary
 from daqctl.sequence import Sequence, parse_sequence_json
 
@@ -258,6 +259,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--sim-speed", type=float, dest="sim_speed", help="device seconds per wall second (default: virtual time)"
     )
     g.set_defaults(func=cmd_sim_grpc_server)
+
+    from daqctl.cli_planner import add_parsers  # step-table, plan
+
+    add_parsers(sub, rig_arg, backend_args)
     return p
 
 
@@ -270,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
     except DaqctlError as e:
         for line in e.lines():
             print(f"error: {line}", file=sys.stderr)
-        if isinstance(e, (ConfigError, SequenceError)):
+        if isinstance(e, (ConfigError, SequenceError, PlanningError)):
             return EXIT_INPUT
         if isinstance(e, InterlockTripped):
             return EXIT_INTERLOCK

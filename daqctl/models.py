@@ -21,6 +21,42 @@ class PlateMotion(BaseModel):
     )
 
 
+class CameraReading(BaseModel):
+    """A position the closed loop measured and re-planned from."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    after_step: int = Field(description="steps played before it (0: the start)")
+    position_um: list[float]
+    by: str = Field(description="simulated camera, or the token that posted it")
+
+
+class TrajectoryResult(BaseModel):
+    """What a trajectory did, step by step (a trajectory job's summary, ``daqctl plan --run``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    targets_um: list[list[float]]
+    start_um: list[float]
+    predicted_um: list[list[float]] = Field(
+        description="the start, then after each played step: where the plan in force expected it"
+    )
+    measured_um: list[list[float] | None] = Field(
+        description="the start, then after each played step: the simulated plate (null where not measured)"
+    )
+    camera_um: list[CameraReading] = Field(default_factory=list, description="readings the closed loop used")
+    final_position_um: list[float] | None = Field(description="measured at the end")
+    final_error_um: list[float] | None = Field(description="[ex, ey] = last target − final position")
+    step_end_rmse_um: list[float] | None = Field(
+        default=None, description="[x, y] RMSE of the measured step ends against the predicted ones"
+    )
+    steps: int = Field(description="displacement steps played")
+    replans: int = Field(description="re-plans from a measured position (closed loop)")
+    replan_every_steps: int | None = None
+    energy_a2s: float = Field(description="Σ I²·t of the played steps as planned, A²·s")
+    cooling_wait_s: float = Field(default=0.0, description="0 V waits the thermal interlocks asked for")
+
+
 class SequenceSummary(BaseModel):
     """What a sequence does (validate) or did (run)."""
 
@@ -44,6 +80,7 @@ class SequenceSummary(BaseModel):
     estop_latched: bool | None = Field(
         default=None, description="validate only: the e-stop is latched, so a job of it would be held until reset"
     )
+    trajectory: TrajectoryResult | None = Field(default=None, description="a trajectory's positions, step by step")
 
 
 class Located(BaseModel):

@@ -1,0 +1,341 @@
+"""Run a trajectory on a rig: plan, compile to core sequences, play them, measure, re-plan.
+
+Open loop (seed 001 §5.4): the plan's steps are played as planned, in chunks (one chunk,
+or a few steps each for live progress), each chunk a core sequence document compiled and
+checked by the interlocks like any other (:meth:`RigController.run`).
+
+Closed loop (``replan_every_steps: N``, the paper's future work): after every N steps the
+executor takes a fresh position from its :class:`~daqctl.execution.positions.PositionSource`
+and plans the rest from there. At each target it measures once more and corrects again
+(``max_rounds`` times at most) until what is left is below what a correction step can do.
+
+The executor never bypasses anything: every sample it causes goes through the controller.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from daqctl.config import Rig
+from daqctl.controller import RigController
+from daqctl.errors import PlanningError, Problem
+from daqctl.execution.cooling import run_cooled
+from daqctl.execution.positions import CameraPlant, PositionReading, PositionSource, SimCamera
+from daqctl.models import CameraReading, PlateMotion, SequenceSummary, TrajectoryResult
+from daqctl.planner.geometry import plate_start_um
+from daqctl.planner.models import Plan, PlannedStep
+from daqctl.planner.plan import Planner, compile_steps
+from daqctl.planner.trajectory import Trajectory
+from daqctl.sequence import parse_sequence
+
+Point = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class StepEvent:
+    """Progress after one played step (the service's ``trajectory`` event)."""
+
+    step: int
+    steps_total: int
+    target: int
+    predicted_um: list[float]
+    measured_um: list[float] | None
+
+
+def sim_camera(controller: RigController) -> SimCamera | None:
+    """The simulator's camera in the array's frame, when the controller drives a simulated plant."""
+    plant = controller.plant
+    if isinstance(plant, CameraPlant):
+        return SimCamera(plant, plate_start_um(controller.rig))
+    return None
+
+
+def sim_rig_starting_at(rig: Rig, start_um: tuple[float, float] | None) -> Rig:
+    """The rig with its simulated plate starting at ``start_um`` (array frame): on the simulator the
+    object is where the trajectory says it is."""
+    if start_um is None or rig.physics is None:
+        return rig
+    plate = rig.physics.plate.model_copy(update={"start_center_mm": (start_um[0] / 1000.0, start_um[1] / 1000.0)})
+    return rig.model_copy(update={"physics": rig.physics.model_copy(update={"plate": plate})})
+
+
+def plate_now_um(controller: RigController) -> Point | None:
+    """The simulated plate's true centre in the array's frame (``None`` on a real rig)."""
+    if controller.plant is None:
+        return None
+    x, y, _turn = controller.plant.plate_pose()
+    ox, oy = plate_start_um(controller.rig)
+    return (ox + x, oy + y)
+
+
+class TrajectoryExecutor:
+    """Plays trajectories through one controller.
+
+    Args:
+        controller: The rig's controller (open).
+        planner: The planner (its step table and rig).
+        source: Where positions come from (closed loop; the start when ``start_um`` is omitted).
+        position_timeout_s: How long to wait for a fresh position.
+        max_rounds: Measure-and-correct rounds at a target before moving on.
+        max_cooling_s: Longest 0 V wait for the coils to cool before one chunk.
+    """
+
+    def __init__(
+        self,
+        controller: RigController,
+        planner: Planner,
+        *,
+        source: PositionSource | None = None,
+        position_timeout_s: float = 5.0,
+        max_rounds: int = 4,
+        max_cooling_s: float = 120.0,
+    ) -> None:
+        self.controller = controller
+        self.planner = planner
+        self.source = source
+        self.position_timeout_s = position_timeout_s
+        self.max_rounds = max_rounds
+        self.max_cooling_s = max_cooling_s
+
+    def start_of(self, traj: Trajectory) -> Point:
+        """The trajectory's start: as given, else the latest position the source has.
+
+        Raises:
+            PlanningError: neither is known.
+        """
+        if traj.start_um is not None:
+            return (float(traj.start_um[0]), float(traj.start_um[1]))
+        if self.source is not None:
+            r = self.source.latest() or self.source.read(after_s=-math.inf, timeout_s=self.position_timeout_s)
+            return r.position_um
+        raise PlanningError(
+            "start_um: required (no position of the object is known: no camera, none posted)",
+            [Problem(loc="start_um", message="required: no position of the object is known")],
+            code="trajectory.start",
+        )
+
+    def plan(self, traj: Trajectory) -> Plan:
+        """Plan ``traj`` from its start and the controller's tracked corners."""
+        return self.planner.plan(traj, start_um=self.start_of(traj), corners=dict(self.controller.corners))
+
+    def run(
+        self,
+        traj: Trajectory,
+        *,
+        chunk_steps: int | None = None,
+        on_step: Callable[[StepEvent], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> SequenceSummary:
+        """Play ``traj``; block until done, stopped or failed.
+
+        Args:
+            traj: The trajectory.
+            chunk_steps: Open loop: steps per played sequence (default: all in one).
+            on_step: Called after each played step (from this thread).
+            should_stop: Checked before each chunk; ``True`` ends the run (outcome ``aborted``).
+
+        Raises:
+            PlanningError: no plan (unreachable target, ...); nothing was played.
+            PositionTimeout: closed loop without a fresh position; the steps before were played.
+            DaqctlError: as :meth:`RigController.run`.
+        """
+        closed = traj.replan_every_steps is not None
+        if closed and self.source is None:
+            raise PlanningError(
+                "replan_every_steps: a closed loop needs positions (the simulator's camera, or POST /api/v1/positions)",
+                [Problem(loc="replan_every_steps", message="no position source on this backend")],
+                code="trajectory.no_position",
+            )
+        start = self.start_of(traj)
+        plan = self.planner.plan(traj, start_um=start, corners=dict(self.controller.corners))
+        targets = [(float(t[0]), float(t[1])) for t in traj.targets_um]
+        chunk = traj.replan_every_steps or chunk_steps or max(1, plan.step_count)
+        played: list[PlannedStep] = []
+        predicted: list[list[float]] = [list(start)]
+        now = plate_now_um(self.controller)
+        measured: list[list[float] | None] = [list(now) if now is not None else None]
+        camera: list[CameraReading] = []
+        summaries: list[SequenceSummary] = []
+        replans = 0
+        cooling = 0.0
+        rounds: dict[int, int] = {}
+        remaining = list(plan.steps)
+        plan_pred = plan.predicted_um
+        idx = 0
+        outcome = "completed"
+        while remaining:
+            if should_stop is not None and should_stop():
+                outcome = "aborted"
+                break
+            part = remaining[:chunk]
+            doc = compile_steps(part, self.planner.table, name=traj.name)
+            assert doc is not None
+            summary, waited = run_cooled(
+                self.controller, parse_sequence(doc, "the planned sequence"), max_wait_s=self.max_cooling_s
+            )
+            t_after = time.monotonic()
+            summaries.append(summary)
+            cooling += waited
+            ends = _step_ends(summary, self.controller)
+            n_played = len(part) if summary.outcome == "completed" else min(len(part), len(ends or []))
+            for i in range(n_played):
+                played.append(part[i])
+                predicted.append(list(plan_pred[idx + i + 1]))
+                measured.append(list(ends[i]) if ends is not None and i < len(ends) else None)
+                if on_step is not None:
+                    on_step(
+                        StepEvent(
+                            step=len(played),
+                            steps_total=len(played) + len(remaining) - i - 1,
+                            target=part[i].target,
+                            predicted_um=predicted[-1],
+                            measured_um=measured[-1],
+                        )
+                    )
+            if summary.outcome != "completed":
+                outcome = summary.outcome or "aborted"
+                break
+            remaining = remaining[len(part) :]
+            idx += len(part)
+            if not closed:
+                continue
+            assert self.source is not None
+            reading = self.source.read(after_s=t_after, timeout_s=self.position_timeout_s)
+            camera.append(CameraReading(after_step=len(played), position_um=list(reading.position_um), by=reading.by))
+            k = part[-1].target
+            if not remaining or remaining[0].target != k:  # leg k is done: count a measure-and-correct round
+                rounds[k] = rounds.get(k, 0) + 1
+            first = k + 1 if rounds.get(k, 0) > self.max_rounds else k
+            if first >= len(targets):
+                break
+            plan = self.planner.plan(
+                traj,
+                start_um=reading.position_um,
+                corners=dict(self.controller.corners),
+                first_target=first,
+                measured_start=True,
+            )
+            replans += 1
+            remaining = list(plan.steps)
+            plan_pred = plan.predicted_um
+            idx = 0
+        final = self._final_position(measured, camera)
+        result = TrajectoryResult(
+            targets_um=[list(t) for t in targets],
+            start_um=list(start),
+            predicted_um=predicted,
+            measured_um=measured,
+            camera_um=camera,
+            final_position_um=list(final) if final is not None else None,
+            final_error_um=[targets[-1][0] - final[0], targets[-1][1] - final[1]] if final is not None else None,
+            step_end_rmse_um=_rmse(predicted, measured),
+            steps=len(played),
+            replans=replans,
+            replan_every_steps=traj.replan_every_steps,
+            energy_a2s=sum(s.energy_a2s for s in played),
+            cooling_wait_s=cooling,
+        )
+        return _merge(summaries, self.controller, outcome, result)
+
+    def _final_position(self, measured: list[list[float] | None], camera: list[CameraReading]) -> Point | None:
+        """The simulated plate if known, else a last camera reading (taken now when none is fresh)."""
+        if measured and measured[-1] is not None:
+            return (measured[-1][0], measured[-1][1])
+        if camera:
+            return (camera[-1].position_um[0], camera[-1].position_um[1])
+        if self.source is not None:
+            r: PositionReading = self.source.read(after_s=time.monotonic(), timeout_s=self.position_timeout_s)
+            return r.position_um
+        return None
+
+
+def _step_ends(summary: SequenceSummary, controller: RigController) -> list[Point] | None:
+    """The simulated plate after each step of a played chunk, array frame (``None``: no plate reported)."""
+    plate = summary.plate
+    if plate is None or plate.final_position_um is None:
+        return None
+    ox, oy = plate_start_um(controller.rig)
+    steps = np.asarray(plate.steps_um, dtype=np.float64).reshape(-1, 2)
+    end = np.asarray(plate.final_position_um, dtype=np.float64)
+    first = end - np.asarray(plate.displacement_um, dtype=np.float64)
+    pos = first + np.cumsum(steps, axis=0)
+    return [(ox + float(p[0]), oy + float(p[1])) for p in pos]
+
+
+def _rmse(predicted: list[list[float]], measured: list[list[float] | None]) -> list[float] | None:
+    pairs = [(p, m) for p, m in zip(predicted[1:], measured[1:], strict=True) if m is not None]
+    if not pairs:
+        return None
+    d = np.array([[m[0] - p[0], m[1] - p[1]] for p, m in pairs])
+    return [float(np.sqrt(np.mean(d[:, 0] ** 2))), float(np.sqrt(np.mean(d[:, 1] ** 2)))]
+
+
+def _merge(
+    summaries: list[SequenceSummary], controller: RigController, outcome: str, result: TrajectoryResult
+) -> SequenceSummary:
+    """One summary for every chunk played: sums, worst headroom and duty, first and last corners."""
+    rig = controller.rig
+    if not summaries:
+        corners = dict(controller.corners)
+        return SequenceSummary(
+            duration_s=0.0,
+            samples_per_channel=0,
+            sample_rate_hz=rig.daq.sample_rate_hz,
+            pulse_count=0,
+            ramp_count=0,
+            step_count=0,
+            channels=list(rig.daq.channels),
+            peak_current_a={},
+            i2t_headroom={
+                k: round(v, 6) for k, v in controller.interlocks.headroom(controller.driver.clock_s()).items()
+            },
+            duty_peak={},
+            initial_corners=corners,
+            final_corners=corners,
+            outcome=outcome,
+            trajectory=result,
+        )
+    first, last = summaries[0], summaries[-1]
+    peak: dict[str, float] = {}
+    head: dict[str, float] = {}
+    duty: dict[str, float] = {}
+    for s in summaries:
+        for k, v in s.peak_current_a.items():
+            peak[k] = max(peak.get(k, 0.0), v)
+        for k, v in s.i2t_headroom.items():
+            head[k] = min(head.get(k, 1.0), v)
+        for k, v in s.duty_peak.items():
+            duty[k] = max(duty.get(k, 0.0), v)
+    plate = None
+    plates = [s.plate for s in summaries if s.plate is not None]
+    if plates and last.plate is not None:
+        plate = PlateMotion(
+            displacement_um=[sum(p.displacement_um[0] for p in plates), sum(p.displacement_um[1] for p in plates)],
+            steps_um=[st for p in plates for st in p.steps_um],
+            final_position_um=last.plate.final_position_um,
+            camera_position_um=last.plate.camera_position_um,
+            final_rotation_mrad=last.plate.final_rotation_mrad,
+        )
+    return SequenceSummary(
+        duration_s=sum(s.duration_s for s in summaries),
+        samples_per_channel=sum(s.samples_per_channel for s in summaries),
+        sample_rate_hz=first.sample_rate_hz,
+        pulse_count=sum(s.pulse_count for s in summaries),
+        ramp_count=sum(s.ramp_count for s in summaries),
+        step_count=sum(s.step_count for s in summaries),
+        channels=first.channels,
+        peak_current_a=peak,
+        i2t_headroom=head,
+        duty_peak=duty,
+        initial_corners=first.initial_corners,
+        final_corners=last.final_corners,
+        outcome=outcome,
+        plate=plate,
+        simulated_corners=last.simulated_corners,
+        trajectory=result,
+    )
