@@ -18,6 +18,7 @@ from daqctl.service.auth import TokenAuth, load_or_create_token
 from daqctl.service.events import EventBus
 from daqctl.service.journal import Journal
 from daqctl.service.scheduler import Scheduler, SchedulerLimits
+from daqctl.service.trajectories import TrajectoryService
 
 log = logging.getLogger("daqctl.api")
 
@@ -33,6 +34,7 @@ class Container:
     scheduler: Scheduler
     auth: TokenAuth
     bus: EventBus
+    trajectories: TrajectoryService
 
     def begin_shutdown(self) -> None:
         """SIGTERM: abort the running job (outputs to 0 V) and end the event streams so uvicorn can stop."""
@@ -79,6 +81,9 @@ async def open_container(settings: ServiceSettings) -> Container:
         ),
     )
     auth = build_auth(settings)
+    trajectories = TrajectoryService.for_rig(
+        controller, settings.rig_path, step_table=settings.step_table, position_timeout_s=settings.position_timeout_s
+    )
     # On the simulator, play 10 ms of 0 A once so its physics is compiled before the first job.
     warm_up = (
         parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]})
@@ -96,4 +101,5 @@ async def open_container(settings: ServiceSettings) -> Container:
             "sim_speed": settings.sim_speed,
         },
     )
-    return Container(settings=settings, scheduler=scheduler, auth=auth, bus=bus)
+    trajectories.warm_up()
+    return Container(settings=settings, scheduler=scheduler, auth=auth, bus=bus, trajectories=trajectories)

@@ -12,11 +12,13 @@ from pydantic import ValidationError
 from api.container import Container
 from api.metrics import Metrics
 from api.settings import ServiceSettings
+from daqctl.jsonio import loads_strict
 from daqctl.service.auth import Principal
 from daqctl.service.errors import NotReady
 from daqctl.service.events import EventBus
-from daqctl.service.models import JobRequest
+from daqctl.service.models import JobRequest, PlanRequest
 from daqctl.service.scheduler import Scheduler
+from daqctl.service.trajectories import TrajectoryService
 
 bearer = HTTPBearer(auto_error=False, description="a viewer or operator token")
 
@@ -97,3 +99,24 @@ async def get_job_request(request: Request, body: Annotated[JobRequest, Body()])
 
 
 JobRequestDep = Annotated[JobRequest, Depends(get_job_request)]
+
+
+def get_trajectories(container: ContainerDep) -> TrajectoryService:
+    """Planning and trajectory jobs on this rig (its step table)."""
+    return container.trajectories
+
+
+TrajectoriesDep = Annotated[TrajectoryService, Depends(get_trajectories)]
+
+
+async def get_plan_request(request: Request, body: Annotated[PlanRequest, Body()]) -> PlanRequest:
+    """The trajectory document, validated again in strict mode on the raw JSON (as :func:`get_job_request`)."""
+    raw = await request.body()
+    loads_strict(raw, "request body")  # duplicate keys, NaN/Infinity: refused, located
+    try:
+        return PlanRequest.model_validate_json(raw, strict=True)
+    except ValidationError as e:
+        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+
+
+PlanRequestDep = Annotated[PlanRequest, Depends(get_plan_request)]

@@ -26,6 +26,7 @@ from daqctl.errors import (
     EStopLatched,
     InterlockTripped,
     OutputsUnknown,
+    PlanningError,
     SequenceError,
 )
 from daqctl.models import Located
@@ -57,6 +58,7 @@ STATUS_BY_ERROR: tuple[tuple[type[DaqctlError], int], ...] = (
     (OutputsUnknown, 409),
     (InterlockTripped, 422),
     (SequenceError, 422),
+    (PlanningError, 422),
     (DaqError, 503),
     (ConfigError, 500),
     (DaqctlError, 500),

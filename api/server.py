@@ -23,7 +23,21 @@ from api.container import Container, open_container
 from api.errors import install_error_handlers
 from api.metrics import Metrics
 from api.middleware import RequestMiddleware
-from api.routers import estop, events, health, jobs, metrics, openapi, rig, sequences, session, status, ui, waveform
+from api.routers import (
+    estop,
+    events,
+    health,
+    jobs,
+    metrics,
+    openapi,
+    rig,
+    sequences,
+    session,
+    status,
+    trajectories,
+    ui,
+    waveform,
+)
 from api.settings import ServiceSettings
 from daqctl.config import load_rig
 from daqctl.errors import DaqctlError
@@ -76,6 +90,7 @@ def create_app(settings: ServiceSettings) -> FastAPI:
         sequences.router,
         waveform.router,
         jobs.router,
+        trajectories.router,
         estop.router,
         events.router,
     ):

@@ -61,6 +61,10 @@ class ServiceSettings(BaseSettings):
     estop_zero_wait_s: Annotated[float, Field(gt=0.0, le=10.0)] = Field(
         default=0.5, description="longest an e-stop waits for the abort and 0 V write before answering outputs unknown"
     )
+    step_table: Path | None = Field(default=None, description="trajectory step table CSV (default: the rig's)")
+    position_timeout_s: Annotated[float, Field(gt=0.0, le=600.0)] = Field(
+        default=5.0, description="closed loop: how long to wait for a fresh POST /positions"
+    )
     sse_keepalive_s: Annotated[float, Field(gt=0.0, le=300.0)] = 15.0
     sse_max_stream_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = Field(
         default=3600.0, description="an event stream ends after this long; the client reconnects with Last-Event-ID"

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from daqctl.errors import DaqctlError
 from daqctl.models import Located, SequenceSummary
 from daqctl.player import Outputs
+from daqctl.planner.trajectory import Trajectory
 from daqctl.sequence import Sequence
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
@@ -48,6 +49,14 @@ class JobRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     sequence: Sequence
+
+
+class PlanRequest(BaseModel):
+    """``POST /trajectories/plan``: one trajectory document."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    trajectory: Trajectory
 
 
 class JobAccepted(BaseModel):

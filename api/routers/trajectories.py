@@ -1,0 +1,40 @@
+"""``/trajectories``: plan a trajectory (steps, currents, predicted positions); nothing is played."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from starlette.concurrency import run_in_threadpool
+
+from api.dependencies import PlanRequestDep, SchedulerDep, TrajectoriesDep, ViewerDep
+from api.errors import ERROR_RESPONSES
+from daqctl.errors import PlanningError
+from daqctl.planner.models import Plan
+from daqctl.sequence import parse_sequence
+from daqctl.service.models import ErrorBody
+
+router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERROR_RESPONSES)
+
+
+@router.post(
+    "/plan",
+    summary="Plan a trajectory: grid A* over the step table, correction steps, the sequence it compiles to",
+    responses={
+        422: {
+            "model": ErrorBody,
+            "description": "invalid trajectory, an unreachable target (the problem names it and what blocks it), "
+            "no step table, or the interlocks refuse the planned sequence",
+        }
+    },
+)
+async def plan_trajectory(
+    _: ViewerDep, body: PlanRequestDep, trajectories: TrajectoriesDep, scheduler: SchedulerDep
+) -> Plan:
+    """A viewer may plan: nothing reaches the hardware. The planned sequence is checked by the interlocks
+    from the present thermal state, as ``/sequences/validate`` would."""
+    try:
+        plan = await run_in_threadpool(trajectories.plan, body.trajectory)
+    except PlanningError as e:
+        raise e.within("trajectory") from None
+    if plan.sequence is not None:
+        await scheduler.validate(parse_sequence(plan.sequence, "the planned sequence"))
+    return plan

@@ -1,0 +1,138 @@
+"""Trajectories in the service: plans for ``POST /trajectories/plan``, trajectory jobs, posted positions.
+
+Why a part of its own: the scheduler stays the one owner of the controller and of the job
+lifecycle; this object only knows how to plan on this rig (its step table and planner) and
+how to run a trajectory on the scheduler's DAQ thread (:class:`TrajectoryExecutor`), with
+the position source the backend has: the simulator's camera, or the positions a camera
+process posts (``POST /positions``).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+from daqctl.controller import RigController
+from daqctl.errors import DaqctlError, PlanningError
+from daqctl.execution.executor import StepEvent, TrajectoryExecutor, sim_camera
+from daqctl.execution.positions import PositionBoard, PositionReading, PositionSource
+from daqctl.models import SequenceSummary
+from daqctl.planner.models import Plan
+from daqctl.planner.plan import Planner
+from daqctl.planner.table import resolve_step_table
+from daqctl.planner.trajectory import Trajectory, parse_trajectory
+
+log = logging.getLogger("daqctl.service")
+
+
+class TrajectoryService:
+    """Plans and runs trajectories on the service's controller.
+
+    Args:
+        controller: The scheduler's controller.
+        planner: The rig's planner (``None``: no step table; planning is refused with why).
+        missing: Why there is no planner (the message a plan request gets).
+        position_timeout_s: How long a closed loop waits for a fresh posted position.
+    """
+
+    def __init__(
+        self,
+        controller: RigController,
+        planner: Planner | None,
+        *,
+        missing: str | None = None,
+        position_timeout_s: float = 5.0,
+    ) -> None:
+        self.controller = controller
+        self.planner = planner
+        self.missing = missing
+        self.board = PositionBoard()
+        camera = sim_camera(controller)
+        #: The simulator's camera when there is one, else what a camera process posts.
+        self.source: PositionSource = camera if camera is not None else self.board
+        self.position_timeout_s = position_timeout_s
+
+    @classmethod
+    def for_rig(
+        cls,
+        controller: RigController,
+        rig_path: str | Path | None,
+        *,
+        step_table: str | Path | None = None,
+        position_timeout_s: float = 5.0,
+    ) -> TrajectoryService:
+        """Load the step table (given, else the rig's); without one the service runs, and says why it cannot plan."""
+        try:
+            table = resolve_step_table(controller.rig, rig_path, step_table)
+        except PlanningError as e:
+            log.warning("no trajectory planning: %s", e.message, extra={"event": "trajectory.no_table"})
+            return cls(controller, None, missing=e.message, position_timeout_s=position_timeout_s)
+        planner = Planner(table, controller.rig)
+        log.info(
+            "step table loaded: %s (%d rows)",
+            table.source(),
+            len(table.rows),
+            extra={"event": "trajectory.table", "sha256": table.digest},
+        )
+        return cls(controller, planner, position_timeout_s=position_timeout_s)
+
+    def warm_up(self) -> threading.Thread | None:
+        """Compile the search (numba) in the background, so the first plan answers at once."""
+        planner = self.planner
+        if planner is None:
+            return None
+
+        def work() -> None:
+            try:
+                start = self._start(Trajectory(targets_um=[(0.0, 0.0)]), required=False)
+                if start is not None:
+                    traj = Trajectory(start_um=start, targets_um=[start], safety_margin_um=0.0)
+                    planner.plan(traj, corners=dict(self.controller.corners))
+            except DaqctlError as e:  # a warm-up is an optimisation: say why, never fail the service
+                log.info("planner warm-up skipped: %s", e.message, extra={"event": "trajectory.warm_up"})
+
+        t = threading.Thread(target=work, name="daqctl-planner-warm-up", daemon=True)
+        t.start()
+        return t
+
+    def _planner(self) -> Planner:
+        if self.planner is None:
+            raise PlanningError(self.missing or "no step table", code="step_table.missing")
+        return self.planner
+
+    def _start(self, traj: Trajectory, *, required: bool = True) -> tuple[float, float] | None:
+        if traj.start_um is not None:
+            return (float(traj.start_um[0]), float(traj.start_um[1]))
+        r: PositionReading | None = self.source.latest()
+        if r is None and required:
+            raise PlanningError(
+                "start_um: required (no position of the object is known: the camera has posted none)",
+                code="trajectory.start",
+            )
+        return None if r is None else r.position_um
+
+    def plan(self, traj: Trajectory) -> Plan:
+        """Plan from the given start, else the latest measured position, and the tracked corners."""
+        planner = self._planner()
+        start = self._start(traj)
+        return planner.plan(traj, start_um=start, corners=dict(self.controller.corners))
+
+    def parse(self, doc: dict[str, object], source: str) -> Trajectory:
+        """A stored trajectory document, validated again (a journal row is input too)."""
+        return parse_trajectory(doc, source)
+
+    def run(
+        self,
+        traj: Trajectory,
+        *,
+        on_step: Callable[[StepEvent], None] | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        chunk_steps: int = 1,
+    ) -> SequenceSummary:
+        """DAQ thread: play ``traj`` (open loop a step at a time, for live progress; closed loop as it asks)."""
+        executor = TrajectoryExecutor(
+            self.controller, self._planner(), source=self.source, position_timeout_s=self.position_timeout_s
+        )
+        return executor.run(traj, chunk_steps=chunk_steps, on_step=on_step, should_stop=should_stop)
