@@ -8,8 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from daqctl.errors import DaqctlError
 from daqctl.models import Located, SequenceSummary
-from daqctl.player import Outputs
 from daqctl.planner.trajectory import Trajectory
+from daqctl.player import Outputs
 from daqctl.sequence import Sequence
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
