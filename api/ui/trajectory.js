@@ -67,6 +67,9 @@ export class TrajectoryView {
         <div>
           <svg id="traj-svg" class="traj-svg" role="application" aria-label="Trajectory canvas: click to add a target, or drag to draw an obstacle"></svg>
           <p class="muted small" id="traj-hint"></p>
+          <p class="muted small">Grey: the object where it starts; blue dashed: where the plan leaves it. Red: an obstacle;
+            dashed red: how far it keeps the object's centre away (footprint + margin). Blue line: the planned steps;
+            green: the measured ones.</p>
         </div>
         <div class="traj-side">
           <fieldset>
@@ -75,7 +78,8 @@ export class TrajectoryView {
             <label><input type="radio" name="traj-mode" value="obstacle"> drag draws an obstacle</label>
           </fieldset>
           <div class="row"><button type="button" id="traj-rect">Seed 001 rectangle</button>
-            <button type="button" id="traj-fit">Fit view</button></div>
+            <button type="button" id="traj-fit">Zoom to the path</button>
+            <button type="button" id="traj-whole">Whole object</button></div>
           <details>
             <summary>Add by coordinates (µm)</summary>
             <form id="traj-add-target" class="row"><label>x <input id="traj-tx" type="number" step="any" required></label>
@@ -85,12 +89,13 @@ export class TrajectoryView {
               <label>x1 <input id="traj-ox1" type="number" step="any" required></label>
               <label>y1 <input id="traj-oy1" type="number" step="any" required></label><button>Add obstacle</button></form>
           </details>
+          <div id="traj-start" class="small"></div>
           <div><strong>Targets</strong> <button type="button" class="link" id="traj-clear-targets">clear</button><ol id="traj-targets" class="traj-list"></ol></div>
           <div><strong>Obstacles</strong> <button type="button" class="link" id="traj-clear-obstacles">clear</button><ol id="traj-obstacles" class="traj-list"></ol></div>
-          <label>Safety margin (µm) <input id="traj-margin" type="number" step="any" min="0" value="100"></label>
+          <label>Safety margin (µm) <input id="traj-margin" type="number" step="any" min="0" value="1000"></label>
           <label>Holding (A) <input id="traj-holding" type="number" step="any" min="0" value="1"></label>
-          <label>Object footprint (µm) <input id="traj-ow" type="number" step="any" min="0" value="0" aria-label="object width (µm)">
-            × <input id="traj-oh" type="number" step="any" min="0" value="0" aria-label="object height (µm)"></label>
+          <label>Object footprint (µm) <input id="traj-ow" type="number" step="any" min="0" placeholder="rig's" aria-label="object width (µm)">
+            × <input id="traj-oh" type="number" step="any" min="0" placeholder="rig's" aria-label="object height (µm)"></label>
           <div class="actions">
             <button type="button" id="traj-plan" class="primary">Plan</button>
             <button type="button" id="traj-run" class="run needs-operator" disabled aria-describedby="traj-why">Run</button>
@@ -110,6 +115,7 @@ export class TrajectoryView {
       this.fit();
     });
     $("#traj-fit").addEventListener("click", () => this.fit());
+    $("#traj-whole").addEventListener("click", () => this.wholeArea());
     $("#traj-clear-targets").addEventListener("click", () => { this.targets = []; this.changed(); });
     $("#traj-clear-obstacles").addEventListener("click", () => { this.obstacles = []; this.changed(); });
     $("#traj-add-target").addEventListener("submit", (e) => {
@@ -147,8 +153,9 @@ export class TrajectoryView {
       obstacles: this.obstacles.map((o) => ({ ...o })),
       safety_margin_um: num("#traj-margin"),
       holding_a: num("#traj-holding"),
-      object_um: [num("#traj-ow"), num("#traj-oh")],
     };
+    // the start is the plate's position, which the service knows; the footprint the rig's unless given
+    if ($("#traj-ow").value !== "" && $("#traj-oh").value !== "") d.object_um = [num("#traj-ow"), num("#traj-oh")];
     return d;
   }
 
@@ -158,6 +165,22 @@ export class TrajectoryView {
       this.planned = null;
       this.result("");
     }
+    this.render();
+  }
+
+  footprint() {
+    if (this.plan?.object_um) return this.plan.object_um;
+    const $ = (s) => this.root.querySelector(s);
+    if ($("#traj-ow")?.value && $("#traj-oh")?.value) return [Number($("#traj-ow").value), Number($("#traj-oh").value)];
+    return this.rig.plate_size_mm ? this.rig.plate_size_mm.map((v) => v * 1000) : [0, 0];
+  }
+
+  // The whole object and some room around it: where obstacles that matter are drawn.
+  wholeArea() {
+    const s = this.startPoint();
+    const f = this.footprint();
+    const span = Math.max(f[0], f[1], 1000) + 6000;
+    this.extent = [s[0] - span / 2, s[1] - span / 2, span];
     this.render();
   }
 
@@ -245,8 +268,14 @@ export class TrajectoryView {
       this.plan = plan;
       this.planned = text;
       this.run = null;
-      const steps = Array.isArray(plan.steps) ? plan.steps.length : plan.steps;
-      this.result(`Planned: ${steps} steps, energy ${fmt(plan.energy, 3)}, ends at (${fmt(plan.predicted_um.at(-1)?.[0], 5)}, ${fmt(plan.predicted_um.at(-1)?.[1], 5)}) µm.`, "ok-line");
+      const end = plan.predicted_um.at(-1) || plan.start_um;
+      const err = plan.predicted_final_error_um || [0, 0];
+      this.result(
+        `Planned: ${plan.step_count} steps (${fmt(plan.duration_s, 3)} s), ${fmt(plan.energy.total_a2s, 3)} A²s, ` +
+          `ends at (${fmt(end[0], 6)}, ${fmt(end[1], 6)}) µm, predicted error (${fmt(err[0], 2)}, ${fmt(err[1], 2)}) µm; ` +
+          `grid ${plan.grid_um.map((g) => (g === null ? "—" : fmt(g, 4))).join(" × ")} µm.`,
+        "ok-line",
+      );
       this.fit();
     } catch (err) {
       this.plan = null;
@@ -281,7 +310,12 @@ export class TrajectoryView {
     for (const o of this.obstacles) { const b = shapeBox(o); if (b) pts.push([b[0], b[1]], [b[2], b[3]]); }
     if (this.plan) {
       for (const p of this.plan.predicted_um || []) pts.push(p);
-      for (const o of this.plan.inflated_obstacles || []) { const b = shapeBox(o); if (b) pts.push([b[0], b[1]], [b[2], b[3]]); }
+      for (const o of this.plan.inflated_obstacles || []) if (o.outer_um) pts.push(o.outer_um.slice(0, 2), o.outer_um.slice(2, 4));
+    }
+    if (this.obstacles.length) {
+      const f = this.footprint();
+      const s = this.startPoint();
+      pts.push([s[0] - f[0] / 2, s[1] - f[1] / 2], [s[0] + f[0] / 2, s[1] + f[1] / 2]);
     }
     let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
     for (const [x, y] of pts) { x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y); }
@@ -332,7 +366,9 @@ export class TrajectoryView {
     if (!this.svg) return;
     if (!this.extent) {
       const s = this.startPoint();
-      this.extent = [s[0] - 600, s[1] - 600, 1200];
+      const f = this.footprint();
+      const span = Math.max(f[0], f[1], 1000) + 6000;
+      this.extent = [s[0] - span / 2, s[1] - span / 2, span];
     }
     const [ex, ey, span] = this.extent;
     const svg = this.svg;
@@ -346,7 +382,9 @@ export class TrajectoryView {
       el("rect", { x: cx - c / 2, y: -cy - c / 2, width: c, height: c, class: "cell", fill: "none", stroke: "currentColor", "stroke-opacity": 0.15, "stroke-width": 1 }, svg);
     }
     const box = (o, cls) => {
-      if (o.rect_um) {
+      if (o.polygon_um) {
+        el("polygon", { points: o.polygon_um.map(([x, y]) => `${x},${-y}`).join(" "), class: cls }, svg);
+      } else if (o.rect_um) {
         const [x0, y0, x1, y1] = shapeBox(o);
         el("rect", { x: x0, y: -y1, width: x1 - x0, height: y1 - y0, class: cls, "stroke-width": 1 }, svg);
       } else if (o.circle_um) {
@@ -359,28 +397,42 @@ export class TrajectoryView {
       const [bx0, by0, bx1, by1] = plan.boundary_um;
       el("rect", { x: bx0, y: -by1, width: bx1 - bx0, height: by1 - by0, class: "boundary", "stroke-width": 1.5 }, svg);
     }
+    const start = this.startPoint();
+    // the object's footprint where it starts and where the plan ends (the obstacles keep clear of it)
+    const foot = this.footprint();
+    if (foot[0] > 0 && foot[1] > 0) {
+      const outline = ([x, y], cls) =>
+        el("rect", { x: x - foot[0] / 2, y: -y - foot[1] / 2, width: foot[0], height: foot[1], class: cls }, svg);
+      outline(start, "footprint");
+      if (plan?.predicted_um?.length) outline(plan.predicted_um.at(-1), "footprint end");
+    }
     for (const o of plan?.inflated_obstacles || []) box(o, "inflated");
     for (const o of this.obstacles) box(o, "obstacle");
     if (this.drag) box({ rect_um: [...this.drag.from, ...this.drag.to] }, "obstacle");
-    // ticks in µm
+    // ticks: µm for a close view, mm for the whole object
+    const mm = span > 5000;
+    const label = (v) => (mm ? (v / 1000).toFixed(Math.abs(span) > 20000 ? 0 : 1) : String(Math.round(v)));
     for (const t of ticks(ex, ex + span, 5)) {
       el("line", { x1: t, x2: t, y1: -(ey + span), y2: -ey, stroke: "currentColor", "stroke-opacity": 0.08, "stroke-width": 1 }, svg);
-      text(svg, t + sw * 3, -ey - sw * 6, fmt(t, 5), { class: "tick", "font-size": sw * 11, fill: "currentColor", "fill-opacity": 0.6 });
+      text(svg, t + sw * 3, -ey - sw * 6, label(t), { class: "tick", "font-size": sw * 11, fill: "currentColor", "fill-opacity": 0.6 });
     }
     for (const t of ticks(ey, ey + span, 5)) {
       el("line", { x1: ex, x2: ex + span, y1: -t, y2: -t, stroke: "currentColor", "stroke-opacity": 0.08, "stroke-width": 1 }, svg);
-      text(svg, ex + sw * 4, -t - sw * 3, fmt(t, 5), { class: "tick", "font-size": sw * 11, fill: "currentColor", "fill-opacity": 0.6 });
+      text(svg, ex + sw * 4, -t - sw * 3, label(t), { class: "tick", "font-size": sw * 11, fill: "currentColor", "fill-opacity": 0.6 });
     }
-    const start = this.startPoint();
+    text(svg, ex + span - sw * 6, -(ey + span) + sw * 16, mm ? "mm" : "µm", { "font-size": sw * 12, fill: "currentColor", "text-anchor": "end" });
     const line = (pts, cls, extra = {}) => {
       if (pts.length < 2) return;
       const d = pts.map(([x, y], k) => `${k ? "L" : "M"}${x},${-y}`).join("");
       el("path", { d, class: cls, "stroke-width": 2, ...extra }, svg);
     };
-    if (plan?.predicted_um?.length) line([plan.start_um || start, ...plan.predicted_um], "path", { "data-kind": "planned" });
+    if (plan?.predicted_um?.length) {
+      line(plan.predicted_um, "path", { "data-kind": "planned" });
+      for (const [x, y] of plan.predicted_um.slice(1)) el("circle", { cx: x, cy: -y, r: sw * 2, class: "step-dot" }, svg);
+    }
     if (this.run?.measured?.length) {
       const m = this.run.measured.filter(Boolean);
-      line([plan?.start_um || start, ...m], "measured", { "data-kind": "measured" });
+      line(m, "measured", { "data-kind": "measured" });
       for (const [x, y] of m) el("circle", { cx: x, cy: -y, r: sw * 3, class: "plate-now" }, svg);
     }
     el("circle", { cx: start[0], cy: -start[1], r: sw * 5, class: "start" }, svg);
@@ -394,6 +446,8 @@ export class TrajectoryView {
   }
 
   renderLists() {
+    const s = this.startPoint();
+    this.root.querySelector("#traj-start").textContent = `Start (${this.plan ? "as planned" : "the plate now"}): (${Math.round(s[0])}, ${Math.round(s[1])}) µm`;
     const tl = this.root.querySelector("#traj-targets");
     const ol = this.root.querySelector("#traj-obstacles");
     tl.innerHTML = "";
