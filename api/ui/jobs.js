@@ -164,8 +164,9 @@ export class JobsView {
   async runAgain(j, button) {
     button.disabled = true;
     try {
-      const full = j.sequence ? j : await this.api.get(`/api/v1/jobs/${j.id}`);
-      await this.api.post("/api/v1/jobs", { sequence: full.sequence }, { "Idempotency-Key": uuid() });
+      const full = j.sequence || j.trajectory ? j : await this.api.get(`/api/v1/jobs/${j.id}`);
+      const body = full.trajectory ? { trajectory: full.trajectory } : { sequence: full.sequence };
+      await this.api.post("/api/v1/jobs", body, { "Idempotency-Key": uuid() });
     } catch (err) {
       this.flash(`Not submitted: ${err.message}`);
     } finally {
@@ -185,7 +186,7 @@ export class JobsView {
   async showDetail(id) {
     this.selected = id;
     let job = this.jobs.get(id);
-    if (!job?.sequence) {
+    if (!job?.sequence && !job?.trajectory) {
       try {
         job = await this.api.get(`/api/v1/jobs/${id}`);
         this.jobs.set(id, job);
@@ -211,6 +212,11 @@ export class JobsView {
         lines.push(`plate moved x ${d[0].toFixed(1)} µm, y ${d[1].toFixed(1)} µm over ${s.plate.steps_um.length} steps${s.plate.final_rotation_mrad !== undefined && s.plate.final_rotation_mrad !== null ? `, turn ${fmt(s.plate.final_rotation_mrad, 3)} mrad` : ""}`);
       }
     }
+    const t = s?.trajectory;
+    if (t) {
+      const e = t.final_error_um;
+      lines.push(`trajectory: ${t.steps ?? (t.measured_um?.length ?? 1) - 1} steps${e ? `, final error (${fmt(e[0], 3)}, ${fmt(e[1], 3)}) µm` : ""}${t.step_end_rmse_um !== undefined && t.step_end_rmse_um !== null ? `, step-end RMSE ${fmt(t.step_end_rmse_um, 3)} µm against the plan` : ""}`);
+    }
     for (const line of lines) {
       const p = document.createElement("p");
       p.textContent = line;
@@ -228,7 +234,7 @@ export class JobsView {
     }
     const pre = document.createElement("details");
     pre.innerHTML = "<summary>sequence document</summary><pre></pre>";
-    pre.querySelector("pre").textContent = JSON.stringify(job.sequence, null, 2);
+    pre.querySelector("pre").textContent = JSON.stringify(job.trajectory ? { trajectory: job.trajectory } : job.sequence, null, 2);
     this.detail.appendChild(pre);
   }
 

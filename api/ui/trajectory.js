@@ -201,14 +201,16 @@ export class TrajectoryView {
     this.gate();
   }
 
+  // `trajectory` event: step k (1 = the first) played; positions are [start, after step 1, ...].
   progress(data) {
     if (!this.run || data.job_id !== this.run.jobId) {
       this.run = { jobId: data.job_id, predicted: [], measured: [], state: "running" };
     }
+    if (!this.run.measured.length && this.plan?.start_um) this.run.measured[0] = this.plan.start_um;
     this.run.step = data.step;
     this.run.steps_total = data.steps_total;
-    if (data.predicted_um) this.run.predicted[data.step - 1] = data.predicted_um;
-    if (data.measured_um) this.run.measured[data.step - 1] = data.measured_um;
+    if (data.predicted_um) this.run.predicted[data.step] = data.predicted_um;
+    if (data.measured_um) this.run.measured[data.step] = data.measured_um;
     this.result(`Step ${data.step} of ${data.steps_total}: predicted (${fmt(data.predicted_um?.[0], 5)}, ${fmt(data.predicted_um?.[1], 5)}) µm, measured (${fmt(data.measured_um?.[0], 5)}, ${fmt(data.measured_um?.[1], 5)}) µm`);
     if (this.svg) this.render();
   }
@@ -293,7 +295,8 @@ export class TrajectoryView {
     this.gate();
     try {
       const accepted = await this.api.post("/api/v1/jobs", { trajectory: JSON.parse(this.planned) }, { "Idempotency-Key": uuid() });
-      this.run = { jobId: accepted.id, predicted: [], measured: [], state: accepted.state, step: 0, steps_total: null };
+      const start = this.plan?.start_um;
+      this.run = { jobId: accepted.id, predicted: start ? [start] : [], measured: start ? [start] : [], state: accepted.state, step: 0, steps_total: null };
       this.result(`Job ${accepted.id.slice(0, 8)} ${accepted.state}.`);
     } catch (err) {
       this.result(`Not submitted: ${err.message}`, "bad-line");
