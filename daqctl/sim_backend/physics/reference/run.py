@@ -1,0 +1,50 @@
+"""Frozen reference (commit 8d559f9, see this package's docstring).
+
+Play a sequence on a fresh simulated card with the plant attached (tests, calibration, bench).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from daqctl.compiler import CompiledSequence, compile_sequence
+from daqctl.config import Rig
+from daqctl.drivers.base import Timing
+from daqctl.sequence import parse_sequence
+from daqctl.sim_backend.physics.reference.plant import ArrayPlant, attach_plant, plate_motion
+from daqctl.sim_backend.simdaq import SimDaq
+
+
+def play_on_plant(
+    rig: Rig, sequence: dict[str, Any], *, seed: int | None = None, plant: ArrayPlant | None = None
+) -> tuple[ArrayPlant, CompiledSequence, dict[str, object]]:
+    """Compile ``sequence`` for ``rig``, stream it on a virtual-time :class:`SimDaq` driving the plant.
+
+    Args:
+        rig: A rig with physics.
+        sequence: A sequence document (as decoded JSON).
+        seed: Plant seed (default the rig's).
+        plant: Continue on an existing plant (its MPM corners are the compiler's starting corners).
+
+    Returns:
+        The plant, the compiled sequence and :func:`plate_motion` of it.
+    """
+    corners = plant.corners() if plant is not None else None
+    compiled = compile_sequence(rig, parse_sequence(sequence), corners)
+    daq = SimDaq(record=False)
+    daq.open()
+    if plant is None:
+        p = attach_plant(daq, rig, seed=seed)
+        if p is None:
+            raise ValueError(f"rig {rig.name} has no [physics] table")
+        plant = p
+    else:
+        daq.add_listener(plant.on_played)
+    t0 = daq.clock_s()
+    daq.configure(Timing(compiled.channels, compiled.sample_rate_hz, compiled.samples_per_channel, streamed=True))
+    daq.start()
+    for chunk in compiled.chunks():
+        daq.write(chunk.volts)
+    daq.wait(timeout_s=compiled.summary.duration_s + 1.0)
+    daq.close()
+    return plant, compiled, plate_motion(plant, compiled, t0_s=t0)
