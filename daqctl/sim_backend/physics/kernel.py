@@ -1,52 +1,74 @@
 # mypy: disable-error-code="misc,untyped-decorator"
 # (numba's @njit is untyped: "untyped-decorator" and "misc" are the only codes relaxed here.)
-"""The integrator of the array and its plate: one numba-compiled loop over played samples.
+"""The integrator of the array and its plate: numba-compiled steps over the played samples.
 
-Everything per sample lives here so that one block of samples costs one call. The
-physics, per integrator step of ``dt``:
+:func:`advance` is the entry point (one call per played block). Per played sample it keeps
+the history and groups the inputs; per integrator step of ``dt`` it runs these steps, each a
+function of its own below (docs/physics.md "The kernel, step by step" has the same list with
+what each step reads and writes):
 
-1. converters: ``I* = clip(gain·V + offset, ±I_max)`` then the first-order lag
-   ``I += (1 − e^{−dt/τ})(I* − I)`` (the current source as seen by the coil);
-2. forces on each MPM from the tabulated maps: FPMs + Σ coil current × force per
-   ampere (seed 000 Eqs. 3–7, seed 001 Eqs. 1–2), bilinear in (x, y);
-3. normal forces (seed 000 Fig. 3a): plate share ``S_i`` from the support model,
-   bottom ``N_b = m g + S_i − F_z``; when the magnetic and Lorentz z force exceeds
-   weight and load the MPM lifts off the glass (``N_b = 0``, the "jump" of seed 001 §5.2)
-   and presses the plate with what is left;
-4. Newton's second law (seed 000 Eqs. 1–2) with the contacts solved at velocity level
-   by projected Gauss–Seidel: each friction impulse is the one that makes the contact
-   stick, clipped to the friction disc ``μ N dt``; μ_s while a contact sticks, the
-   kinetic law (Coulomb Eq. 8 of seed 000, or the Stribeck curve Eq. 3 of seed 001)
-   while it slips. Cavity walls are unilateral constraints whose normal impulse
-   carries the wall friction (F_f3, raised by a holding current). LuGre (seed 002) is a
-   force law with a bristle state per contact instead;
-5. positions; impacts on the walls: ``v_a = −c_r u_a`` (seed 001 Eq. 4 with the
-   structure static, ``u_b = 0``, ``m_b ≫ m_a``), c_r constant or Weir–Tallon (Eq. 5).
+===================  ==========================================================  ==========================
+step                 what                                                        paper
+===================  ==========================================================  ==========================
+converter_lag        ``I* = clip(gain·V + offset, ±I_max)``, then a first-order  seed 001 §4.1
+                     lag ``I += (1 − e^{−dt/τ})(I* − I)``
+coil_currents        channel → coil, with the wiring sign
+refresh_support      the plate's weight on each MPM and on the structure         seed 000 Eqs. 9–13
+map_forces           FPM force + coil currents × Lorentz force per ampere,       seed 000 Eqs. 3–7,
+                     bilinear in the tabulated maps                              seed 001 Eqs. 1–2
+normal_forces        glass and plate normal forces, lift-off ("jump")           seed 000 Fig. 3a, seed 001 §5.2
+lugre_forces         LuGre friction as a force law (``model = "lugre"``)         seed 002
+wall_contacts        the nearer wall of each axis, impacts ``v = −c_r u``        seed 001 Eqs. 4–5
+friction_discs       μ of each contact: μ_s while stuck, else Coulomb/Stribeck  seed 000 Eq. 8, seed 001 Eq. 3
+warm_start           last step's impulses, clipped to this step's discs
+corner_contacts      (yaw) the corners of a yawing MPM against the four walls   seed 001 Eqs. 4–5
+structure_contact    a tipped plate's friction on the structure                 seed 000 Eq. 8
+solve_contacts       projected Gauss–Seidel on every contact impulse            seed 000 Eqs. 1–2, 8
+  sweep_walls, sweep_corners, sweep_glass, sweep_plate, sweep_structure
+stick_states         which contacts stuck (the next step's μ_s or kinetic law)
+integrate_motion     positions, the plate's translation and turn, yaw
+rest_test            rest: skip steps until the currents move
+record_history       plate, MPM, coil current and glass normal force time series
+===================  ==========================================================  ==========================
 
-With ``[physics.plate] rotation`` on, the plate also turns about z: each MPM's friction acts at
-its lever from the plate's mass centre, and its top face resists the plate's spin within what
-sliding leaves of μN (docs/physics.md "Plate rotation").
+Newton's second law (seed 000 Eqs. 1–2) is solved at velocity level: each MPM's and the
+plate's free velocity (applied forces over ``dt``) is corrected by contact impulses; each
+friction impulse is the one that makes its contact stick, clipped to the friction disc
+``μ N dt``. Cavity walls are unilateral constraints whose normal impulse carries the wall
+friction (F_f3, raised by a holding current).
 
-With ``[physics.yaw]`` on (experimental, docs/physics.md "MPM yaw"), each MPM also yaws: its
-corners replace the face contacts with the walls, so wall impulses spin it.
+With ``[physics.plate] rotation`` the plate also turns about z (docs/physics.md "Plate
+rotation"); with ``[physics.yaw]`` (experimental) each MPM also yaws and its corners replace
+the face contacts with the walls (docs/physics.md "MPM yaw").
 
-A step taken from a state at rest (every velocity below ``V_REST``, every contact
-stuck) under currents that have not moved since would reproduce that state: it is
-skipped (the converters are still advanced), which is most of the device time of
-a 20 ms pulse.
+A step taken from a state at rest (every velocity below ``V_REST``, every contact stuck)
+under currents that have not moved since would reproduce that state: it is skipped (the
+converters are still advanced), which is most of the device time of a 20 ms pulse.
+
+Parameters and state are the typed records of :mod:`.records`, built by the plant and read
+here by name. Every numba function of the kernel is in this one file on purpose: numba's
+on-disk cache (``cache=True``) is invalidated by an edit of the function's own file only, so
+a helper imported from another file could be edited without its callers being recompiled.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from daqctl.sim_backend.physics.records import SUPPORT_POINT
+
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 B1 = NDArray[np.bool_]
+#: One record of :mod:`.records` (a numpy structured scalar, ``np.void``, whose fields numba reads by
+#: name: numpy's stubs cannot type them), and an array of them.
+Rec = Any
+Recs = NDArray[np.void]
 
 #: Speeds below this (m/s) count as rest for skipping quiescent steps.
 V_REST = 1e-7
@@ -70,6 +92,8 @@ SETTLED_A = 1e-9
 REST_DRIFT_A = 1e-4
 #: Gauss–Seidel stops when the impulses changed by less than this over a sweep, N·s.
 PGS_TOL = 1e-11
+#: An impulse strictly inside its disc by this fraction counts as stuck.
+STICK_MARGIN = 1e-9
 
 MODEL_COULOMB = 0
 MODEL_STRIBECK = 1
@@ -80,35 +104,41 @@ C_GLASS = 0
 C_PLATE = 1
 C_WALL = 2
 
-
-@njit(cache=True, error_model="numpy")
-def _forces(table: F64, x0: float, dx: float, n: int, x: float, y: float, ix: float, iy: float, out: F64) -> None:
-    """Force on an MPM at (x, y): FPMs + ix · x coil + iy · y coil, bilinear in the (n, n, 9) table."""
-    fx = (x - x0) / dx
-    fy = (y - x0) / dx
-    fx = min(max(fx, 0.0), n - 1.0)
-    fy = min(max(fy, 0.0), n - 1.0)
-    i = min(int(fx), n - 2)
-    j = min(int(fy), n - 2)
-    tx = fx - i
-    ty = fy - j
-    w00 = (1.0 - tx) * (1.0 - ty)
-    w10 = tx * (1.0 - ty)
-    w01 = (1.0 - tx) * ty
-    w11 = tx * ty
-    for c in range(3):
-        v = 0.0
-        for k, s in ((c, 1.0), (c + 3, ix), (c + 6, iy)):
-            v += s * (
-                w00 * table[i, j, k]
-                + w10 * table[i + 1, j, k]
-                + w01 * table[i, j + 1, k]
-                + w11 * table[i + 1, j + 1, k]
-            )
-        out[c] = v
+#: Every kernel function: cached on disk, numpy's float semantics (no ZeroDivisionError checks), and
+#: no reference counting (``_nrt=False``). numba's refcount pruning cannot remove the increfs and
+#: decrefs of an array argument passed to a helper with branches, and those atomic operations cost
+#: ~90 ns a call (numba issue #2350), more than the helper itself: without the runtime the named
+#: steps cost what one monolithic function did. The price: these functions allocate nothing (all
+#: scratch lives in the plant's records); :func:`solve_support`, called at most every 10 µm of
+#: travel, keeps the runtime for its own scratch.
+_JIT: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
+#: Small helpers of the hot loops are also inlined by numba itself (LLVM does not always, and a call
+#: per contact and sweep costs as much as the contact).
+_INLINE: dict[str, Any] = {**_JIT, "inline": "always"}
 
 
-@njit(cache=True, error_model="numpy")
+# ==== small maths =====================================================================================
+
+
+@njit(**_INLINE)
+def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
+    """``(px, py)`` projected onto the disc of radius ``r`` (the friction cone at impulse level)."""
+    m = math.sqrt(px * px + py * py)
+    if m > r:
+        if m > 0.0:
+            s = r / m
+            return px * s, py * s, True
+        return 0.0, 0.0, True
+    return px, py, False
+
+
+@njit(**_INLINE)
+def _clip(v: float, r: float) -> float:
+    """``v`` clipped to ``[−r, r]``."""
+    return min(max(v, -r), r)
+
+
+@njit(**_JIT)
 def _det3(m: F64) -> float:
     return float(
         m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
@@ -117,7 +147,7 @@ def _det3(m: F64) -> float:
     )
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_JIT)
 def _solve3(m: F64, r: F64, det: float) -> tuple[float, float, float]:
     """Cramer's rule for the 3×3 support system (symmetric, positive definite when it is called)."""
     x0 = (
@@ -136,6 +166,76 @@ def _solve3(m: F64, r: F64, det: float) -> tuple[float, float, float]:
         + r[0] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])
     ) / det
     return x0, x1, x2
+
+
+@njit(**_INLINE)
+def _mu_slip(model: int, mus: float, muk: float, v: float, v0: float, zeta: float) -> float:
+    """Friction coefficient of a slipping contact at relative speed ``v``."""
+    if model == MODEL_STRIBECK:
+        # Bengisu–Akay (seed 001 Eq. 3): F_c + (F_s − F_c) e^{−ζ(|v| − v0)} above v0. Below v0
+        # Eq. 3's parabola (0 at rest, F_s at v0) is a smooth stand-in for stiction; here the
+        # velocity-level stick test is the stiction, so a contact that slow may hold up to F_s
+        # (taking the parabola literally, a contact could never stick again).
+        if v < v0:
+            return mus
+        return muk + (mus - muk) * math.exp(-zeta * (v - v0))
+    return muk
+
+
+@njit(**_INLINE)
+def _mu(md: Rec, stuck: int, mus: float, muk: float, v: float) -> float:
+    """μ of a contact this step: μ_s while it sticks, else the kinetic law at the last step's speed."""
+    if stuck == 1:
+        return mus
+    mu: float = _mu_slip(md.friction_model, mus, muk, v, md.stribeck_v0, md.stribeck_zeta)
+    return mu
+
+
+# ==== converters and coils ============================================================================
+
+
+@njit(**_INLINE)
+def converter_lag(chans: Recs, cs: Recs, ps: Rec) -> float:
+    """Advance every converter by one step; return the largest drift from the current rest, A.
+
+    The V→A converter (seed 001 §4.1: ±10 A current sources) outputs ``gain·V + offset``,
+    saturated at its maximum (the input: the held group mean ``cs.held``), through a first-order
+    lag ``I += α (I* − I)`` with ``α = 1 − e^{−dt/τ}`` (the exact discretisation of
+    τ İ = I* − I for a held input). An
+    output within ``SETTLED_A`` of its target snaps to it; ``ps.settled`` says whether all did.
+    """
+    drift = 0.0
+    ps.settled = 1
+    for c in range(cs.shape[0]):
+        ch = chans[c]
+        target = ch.gain * cs[c].held + ch.offset
+        if target > ch.i_max:
+            target = ch.i_max
+        if target < -ch.i_max:
+            target = -ch.i_max
+        cur = cs[c].current
+        cur += ch.alpha * (target - cur)
+        if abs(target - cur) < SETTLED_A:
+            cur = target
+        else:
+            ps.settled = 0
+        cs[c].current = cur
+        d = abs(cur - cs[c].rest_current)
+        if d > drift:
+            drift = d
+    return drift
+
+
+@njit(**_INLINE)
+def coil_currents(mpms: Recs, cs: Recs, ms: Recs) -> None:
+    """Each coil's current: its channel's converter output times its wiring sign (0 when unwired)."""
+    for i in range(ms.shape[0]):
+        for ax in range(2):
+            ch = mpms[i].coil_channel[ax]
+            ms[i].coil_current[ax] = cs[ch].current * mpms[i].coil_sign[ax] if ch >= 0 else 0.0
+
+
+# ==== support forces (seed 000 Eqs. 9–13) ===============================================================
 
 
 @njit(cache=True, error_model="numpy")
@@ -173,20 +273,82 @@ def solve_support(
     Returns:
         Number of MPMs in contact.
     """
+    sp = np.zeros(sx.shape[0] + 4, dtype=SUPPORT_POINT)
+    mat = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    args = (px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_mpm, out_struct, cos_t, sin_t)
+    touching: int = _solve_support(*args, sp, mat, rhs)
+    return touching
+
+
+@njit(**_JIT)
+def _solve_support(
+    px: float,
+    py: float,
+    half_w: float,
+    half_h: float,
+    weight: float,
+    sx: F64,
+    sy: F64,
+    s_ok: B1,
+    k_mpm: float,
+    gap: float,
+    out_mpm: F64,
+    out_struct: F64,
+    cos_t: float,
+    sin_t: float,
+    sp: Recs,
+    mat: F64,
+    rhs: F64,
+) -> int:
+    """:func:`solve_support` on the caller's scratch: ``sp`` one support point per MPM then the
+    plate's four corners (:data:`SUPPORT_POINT`), ``mat`` (3, 3) and ``rhs`` (3,)."""
     n = sx.shape[0]
-    ns = 4
-    tot = n + ns
-    dxs = np.empty(tot)
-    dys = np.empty(tot)
-    gaps = np.zeros(tot)
-    active = np.zeros(tot, dtype=np.bool_)
+    tot = n + 4
+    dxs = sp["dx"]
+    dys = sp["dy"]
+    gaps = sp["gap"]
+    active = sp["active"]
     for i in range(n):
         dxs[i] = sx[i] - px
         dys[i] = sy[i] - py
+        gaps[i] = 0.0
         active[i] = s_ok[i]
+    _corner_supports(half_w, half_h, cos_t, sin_t, gap, n, dxs, dys, gaps, active)
+    h, a, b = _support_active_set(weight, k_mpm, n, s_ok, dxs, dys, gaps, active, mat, rhs)
+    touching = 0
+    for j in range(tot):
+        f = 0.0
+        if active[j]:
+            f = k_mpm * (h + a * dxs[j] + b * dys[j] - gaps[j])
+            if f < 0.0:
+                f = 0.0
+        if j < n:
+            out_mpm[j] = f
+            if f > 0.0:
+                touching += 1
+        else:
+            out_struct[j - n] = f
+    return touching
+
+
+@njit(**_JIT)
+def _corner_supports(
+    half_w: float,
+    half_h: float,
+    cos_t: float,
+    sin_t: float,
+    gap: float,
+    n: int,
+    dxs: F64,
+    dys: F64,
+    gaps: F64,
+    active: B1,
+) -> None:
+    """The plate's four corners (turned with it) as supports on the structure, ``gap`` below the MPM tops."""
     cx = (-1.0, 1.0, 1.0, -1.0)
     cy = (-1.0, -1.0, 1.0, 1.0)
-    for j in range(ns):
+    for j in range(4):
         if sin_t == 0.0:
             dxs[n + j] = cx[j] * half_w
             dys[n + j] = cy[j] * half_h
@@ -194,11 +356,24 @@ def solve_support(
             dxs[n + j] = cos_t * cx[j] * half_w - sin_t * cy[j] * half_h
             dys[n + j] = sin_t * cx[j] * half_w + cos_t * cy[j] * half_h
         gaps[n + j] = gap
+        active[n + j] = False
+
+
+@njit(**_JIT)
+def _support_active_set(
+    weight: float, k_mpm: float, n: int, s_ok: B1, dxs: F64, dys: F64, gaps: F64, active: B1, mat: F64, rhs: F64
+) -> tuple[float, float, float]:
+    """The plane ``h + a dx + b dy`` over the active supports (Eqs. 9–12), by an active-set loop.
+
+    Least squares of the active compressions against the weight (force and moment balance);
+    the most stretched active support is dropped, then the most compressed inactive one added,
+    until neither exists; with fewer than three non-collinear supports the structure's corners
+    join (the plate tips onto the structure).
+    """
+    tot = dxs.shape[0]
     h = 0.0
     a = 0.0
     b = 0.0
-    mat = np.zeros((3, 3))
-    rhs = np.zeros(3)
     for _ in range(4 * tot):
         mat[:, :] = 0.0
         rhs[:] = 0.0
@@ -207,12 +382,11 @@ def solve_support(
         for j in range(tot):
             if active[j]:
                 cnt += 1
-                v0 = 1.0
                 v1 = dxs[j]
                 v2 = dys[j]
-                mat[0, 0] += v0 * v0
-                mat[0, 1] += v0 * v1
-                mat[0, 2] += v0 * v2
+                mat[0, 0] += 1.0
+                mat[0, 1] += v1
+                mat[0, 2] += v2
                 mat[1, 1] += v1 * v1
                 mat[1, 2] += v1 * v2
                 mat[2, 2] += v2 * v2
@@ -254,52 +428,325 @@ def solve_support(
             active[worst] = True
             continue
         break
-    touching = 0
-    for j in range(tot):
-        f = 0.0
-        if active[j]:
-            f = k_mpm * (h + a * dxs[j] + b * dys[j] - gaps[j])
-            if f < 0.0:
-                f = 0.0
-        if j < n:
-            out_mpm[j] = f
-            if f > 0.0:
-                touching += 1
+    return h, a, b
+
+
+@njit(**_JIT)
+def _support_moved(md: Rec, ms: Recs, ps: Rec) -> bool:
+    """Whether the plate or an MPM moved (or the plate turned) ``SUPPORT_RESOLVE_M`` since the last solve."""
+    r = SUPPORT_RESOLVE_M
+    moved: bool = ps.support_valid == 0
+    if abs(ps.pos[0] - ps.support_pos[0]) > r or abs(ps.pos[1] - ps.support_pos[1]) > r:
+        moved = True
+    for i in range(ms.shape[0]):
+        if abs(ms[i].pos[0] - ms[i].support_pos[0]) > r or abs(ms[i].pos[1] - ms[i].support_pos[1]) > r:
+            moved = True
+    # a turn of SUPPORT_RESOLVE_M over the plate's half diagonal moves its corners as far
+    if md.inv_plate_inertia > 0.0 and abs(ps.turn - ps.support_turn) * md.corner_lever > r:
+        moved = True
+    return moved
+
+
+@njit(**_JIT)
+def _support_overlap(
+    md: Rec, cav: F64, pos: F64, px: float, py: float, ct: float, sn: float, th: float
+) -> tuple[float, float, bool]:
+    """Where the plate rests on one MPM: the centroid of its top's overlap with the plate, and whether any."""
+    cxi = cav[0] + pos[0]
+    cyi = cav[1] + pos[1]
+    mhx = md.mpm_half[0]
+    mhy = md.mpm_half[1]
+    phw = md.plate_half[0]
+    phh = md.plate_half[1]
+    if th == 0.0:
+        lo_x = max(cxi - mhx, px - phw)
+        hi_x = min(cxi + mhx, px + phw)
+        lo_y = max(cyi - mhy, py - phh)
+        hi_y = min(cyi + mhy, py + phh)
+        return 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y), hi_x > lo_x and hi_y > lo_y
+    # in the plate's frame (the MPM's square taken as aligned with it: a few mrad), centroid back in the array's
+    pu = ct * (cxi - px) + sn * (cyi - py)
+    pv = -sn * (cxi - px) + ct * (cyi - py)
+    lo_u = max(pu - mhx, -phw)
+    hi_u = min(pu + mhx, phw)
+    lo_v = max(pv - mhy, -phh)
+    hi_v = min(pv + mhy, phh)
+    uc = 0.5 * (lo_u + hi_u)
+    vc = 0.5 * (lo_v + hi_v)
+    return px + ct * uc - sn * vc, py + sn * uc + ct * vc, hi_u > lo_u and hi_v > lo_v
+
+
+@njit(**_JIT)
+def refresh_support(md: Rec, mpms: Recs, ms: Recs, ps: Rec, mw: Recs, pw: Rec, sp: Recs) -> None:
+    """The plate's weight on each MPM and on the structure (seed 000 Eqs. 9–13), when anything moved.
+
+    Each MPM carries the plate where its top overlaps the plate (the overlap's centroid);
+    the load is solved again once the plate or an MPM has moved ``SUPPORT_RESOLVE_M``.
+    Writes ``ms[i].support`` and ``ps.struct_force``.
+    """
+    if not _support_moved(md, ms, ps):
+        return
+    px = ps.pos[0]
+    py = ps.pos[1]
+    th = ps.turn
+    ct = math.cos(th)
+    sn = math.sin(th)
+    for i in range(ms.shape[0]):
+        sx, sy, ok = _support_overlap(md, mpms[i].cavity, ms[i].pos, px, py, ct, sn, th)
+        mw[i].support_at[0] = sx
+        mw[i].support_at[1] = sy
+        mw[i].support_ok = ok
+    ps.support_solves += 1
+    _solve_support(
+        px,
+        py,
+        md.plate_half[0],
+        md.plate_half[1],
+        md.plate_mass * md.gravity,
+        mw["support_at"][:, 0],
+        mw["support_at"][:, 1],
+        mw["support_ok"],
+        md.support_stiffness,
+        md.protrusion,
+        mw["support_n"],
+        pw.struct_n,
+        ct,
+        sn,
+        sp,
+        pw.support_mat,
+        pw.support_rhs,
+    )
+    ps.support_turn = th
+    for i in range(ms.shape[0]):
+        ms[i].support = mw[i].support_n
+        ms[i].support_pos[0] = ms[i].pos[0]
+        ms[i].support_pos[1] = ms[i].pos[1]
+    for j in range(4):
+        ps.struct_force[j] = pw.struct_n[j]
+    ps.support_pos[0] = px
+    ps.support_pos[1] = py
+    ps.support_valid = 1
+
+
+# ==== forces and free motion of each MPM ================================================================
+
+
+@njit(**_INLINE)
+def map_forces(table: F64, md: Rec, x: float, y: float, ix: float, iy: float, out: F64) -> None:
+    """Force on an MPM at (x, y): its FPMs + ``ix`` × x coil + ``iy`` × y coil, N (x, y, z).
+
+    The FPM force (seed 000 Eq. 7, seed 001 Eq. 1: the charge model summed over the MPM's
+    pole faces) and each coil's Lorentz force per ampere (seed 000 Eq. 3, seed 001 Eq. 2:
+    ``I ∫ dl × B``) are tabulated over the stroke by :mod:`.forcemap`, components ``[0:3]``,
+    ``[3:6]``, ``[6:9]`` of the (n, n, 9) ``table``; bilinear between grid points.
+    """
+    n = table.shape[0]
+    fx = (x - md.map_x0) / md.map_dx
+    fy = (y - md.map_x0) / md.map_dx
+    fx = min(max(fx, 0.0), n - 1.0)
+    fy = min(max(fy, 0.0), n - 1.0)
+    i = min(int(fx), n - 2)
+    j = min(int(fy), n - 2)
+    tx = fx - i
+    ty = fy - j
+    w00 = (1.0 - tx) * (1.0 - ty)
+    w10 = tx * (1.0 - ty)
+    w01 = (1.0 - tx) * ty
+    w11 = tx * ty
+    for c in range(3):
+        v = 0.0
+        for k, s in ((c, 1.0), (c + 3, ix), (c + 6, iy)):
+            v += s * (
+                w00 * table[i, j, k]
+                + w10 * table[i + 1, j, k]
+                + w01 * table[i, j + 1, k]
+                + w11 * table[i + 1, j + 1, k]
+            )
+        out[c] = v
+
+
+@njit(**_INLINE)
+def normal_forces(md: Rec, m: Rec, w: Rec, fz: float) -> None:
+    """Glass and plate normal forces of one MPM (seed 000 Fig. 3a) from the map's z force ``fz``.
+
+    Bottom ``N_b = m g + S − F_z`` with ``S`` the plate's weight on it; when the magnetic and
+    Lorentz z force exceeds weight and load the MPM lifts off the glass (``N_b = 0``, the
+    "jump" of seed 001 §5.2) and presses the plate with what is left.
+    """
+    s_i = m.support
+    lift = fz - md.mpm_mass * md.gravity
+    if lift > s_i:
+        w.n_glass = 0.0
+        w.n_plate = lift
+    else:
+        w.n_glass = s_i - lift
+        w.n_plate = s_i
+    m.normal_glass = w.n_glass
+    if w.n_glass < m.normal_glass_min:
+        m.normal_glass_min = w.n_glass
+
+
+@njit(**_JIT)
+def lugre_forces(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, fx: float, fy: float) -> tuple[float, float]:
+    """LuGre friction (seed 002) of the glass and plate contacts, as forces; returns the net (fx, fy).
+
+    ``F = N (σ0 z + σ1 ż + σ2 v)``, ``ż = v − σ0 |v| z / g(v)``, the bristles ``z`` updated
+    implicitly in ``|v|`` for stability, at the last step's velocities. The plate takes the
+    reaction of the plate contact at once (its velocity in ``ps``).
+    """
+    dt = md.dt
+    sig0 = md.lugre_sigma0
+    sig1 = md.lugre_sigma1
+    sig2 = md.lugre_sigma2
+    vs = md.lugre_vs
+    for c in range(2):
+        if c == 0:
+            vrx = m.vel[0]
+            vry = m.vel[1]
+            nn = w.n_glass
         else:
-            out_struct[j - n] = f
-    return touching
+            vrx = m.vel[0] - ps.vel[0]
+            vry = m.vel[1] - ps.vel[1]
+            nn = w.n_plate
+        sp = math.sqrt(vrx * vrx + vry * vry)
+        gv = max(mpm.mu_k[c] + (mpm.mu_s[c] - mpm.mu_k[c]) * math.exp(-(sp / vs) * (sp / vs)), 1e-12)
+        den = 1.0 + dt * sig0 * sp / gv
+        zx0 = m.bristle[c, 0]
+        zy0 = m.bristle[c, 1]
+        zx = (zx0 + dt * vrx) / den
+        zy = (zy0 + dt * vry) / den
+        m.bristle[c, 0] = zx
+        m.bristle[c, 1] = zy
+        ffx = nn * (sig0 * zx + sig1 * (zx - zx0) / dt + sig2 * vrx)
+        ffy = nn * (sig0 * zy + sig1 * (zy - zy0) / dt + sig2 * vry)
+        fx -= ffx
+        fy -= ffy
+        if c == 1:
+            ps.vel[0] += dt * ffx * md.inv_plate_mass
+            ps.vel[1] += dt * ffy * md.inv_plate_mass
+    return fx, fy
 
 
-@njit(cache=True, error_model="numpy")
-def _mu_slip(model: int, mus: float, muk: float, v: float, v0: float, zeta: float) -> float:
-    """Friction coefficient of a slipping contact at relative speed ``v``."""
-    if model == MODEL_STRIBECK:
-        # Bengisu–Akay (seed 001 Eq. 3): F_c + (F_s − F_c) e^{−ζ(|v| − v0)} above v0. Below v0
-        # Eq. 3's parabola (0 at rest, F_s at v0) is a smooth stand-in for stiction; here the
-        # velocity-level stick test is the stiction, so a contact that slow may hold up to F_s
-        # (taking the parabola literally, a contact could never stick again).
-        if v < v0:
-            return mus
-        return muk + (mus - muk) * math.exp(-zeta * (v - v0))
-    return muk
+@njit(**_INLINE)
+def _restitution(md: Rec, impact: float) -> float:
+    """c_r of an impact at ``impact`` m/s: constant, or Weir & Tallon (seed 001 Eq. 5, α = 1, capped)."""
+    cr: float = md.restitution
+    if md.collision_model == 1:
+        cr = min(md.restitution, md.weir_tallon_c * impact**-0.25)
+    return cr
 
 
-@njit(cache=True, error_model="numpy")
-def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
-    m = math.sqrt(px * px + py * py)
-    if m > r:
-        if m > 0.0:
-            s = r / m
-            return px * s, py * s, True
-        return 0.0, 0.0, True
-    return px, py, False
+@njit(**_INLINE)
+def wall_contacts(md: Rec, m: Rec, w: Rec) -> None:
+    """The nearer cavity wall of each axis as a contact of the MPM, and impacts on it.
 
+    A wall within ``WALL_NEAR`` is a speculative constraint ``u·side ≤ gap/dt``: the MPM may
+    close the gap, never cross it. An arrival faster than one step of applied force adds is an
+    impact: seed 001 Eq. 4 with the structure static (``u_b = 0``, ``m_b ≫ m_a``) gives
+    ``v_a = −c_r u_a``. With yaw on the corner contacts replace these (``side = 0``).
+    """
+    for ax in range(2):
+        if md.yaw:
+            w.side[ax] = 0
+            continue
+        p = m.pos[ax]
+        sd = 1 if p >= 0.0 else -1
+        gp = md.half_stroke - p * sd
+        if gp < 0.0:
+            gp = 0.0
+        w.side[ax] = sd if gp < WALL_NEAR else 0
+        w.gap_rate[ax] = gp / md.dt
+        u0 = m.vel[ax]
+        impact = u0 * sd
+        if gp <= 1e-12 and impact > V_BOUNCE + 2.0 * abs(w.dv[ax]):
+            m.vel[ax] = -_restitution(md, impact) * u0
+
+
+@njit(**_INLINE)
+def friction_discs(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec) -> None:
+    """Friction disc radii ``μ N dt`` of the glass and plate contacts, and the walls' μ, this step.
+
+    μ_s while the contact stuck last step, else the kinetic law at the last step's sliding
+    speed: Coulomb (seed 000 Eq. 8) or Stribeck (seed 001 Eq. 3). The plate contact slides at
+    the MPM's velocity against the plate's at its top (``v + ω × r``) and spins with ``ω``.
+    LuGre rigs carry their friction in :func:`lugre_forces` (discs 0).
+    """
+    if md.friction_model == MODEL_LUGRE:
+        w.r_glass = 0.0
+        w.r_plate = 0.0
+        w.mu_wall = mpm.mu_k[C_WALL]
+        return
+    vg = math.sqrt(m.vel[0] ** 2 + m.vel[1] ** 2)
+    mu = _mu(md, m.stuck[C_GLASS], mpm.mu_s[C_GLASS], mpm.mu_k[C_GLASS], vg)
+    w.r_glass = mu * w.n_glass * md.dt
+    wp0 = ps.turn_rate
+    vpx = m.vel[0] - (ps.vel[0] - wp0 * w.arm[1])
+    vpy = m.vel[1] - (ps.vel[1] + wp0 * w.arm[0])
+    vpw = wp0 * md.torsion_lever
+    vp = math.sqrt(vpx * vpx + vpy * vpy + vpw * vpw)
+    mu = _mu(md, m.stuck[C_PLATE], mpm.mu_s[C_PLATE], mpm.mu_k[C_PLATE], vp)
+    w.r_plate = mu * w.n_plate * md.dt
+    w.mu_wall = _mu(md, m.stuck[C_WALL], mpm.mu_s[C_WALL], mpm.mu_k[C_WALL], vg)
+
+
+@njit(**_INLINE)
+def warm_start(md: Rec, m: Rec, w: Rec) -> tuple[float, float, float]:
+    """Start the impulses from last step's, clipped to this step's discs; return the plate's share.
+
+    The plate contact is the MPM's 2 × 2 mm top face, not a point: with the plate turning its
+    friction also resists the plate's spin over it (torque T, lever r̄ = ``torsion_lever``),
+    within what sliding leaves of μN: ``|P|² + (T/r̄)² ≤ (μN)²``, the ellipsoidal limit surface
+    of a pressed patch (Goyal, Ruina & Papadopoulos 1991), sliding first.
+
+    Returns:
+        The plate's velocity and turn-rate changes from this contact's warm-start impulse.
+    """
+    inv_m = md.inv_mpm_mass
+    inv_ip = md.inv_plate_inertia
+    gx, gy, _c = _clip_disc(m.p_glass[0], m.p_glass[1], w.r_glass)
+    w.p_glass[0] = gx
+    w.p_glass[1] = gy
+    qx, qy, _c = _clip_disc(m.p_plate[0], m.p_plate[1], w.r_plate)
+    qq = 0.0
+    if inv_ip > 0.0:
+        rq = math.sqrt(max(w.r_plate * w.r_plate - qx * qx - qy * qy, 0.0))
+        qq = _clip(m.p_spin, rq)
+        # The sliding rows' inverse effective mass is a I + j jᵀ / I_plate, j = (−ry, rx);
+        # Gauss–Seidel uses its largest eigenvalue as one scalar, so that a clipped impulse
+        # stays opposite the sliding velocity (with the full 2×2 block the projection onto the
+        # disc would tilt it by ~2 % and give the plate a spurious torque).
+        w.m_slide = 1.0 / (inv_m + md.inv_plate_mass + (w.arm[0] * w.arm[0] + w.arm[1] * w.arm[1]) * inv_ip)
+    w.p_plate[0] = qx
+    w.p_plate[1] = qy
+    w.p_spin = qq
+    w.u[0] += (gx + qx) * inv_m
+    w.u[1] += (gy + qy) * inv_m
+    for ax in range(2):
+        sd = w.side[ax]
+        if sd != 0:
+            wn = m.p_wall_n[ax]
+            wt = _clip(m.p_wall_t[ax], w.mu_wall * wn)
+            w.p_wall_n[ax] = wn
+            w.p_wall_t[ax] = wt
+            w.u[ax] -= wn * sd * inv_m
+            w.u[1 - ax] += wt * inv_m
+        else:
+            w.p_wall_n[ax] = 0.0
+            w.p_wall_t[ax] = 0.0
+    return (
+        -qx * md.inv_plate_mass,
+        -qy * md.inv_plate_mass,
+        -(w.arm[0] * qy - w.arm[1] * qx + md.torsion_lever * qq) * inv_ip,
+    )
+
+
+# ==== experimental MPM yaw (docs/physics.md "MPM yaw") ==================================================
 
 #: Corner sign pairs (body frame) of the MPM square.
 _CORNERS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**_JIT)
 def _corner(
     c: float, s: float, ex: float, ey: float, hx: float, hy: float, sx: float, sy: float
 ) -> tuple[float, float]:
@@ -314,34 +761,8 @@ def _corner(
     return c * bx - s * by, s * bx + c * by
 
 
-@njit(cache=True, error_model="numpy")
-def _yaw_contacts(
-    i: int,
-    st: F64,
-    o_pos: int,
-    o_vel: int,
-    o_yaw: int,
-    face_err: F64,
-    half: float,
-    hx: float,
-    hy: float,
-    dt: float,
-    inv_m: float,
-    inv_i: float,
-    dv: F64,
-    restit: float,
-    wt_c: float,
-    collision_model: int,
-    c_cnt: I64,
-    c_ax: I64,
-    c_sd: F64,
-    c_ln: F64,
-    c_lt: F64,
-    c_kn: F64,
-    c_kt: F64,
-    c_bias: F64,
-    c_slot: I64,
-) -> None:
+@njit(**_JIT)
+def corner_contacts(md: Rec, mpm: Rec, m: Rec, w: Rec) -> None:
     """Corner contacts of a yawing MPM with the four cavity walls (speculative, velocity level).
 
     A corner ``r`` of an MPM at ``p`` moving at ``(u, ω)`` has the velocity ``u + ω ẑ × r``; each
@@ -351,24 +772,24 @@ def _yaw_contacts(
     (seed 001 Eq. 4, u_b = 0, m_b ≫ m_a) reverses the corner's normal speed times c_r
     (constant or Weir–Tallon, Eq. 5).
     """
-    ex = face_err[i, 0]
-    ey = face_err[i, 1]
-    psi = st[o_yaw + 2 * i]
-    cp = math.cos(psi)
-    sp = math.sin(psi)
-    w0 = st[o_yaw + 2 * i + 1]
-    ux = st[o_vel + 2 * i]
-    uy = st[o_vel + 2 * i + 1]
-    spd = abs(ux) + abs(uy) + abs(w0) * 1.5 * (hx + hy) + abs(dv[i, 0]) + abs(dv[i, 1])
+    hx = md.mpm_half[0]
+    hy = md.mpm_half[1]
+    dt = md.dt
+    inv_m = md.inv_mpm_mass
+    inv_i = md.inv_mpm_inertia
+    cp = math.cos(m.yaw)
+    sp = math.sin(m.yaw)
+    w0 = m.yaw_rate
+    spd = abs(m.vel[0]) + abs(m.vel[1]) + abs(w0) * 1.5 * (hx + hy) + abs(w.dv[0]) + abs(w.dv[1])
     reach = WALL_NEAR + 2.0 * dt * spd
     n = 0
     for ax in range(2):
-        lim = half + (hx if ax == 0 else hy)  # cavity half width
+        lim = md.half_stroke + (hx if ax == 0 else hy)  # cavity half width
         for sdi in range(2):
             sd = -1.0 if sdi == 0 else 1.0
             for k in range(4):
-                rx, ry = _corner(cp, sp, ex, ey, hx, hy, _CORNERS[k][0], _CORNERS[k][1])
-                pa = st[o_pos + 2 * i + ax] + (rx if ax == 0 else ry)
+                rx, ry = _corner(cp, sp, mpm.face_error[0], mpm.face_error[1], hx, hy, _CORNERS[k][0], _CORNERS[k][1])
+                pa = m.pos[ax] + (rx if ax == 0 else ry)
                 gp = lim - sd * pa
                 if gp >= reach:
                     continue
@@ -376,110 +797,562 @@ def _yaw_contacts(
                     gp = 0.0
                 ln = -ry if ax == 0 else rx
                 lt = rx if ax == 0 else -ry
-                c_ax[i, n] = ax
-                c_sd[i, n] = sd
-                c_ln[i, n] = ln
-                c_lt[i, n] = lt
-                c_kn[i, n] = inv_m + ln * ln * inv_i
-                c_kt[i, n] = inv_m + lt * lt * inv_i
-                u0 = ux if ax == 0 else uy
-                impact = sd * (u0 + w0 * ln)
+                w.c_axis[n] = ax
+                w.c_side[n] = sd
+                w.c_ln[n] = ln
+                w.c_lt[n] = lt
+                w.c_kn[n] = inv_m + ln * ln * inv_i
+                w.c_kt[n] = inv_m + lt * lt * inv_i
+                impact = sd * (m.vel[ax] + w0 * ln)
                 bias = gp / dt
-                if gp <= 1e-12 and impact > V_BOUNCE + 2.0 * abs(dv[i, ax]):
-                    cr = restit
-                    if collision_model == 1:
-                        cr = min(restit, wt_c * impact**-0.25)
-                    bias = -cr * impact
-                c_bias[i, n] = bias
-                c_slot[i, n] = (2 * ax + sdi) * 4 + k
+                if gp <= 1e-12 and impact > V_BOUNCE + 2.0 * abs(w.dv[ax]):
+                    bias = -_restitution(md, impact) * impact
+                w.c_bias[n] = bias
+                w.c_slot[n] = (2 * ax + sdi) * 4 + k
                 n += 1
-    c_cnt[i] = n
+    w.n_corner = n
 
 
-@njit(cache=True, error_model="numpy")
-def _yaw_sweep(
-    i: int,
-    ustar: F64,
-    wstar: F64,
-    c_cnt: I64,
-    c_ax: I64,
-    c_sd: F64,
-    c_ln: F64,
-    c_lt: F64,
-    c_kn: F64,
-    c_kt: F64,
-    c_bias: F64,
-    c_pn: F64,
-    c_pt: F64,
-    mu_wall: float,
-    inv_m: float,
-    inv_i: float,
-) -> float:
-    """One Gauss–Seidel sweep over the corner contacts of MPM ``i`` (normal, then wall friction F_f3).
+@njit(**_JIT)
+def yaw_warm_start(md: Rec, m: Rec, w: Rec) -> None:
+    """The free yaw rate of one MPM (FPM torque, glass and plate friction torques), then its corners' warm start.
+
+    The FPMs' torque is ``−k ψ`` (small angle, magpylib; k < 0 on seed 001). The friction torques
+    of the glass and the (non-turning) plate are Coulomb over the face (seed 000 Eq. 8 /
+    seed 001 Eq. 3 per area element), lever r̄, with the translational discs' μ N dt, applied
+    once on the free yaw rate before the contacts: in the Gauss–Seidel sweeps a torque row
+    next to a face flush with a wall makes the impulses non-unique and the sweeps stop converging.
+    """
+    inv_m = md.inv_mpm_mass
+    inv_i = md.inv_mpm_inertia
+    w.w = m.yaw_rate - md.dt * md.fpm_yaw_stiffness * m.yaw * inv_i
+    lim = (w.r_glass + w.r_plate) * md.torsion_lever
+    w.w += _clip(-md.mpm_inertia * w.w, lim) * inv_i
+    for j in range(w.n_corner):
+        # from last step's impulse of the same wall and corner
+        slot = w.c_slot[j]
+        pn = m.p_corner[slot, 0]
+        pt = _clip(m.p_corner[slot, 1], w.mu_wall * pn)
+        w.c_pn[j] = pn
+        w.c_pt[j] = pt
+        ax = w.c_axis[j]
+        w.u[ax] -= pn * w.c_side[j] * inv_m
+        w.w -= pn * w.c_side[j] * w.c_ln[j] * inv_i
+        w.u[1 - ax] += pt * inv_m
+        w.w += pt * w.c_lt[j] * inv_i
+
+
+@njit(**_INLINE)
+def sweep_corners(w: Rec, inv_m: float, inv_i: float) -> float:
+    """One Gauss–Seidel pass over the corner contacts of one MPM (normal, then wall friction F_f3).
 
     Returns the sum of the impulse changes, N·s.
     """
     change = 0.0
-    for j in range(c_cnt[i]):
-        ax = c_ax[i, j]
-        sd = c_sd[i, j]
-        ln = c_ln[i, j]
-        vn = sd * (ustar[i, ax] + wstar[i] * ln) - c_bias[i, j]
-        old = c_pn[i, j]
-        new = max(old + vn / c_kn[i, j], 0.0)
+    for j in range(w.n_corner):
+        ax = w.c_axis[j]
+        sd = w.c_side[j]
+        ln = w.c_ln[j]
+        vn = sd * (w.u[ax] + w.w * ln) - w.c_bias[j]
+        old = w.c_pn[j]
+        new = max(old + vn / w.c_kn[j], 0.0)
         d = new - old
-        c_pn[i, j] = new
+        w.c_pn[j] = new
         change += abs(d)
-        ustar[i, ax] -= d * sd * inv_m
-        wstar[i] -= d * sd * ln * inv_i
+        w.u[ax] -= d * sd * inv_m
+        w.w -= d * sd * ln * inv_i
         t = 1 - ax
-        lt = c_lt[i, j]
-        vt = ustar[i, t] + wstar[i] * lt
-        r = mu_wall * new
-        old = c_pt[i, j]
-        new = min(max(old - vt / c_kt[i, j], -r), r)
+        lt = w.c_lt[j]
+        vt = w.u[t] + w.w * lt
+        r = w.mu_wall * new
+        old = w.c_pt[j]
+        new = min(max(old - vt / w.c_kt[j], -r), r)
         d = new - old
-        c_pt[i, j] = new
+        w.c_pt[j] = new
         change += abs(d)
-        ustar[i, t] += d * inv_m
-        wstar[i] += d * lt * inv_i
+        w.u[t] += d * inv_m
+        w.w += d * lt * inv_i
     return change
 
 
-@njit(cache=True, error_model="numpy")
-def yaw_project(i: int, st: F64, o_pos: int, o_yaw: int, face_err: F64, half: float, hx: float, hy: float) -> None:
+@njit(**_JIT)
+def yaw_project(m: Rec, face_error: F64, half: float, hx: float, hy: float) -> None:
     """Push the MPM back inside its cavity by what a corner overshot a wall (rounding of the solver)."""
-    psi = st[o_yaw + 2 * i]
-    cp = math.cos(psi)
-    sp = math.sin(psi)
+    cp = math.cos(m.yaw)
+    sp = math.sin(m.yaw)
     for ax in range(2):
         lim = half + (hx if ax == 0 else hy)
         lo = 0.0
         hi = 0.0
         for k in range(4):
-            rx, ry = _corner(cp, sp, face_err[i, 0], face_err[i, 1], hx, hy, _CORNERS[k][0], _CORNERS[k][1])
-            pa = st[o_pos + 2 * i + ax] + (rx if ax == 0 else ry)
+            rx, ry = _corner(cp, sp, face_error[0], face_error[1], hx, hy, _CORNERS[k][0], _CORNERS[k][1])
+            pa = m.pos[ax] + (rx if ax == 0 else ry)
             hi = max(hi, pa - lim)
             lo = max(lo, -lim - pa)
-        st[o_pos + 2 * i + ax] += lo - hi
+        m.pos[ax] += lo - hi
 
 
-@njit(cache=True, error_model="numpy")
+# ==== the contact solve: projected Gauss–Seidel (seed 000 Eqs. 1–2, 8) ====================================
+
+
+@njit(**_JIT)
+def structure_contact(md: Rec, ps: Rec, pw: Rec, vx: float, vy: float, wpl: float) -> tuple[float, float, float]:
+    """A plate tipped onto the structure: its friction there (seed 000 Eq. 8 / seed 001 Eq. 3), warm-started.
+
+    The normal force is the support solve's corner forces; a turning plate's corners also
+    resist its spin at their lever (the half diagonal). Returns the plate's free velocity and
+    turn rate with last step's structure impulse applied.
+    """
+    if md.friction_model != MODEL_LUGRE:
+        vpm = math.sqrt(ps.vel[0] ** 2 + ps.vel[1] ** 2 + (ps.turn_rate * md.corner_lever) ** 2)
+        mu = _mu(md, ps.struct_stuck, md.mu_s_structure, md.mu_k_structure, vpm)
+    else:
+        mu = md.mu_k_structure
+    r_struct = mu * pw.n_struct * md.dt
+    pw.r_struct = r_struct
+    ps_x, ps_y, _c = _clip_disc(ps.p_struct[0], ps.p_struct[1], r_struct)
+    vx += ps_x * md.inv_plate_mass
+    vy += ps_y * md.inv_plate_mass
+    ps_q = 0.0
+    if md.inv_plate_inertia > 0.0:
+        rq = math.sqrt(max(r_struct * r_struct - ps_x * ps_x - ps_y * ps_y, 0.0))
+        ps_q = _clip(ps.p_struct_spin, rq)
+        wpl += md.corner_lever * ps_q * md.inv_plate_inertia
+    pw.p_struct[0] = ps_x
+    pw.p_struct[1] = ps_y
+    pw.p_struct_spin = ps_q
+    return vx, vy, wpl
+
+
+@njit(**_INLINE)
+def sweep_walls(w: Rec, m: float, inv_m: float, change: float) -> float:
+    """One pass over an MPM's wall contacts: unilateral normal impulse, then friction along the wall (F_f3).
+
+    Returns ``change`` plus the impulse changes, N·s (each sweep function adds to the running
+    sum in the order of the rows, so that the stopping test sees the same sum however the sweep is cut).
+    """
+    for ax in range(2):
+        sd = w.side[ax]
+        if sd != 0:
+            # impulse λ ≥ 0 pushes away from the wall until u·side ≤ gap/dt
+            vn = w.u[ax] * sd - w.gap_rate[ax]
+            old = w.p_wall_n[ax]
+            new = old + m * vn
+            if new < 0.0:
+                new = 0.0
+            d = new - old
+            if d != 0.0:
+                w.p_wall_n[ax] = new
+                w.u[ax] -= d * sd * inv_m
+                change += abs(d)
+            t = 1 - ax
+            old = w.p_wall_t[ax]
+            r = w.mu_wall * w.p_wall_n[ax]
+            new = old - m * w.u[t]
+            if new > r:
+                new = r
+            if new < -r:
+                new = -r
+            d = new - old
+            if d != 0.0:
+                w.p_wall_t[ax] = new
+                w.u[t] += d * inv_m
+                change += abs(d)
+    return change
+
+
+@njit(**_INLINE)
+def sweep_glass(w: Rec, m: float, inv_m: float, change: float) -> float:
+    """One pass over an MPM's glass contact: the impulse that stops it, within its friction disc."""
+    if not w.r_glass > 0.0:
+        return change
+    ox = w.p_glass[0]
+    oy = w.p_glass[1]
+    nx, ny, _c = _clip_disc(ox - m * w.u[0], oy - m * w.u[1], w.r_glass)
+    w.u[0] += (nx - ox) * inv_m
+    w.u[1] += (ny - oy) * inv_m
+    w.p_glass[0] = nx
+    w.p_glass[1] = ny
+    change += abs(nx - ox) + abs(ny - oy)
+    return change
+
+
+@njit(**_INLINE)
+def sweep_plate(md: Rec, w: Rec, vx: float, vy: float, wpl: float, change: float) -> tuple[float, float, float, float]:
+    """One pass over the plate's contact with one MPM's top (the impulse on the MPM, the opposite on the plate).
+
+    Without rotation the relative velocity is the MPM's minus the plate's, effective mass
+    ``1/(1/m + 1/m_plate)``. With it, the plate moves at ``v + ω × r`` at the contact and
+    also spins over the face: a torsion row after the sliding rows, within what they leave
+    of the disc (the limit surface of :func:`warm_start`).
+
+    Returns:
+        The plate's velocity and turn rate after the pass, and ``change`` plus the impulse changes, N·s.
+    """
+    if not w.r_plate > 0.0:
+        return vx, vy, wpl, change
+    inv_m = md.inv_mpm_mass
+    inv_mp = md.inv_plate_mass
+    inv_ip = md.inv_plate_inertia
+    ox = w.p_plate[0]
+    oy = w.p_plate[1]
+    if inv_ip == 0.0:
+        rvx = w.u[0] - vx
+        rvy = w.u[1] - vy
+        nx, ny, _c = _clip_disc(ox - md.pair_mass * rvx, oy - md.pair_mass * rvy, w.r_plate)
+    else:
+        rvx = w.u[0] - (vx - wpl * w.arm[1])
+        rvy = w.u[1] - (vy + wpl * w.arm[0])
+        ms = w.m_slide
+        nx, ny, _c = _clip_disc(ox - ms * rvx, oy - ms * rvy, w.r_plate)
+        wpl -= (w.arm[0] * (ny - oy) - w.arm[1] * (nx - ox)) * inv_ip
+        # spin row: stop the plate turning over this face, within what is left
+        oq = w.p_spin
+        rq = math.sqrt(max(w.r_plate * w.r_plate - nx * nx - ny * ny, 0.0))
+        nq = min(max(oq + wpl * md.torsion_lever / md.spin_k, -rq), rq)
+        wpl -= md.torsion_lever * (nq - oq) * inv_ip
+        w.p_spin = nq
+        change += abs(nq - oq)
+    w.u[0] += (nx - ox) * inv_m
+    w.u[1] += (ny - oy) * inv_m
+    vx -= (nx - ox) * inv_mp
+    vy -= (ny - oy) * inv_mp
+    w.p_plate[0] = nx
+    w.p_plate[1] = ny
+    change += abs(nx - ox) + abs(ny - oy)
+    return vx, vy, wpl, change
+
+
+@njit(**_INLINE)
+def sweep_structure(
+    md: Rec, pw: Rec, vx: float, vy: float, wpl: float, change: float
+) -> tuple[float, float, float, float]:
+    """One pass over a tipped plate's structure contact: friction, then (turning plate) its spin row."""
+    r_struct = pw.r_struct
+    if not r_struct > 0.0:
+        return vx, vy, wpl, change
+    mp = md.plate_mass
+    inv_mp = md.inv_plate_mass
+    ps_x = pw.p_struct[0]
+    ps_y = pw.p_struct[1]
+    nx, ny, _c = _clip_disc(ps_x - mp * vx, ps_y - mp * vy, r_struct)
+    vx += (nx - ps_x) * inv_mp
+    vy += (ny - ps_y) * inv_mp
+    change += abs(nx - ps_x) + abs(ny - ps_y)
+    pw.p_struct[0] = nx
+    pw.p_struct[1] = ny
+    if md.inv_plate_inertia > 0.0:
+        ps_q = pw.p_struct_spin
+        rq = math.sqrt(max(r_struct * r_struct - nx * nx - ny * ny, 0.0))
+        nq = min(max(ps_q - wpl * md.corner_lever / md.corner_spin_k, -rq), rq)
+        wpl += md.corner_lever * (nq - ps_q) * md.inv_plate_inertia
+        change += abs(nq - ps_q)
+        pw.p_struct_spin = nq
+    return vx, vy, wpl, change
+
+
+@njit(**_JIT)
+def solve_contacts(md: Rec, mw: Recs, pw: Rec, ps: Rec) -> None:
+    """Projected Gauss–Seidel over every contact impulse until a sweep changes them by less than ``PGS_TOL``.
+
+    Each impulse in turn is the one that makes its contact stick (or, for a wall, stop
+    closing), projected onto its friction disc (Coulomb's law at impulse level, seed 000
+    Eq. 8) or onto λ ≥ 0; the velocities follow (Newton, seed 000 Eqs. 1–2). Order per sweep:
+    each MPM's walls, corners (yaw), glass, plate; then the structure.
+    """
+    m = md.mpm_mass
+    inv_m = md.inv_mpm_mass
+    inv_i = md.inv_mpm_inertia
+    vx = pw.v[0]
+    vy = pw.v[1]
+    wpl = pw.w
+    for _it in range(PGS_ITERATIONS_YAW if md.yaw else PGS_ITERATIONS):
+        ps.sweeps += 1
+        change = 0.0
+        for i in range(mw.shape[0]):
+            w = mw[i]
+            change = sweep_walls(w, m, inv_m, change)
+            if md.yaw:
+                change += sweep_corners(w, inv_m, inv_i)
+            change = sweep_glass(w, m, inv_m, change)
+            vx, vy, wpl, change = sweep_plate(md, w, vx, vy, wpl, change)
+        vx, vy, wpl, change = sweep_structure(md, pw, vx, vy, wpl, change)
+        if change < PGS_TOL:
+            break
+    pw.v[0] = vx
+    pw.v[1] = vy
+    pw.w = wpl
+
+
+# ==== after the solve ====================================================================================
+
+
+@njit(**_JIT)
+def store_impulses(md: Rec, ms: Recs, mw: Recs, ps: Rec, pw: Rec) -> None:
+    """Keep this step's impulses: the next step starts its Gauss–Seidel from them (warm start)."""
+    for i in range(ms.shape[0]):
+        m = ms[i]
+        w = mw[i]
+        for ax in range(2):
+            m.p_glass[ax] = w.p_glass[ax]
+            m.p_plate[ax] = w.p_plate[ax]
+            m.p_wall_n[ax] = w.p_wall_n[ax]
+            m.p_wall_t[ax] = w.p_wall_t[ax]
+        m.p_spin = w.p_spin
+        if md.yaw:
+            m.p_corner[:, :] = 0.0
+            for j in range(w.n_corner):
+                m.p_corner[w.c_slot[j], 0] = w.c_pn[j]
+                m.p_corner[w.c_slot[j], 1] = w.c_pt[j]
+    ps.p_struct[0] = pw.p_struct[0]
+    ps.p_struct[1] = pw.p_struct[1]
+    ps.p_struct_spin = pw.p_struct_spin
+
+
+@njit(**_INLINE)
+def _inside(p: float, r: float) -> bool:
+    """An impulse of magnitude ``p`` strictly inside its disc of radius ``r``: the contact stuck."""
+    return p < r * (1.0 - STICK_MARGIN)
+
+
+@njit(**_JIT)
+def stick_states(md: Rec, ms: Recs, mw: Recs, ps: Rec, pw: Rec) -> bool:
+    """Which contacts stuck this step (their impulse strictly inside the disc); whether every loaded one did.
+
+    A stuck contact uses μ_s next step, a slipping one the kinetic law (:func:`friction_discs`).
+    LuGre rigs have no stick state (never all stuck).
+    """
+    if md.friction_model == MODEL_LUGRE:
+        return False
+    all_stuck = True
+    for i in range(ms.shape[0]):
+        m = ms[i]
+        w = mw[i]
+        mg = math.sqrt(w.p_glass[0] ** 2 + w.p_glass[1] ** 2)
+        stuck = 1 if (w.r_glass > 0.0 and _inside(mg, w.r_glass)) else 0
+        m.stuck[C_GLASS] = stuck
+        if stuck == 0 and w.n_glass > 0.0:
+            all_stuck = False
+        mg = math.sqrt(w.p_plate[0] ** 2 + w.p_plate[1] ** 2 + w.p_spin**2)
+        stuck = 1 if (w.r_plate > 0.0 and _inside(mg, w.r_plate)) else 0
+        m.stuck[C_PLATE] = stuck
+        if stuck == 0 and w.n_plate > 0.0:
+            all_stuck = False
+        wstuck = 1
+        for j in range(w.n_corner if md.yaw else 0):
+            if w.c_pn[j] > 0.0 and not _inside(abs(w.c_pt[j]), w.mu_wall * w.c_pn[j]):
+                wstuck = 0
+        for ax in range(2):
+            if w.side[ax] != 0 and not _inside(abs(w.p_wall_t[ax]), w.mu_wall * w.p_wall_n[ax]):
+                wstuck = 0
+        m.stuck[C_WALL] = wstuck
+    px = pw.p_struct[0]
+    py = pw.p_struct[1]
+    pq = pw.p_struct_spin
+    mg = math.sqrt(px * px + py * py + pq * pq)
+    ps.struct_stuck = 1 if (pw.r_struct > 0.0 and _inside(mg, pw.r_struct)) else 0
+    return all_stuck
+
+
+@njit(**_JIT)
+def integrate_motion(md: Rec, mpms: Recs, ms: Recs, mw: Recs, ps: Rec, pw: Rec) -> bool:
+    """Positions from the solved velocities (symplectic Euler); whether anything moved faster than ``V_REST``.
+
+    The MPM centre stays within ±``half_stroke`` (the wall constraint forbids crossing; the clip
+    is rounding only). With yaw on the corners set the limits instead (a face error lets the
+    centre pass ±half slightly): :func:`yaw_project`. The plate translates and, when it may, turns.
+    """
+    dt = md.dt
+    half = md.half_stroke
+    fast = False
+    for i in range(ms.shape[0]):
+        for ax in range(2):
+            u = mw[i].u[ax]
+            p = ms[i].pos[ax] + dt * u
+            if (p > half or p < -half) and not md.yaw:
+                p = half if p > half else -half
+            ms[i].pos[ax] = p
+            ms[i].vel[ax] = u
+            if abs(u) > V_REST:
+                fast = True
+    if md.yaw:
+        for i in range(ms.shape[0]):
+            w = mw[i].w
+            ms[i].yaw += dt * w
+            ms[i].yaw_rate = w
+            if abs(w) * md.mpm_half[0] > V_REST:
+                fast = True
+            yaw_project(ms[i], mpms[i].face_error, half, md.mpm_half[0], md.mpm_half[1])
+    vx = pw.v[0]
+    vy = pw.v[1]
+    ps.vel[0] = vx
+    ps.vel[1] = vy
+    ps.pos[0] += dt * vx
+    ps.pos[1] += dt * vy
+    if abs(vx) > V_REST or abs(vy) > V_REST:
+        fast = True
+    if md.inv_plate_inertia > 0.0:
+        ps.turn += dt * pw.w
+        ps.turn_rate = pw.w
+        if abs(pw.w) * md.plate_half[0] > V_REST:
+            fast = True
+    return fast
+
+
+@njit(**_JIT)
+def rest_test(md: Rec, cs: Recs, ms: Recs, ps: Rec, fast: bool, all_stuck: bool) -> None:
+    """Whether the state is at rest: then steps are skipped until a converter output drifts ``REST_DRIFT_A``.
+
+    Rest: nothing moves and every contact sticks, or nothing has moved for ``QUIET_STEPS`` steps
+    (Gauss–Seidel can leave a contact on the edge of its disc with a residual creep below
+    ``V_REST``, which would otherwise never count as rest). At rest the velocities are zeroed
+    and the converter outputs the rest holds for are kept.
+    """
+    ps.quiet_steps = 0 if fast else ps.quiet_steps + 1
+    rest = (not fast) and (all_stuck or ps.quiet_steps >= QUIET_STEPS) and md.friction_model != MODEL_LUGRE
+    if rest:
+        for c in range(cs.shape[0]):
+            cs[c].rest_current = cs[c].current
+        for i in range(ms.shape[0]):
+            ms[i].vel[0] = 0.0
+            ms[i].vel[1] = 0.0
+            ms[i].yaw_rate = 0.0
+        ps.vel[0] = 0.0
+        ps.vel[1] = 0.0
+        ps.turn_rate = 0.0
+    ps.rest = 1 if rest else 0
+
+
+# ==== one integrator step, one played sample, one block ====================================================
+
+
+@njit(**_INLINE)
+def prepare_mpm(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, table: F64) -> tuple[float, float, float]:
+    """One MPM before the solve: forces, normal forces, free velocity, contacts and their warm start.
+
+    Newton's second law over the step (seed 000 Eq. 1): the free velocity is the last one plus
+    ``dt (F_em + F_m + m g θ) / m``; the friction forces of Eq. 1 are the contact impulses the
+    solve adds. Returns the plate's free velocity and turn-rate change from this MPM's warm start.
+    """
+    x = m.pos[0]
+    y = m.pos[1]
+    # lever of the plate contact about the plate's mass centre (the MPM's top centre)
+    w.arm[0] = mpm.cavity[0] + x - ps.pos[0]
+    w.arm[1] = mpm.cavity[1] + y - ps.pos[1]
+    frc = w.force
+    map_forces(table, md, x, y, m.coil_current[0], m.coil_current[1], frc)
+    normal_forces(md, m, w, frc[2])
+    fx = frc[0] + md.mpm_mass * md.tilt_accel[0]
+    fy = frc[1] + md.mpm_mass * md.tilt_accel[1]
+    if md.friction_model == MODEL_LUGRE:
+        fx, fy = lugre_forces(md, mpm, m, w, ps, fx, fy)
+    w.dv[0] = md.dt * fx * md.inv_mpm_mass
+    w.dv[1] = md.dt * fy * md.inv_mpm_mass
+    wall_contacts(md, m, w)
+    w.u[0] = m.vel[0] + w.dv[0]
+    w.u[1] = m.vel[1] + w.dv[1]
+    friction_discs(md, mpm, m, w, ps)
+    dvx, dvy, dw = warm_start(md, m, w)
+    if md.yaw:
+        corner_contacts(md, mpm, m, w)
+        yaw_warm_start(md, m, w)
+    return dvx, dvy, dw
+
+
+@njit(**_JIT)
+def integrator_step(md: Rec, mpms: Recs, table: F64, cs: Recs, ms: Recs, ps: Rec, mw: Recs, pw: Rec, sp: Recs) -> None:
+    """One step of ``dt`` of the MPMs and the plate (after the converters), in the order of the table above."""
+    ps.steps += 1
+    refresh_support(md, mpms, ms, ps, mw, pw, sp)
+    pw.n_struct = ps.struct_force[0] + ps.struct_force[1] + ps.struct_force[2] + ps.struct_force[3]
+    dvx = 0.0
+    dvy = 0.0
+    dw = 0.0
+    for i in range(ms.shape[0]):
+        ax, ay, aw = prepare_mpm(md, mpms[i], ms[i], mw[i], ps, table)
+        dvx += ax
+        dvy += ay
+        dw += aw
+    vx = ps.vel[0] + md.dt * md.tilt_accel[0] + dvx
+    vy = ps.vel[1] + md.dt * md.tilt_accel[1] + dvy
+    vx, vy, wpl = structure_contact(md, ps, pw, vx, vy, ps.turn_rate + dw)
+    pw.v[0] = vx
+    pw.v[1] = vy
+    pw.w = wpl
+    solve_contacts(md, mw, pw, ps)
+    store_impulses(md, ms, mw, ps, pw)
+    all_stuck = stick_states(md, ms, mw, ps, pw)
+    fast = integrate_motion(md, mpms, ms, mw, ps, pw)
+    rest_test(md, cs, ms, ps, fast, all_stuck)
+
+
+@njit(**_JIT)
+def record_history(ms: Recs, ps: Rec, row: int, hist_plate: F64, hist_mpm: F64, hist_cur: F64, hist_nb: F64) -> None:
+    """One history row: the state as of the last step (plate, MPMs, coil currents, glass normal forces).
+
+    The glass normal force is the smallest since the last row, so that a sub-ms jump shows.
+    """
+    hist_plate[row, 0] = ps.pos[0]
+    hist_plate[row, 1] = ps.pos[1]
+    for i in range(ms.shape[0]):
+        m = ms[i]
+        hist_mpm[row, i, 0] = m.pos[0]
+        hist_mpm[row, i, 1] = m.pos[1]
+        hist_cur[row, i, 0] = m.coil_current[0]
+        hist_cur[row, i, 1] = m.coil_current[1]
+        nbm = m.normal_glass_min
+        hist_nb[row, i] = nbm if nbm < np.inf else m.normal_glass
+        m.normal_glass_min = np.inf
+
+
+@njit(**_INLINE)
+def take_sample(md: Rec, volts: F64, k: int, cs: Recs, ps: Rec) -> bool:
+    """Add played sample ``k`` to the pending group; whether a group is complete and has input to step on.
+
+    Integrator steps longer than the sample period average ``group`` samples (the
+    group's mean input, kept in ``cs.held``). At rest with settled converters, samples equal to the held input are
+    only counted: a whole group of them cannot change anything and is skipped.
+    """
+    nch = cs.shape[0]
+    eq = ps.rest == 1 and ps.settled == 1
+    if eq:
+        for c in range(nch):
+            if volts[c, k] != cs[c].held:
+                eq = False
+                break
+    if eq:
+        ps.held_samples += 1
+    else:
+        for c in range(nch):
+            cs[c].acc += volts[c, k]
+    ps.group_count += 1
+    if ps.group_count < md.group:
+        return False
+    ps.group_count = 0
+    if ps.held_samples == md.group:
+        ps.held_samples = 0
+        return False  # the whole group repeats the held input: nothing can change
+    for c in range(nch):
+        cs[c].held = (cs[c].acc + ps.held_samples * cs[c].held) / md.group
+        cs[c].acc = 0.0
+    ps.held_samples = 0
+    return True
+
+
+@njit(**_JIT)
 def advance(
     volts: F64,
     n_samples: int,
-    st: F64,
-    ist: I64,
-    maps_axis0: float,
-    maps_dx: float,
+    model: Recs,
+    chans: Recs,
+    mpms: Recs,
     table: F64,
-    prm: F64,
-    iprm: I64,
-    mu_s: F64,
-    mu_k: F64,
-    cav: F64,
-    face_err: F64,
-    hist_every: int,
+    cs: Recs,
+    ms: Recs,
+    plate: Recs,
+    mw: Recs,
+    plate_work: Recs,
+    support_points: Recs,
     hist_plate: F64,
     hist_mpm: F64,
     hist_cur: F64,
@@ -487,674 +1360,27 @@ def advance(
 ) -> int:
     """Advance the plant over ``n_samples`` played samples (rows of ``volts`` are channels).
 
-    ``st``/``ist`` hold the whole float/int state (layout in :mod:`.plant`); ``prm``/``iprm``
-    the parameters. Returns the number of history rows written.
+    ``model``, ``chans``, ``mpms`` are the constant records, ``cs``, ``ms``, ``plate`` the state
+    (all of :mod:`.records`; ``model`` and ``plate`` one record each), ``mw`` and
+    ``plate_work``, ``support_points`` per-step scratch. Returns the number of history rows written.
     """
-    nch = volts.shape[0]
-    n_mpm = cav.shape[0]
-    ngrid = table.shape[0]
-    # ---- parameters
-    dt = prm[0]
-    m = prm[1]
-    mp = prm[2]
-    g = prm[3]
-    half = prm[4]
-    gtx = prm[5]
-    gty = prm[6]
-    plate_hw = prm[7]
-    plate_hh = prm[8]
-    mpm_hx = prm[9]
-    mpm_hy = prm[10]
-    k_sup = prm[11]
-    gap = prm[12]
-    v0 = prm[13]
-    zeta = prm[14]
-    restit = prm[15]
-    wt_c = prm[16]
-    sig0 = prm[17]
-    sig1 = prm[18]
-    sig2 = prm[19]
-    vs = prm[20]
-    mus_struct = prm[21]
-    muk_struct = prm[22]
-    yaw_on = prm[23] > 0.5
-    inertia = prm[24]
-    k_yaw = prm[25]
-    r_tor = prm[26]
-    i_plate = prm[27]
-    model = iprm[0]
-    group = iprm[1]
-    substeps = iprm[2]
-    collision_model = iprm[3]
-    # channel parameters at prm[32 + 4*c ...]
-    # coil wiring at iprm[8 + ...]: per MPM, x then y: channel index or -1, and sign
-    # ---- state layout (see plant.py)
-    o_ich = 0
-    o_acc = o_ich + nch
-    o_prev = o_acc + nch
-    o_pos = o_prev + 2 * nch  # last inputs, then the currents of the current rest
-    o_vel = o_pos + 2 * n_mpm
-    o_plate = o_vel + 2 * n_mpm
-    o_sup = o_plate + 4
-    o_struct = o_sup + n_mpm
-    o_ref = o_struct + 4
-    o_z = o_ref + 2 + 2 * n_mpm
-    o_cur = o_z + 6 * n_mpm
-    o_nb = o_cur + 2 * n_mpm
-    o_imp = o_nb + n_mpm  # last step's contact impulses (warm start): 8 per MPM, 2 for the structure
-    o_nbmin = o_imp + 8 * n_mpm + 2  # smallest glass normal force since the last history row
-    o_yaw = o_nbmin + n_mpm  # yaw angle and rate per MPM
-    o_cimp = o_yaw + 2 * n_mpm  # last step's corner impulses (warm start): normal, friction × 16 slots per MPM
-    o_prot = o_cimp + 32 * n_mpm  # plate turn, rate, the structure's last spin impulse, turn at the last support solve
-    o_ptor = o_prot + 4  # last step's torsion impulse of each plate contact (÷ lever r_tor), warm start
-    # int state: 0 acc count, 1 rest, 2 sample counter (mod hist_every), 3 support valid,
-    # 4.. stuck flags (3 per MPM), then structure stuck
-    i_set = ist.shape[0] - 5  # converters settled flag (ist[-6] counts Gauss–Seidel sweeps)
-    i_eq = ist.shape[0] - 4  # samples of the pending group equal to the held input
-    frc = np.zeros(3)
-    sxp = np.empty(n_mpm)
-    syp = np.empty(n_mpm)
-    sok = np.zeros(n_mpm, dtype=np.bool_)
-    sup_tmp = np.empty(n_mpm)
-    str_tmp = np.empty(4)
-    ustar = np.empty((n_mpm, 2))
-    dv = np.zeros((n_mpm, 2))
-    gapv = np.zeros((n_mpm, 2))
-    nb = np.empty(n_mpm)
-    nt = np.empty(n_mpm)
-    side = np.zeros((n_mpm, 2), dtype=np.int64)
-    p_glass = np.zeros((n_mpm, 2))
-    p_plate = np.zeros((n_mpm, 2))
-    p_wn = np.zeros((n_mpm, 2))
-    p_wt = np.zeros((n_mpm, 2))
-    r_glass = np.empty(n_mpm)
-    r_plate = np.empty(n_mpm)
-    mu_wall = np.empty(n_mpm)
-    # yaw: corner contacts of each MPM (up to 4 walls × 4 corners), angular velocities, torsion impulses
-    c_cnt = np.zeros(n_mpm, dtype=np.int64)
-    c_slot = np.zeros((n_mpm, 16), dtype=np.int64)
-    c_ax = np.zeros((n_mpm, 16), dtype=np.int64)
-    c_sd = np.zeros((n_mpm, 16))
-    c_ln = np.zeros((n_mpm, 16))
-    c_lt = np.zeros((n_mpm, 16))
-    c_kn = np.zeros((n_mpm, 16))
-    c_kt = np.zeros((n_mpm, 16))
-    c_bias = np.zeros((n_mpm, 16))
-    c_pn = np.zeros((n_mpm, 16))
-    c_pt = np.zeros((n_mpm, 16))
-    wstar = np.zeros(n_mpm)
-    inv_i = 1.0 / inertia if yaw_on else 0.0
-    inv_ip = 1.0 / i_plate if i_plate > 0.0 else 0.0
-    arm_x = np.zeros(n_mpm)
-    arm_y = np.zeros(n_mpm)
-    p_ptor = np.zeros(n_mpm)
-    m_slide = np.zeros(n_mpm)  # effective mass of each plate contact's sliding rows, with rotation
-    k_spin = r_tor * r_tor * inv_ip  # effective inverse mass of a contact's spin row
-    # A plate tipped onto the structure touches it at its corners: their friction resists its spin
-    # at the corners' distance from the mass centre.
-    r_corner = math.sqrt(plate_hw * plate_hw + plate_hh * plate_hh)
-    k_spin_struct = r_corner * r_corner * inv_ip
-    vin = np.empty(nch)
+    md = model[0]
+    ps = plate[0]
+    pw = plate_work[0]
     rows = 0
-    inv_m = 1.0 / m
-    inv_mp = 1.0 / mp
-    m_eff = 1.0 / (inv_m + inv_mp)
     for k in range(n_samples):
-        # ---- history at the sample clock (state as of the last step)
-        if ist[2] == 0 and rows < hist_plate.shape[0]:
-            hist_plate[rows, 0] = st[o_plate]
-            hist_plate[rows, 1] = st[o_plate + 1]
-            for i in range(n_mpm):
-                hist_mpm[rows, i, 0] = st[o_pos + 2 * i]
-                hist_mpm[rows, i, 1] = st[o_pos + 2 * i + 1]
-                hist_cur[rows, i, 0] = st[o_cur + 2 * i]
-                hist_cur[rows, i, 1] = st[o_cur + 2 * i + 1]
-                # the smallest normal force since the last row, so that a sub-ms jump shows
-                nbm = st[o_nbmin + i]
-                hist_nb[rows, i] = nbm if nbm < np.inf else st[o_nb + i]
-                st[o_nbmin + i] = np.inf
+        if ps.hist_phase == 0 and rows < hist_plate.shape[0]:
+            record_history(ms, ps, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
             rows += 1
-        ist[2] += 1
-        if ist[2] >= hist_every:
-            ist[2] = 0
-        # Fast path: at rest, converters settled, and the sample equals the last input.
-        eq = ist[1] == 1 and ist[i_set] == 1
-        if eq:
-            for c in range(nch):
-                if volts[c, k] != st[o_prev + c]:
-                    eq = False
-                    break
-        if eq:
-            ist[i_eq] += 1
-        else:
-            for c in range(nch):
-                st[o_acc + c] += volts[c, k]
-        ist[0] += 1
-        if ist[0] < group:
+        ps.hist_phase += 1
+        if ps.hist_phase >= md.hist_every:
+            ps.hist_phase = 0
+        if not take_sample(md, volts, k, cs, ps):
             continue
-        ist[0] = 0
-        if ist[i_eq] == group:
-            ist[i_eq] = 0
-            continue  # the whole group repeats the held input: nothing can change
-        for c in range(nch):
-            vin[c] = (st[o_acc + c] + ist[i_eq] * st[o_prev + c]) / group
-            st[o_acc + c] = 0.0
-        ist[i_eq] = 0
-        for c in range(nch):
-            st[o_prev + c] = vin[c]
-        for _sub in range(substeps):
-            # ---- 1. converters
-            drift = 0.0
-            ist[i_set] = 1
-            for c in range(nch):
-                gain = prm[32 + 4 * c]
-                off = prm[33 + 4 * c]
-                imax = prm[34 + 4 * c]
-                alpha = prm[35 + 4 * c]
-                target = gain * vin[c] + off
-                if target > imax:
-                    target = imax
-                if target < -imax:
-                    target = -imax
-                cur = st[o_ich + c]
-                cur += alpha * (target - cur)
-                if abs(target - cur) < SETTLED_A:
-                    cur = target
-                else:
-                    ist[i_set] = 0
-                st[o_ich + c] = cur
-                d = abs(cur - st[o_prev + nch + c])
-                if d > drift:
-                    drift = d
-            # ---- 2. coil currents (kept current for the history, also at rest)
-            for i in range(n_mpm):
-                for ax in range(2):
-                    ch = iprm[8 + 4 * i + 2 * ax]
-                    sg = iprm[9 + 4 * i + 2 * ax]
-                    st[o_cur + 2 * i + ax] = st[o_ich + ch] * sg if ch >= 0 else 0.0
-            if ist[1] == 1 and drift < REST_DRIFT_A:
+        for _sub in range(md.substeps):
+            drift = converter_lag(chans, cs, ps)
+            coil_currents(mpms, cs, ms)
+            if ps.rest == 1 and drift < REST_DRIFT_A:
                 continue  # at rest and the currents barely moved: the step would reproduce the state
-            ist[ist.shape[0] - 2] += 1  # steps integrated
-            px = st[o_plate]
-            py = st[o_plate + 1]
-            # ---- 3. support forces (re-solved when anything moved)
-            moved = ist[3] == 0
-            if abs(px - st[o_ref]) > SUPPORT_RESOLVE_M or abs(py - st[o_ref + 1]) > SUPPORT_RESOLVE_M:
-                moved = True
-            for i in range(n_mpm):
-                if (
-                    abs(st[o_pos + 2 * i] - st[o_ref + 2 + 2 * i]) > SUPPORT_RESOLVE_M
-                    or abs(st[o_pos + 2 * i + 1] - st[o_ref + 3 + 2 * i]) > SUPPORT_RESOLVE_M
-                ):
-                    moved = True
-            # a turn of SUPPORT_RESOLVE_M over the plate's half diagonal moves its corners as far
-            if inv_ip > 0.0 and abs(st[o_prot] - st[o_prot + 3]) * r_corner > SUPPORT_RESOLVE_M:
-                moved = True
-            if moved:
-                th = st[o_prot]
-                ct = math.cos(th)
-                sn = math.sin(th)
-                for i in range(n_mpm):
-                    cxi = cav[i, 0] + st[o_pos + 2 * i]
-                    cyi = cav[i, 1] + st[o_pos + 2 * i + 1]
-                    if th == 0.0:
-                        lo_x = max(cxi - mpm_hx, px - plate_hw)
-                        hi_x = min(cxi + mpm_hx, px + plate_hw)
-                        lo_y = max(cyi - mpm_hy, py - plate_hh)
-                        hi_y = min(cyi + mpm_hy, py + plate_hh)
-                        sok[i] = hi_x > lo_x and hi_y > lo_y
-                        sxp[i] = 0.5 * (lo_x + hi_x)
-                        syp[i] = 0.5 * (lo_y + hi_y)
-                    else:
-                        # overlap of the MPM's top with the turned plate, in the plate's frame (the
-                        # MPM's square taken as aligned with it: a few mrad), centroid back in the array's
-                        pu = ct * (cxi - px) + sn * (cyi - py)
-                        pv = -sn * (cxi - px) + ct * (cyi - py)
-                        lo_u = max(pu - mpm_hx, -plate_hw)
-                        hi_u = min(pu + mpm_hx, plate_hw)
-                        lo_v = max(pv - mpm_hy, -plate_hh)
-                        hi_v = min(pv + mpm_hy, plate_hh)
-                        sok[i] = hi_u > lo_u and hi_v > lo_v
-                        uc = 0.5 * (lo_u + hi_u)
-                        vc = 0.5 * (lo_v + hi_v)
-                        sxp[i] = px + ct * uc - sn * vc
-                        syp[i] = py + sn * uc + ct * vc
-                ist[ist.shape[0] - 1] += 1  # support solves
-                solve_support(px, py, plate_hw, plate_hh, mp * g, sxp, syp, sok, k_sup, gap, sup_tmp, str_tmp, ct, sn)
-                st[o_prot + 3] = th
-                for i in range(n_mpm):
-                    st[o_sup + i] = sup_tmp[i]
-                    st[o_ref + 2 + 2 * i] = st[o_pos + 2 * i]
-                    st[o_ref + 3 + 2 * i] = st[o_pos + 2 * i + 1]
-                for j in range(4):
-                    st[o_struct + j] = str_tmp[j]
-                st[o_ref] = px
-                st[o_ref + 1] = py
-                ist[3] = 1
-            n_struct = st[o_struct] + st[o_struct + 1] + st[o_struct + 2] + st[o_struct + 3]
-            # ---- 4. forces, normal forces, free velocities
-            vpl_wx = 0.0
-            vpl_wy = 0.0
-            wpl_w = 0.0
-            for i in range(n_mpm):
-                x = st[o_pos + 2 * i]
-                y = st[o_pos + 2 * i + 1]
-                # lever of the plate contact about the plate's mass centre (the MPM's top centre)
-                arm_x[i] = cav[i, 0] + x - px
-                arm_y[i] = cav[i, 1] + y - py
-                _forces(table, maps_axis0, maps_dx, ngrid, x, y, st[o_cur + 2 * i], st[o_cur + 2 * i + 1], frc)
-                s_i = st[o_sup + i]
-                lift = frc[2] - m * g
-                if lift > s_i:
-                    nb[i] = 0.0
-                    nt[i] = lift
-                else:
-                    nb[i] = s_i - lift
-                    nt[i] = s_i
-                st[o_nb + i] = nb[i]
-                if nb[i] < st[o_nbmin + i]:
-                    st[o_nbmin + i] = nb[i]
-                fx = frc[0] + m * gtx
-                fy = frc[1] + m * gty
-                if model == MODEL_LUGRE:
-                    # LuGre (seed 002): F = N (σ0 z + σ1 ż + σ2 v), ż = v − σ0 |v| z / g(v),
-                    # z updated implicitly in |v| for stability; velocities of the last step.
-                    for c in range(2):
-                        if c == 0:
-                            vrx = st[o_vel + 2 * i]
-                            vry = st[o_vel + 2 * i + 1]
-                            nn = nb[i]
-                        else:
-                            vrx = st[o_vel + 2 * i] - st[o_plate + 2]
-                            vry = st[o_vel + 2 * i + 1] - st[o_plate + 3]
-                            nn = nt[i]
-                        sp = math.sqrt(vrx * vrx + vry * vry)
-                        gv = max(mu_k[i, c] + (mu_s[i, c] - mu_k[i, c]) * math.exp(-(sp / vs) * (sp / vs)), 1e-12)
-                        den = 1.0 + dt * sig0 * sp / gv
-                        zx0 = st[o_z + 6 * i + 2 * c]
-                        zy0 = st[o_z + 6 * i + 2 * c + 1]
-                        zx = (zx0 + dt * vrx) / den
-                        zy = (zy0 + dt * vry) / den
-                        st[o_z + 6 * i + 2 * c] = zx
-                        st[o_z + 6 * i + 2 * c + 1] = zy
-                        ffx = nn * (sig0 * zx + sig1 * (zx - zx0) / dt + sig2 * vrx)
-                        ffy = nn * (sig0 * zy + sig1 * (zy - zy0) / dt + sig2 * vry)
-                        fx -= ffx
-                        fy -= ffy
-                        if c == 1:
-                            st[o_plate + 2] += dt * ffx * inv_mp
-                            st[o_plate + 3] += dt * ffy * inv_mp
-                dv[i, 0] = dt * fx * inv_m
-                dv[i, 1] = dt * fy * inv_m
-                for ax in range(2):
-                    if yaw_on:
-                        side[i, ax] = 0  # the corner contacts below replace the face contacts
-                        continue
-                    # The nearer wall of this axis is a contact when within WALL_NEAR: a
-                    # speculative constraint u·side ≤ gap/dt lets the MPM close the gap, never cross it.
-                    p = st[o_pos + 2 * i + ax]
-                    sd = 1 if p >= 0.0 else -1
-                    gp = half - p * sd
-                    if gp < 0.0:
-                        gp = 0.0
-                    side[i, ax] = sd if gp < WALL_NEAR else 0
-                    gapv[i, ax] = gp / dt
-                    u0 = st[o_vel + 2 * i + ax]
-                    impact = u0 * sd
-                    # An impact (arrival faster than one step of force adds; slower is a resting
-                    # contact): seed 001 Eq. 4 with u_b = 0 and m_b ≫ m_a gives v_a = −c_r u_a.
-                    if gp <= 1e-12 and impact > V_BOUNCE + 2.0 * abs(dv[i, ax]):
-                        cr = restit
-                        if collision_model == 1:
-                            # Weir & Tallon (seed 001 Eq. 5) with α = 1 (plane–plane), capped
-                            cr = min(restit, wt_c * impact**-0.25)
-                        st[o_vel + 2 * i + ax] = -cr * u0
-                ustar[i, 0] = st[o_vel + 2 * i] + dv[i, 0]
-                ustar[i, 1] = st[o_vel + 2 * i + 1] + dv[i, 1]
-                # friction disc radii (impulse), μ_s while stuck, the kinetic law while slipping
-                if model != MODEL_LUGRE:
-                    vg = math.sqrt(st[o_vel + 2 * i] ** 2 + st[o_vel + 2 * i + 1] ** 2)
-                    mu = (
-                        mu_s[i, C_GLASS]
-                        if ist[4 + 3 * i + C_GLASS] == 1
-                        else _mu_slip(model, mu_s[i, C_GLASS], mu_k[i, C_GLASS], vg, v0, zeta)
-                    )
-                    r_glass[i] = mu * nb[i] * dt
-                    wp0 = st[o_prot + 1]
-                    vpx = st[o_vel + 2 * i] - (st[o_plate + 2] - wp0 * arm_y[i])
-                    vpy = st[o_vel + 2 * i + 1] - (st[o_plate + 3] + wp0 * arm_x[i])
-                    vpw = wp0 * r_tor
-                    vp = math.sqrt(vpx * vpx + vpy * vpy + vpw * vpw)
-                    mu = (
-                        mu_s[i, C_PLATE]
-                        if ist[4 + 3 * i + C_PLATE] == 1
-                        else _mu_slip(model, mu_s[i, C_PLATE], mu_k[i, C_PLATE], vp, v0, zeta)
-                    )
-                    r_plate[i] = mu * nt[i] * dt
-                    vw = vg
-                    mu_wall[i] = (
-                        mu_s[i, C_WALL]
-                        if ist[4 + 3 * i + C_WALL] == 1
-                        else _mu_slip(model, mu_s[i, C_WALL], mu_k[i, C_WALL], vw, v0, zeta)
-                    )
-                else:
-                    r_glass[i] = 0.0
-                    r_plate[i] = 0.0
-                    mu_wall[i] = mu_k[i, C_WALL]
-                # warm start: last step's impulses, clipped to this step's discs
-                b8 = o_imp + 8 * i
-                gx, gy, _c = _clip_disc(st[b8], st[b8 + 1], r_glass[i])
-                p_glass[i, 0] = gx
-                p_glass[i, 1] = gy
-                qx, qy, _c = _clip_disc(st[b8 + 2], st[b8 + 3], r_plate[i])
-                qq = 0.0
-                if inv_ip > 0.0:
-                    # The plate contact is the MPM's 2 × 2 mm top face, not a point: its friction
-                    # also resists the plate's spin over it (torque T, lever r̄ = r_tor), within
-                    # what sliding leaves of μN: |P|² + (T/r̄)² ≤ (μN)², the ellipsoidal limit
-                    # surface of a pressed patch (Goyal, Ruina & Papadopoulos 1991), sliding first.
-                    rq = math.sqrt(max(r_plate[i] * r_plate[i] - qx * qx - qy * qy, 0.0))
-                    qq = min(max(st[o_ptor + i], -rq), rq)
-                    # The sliding rows' inverse effective mass is a I + j jᵀ / I_plate, j = (−ry, rx);
-                    # Gauss–Seidel uses its largest eigenvalue as one scalar, so that a clipped
-                    # impulse stays opposite the sliding velocity (with the full 2×2 block the
-                    # projection onto the disc would tilt it by ~2 % and give the plate a spurious torque).
-                    m_slide[i] = 1.0 / (inv_m + inv_mp + (arm_x[i] * arm_x[i] + arm_y[i] * arm_y[i]) * inv_ip)
-                p_plate[i, 0] = qx
-                p_plate[i, 1] = qy
-                p_ptor[i] = qq
-                ustar[i, 0] += (gx + qx) * inv_m
-                ustar[i, 1] += (gy + qy) * inv_m
-                vpl_wx -= qx * inv_mp
-                vpl_wy -= qy * inv_mp
-                wpl_w -= (arm_x[i] * qy - arm_y[i] * qx + r_tor * qq) * inv_ip
-                for ax in range(2):
-                    sd = side[i, ax]
-                    if sd != 0:
-                        wn = st[b8 + 4 + ax]
-                        r = mu_wall[i] * wn
-                        wt = min(max(st[b8 + 6 + ax], -r), r)
-                        p_wn[i, ax] = wn
-                        p_wt[i, ax] = wt
-                        ustar[i, ax] -= wn * sd * inv_m
-                        ustar[i, 1 - ax] += wt * inv_m
-                    else:
-                        p_wn[i, ax] = 0.0
-                        p_wt[i, ax] = 0.0
-                if yaw_on:
-                    _yaw_contacts(
-                        i,
-                        st,
-                        o_pos,
-                        o_vel,
-                        o_yaw,
-                        face_err,
-                        half,
-                        mpm_hx,
-                        mpm_hy,
-                        dt,
-                        inv_m,
-                        inv_i,
-                        dv,
-                        restit,
-                        wt_c,
-                        collision_model,
-                        c_cnt,
-                        c_ax,
-                        c_sd,
-                        c_ln,
-                        c_lt,
-                        c_kn,
-                        c_kt,
-                        c_bias,
-                        c_slot,
-                    )
-                    # free yaw rate: the FPMs' torque −k ψ (small-angle, magpylib; k < 0 on seed 001)
-                    wstar[i] = st[o_yaw + 2 * i + 1] - dt * k_yaw * st[o_yaw + 2 * i] * inv_i
-                    # friction torques of the glass and the plate (the plate does not rotate): Coulomb
-                    # over the face (seed 000 Eq. 8 / seed 001 Eq. 3 per area element), lever r_tor, with
-                    # the translational discs' μ N dt. Applied once on the free yaw rate, before the
-                    # contacts: in the Gauss–Seidel sweeps a torque row next to a face flush with a wall
-                    # makes the impulses non-unique and the sweeps stop converging.
-                    lim = (r_glass[i] + r_plate[i]) * r_tor
-                    wstar[i] += min(max(-inertia * wstar[i], -lim), lim) * inv_i
-                    for j in range(c_cnt[i]):
-                        # warm start from last step's impulse of the same wall and corner
-                        b2 = o_cimp + 32 * i + 2 * c_slot[i, j]
-                        pn = st[b2]
-                        r = mu_wall[i] * pn
-                        pt = min(max(st[b2 + 1], -r), r)
-                        c_pn[i, j] = pn
-                        c_pt[i, j] = pt
-                        ax = c_ax[i, j]
-                        ustar[i, ax] -= pn * c_sd[i, j] * inv_m
-                        wstar[i] -= pn * c_sd[i, j] * c_ln[i, j] * inv_i
-                        ustar[i, 1 - ax] += pt * inv_m
-                        wstar[i] += pt * c_lt[i, j] * inv_i
-            vpl_x = st[o_plate + 2] + dt * gtx + vpl_wx
-            vpl_y = st[o_plate + 3] + dt * gty + vpl_wy
-            wpl = st[o_prot + 1] + wpl_w
-            ist_s = 4 + 3 * n_mpm
-            if model != MODEL_LUGRE:
-                vpm = math.sqrt(st[o_plate + 2] ** 2 + st[o_plate + 3] ** 2 + (st[o_prot + 1] * r_corner) ** 2)
-                mu = mus_struct if ist[ist_s] == 1 else _mu_slip(model, mus_struct, muk_struct, vpm, v0, zeta)
-            else:
-                mu = muk_struct
-            r_struct = mu * n_struct * dt
-            ps_x, ps_y, _c = _clip_disc(st[o_imp + 8 * n_mpm], st[o_imp + 8 * n_mpm + 1], r_struct)
-            vpl_x += ps_x * inv_mp
-            vpl_y += ps_y * inv_mp
-            ps_q = 0.0
-            if inv_ip > 0.0:
-                rq = math.sqrt(max(r_struct * r_struct - ps_x * ps_x - ps_y * ps_y, 0.0))
-                ps_q = min(max(st[o_prot + 2], -rq), rq)
-                wpl += r_corner * ps_q * inv_ip
-            # ---- 4b. projected Gauss–Seidel on the contact impulses
-            for _it in range(PGS_ITERATIONS_YAW if yaw_on else PGS_ITERATIONS):
-                ist[ist.shape[0] - 6] += 1  # Gauss–Seidel sweeps
-                change = 0.0
-                for i in range(n_mpm):
-                    # walls: unilateral normal impulse, then friction along the wall
-                    for ax in range(2):
-                        sd = side[i, ax]
-                        if sd != 0:
-                            # impulse λ ≥ 0 pushes away from the wall until u·side ≤ 0
-                            vn = ustar[i, ax] * sd - gapv[i, ax]
-                            old = p_wn[i, ax]
-                            new = old + m * vn
-                            if new < 0.0:
-                                new = 0.0
-                            d = new - old
-                            if d != 0.0:
-                                p_wn[i, ax] = new
-                                ustar[i, ax] -= d * sd * inv_m
-                                change += abs(d)
-                            t = 1 - ax
-                            old = p_wt[i, ax]
-                            r = mu_wall[i] * p_wn[i, ax]
-                            new = old - m * ustar[i, t]
-                            if new > r:
-                                new = r
-                            if new < -r:
-                                new = -r
-                            d = new - old
-                            if d != 0.0:
-                                p_wt[i, ax] = new
-                                ustar[i, t] += d * inv_m
-                                change += abs(d)
-                    if yaw_on:
-                        change += _yaw_sweep(
-                            i,
-                            ustar,
-                            wstar,
-                            c_cnt,
-                            c_ax,
-                            c_sd,
-                            c_ln,
-                            c_lt,
-                            c_kn,
-                            c_kt,
-                            c_bias,
-                            c_pn,
-                            c_pt,
-                            mu_wall[i],
-                            inv_m,
-                            inv_i,
-                        )
-                    # glass layer under the MPM
-                    if r_glass[i] > 0.0:
-                        ox = p_glass[i, 0]
-                        oy = p_glass[i, 1]
-                        nx, ny, _c = _clip_disc(ox - m * ustar[i, 0], oy - m * ustar[i, 1], r_glass[i])
-                        ustar[i, 0] += (nx - ox) * inv_m
-                        ustar[i, 1] += (ny - oy) * inv_m
-                        p_glass[i, 0] = nx
-                        p_glass[i, 1] = ny
-                        change += abs(nx - ox) + abs(ny - oy)
-                    # plate on the MPM top (impulse on the MPM, the opposite on the plate)
-                    if r_plate[i] > 0.0:
-                        ox = p_plate[i, 0]
-                        oy = p_plate[i, 1]
-                        if inv_ip == 0.0:
-                            rvx = ustar[i, 0] - vpl_x
-                            rvy = ustar[i, 1] - vpl_y
-                            nx, ny, _c = _clip_disc(ox - m_eff * rvx, oy - m_eff * rvy, r_plate[i])
-                        else:
-                            # relative velocity of the MPM's top against the plate: translation,
-                            # the plate's ω × r, and the spin of the plate over the (non-yawing) face
-                            rvx = ustar[i, 0] - (vpl_x - wpl * arm_y[i])
-                            rvy = ustar[i, 1] - (vpl_y + wpl * arm_x[i])
-                            ms = m_slide[i]
-                            nx, ny, _c = _clip_disc(ox - ms * rvx, oy - ms * rvy, r_plate[i])
-                            wpl -= (arm_x[i] * (ny - oy) - arm_y[i] * (nx - ox)) * inv_ip
-                            # spin row: stop the plate turning over this face, within what is left
-                            oq = p_ptor[i]
-                            rq = math.sqrt(max(r_plate[i] * r_plate[i] - nx * nx - ny * ny, 0.0))
-                            nq = min(max(oq + wpl * r_tor / k_spin, -rq), rq)
-                            wpl -= r_tor * (nq - oq) * inv_ip
-                            p_ptor[i] = nq
-                            change += abs(nq - oq)
-                        ustar[i, 0] += (nx - ox) * inv_m
-                        ustar[i, 1] += (ny - oy) * inv_m
-                        vpl_x -= (nx - ox) * inv_mp
-                        vpl_y -= (ny - oy) * inv_mp
-                        p_plate[i, 0] = nx
-                        p_plate[i, 1] = ny
-                        change += abs(nx - ox) + abs(ny - oy)
-                if r_struct > 0.0:
-                    nx, ny, _c = _clip_disc(ps_x - mp * vpl_x, ps_y - mp * vpl_y, r_struct)
-                    vpl_x += (nx - ps_x) * inv_mp
-                    vpl_y += (ny - ps_y) * inv_mp
-                    change += abs(nx - ps_x) + abs(ny - ps_y)
-                    ps_x = nx
-                    ps_y = ny
-                    if inv_ip > 0.0:
-                        rq = math.sqrt(max(r_struct * r_struct - nx * nx - ny * ny, 0.0))
-                        nq = min(max(ps_q - wpl * r_corner / k_spin_struct, -rq), rq)
-                        wpl += r_corner * (nq - ps_q) * inv_ip
-                        change += abs(nq - ps_q)
-                        ps_q = nq
-                if change < PGS_TOL:
-                    break
-            for i in range(n_mpm):
-                b8 = o_imp + 8 * i
-                st[b8] = p_glass[i, 0]
-                st[b8 + 1] = p_glass[i, 1]
-                st[b8 + 2] = p_plate[i, 0]
-                st[b8 + 3] = p_plate[i, 1]
-                st[o_ptor + i] = p_ptor[i]
-                st[b8 + 4] = p_wn[i, 0]
-                st[b8 + 5] = p_wn[i, 1]
-                st[b8 + 6] = p_wt[i, 0]
-                st[b8 + 7] = p_wt[i, 1]
-            if yaw_on:
-                for i in range(n_mpm):
-                    for j in range(32):
-                        st[o_cimp + 32 * i + j] = 0.0
-                    for j in range(c_cnt[i]):
-                        b2 = o_cimp + 32 * i + 2 * c_slot[i, j]
-                        st[b2] = c_pn[i, j]
-                        st[b2 + 1] = c_pt[i, j]
-            st[o_imp + 8 * n_mpm] = ps_x
-            st[o_imp + 8 * n_mpm + 1] = ps_y
-            st[o_prot + 2] = ps_q
-            # ---- stick/slip states: stuck when the impulse stayed strictly inside its disc
-            all_stuck = True
-            for i in range(n_mpm):
-                if model != MODEL_LUGRE:
-                    mg = math.sqrt(p_glass[i, 0] ** 2 + p_glass[i, 1] ** 2)
-                    stuck = 1 if (r_glass[i] > 0.0 and mg < r_glass[i] * (1.0 - 1e-9)) else 0
-                    ist[4 + 3 * i + C_GLASS] = stuck
-                    if stuck == 0 and nb[i] > 0.0:
-                        all_stuck = False
-                    mg = math.sqrt(p_plate[i, 0] ** 2 + p_plate[i, 1] ** 2 + p_ptor[i] ** 2)
-                    stuck = 1 if (r_plate[i] > 0.0 and mg < r_plate[i] * (1.0 - 1e-9)) else 0
-                    ist[4 + 3 * i + C_PLATE] = stuck
-                    if stuck == 0 and nt[i] > 0.0:
-                        all_stuck = False
-                    wstuck = 1
-                    for j in range(c_cnt[i] if yaw_on else 0):
-                        if c_pn[i, j] > 0.0 and not (abs(c_pt[i, j]) < mu_wall[i] * c_pn[i, j] * (1.0 - 1e-9)):
-                            wstuck = 0
-                    for ax in range(2):
-                        if side[i, ax] != 0:
-                            r = mu_wall[i] * p_wn[i, ax]
-                            if not (abs(p_wt[i, ax]) < r * (1.0 - 1e-9)):
-                                wstuck = 0
-                    ist[4 + 3 * i + C_WALL] = wstuck
-                else:
-                    all_stuck = False
-            if model != MODEL_LUGRE:
-                mg = math.sqrt(ps_x * ps_x + ps_y * ps_y + ps_q * ps_q)
-                ist[ist_s] = 1 if (r_struct > 0.0 and mg < r_struct * (1.0 - 1e-9)) else 0
-            # ---- 5. positions and wall impacts
-            fast = False
-            for i in range(n_mpm):
-                for ax in range(2):
-                    u = ustar[i, ax]
-                    p = st[o_pos + 2 * i + ax] + dt * u
-                    # rounding only: the wall constraint forbids crossing (with yaw the corners set the
-                    # limits, a face error lets the centre go slightly past ±half: yaw_project below)
-                    if (p > half or p < -half) and not yaw_on:
-                        p = half if p > half else -half
-                    st[o_pos + 2 * i + ax] = p
-                    st[o_vel + 2 * i + ax] = u
-                    if abs(u) > V_REST:
-                        fast = True
-            if yaw_on:
-                for i in range(n_mpm):
-                    w = wstar[i]
-                    st[o_yaw + 2 * i] += dt * w
-                    st[o_yaw + 2 * i + 1] = w
-                    if abs(w) * mpm_hx > V_REST:
-                        fast = True
-                    yaw_project(i, st, o_pos, o_yaw, face_err, half, mpm_hx, mpm_hy)
-            st[o_plate + 2] = vpl_x
-            st[o_plate + 3] = vpl_y
-            st[o_plate] += dt * vpl_x
-            st[o_plate + 1] += dt * vpl_y
-            if abs(vpl_x) > V_REST or abs(vpl_y) > V_REST:
-                fast = True
-            if inv_ip > 0.0:
-                st[o_prot] += dt * wpl
-                st[o_prot + 1] = wpl
-                if abs(wpl) * plate_hw > V_REST:
-                    fast = True
-            # Rest: nothing moves and every contact sticks, or nothing has moved for QUIET_STEPS
-            # steps (Gauss–Seidel can leave a contact on the edge of its disc with a residual
-            # creep below V_REST, which would otherwise never count as rest).
-            qi = ist.shape[0] - 3
-            ist[qi] = 0 if fast else ist[qi] + 1
-            rest = (not fast) and (all_stuck or ist[qi] >= QUIET_STEPS) and model != MODEL_LUGRE
-            if rest:
-                for c in range(nch):
-                    st[o_prev + nch + c] = st[o_ich + c]  # the currents this rest holds for
-                for i in range(n_mpm):
-                    st[o_vel + 2 * i] = 0.0
-                    st[o_vel + 2 * i + 1] = 0.0
-                    st[o_yaw + 2 * i + 1] = 0.0
-                st[o_plate + 2] = 0.0
-                st[o_plate + 3] = 0.0
-                st[o_prot + 1] = 0.0
-            ist[1] = 1 if rest else 0
+            integrator_step(md, mpms, table, cs, ms, ps, mw, pw, support_points)
     return rows

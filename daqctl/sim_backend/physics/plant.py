@@ -10,8 +10,8 @@ read back from it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import dataclass, fields
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from daqctl.compiler import CompiledSequence
 from daqctl.config import Rig
 from daqctl.rig_physics import PhysicsConfig
-from daqctl.sim_backend.physics import kernel
+from daqctl.sim_backend.physics import kernel, records
 from daqctl.sim_backend.physics.forcemap import ForceMaps, fpm_yaw_stiffness, load_maps
 from daqctl.sim_backend.simdaq import SimDaq
 
@@ -33,6 +33,30 @@ MAX_HISTORY_ROWS = 7_200_000
 
 _MODELS = {"coulomb": kernel.MODEL_COULOMB, "stribeck": kernel.MODEL_STRIBECK, "lugre": kernel.MODEL_LUGRE}
 _CONTACTS = ("glass", "plate", "wall")
+
+
+@dataclass
+class KernelRecords:
+    """What :func:`.kernel.advance` reads and writes besides the samples and the history, in its argument order.
+
+    Every record is built by :class:`ArrayPlant` (the dtypes are in :mod:`.records`); tests of the
+    kernel's steps take them from a plant too, so that they exercise what the plant builds.
+    """
+
+    model: NDArray[np.void]  # (1,) records.MODEL
+    channels: NDArray[np.void]  # (channels,) records.CHANNEL
+    mpms: NDArray[np.void]  # (actuators,) records.MPM
+    table: F64  # (n, n, 9) force maps: FPM force, x coil and y coil force per ampere
+    channel_state: NDArray[np.void]  # (channels,) records.CHANNEL_STATE
+    mpm_state: NDArray[np.void]  # (actuators,) records.MPM_STATE
+    plate_state: NDArray[np.void]  # (1,) records.PLATE_STATE
+    mpm_work: NDArray[np.void]  # (actuators,) records.MPM_WORK
+    plate_work: NDArray[np.void]  # (1,) records.PLATE_WORK
+    support_points: NDArray[np.void]  # (actuators + 4,) records.SUPPORT_POINT
+
+    def args(self) -> tuple[np.ndarray[Any, Any], ...]:
+        """The records as :func:`.kernel.advance` takes them (after the samples, before the history)."""
+        return tuple(getattr(self, f.name) for f in fields(self))
 
 
 @dataclass
@@ -92,12 +116,7 @@ class ArrayPlant:
         self._yaw_k = fpm_yaw_stiffness(ph) if ph.yaw.enabled else 0.0
         self._channels: tuple[str, ...] | None = None
         self._rate: float | None = None
-        self._prm = np.zeros(0)
-        self._iprm = np.zeros(0, dtype=np.int64)
-        self._st = np.zeros(0)
-        self._ist = np.zeros(0, dtype=np.int64)
         self._hist = _History([], [], [], [], [])
-        self._hist_every = 1
         self._t0_s: float | None = None
         self._t_end_s: float | None = None
         if ph.plate.start_center_mm is not None:
@@ -113,84 +132,11 @@ class ArrayPlant:
         )
         self._init_state(("",), 1.0)
 
-    # ---- set-up ---------------------------------------------------------------------------
+    # ---- set-up: every record the kernel reads is built here ---------------------------------
 
-    def _layout(self, nch: int) -> dict[str, tuple[int, int]]:
-        """Offset and size of each part of the float state (the kernel reads the same order)."""
-        n = self._n
-        sizes = [
-            ("ich", nch),
-            ("acc", nch),
-            ("prev", 2 * nch),
-            ("pos", 2 * n),
-            ("vel", 2 * n),
-            ("plate", 4),
-            ("sup", n),
-            ("struct", 4),
-            ("ref", 2 + 2 * n),
-            ("z", 6 * n),
-            ("cur", 2 * n),
-            ("nb", n),
-            ("imp", 8 * n + 2),
-            ("nbmin", n),
-            ("yaw", 2 * n),  # per MPM: yaw angle (rad), yaw rate (rad/s)
-            ("cimp", 32 * n),  # per MPM: corner impulses (normal, friction) of 4 walls × 4 corners
-            # plate: turn about z (rad), rate (rad/s), the structure's spin impulse, the turn of the last support solve
-            ("prot", 4),
-            ("ptor", n),  # per plate contact: last torsion impulse ÷ lever (warm start)
-        ]
-        out: dict[str, tuple[int, int]] = {}
-        o = 0
-        for name, size in sizes:
-            out[name] = (o, size)
-            o += size
-        out["_len"] = (o, 0)
-        return out
-
-    def _init_state(self, channels: tuple[str, ...], rate: float) -> None:
-        nch = len(channels)
-        lay = self._layout(nch)
-        st = np.zeros(lay["_len"][0])
-        st[lay["pos"][0] : lay["pos"][0] + 2 * self._n] = (self._corner_signs * self._half).ravel()
-        if self.physics.yaw.enabled:
-            # each MPM starts with its y faces flush with the y walls (ψ = −e_y) and every corner inside
-            oy = lay["yaw"][0]
-            st[oy : oy + 2 * self._n : 2] = -self._face_err[:, 1]
-            hx, hy = (d / 2 * MM for d in self.physics.mpm.dimensions_mm[:2])
-            for i in range(self._n):
-                kernel.yaw_project(i, st, lay["pos"][0], oy, self._face_err, self._half, hx, hy)
-        st[lay["plate"][0] : lay["plate"][0] + 2] = self._plate_start
-        # flags (see kernel.advance); sweeps counter; settled, equal-samples, quiet steps; counters: steps,
-        # support solves
-        ist = np.zeros(4 + 3 * self._n + 1 + 6, dtype=np.int64)
-        ist[4 : 4 + 3 * self._n + 1] = 1  # every contact starts at rest: stuck
-        nb0 = lay["nb"][0]
-        st[nb0 : nb0 + self._n] = np.nan  # normal forces are unknown until the first step
-        st[lay["nbmin"][0] : lay["nbmin"][0] + self._n] = np.inf
-        self._st, self._ist, self._lay = st, ist, lay
-        self._channels = channels
-        self._rate = rate
-        self._build_params(channels, rate)
-
-    def _rechannel(self, channels: tuple[str, ...], rate: float) -> None:
-        """A generation on other channels or at another rate: keep the mechanics, remap the inputs."""
-        old, old_lay, old_ch, old_ist = self._st, self._lay, self._channels or (), self._ist
-        self._init_state(channels, rate)
-        kept = ("pos", "vel", "plate", "sup", "struct", "ref", "z", "cur", "nb", "imp", "yaw", "cimp", "prot", "ptor")
-        for name in kept:
-            a, size = old_lay[name]
-            b, _ = self._lay[name]
-            self._st[b : b + size] = old[a : a + size]
-        ich = self._lay["ich"][0]
-        for c, ch in enumerate(channels):  # converter outputs carry over by channel name
-            if ch in old_ch:
-                self._st[ich + c] = old[old_lay["ich"][0] + old_ch.index(ch)]
-        self._ist[3:] = old_ist[3:]
-
-    def _build_params(self, channels: tuple[str, ...], rate: float) -> None:
+    def _build_records(self, channels: tuple[str, ...], rate: float) -> None:
+        """The kernel's constant records for playing ``channels`` at ``rate``: model, converters, EDAs."""
         ph = self.physics
-        rig = self.rig
-        nch = len(channels)
         period = 1.0 / rate
         dt_cfg = ph.integrator_dt_us * 1e-6
         if period >= dt_cfg:
@@ -199,79 +145,156 @@ class ArrayPlant:
         else:
             group, substeps = max(1, round(dt_cfg / period)), 1
             dt = group * period
-        prm = np.zeros(32 + 4 * nch)
+        self._model = self._model_record(dt, group, substeps, rate)
+        self._chans = self._channel_records(channels, dt)
+        self._mpms = self._mpm_records(channels)
+        self._hist_every = int(self._model[0]["hist_every"])
+        self.dt_s = dt
+
+    def _model_record(self, dt: float, group: int, substeps: int, rate: float) -> NDArray[np.void]:
+        ph = self.physics
         col = ph.collision
-        wt_c = (col.yield_gpa * 1e9) ** 0.625 * (col.e_star_gpa * 1e9) ** -0.5 * col.density_kg_m3**-0.125
         a, b, h = ph.mpm.dimensions_mm
         area = a * b * MM * MM if ph.mpm.shape == "cuboid" else math.pi * (a * MM / 2) ** 2
         lg = ph.friction.lugre
         sb = ph.friction.stribeck
-        vals = [
-            dt,
-            ph.mpm.mass_mg * 1e-6,
-            ph.plate.mass_mg * 1e-6,
-            ph.gravity_m_s2,
-            self._half,
-            ph.gravity_m_s2 * ph.plate.tilt_mrad[0] * 1e-3,
-            ph.gravity_m_s2 * ph.plate.tilt_mrad[1] * 1e-3,
-            ph.plate.size_mm[0] / 2 * MM,
-            ph.plate.size_mm[1] / 2 * MM,
-            a / 2 * MM,
-            b / 2 * MM,
-            # Hooke's law of seed 000 Eq. 13: k = E A / H
-            ph.mpm_young_gpa * 1e9 * area / (h * MM),
-            ph.geometry.mpm_protrusion_mm * MM,
-            sb.v0_mm_s * MM,
-            sb.zeta_s_per_mm / MM,
-            col.restitution,
-            wt_c,
-            lg.sigma0_per_um / UM,
-            lg.sigma1_s_per_m,
-            lg.sigma2_s_per_m,
-            lg.vs_mm_s * MM,
-            ph.friction.structure.mu_s,
-            ph.friction.structure.mu_k,
-            1.0 if ph.yaw.enabled else 0.0,
-            # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
-            ph.mpm.mass_mg * 1e-6 * ((a * MM) ** 2 + (b * MM) ** 2) / 12
-            if ph.mpm.shape == "cuboid"
-            else ph.mpm.mass_mg * 1e-6 * (a * MM / 2) ** 2 / 2,
-            self._yaw_k,
-            # lever of the friction torque of a face under uniform pressure: the mean distance of
-            # its points from the centre, a (√2 + asinh 1) / 6 for a square of side a
-            (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM,
-            # plate moment of inertia about z: m (w² + h²) / 12 (0: the plate does not rotate)
-            ph.plate.mass_mg * 1e-6 * ((ph.plate.size_mm[0] * MM) ** 2 + (ph.plate.size_mm[1] * MM) ** 2) / 12
-            if ph.plate.rotation
-            else 0.0,
-        ]
-        prm[: len(vals)] = vals
+        g = ph.gravity_m_s2
+        md = np.zeros(1, dtype=records.MODEL)
+        r = md[0]
+        r["dt"] = dt
+        r["group"] = group
+        r["substeps"] = substeps
+        r["hist_every"] = max(1, int(rate // HISTORY_HZ))
+        r["map_x0"] = float(self.maps.axis_m[0])
+        r["map_dx"] = float(self.maps.axis_m[1] - self.maps.axis_m[0])
+        r["mpm_mass"] = ph.mpm.mass_mg * 1e-6
+        r["plate_mass"] = ph.plate.mass_mg * 1e-6
+        r["gravity"] = g
+        r["half_stroke"] = self._half
+        r["tilt_accel"] = (g * ph.plate.tilt_mrad[0] * 1e-3, g * ph.plate.tilt_mrad[1] * 1e-3)
+        r["plate_half"] = (ph.plate.size_mm[0] / 2 * MM, ph.plate.size_mm[1] / 2 * MM)
+        r["mpm_half"] = (a / 2 * MM, b / 2 * MM)
+        # Hooke's law of seed 000 Eq. 13: k = E A / H
+        r["support_stiffness"] = ph.mpm_young_gpa * 1e9 * area / (h * MM)
+        r["protrusion"] = ph.geometry.mpm_protrusion_mm * MM
+        r["friction_model"] = _MODELS[ph.friction.model]
+        r["stribeck_v0"] = sb.v0_mm_s * MM
+        r["stribeck_zeta"] = sb.zeta_s_per_mm / MM
+        r["collision_model"] = 1 if col.model == "weir_tallon" else 0
+        r["restitution"] = col.restitution
+        r["weir_tallon_c"] = (col.yield_gpa * 1e9) ** 0.625 * (col.e_star_gpa * 1e9) ** -0.5 * col.density_kg_m3**-0.125
+        r["lugre_sigma0"] = lg.sigma0_per_um / UM
+        r["lugre_sigma1"] = lg.sigma1_s_per_m
+        r["lugre_sigma2"] = lg.sigma2_s_per_m
+        r["lugre_vs"] = lg.vs_mm_s * MM
+        r["mu_s_structure"] = ph.friction.structure.mu_s
+        r["mu_k_structure"] = ph.friction.structure.mu_k
+        r["yaw"] = ph.yaw.enabled
+        # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
+        m_kg = ph.mpm.mass_mg * 1e-6
+        inertia = (
+            m_kg * ((a * MM) ** 2 + (b * MM) ** 2) / 12 if ph.mpm.shape == "cuboid" else m_kg * (a * MM / 2) ** 2 / 2
+        )
+        r["mpm_inertia"] = inertia
+        r["fpm_yaw_stiffness"] = self._yaw_k
+        # lever of the friction torque of a face under uniform pressure: the mean distance of
+        # its points from the centre, a (√2 + asinh 1) / 6 for a square of side a
+        r_tor = (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
+        r["torsion_lever"] = r_tor
+        # plate moment of inertia about z: m (w² + h²) / 12 (0: the plate does not turn)
+        w_m, h_m = ph.plate.size_mm[0] * MM, ph.plate.size_mm[1] * MM
+        i_plate = ph.plate.mass_mg * 1e-6 * (w_m**2 + h_m**2) / 12 if ph.plate.rotation else 0.0
+        r["plate_inertia"] = i_plate
+        inv_m = 1.0 / float(r["mpm_mass"])
+        inv_mp = 1.0 / float(r["plate_mass"])
+        inv_ip = 1.0 / i_plate if i_plate > 0.0 else 0.0
+        hw, hh = (float(v) for v in r["plate_half"])
+        r_corner = math.sqrt(hw * hw + hh * hh)
+        r["inv_mpm_mass"] = inv_m
+        r["inv_plate_mass"] = inv_mp
+        r["pair_mass"] = 1.0 / (inv_m + inv_mp)
+        r["inv_mpm_inertia"] = 1.0 / inertia if ph.yaw.enabled else 0.0
+        r["inv_plate_inertia"] = inv_ip
+        r["spin_k"] = r_tor * r_tor * inv_ip
+        r["corner_lever"] = r_corner
+        r["corner_spin_k"] = r_corner * r_corner * inv_ip
+        return md
+
+    def _channel_records(self, channels: tuple[str, ...], dt: float) -> NDArray[np.void]:
+        out = np.zeros(len(channels), dtype=records.CHANNEL)
         for c, ch in enumerate(channels):
-            conv = rig.converter_by_channel.get(ch)
+            conv = self.rig.converter_by_channel.get(ch)
             if conv is None:
-                continue
+                continue  # nothing wired: a converter of gain 0
             tau = conv.lag_ms * 1e-3
             alpha = 1.0 if tau == 0 else -math.expm1(-dt / tau)
             # The current source saturates at its own maximum and at ±10 A (seed 001 §4.1).
-            prm[32 + 4 * c : 36 + 4 * c] = (conv.gain_a_per_v, conv.offset_a, min(conv.max_current_a, 10.0), alpha)
-        iprm = np.zeros(8 + 4 * self._n, dtype=np.int64)
-        iprm[0] = _MODELS[ph.friction.model]
-        iprm[1] = group
-        iprm[2] = substeps
-        iprm[3] = 1 if col.model == "weir_tallon" else 0
+            out[c] = (conv.gain_a_per_v, conv.offset_a, min(conv.max_current_a, 10.0), alpha)
+        return out
+
+    def _mpm_records(self, channels: tuple[str, ...]) -> NDArray[np.void]:
+        out = np.zeros(self._n, dtype=records.MPM)
+        out["cavity"] = self._cav
+        out["mu_s"] = self._mu_s
+        out["mu_k"] = self._mu_k
+        out["face_error"] = self._face_err
+        out["coil_channel"] = -1
+        out["coil_sign"] = 1
         for i, act in enumerate(self.actuators):
             for ax_i, ax in enumerate(("x", "y")):
-                coil = rig.coil_by_name.get(f"{act}.{ax}")
-                chi = -1
-                sign = 1
+                coil = self.rig.coil_by_name.get(f"{act}.{ax}")
                 if coil is not None and coil.channel is not None and coil.channel in channels:
-                    chi = channels.index(coil.channel)
-                    sign = coil.sign
-                iprm[8 + 4 * i + 2 * ax_i] = chi
-                iprm[9 + 4 * i + 2 * ax_i] = sign
-        self._prm, self._iprm = prm, iprm
-        self._hist_every = max(1, int(rate // HISTORY_HZ))
-        self.dt_s = dt
+                    out[i]["coil_channel"][ax_i] = channels.index(coil.channel)
+                    out[i]["coil_sign"][ax_i] = coil.sign
+        return out
+
+    def _init_state(self, channels: tuple[str, ...], rate: float) -> None:
+        """A fresh state: MPMs in their initial corners, every contact stuck, the plate where it starts."""
+        n = self._n
+        ms = np.zeros(n, dtype=records.MPM_STATE)
+        ms["pos"] = self._corner_signs * self._half
+        if self.physics.yaw.enabled:
+            # each MPM starts with its y faces flush with the y walls (ψ = −e_y) and every corner inside
+            ms["yaw"] = -self._face_err[:, 1]
+            hx, hy = (d / 2 * MM for d in self.physics.mpm.dimensions_mm[:2])
+            for i in range(n):
+                kernel.yaw_project(ms[i], self._face_err[i], self._half, hx, hy)
+        ms["normal_glass"] = np.nan  # unknown until the first step
+        ms["normal_glass_min"] = np.inf
+        ms["stuck"] = 1  # every contact starts at rest: stuck
+        plate = np.zeros(1, dtype=records.PLATE_STATE)
+        plate[0]["pos"] = self._plate_start
+        plate[0]["struct_stuck"] = 1
+        self._ms, self._plate = ms, plate
+        self._cs = np.zeros(len(channels), dtype=records.CHANNEL_STATE)
+        self._mw = np.zeros(n, dtype=records.MPM_WORK)
+        self._pw = np.zeros(1, dtype=records.PLATE_WORK)
+        self._sp = np.zeros(n + 4, dtype=records.SUPPORT_POINT)
+        self._channels = channels
+        self._rate = rate
+        self._build_records(channels, rate)
+        self._rec = KernelRecords(
+            self._model, self._chans, self._mpms, self._table, self._cs, ms, plate, self._mw, self._pw, self._sp
+        )
+
+    def _rechannel(self, channels: tuple[str, ...], rate: float) -> None:
+        """A generation on other channels or at another rate: keep the mechanics, remap the inputs.
+
+        The MPMs and the plate carry over (but not the smallest glass normal force since the last
+        history row); the converter outputs carry over by channel name; the pending input group,
+        the rest and the history phase start again.
+        """
+        old_ms, old_plate, old_cs, old_ch = self._ms, self._plate, self._cs, self._channels or ()
+        self._init_state(channels, rate)
+        keep_min = self._ms["normal_glass_min"].copy()
+        self._ms[:] = old_ms
+        self._ms["normal_glass_min"] = keep_min
+        self._plate[:] = old_plate
+        for field in ("group_count", "rest", "hist_phase"):
+            self._plate[0][field] = 0
+        for c, ch in enumerate(channels):  # converter outputs carry over by channel name
+            if ch in old_ch:
+                self._cs[c]["current"] = old_cs[old_ch.index(ch)]["current"]
 
     # ---- the listener -----------------------------------------------------------------------
 
@@ -287,34 +310,14 @@ class ArrayPlant:
         if self._t0_s is None:
             self._t0_s = t_start_s
         he = self._hist_every
-        c0 = int(self._ist[2])
+        c0 = int(self._plate[0]["hist_phase"])
         k0 = (he - c0) % he
         rows_max = 0 if k0 >= n else (n - 1 - k0) // he + 1
         hp = np.empty((rows_max, 2))
         hm = np.empty((rows_max, self._n, 2))
         hc = np.empty((rows_max, self._n, 2))
         hn = np.empty((rows_max, self._n))
-        m = self.maps
-        rows = kernel.advance(
-            v,
-            n,
-            self._st,
-            self._ist,
-            float(m.axis_m[0]),
-            float(m.axis_m[1] - m.axis_m[0]),
-            self._table,
-            self._prm,
-            self._iprm,
-            self._mu_s,
-            self._mu_k,
-            self._cav,
-            self._face_err,
-            he,
-            hp,
-            hm,
-            hc,
-            hn,
-        )
+        rows = kernel.advance(v, n, *self._rec.args(), hp, hm, hc, hn)
         t = t_start_s + (k0 + he * np.arange(rows)) / sample_rate_hz
         hist = self._hist
         hist.t_s.append(t)
@@ -331,9 +334,13 @@ class ArrayPlant:
 
     # ---- what can be read back -------------------------------------------------------------
 
+    @property
+    def records(self) -> KernelRecords:
+        """The kernel's records as they are now (for tests of its steps and for tools; the kernel owns them)."""
+        return self._rec
+
     def _plate_m(self) -> F64:
-        o = self._lay["plate"][0]
-        return np.asarray(self._st[o : o + 2] - self._plate_start, dtype=np.float64)
+        return np.asarray(self._plate[0]["pos"] - self._plate_start, dtype=np.float64)
 
     def plate_position_um(self) -> tuple[float, float]:
         """True plate position (mass centre), µm, relative to where it started."""
@@ -342,7 +349,7 @@ class ArrayPlant:
 
     def plate_rotation_mrad(self) -> float:
         """Plate rotation about z since the start, mrad, counter-clockwise positive (0 with ``rotation = false``)."""
-        return float(self._st[self._lay["prot"][0]] * 1e3)
+        return float(self._plate[0]["turn"] * 1e3)
 
     def plate_pose(self) -> tuple[float, float, float]:
         """True pose: x, y (µm, from the start) and turn about z (mrad)."""
@@ -361,8 +368,7 @@ class ArrayPlant:
 
     def mpm_positions_um(self) -> dict[str, tuple[float, float]]:
         """Each MPM's offset from the centre of its cavity, µm."""
-        o = self._lay["pos"][0]
-        pos = self._st[o : o + 2 * self._n].reshape(self._n, 2) / UM
+        pos = self._ms["pos"] / UM
         return {a: (float(p[0]), float(p[1])) for a, p in zip(self.actuators, pos, strict=True)}
 
     def corners(self) -> dict[str, str]:
@@ -412,8 +418,8 @@ class ArrayPlant:
 
     def counters(self) -> dict[str, int]:
         """Integrator work so far: steps integrated (the others were skipped at rest), support solves, sweeps."""
-        ist = self._ist
-        return {"steps": int(ist[-2]), "support_solves": int(ist[-1]), "pgs_sweeps": int(ist[-6])}
+        p = self._plate[0]
+        return {"steps": int(p["steps"]), "support_solves": int(p["support_solves"]), "pgs_sweeps": int(p["sweeps"])}
 
     @property
     def first_block_s(self) -> float | None:

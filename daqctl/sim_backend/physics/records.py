@@ -1,0 +1,225 @@
+"""The typed records the kernel reads and writes: parameters, state and per-step scratch, by name.
+
+Each is a numpy structured dtype. :class:`~daqctl.sim_backend.physics.plant.ArrayPlant` builds
+every one of them (``_build_records``, ``_init_state``) and the numba kernel reads their fields
+by name (``model.dt``, ``ms[i].pos[0]``), so packing and unpacking cannot disagree: a field
+the kernel reads that the plant did not fill is a zero from ``np.zeros``, and a misspelt one
+is an error at build or compile time, never a neighbouring number.
+
+Units are SI (m, s, kg, N, A) unless the field name says otherwise. Axes: index 0 is x, 1 is y.
+Contacts of an MPM: index ``C_GLASS``, ``C_PLATE``, ``C_WALL`` (see :mod:`.kernel`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+F8 = np.float64
+I8 = np.int64
+
+#: Most corner contacts of a yawing MPM: 4 walls × 4 corners.
+CORNER_SLOTS = 16
+
+#: Model constants (one record): integrator, masses, geometry, friction and collision laws.
+MODEL = np.dtype(
+    [
+        ("dt", F8),  # integrator step, s
+        ("substeps", I8),  # integrator steps per played sample (sample period ≥ dt)
+        ("group", I8),  # played samples averaged into one step (sample period < dt)
+        ("hist_every", I8),  # played samples per history row
+        ("map_x0", F8),  # first grid coordinate of the force maps, m (the same along x and y)
+        ("map_dx", F8),  # grid spacing of the force maps, m
+        ("mpm_mass", F8),  # kg
+        ("plate_mass", F8),  # kg
+        ("gravity", F8),  # m/s²
+        ("half_stroke", F8),  # travel of an MPM centre from its cavity centre to a wall, m
+        ("tilt_accel", F8, (2,)),  # g × the array's tilt about y and x: the in-plane pull of gravity, m/s²
+        ("plate_half", F8, (2,)),  # half width and height of the plate, m
+        ("mpm_half", F8, (2,)),  # half sides of the MPM's top face, m
+        ("support_stiffness", F8),  # Hooke's k = E A / H of one MPM (seed 000 Eq. 13), N/m
+        ("protrusion", F8),  # height of an MPM's top above the structure, m
+        ("friction_model", I8),  # MODEL_COULOMB, MODEL_STRIBECK or MODEL_LUGRE (kernel)
+        ("stribeck_v0", F8),  # seed 001 Eq. 3: v0, m/s
+        ("stribeck_zeta", F8),  # seed 001 Eq. 3: ζ, s/m
+        ("collision_model", I8),  # 0: constant restitution, 1: Weir–Tallon (seed 001 Eq. 5)
+        ("restitution", F8),  # c_r (the cap of Weir–Tallon)
+        ("weir_tallon_c", F8),  # Y^(5/8) E*^(-1/2) ρ^(-1/8): c_r = c · u^(-1/4)
+        ("lugre_sigma0", F8),  # seed 002: bristle stiffness σ0, 1/m
+        ("lugre_sigma1", F8),  # σ1, s/m
+        ("lugre_sigma2", F8),  # σ2 (viscous), s/m
+        ("lugre_vs", F8),  # Stribeck speed of LuGre, m/s
+        ("mu_s_structure", F8),  # friction of a tipped plate on the structure
+        ("mu_k_structure", F8),
+        ("yaw", np.bool_),  # experimental MPM yaw on
+        ("mpm_inertia", F8),  # MPM moment of inertia about z, kg m²
+        ("fpm_yaw_stiffness", F8),  # k of the FPMs' torque −k ψ on a yawed MPM, N m/rad
+        ("torsion_lever", F8),  # mean lever of a pressed square face's friction, a (√2 + asinh 1) / 6, m
+        ("plate_inertia", F8),  # plate moment of inertia about z, kg m² (0: the plate does not turn)
+        # derived from the above by the plant (once, not every step)
+        ("inv_mpm_mass", F8),  # 1 / mpm_mass
+        ("inv_plate_mass", F8),  # 1 / plate_mass
+        ("pair_mass", F8),  # 1 / (1/m + 1/m_plate): effective mass of an MPM–plate contact, kg
+        ("inv_mpm_inertia", F8),  # 1 / mpm_inertia with yaw on, else 0
+        ("inv_plate_inertia", F8),  # 1 / plate_inertia when the plate turns, else 0
+        ("spin_k", F8),  # inverse effective mass of a plate contact's spin row, lever² / I_plate
+        ("corner_lever", F8),  # half diagonal of the plate: lever of its corners on the structure, m
+        ("corner_spin_k", F8),  # inverse effective mass of the structure's spin row
+    ],
+    align=True,
+)
+
+#: One converter per played channel (zeros: nothing is wired to the channel).
+CHANNEL = np.dtype(
+    [
+        ("gain", F8),  # A/V
+        ("offset", F8),  # A
+        ("i_max", F8),  # saturation, A (at most 10 A)
+        ("alpha", F8),  # first-order lag over one step: 1 − e^(−dt/τ)
+    ],
+    align=True,
+)
+
+#: Constants of one EDA (rig order).
+MPM = np.dtype(
+    [
+        ("cavity", F8, (2,)),  # centre of its cavity in the array, m
+        ("mu_s", F8, (3,)),  # static friction of its glass, plate and wall contacts (seeded spread)
+        ("mu_k", F8, (3,)),  # kinetic friction of the same
+        ("face_error", F8, (2,)),  # face-angle errors of its x and y faces, rad (yaw only)
+        ("coil_channel", I8, (2,)),  # channel index of its x and y coils, −1 when not wired
+        ("coil_sign", I8, (2,)),  # +1 / −1: the coil's wiring sign
+    ],
+    align=True,
+)
+
+#: What each channel's converter holds between blocks.
+CHANNEL_STATE = np.dtype(
+    [
+        ("current", F8),  # converter output, A
+        ("acc", F8),  # sum of the pending group's inputs, V
+        ("held", F8),  # the input of the current step: the last group's mean, V
+        ("rest_current", F8),  # output when the current rest began, A
+    ],
+    align=True,
+)
+
+#: The mechanical state of one MPM, and what the next step warm-starts from.
+MPM_STATE = np.dtype(
+    [
+        ("pos", F8, (2,)),  # centre's offset from the cavity centre, m
+        ("vel", F8, (2,)),  # m/s
+        ("support", F8),  # the plate's weight on it, N (seed 000 Eqs. 9–13)
+        ("support_pos", F8, (2,)),  # pos at the last support solve
+        ("bristle", F8, (2, 2)),  # LuGre bristle deflection of its glass and plate contacts, m
+        ("coil_current", F8, (2,)),  # x and y coil currents after the converters, A
+        ("normal_glass", F8),  # glass normal force of the last step, N (NaN before the first)
+        ("normal_glass_min", F8),  # smallest one since the last history row, N
+        ("p_glass", F8, (2,)),  # last step's contact impulses (warm start), N s
+        ("p_plate", F8, (2,)),
+        ("p_wall_n", F8, (2,)),  # normal impulse of its x and y walls
+        ("p_wall_t", F8, (2,)),  # friction impulse along them
+        ("p_spin", F8),  # torsion impulse of its plate contact ÷ lever (plate rotation), N s
+        ("yaw", F8),  # yaw angle ψ, rad
+        ("yaw_rate", F8),  # rad/s
+        ("p_corner", F8, (CORNER_SLOTS, 2)),  # corner impulses (normal, friction) by wall and corner
+        ("stuck", I8, (3,)),  # 1 while its glass, plate, wall contact sticks
+    ],
+    align=True,
+)
+
+#: The plate, its contact with the structure, and the integrator's own bookkeeping.
+PLATE_STATE = np.dtype(
+    [
+        ("pos", F8, (2,)),  # mass centre in the array, m
+        ("vel", F8, (2,)),  # m/s
+        ("turn", F8),  # about z, rad, counter-clockwise
+        ("turn_rate", F8),  # rad/s
+        ("struct_force", F8, (4,)),  # normal force at each corner resting on the structure, N
+        ("support_pos", F8, (2,)),  # pos at the last support solve
+        ("support_turn", F8),  # turn at the last support solve
+        ("p_struct", F8, (2,)),  # last friction impulse of the structure, N s
+        ("p_struct_spin", F8),  # its spin impulse (÷ the corners' lever), N s
+        ("struct_stuck", I8),  # 1 while the structure contact sticks
+        # bookkeeping
+        ("group_count", I8),  # samples of the pending group received
+        ("held_samples", I8),  # samples of the pending group equal to the held input
+        ("hist_phase", I8),  # samples since the last history row (mod hist_every)
+        ("rest", I8),  # 1: at rest (steps are skipped while the currents hold)
+        ("settled", I8),  # 1: every converter output reached its target
+        ("quiet_steps", I8),  # steps in a row with every speed below V_REST
+        ("support_valid", I8),  # 0 until the first support solve
+        ("steps", I8),  # counters: steps integrated,
+        ("support_solves", I8),  # support solves,
+        ("sweeps", I8),  # Gauss–Seidel sweeps
+    ],
+    align=True,
+)
+
+#: Per-step scratch of one MPM (rebuilt every step; kept in the plant so a block allocates nothing).
+MPM_WORK = np.dtype(
+    [
+        ("force", F8, (3,)),  # FPM + Lorentz force from the maps, N (x, y, z)
+        ("u", F8, (2,)),  # velocity being solved for (free velocity + contact impulses / m), m/s
+        ("dv", F8, (2,)),  # velocity change of this step's applied forces, m/s
+        ("gap_rate", F8, (2,)),  # gap to the nearer wall of each axis ÷ dt, m/s
+        ("side", I8, (2,)),  # −1 / +1: the wall of each axis in contact, 0: none
+        ("n_glass", F8),  # normal force on the glass, N
+        ("n_plate", F8),  # normal force between MPM and plate, N
+        ("r_glass", F8),  # friction disc radii (impulse), N s
+        ("r_plate", F8),
+        ("mu_wall", F8),  # friction coefficient of its walls this step
+        ("p_glass", F8, (2,)),  # impulses being solved for, N s
+        ("p_plate", F8, (2,)),
+        ("p_wall_n", F8, (2,)),
+        ("p_wall_t", F8, (2,)),
+        ("p_spin", F8),
+        ("arm", F8, (2,)),  # lever of its plate contact from the plate's mass centre, m
+        ("m_slide", F8),  # effective mass of its plate contact's sliding rows (plate rotation), kg
+        ("support_at", F8, (2,)),  # where the plate rests on it (overlap centroid), m
+        ("support_ok", np.bool_),  # whether its top is under the plate
+        ("support_n", F8),  # solve_support's result, N
+        # experimental yaw: the corner contacts of this step
+        ("w", F8),  # yaw rate being solved for, rad/s
+        ("n_corner", I8),
+        ("c_slot", I8, (CORNER_SLOTS,)),  # wall and corner of each contact ((2 axis + side) 4 + corner)
+        ("c_axis", I8, (CORNER_SLOTS,)),
+        ("c_side", F8, (CORNER_SLOTS,)),
+        ("c_ln", F8, (CORNER_SLOTS,)),  # lever of the normal impulse
+        ("c_lt", F8, (CORNER_SLOTS,)),  # lever of the friction impulse
+        ("c_kn", F8, (CORNER_SLOTS,)),  # effective inverse masses, 1/m + l²/I
+        ("c_kt", F8, (CORNER_SLOTS,)),
+        ("c_bias", F8, (CORNER_SLOTS,)),  # target normal speed (gap closing, or −c_r × impact speed)
+        ("c_pn", F8, (CORNER_SLOTS,)),
+        ("c_pt", F8, (CORNER_SLOTS,)),
+    ],
+    align=True,
+)
+
+#: Per-step scratch of the plate (one record).
+PLATE_WORK = np.dtype(
+    [
+        ("v", F8, (2,)),  # plate velocity being solved for, m/s
+        ("w", F8),  # plate turn rate being solved for, rad/s
+        ("n_struct", F8),  # total normal force of the structure, N
+        ("r_struct", F8),  # its friction disc radius, N s
+        ("p_struct", F8, (2,)),  # its impulses being solved for
+        ("p_struct_spin", F8),
+        ("struct_n", F8, (4,)),  # solve_support's corner forces
+        ("support_mat", F8, (3, 3)),  # its normal equations
+        ("support_rhs", F8, (3,)),
+        ("fast", np.bool_),  # something moved faster than V_REST this step
+        ("all_stuck", np.bool_),  # every loaded contact stuck this step
+    ],
+    align=True,
+)
+
+#: Scratch of the support solve: one point per MPM, then the plate's four corners.
+SUPPORT_POINT = np.dtype(
+    [
+        ("dx", F8),  # offset from the plate's mass centre, m
+        ("dy", F8),
+        ("gap", F8),  # how far below the MPM tops it is (the structure: the protrusion), m
+        ("active", np.bool_),  # in the active set
+    ],
+    align=True,
+)
