@@ -16,6 +16,8 @@ import math
 import os
 import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -96,7 +98,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     rig, seq = _load_inputs(args)
     controller = _build(args, rig, realtime=args.realtime)
     try:
-        with controller:
+        with controller, _shared_heat(args, controller):
             done = threading.Event()
             bar = None
             if (args.realtime or args.sim_speed) and (sys.stderr.isatty() or args.progress) and not args.json:
@@ -137,13 +139,31 @@ def cmd_validate(args: argparse.Namespace) -> int:
     rig, seq = _load_inputs(args)
     # Validation needs no card: only the rig's limits and a clock starting cold.
     controller = RigController(rig, _ColdClock())  # type: ignore[arg-type]  # only clock_s() is used
-    summary = controller.validate(seq)
+    with _shared_heat(args, controller):
+        summary = controller.validate(seq)
     if args.json:
         print(summary.model_dump_json(indent=2, exclude_none=True))
     else:
         print("valid")
         _print_summary(summary, sys.stdout)
     return 0
+
+
+@contextmanager
+def _shared_heat(args: argparse.Namespace, controller: Any) -> Iterator[None]:
+    """``--state-dir``: the coils' heat in the service's journal there, read before the check, saved after."""
+    if args.state_dir is None:
+        yield
+        return
+    from api.container import JOURNAL_FILE
+    from daqctl.service.journal import Journal, JournalHeatStore
+
+    journal = Journal(Path(args.state_dir) / JOURNAL_FILE)
+    try:
+        controller.attach_heat_store(JournalHeatStore(journal))
+        yield
+    finally:
+        journal.close()
 
 
 class _ColdClock:
@@ -204,6 +224,14 @@ def build_parser() -> argparse.ArgumentParser:
     def rig_arg(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--rig", required=default_rig is None, default=default_rig, help="rig TOML file")
 
+    def state_dir_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--state-dir",
+            dest="state_dir",
+            metavar="DIR",
+            help="the service's state directory: start from the coils' heat stored there (and store it back)",
+        )
+
     def backend_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--backend", choices=["sim", "nidaqmx"], default="sim")
         sp.add_argument("--grpc", metavar="HOST:PORT", help="reach the card through NI's gRPC device server")
@@ -221,12 +249,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print the summary as JSON")
     r.add_argument("--realtime", action="store_true", help="simulator: play in real time (shows progress)")
     r.add_argument("--progress", action="store_true", help="show progress even when stderr is not a terminal")
+    state_dir_arg(r)
     r.set_defaults(func=cmd_run)
 
     v = sub.add_parser("validate", help="compile and check a sequence; play nothing")
     v.add_argument("sequence")
     rig_arg(v)
     v.add_argument("--json", action="store_true")
+    state_dir_arg(v)
     v.set_defaults(func=cmd_validate)
 
     pl = sub.add_parser("plot", help="draw the per-coil current waveform")

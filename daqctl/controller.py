@@ -27,13 +27,18 @@ from typing import Any, Protocol
 from daqctl.compiler import CompiledSequence, compile_sequence
 from daqctl.config import Rig
 from daqctl.drivers.base import AnalogOutput
-from daqctl.errors import ConverterFault, DeviceLost, OutputsUnknown
-from daqctl.interlocks import CheckedSequence, Interlocks
+from daqctl.errors import ConverterFault, DaqctlError, DeviceLost, OutputsUnknown
+from daqctl.heat import HeatStore, at_budget, decode, encode
+from daqctl.interlocks import CheckedSequence, HeatState, Interlocks
 from daqctl.models import PlateMotion, SequenceSummary
 from daqctl.player import Outputs, OutputState, PlayResult, StartGate, play, zero_outputs
 from daqctl.sequence import Sequence
 
 log = logging.getLogger(__name__)
+
+#: Added to a sequence's duration for the heat bound saved before it plays: the longest the
+#: writes before its first sample may take (the bound is tightened once it starts), s.
+START_SLACK_S = 60.0
 
 
 class Plant(Protocol):
@@ -102,6 +107,7 @@ class RigController:
         self._zeroing: Future[bool] | None = None
         self.pulses_played = 0
         self.last_estop_to_zero_s: float | None = None
+        self._heat_store: HeatStore | None = None
 
     @property
     def outputs(self) -> Outputs:
@@ -111,6 +117,50 @@ class RigController:
     def on_outputs_change(self, listener: Callable[[Outputs], None] | None) -> None:
         """Call ``listener`` with the new state after each change (on the thread that made it)."""
         self._outputs.on_change = listener
+
+    # ---- heat that outlives the process ---------------------------------------------------
+
+    def attach_heat_store(self, store: HeatStore) -> None:
+        """Restore the coils' heat from ``store``, cooled by the wall time since it was saved, and keep it there.
+
+        From now on the state is saved before every sequence plays (with the bounds a crash
+        during it leaves, see :class:`~daqctl.interlocks.PlayingHeat`) and again when it ends.
+        A stored document that cannot be read is taken as every coil at its full budget.
+        """
+        document = store.load()
+        now_s = self.driver.clock_s()
+        wall_s = time.time()
+        if document is not None:
+            try:
+                heat = decode(document).shifted(now_s - wall_s)
+            except ValueError as e:
+                log.error(
+                    "stored heat unreadable (%s): every coil taken at its full I²t budget",
+                    e,
+                    extra={"event": "heat.unreadable"},
+                )
+                heat = at_budget(self.rig, now_s)
+            self.interlocks.restore(heat, now_s)
+            log.info(
+                "coils' heat restored",
+                extra={"event": "heat.restored", "i2t_headroom": self.interlocks.headroom(now_s)},
+            )
+        self._heat_store = store
+
+    def _save_heat(self, heat: HeatState, *, required: bool) -> None:
+        """Store ``heat`` (device time) on the wall clock; ``required``: a failure refuses the play."""
+        store = self._heat_store
+        if store is None:
+            return
+        wall_s = time.time()
+        try:
+            store.save(encode(heat.shifted(wall_s - self.driver.clock_s()), self.rig, wall_s))
+        except Exception as e:
+            if required:
+                raise DaqctlError(
+                    f"cannot store the coils' heat before playing ({e}); nothing was played", code="heat.store"
+                ) from e
+            log.exception("could not store the coils' heat", extra={"event": "heat.store_failed"})
 
     # ---- lifecycle --------------------------------------------------------------------
 
@@ -214,12 +264,26 @@ class RigController:
                 self._gate = None
                 raise
             self._running = checked.compiled
+            try:
+                # Before any sample: a crash while it plays must not forget what it may have added.
+                soon = self.interlocks.heat_while_playing(checked, self.driver.clock_s(), slack_s=START_SLACK_S)
+                self._save_heat(soon, required=True)
+            except BaseException:
+                self._gate = None
+                self._running = None
+                raise
+
+            def started(t0_s: float) -> None:
+                self._save_heat(self.interlocks.heat_while_playing(checked, t0_s), required=False)
+                if on_start is not None:
+                    on_start(t0_s)
+
             result: PlayResult | None = None
             t_fail = self.driver.clock_s()
             try:
                 if self.interlocks.estop_latched:
                     self.interlocks.require_clear()
-                result = play(self.driver, checked, on_start=on_start, speed=self.speed, gate=gate)
+                result = play(self.driver, checked, on_start=started, speed=self.speed, gate=gate)
             except BaseException as e:
                 self._latch_on_fault(e)
                 raise
@@ -228,9 +292,11 @@ class RigController:
                 self._running = None
                 if result is None:  # an error: heating counted as if it all played
                     self.interlocks.commit(checked, t_fail, self.driver.clock_s(), completed=False)
+                    self._save_heat(self.interlocks.heat(), required=False)
                     self.corners = checked.compiled.corners_after(self.driver.samples_generated())
             completed = result.outcome == "completed"
             self.interlocks.commit(checked, result.start_s, result.end_s, completed=completed)
+            self._save_heat(self.interlocks.heat(), required=False)
             played = checked.compiled.samples_per_channel if completed else self.driver.samples_generated()
             self.corners = checked.compiled.corners_after(played)
             self.pulses_played += checked.compiled.pulses_in(played)

@@ -33,6 +33,7 @@ passing here.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 from dataclasses import dataclass, field
@@ -84,6 +85,52 @@ class _CoilState:
     i2t: float
     t_s: float
     on_s: list[tuple[float, float]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class CoilHeat:
+    """One coil's heat as it outlives a process: the accumulator at ``at_s`` and the recent pulses."""
+
+    i2t_a2s: float
+    at_s: float
+    pulses_s: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class PlayingHeat:
+    """What a sequence that may be playing can have added, bounded before its first sample.
+
+    If the process dies while it plays, nobody commits it; the next start takes these
+    bounds instead: each coil's accumulator at most the sequence's peak (``i2t_a2s``, valid
+    from ``end_s``: it cools only after the sequence would have ended), and at most
+    ``duty`` of any duty window carrying current, up to the crash.
+    """
+
+    start_s: float
+    end_s: float
+    i2t_a2s: dict[str, float]
+    duty: dict[str, float]
+
+
+@dataclass(frozen=True)
+class HeatState:
+    """The thermal state of every coil (times on one clock: the device's, or the wall's when stored)."""
+
+    coils: dict[str, CoilHeat]
+    playing: PlayingHeat | None = None
+
+    def shifted(self, dt_s: float) -> HeatState:
+        """The same state with every time moved by ``dt_s`` (device clock ↔ wall clock)."""
+        playing = self.playing
+        return HeatState(
+            coils={
+                n: CoilHeat(c.i2t_a2s, c.at_s + dt_s, tuple((a + dt_s, b + dt_s) for a, b in c.pulses_s))
+                for n, c in self.coils.items()
+            },
+            playing=None
+            if playing is None
+            else PlayingHeat(playing.start_s + dt_s, playing.end_s + dt_s, playing.i2t_a2s, playing.duty),
+        )
 
 
 def cool(i2t: float, dt_s: float, idle_a: float, tau_s: float) -> float:
@@ -181,9 +228,20 @@ class Interlocks:
             for name, start in checked._start.items():
                 *_, out_s, out_e = self._scan(compiled, name, start, played)
                 pulses[name] = [(a / rate, b / rate) for a, b in zip(out_s.tolist(), out_e.tolist(), strict=True)]
+        duration_s = compiled.samples_per_channel / rate
+        delay_s = max(0.0, start_s - checked.checked_at_s)
         with self._lock:
             for name, st in self._state.items():
-                st.i2t = checked.i2t_end[name] if completed else max(checked.i2t_peak[name], checked.i2t_end[name])
+                tau = self.rig.coil_limits(name).cooling_tau_s
+                if completed:
+                    # The check started the sequence at checked_at_s; it started delay_s later, and the
+                    # coil cooled meanwhile. The accumulator is linear in its start: H_end moves by
+                    # e^(−T/τ) times the change of H at the start.
+                    h0 = checked._start[name].i2t if name in checked._start else 0.0
+                    moved = cool(h0, delay_s, self._idle_a[name], tau) - h0
+                    st.i2t = checked.i2t_end[name] + math.exp(-duration_s / tau) * moved
+                else:
+                    st.i2t = max(checked.i2t_peak[name], checked.i2t_end[name])
                 st.t_s = end_s
                 history = list(st.on_s)
                 for a, b in pulses.get(name, []):
@@ -194,6 +252,52 @@ class Interlocks:
                     else:
                         history.append((start_s + a, start_s + b))
                 st.on_s = _recent(history, end_s - self.rig.coil_limits(name).duty_window_s)
+
+    def heat(self) -> HeatState:
+        """Every coil's thermal state, to persist (device time)."""
+        with self._lock:
+            return HeatState({n: CoilHeat(st.i2t, st.t_s, tuple(st.on_s)) for n, st in self._state.items()})
+
+    def heat_while_playing(self, checked: CheckedSequence, start_s: float, *, slack_s: float = 0.0) -> HeatState:
+        """The state to persist before ``checked`` plays from ``start_s``: a crash during it never under-counts.
+
+        The committed state as it is, plus the sequence's bounds (:class:`PlayingHeat`): its
+        accumulator peak from its planned end on (the ``commit(completed=False)`` over-estimate),
+        and its highest duty. ``slack_s``: how much later than ``start_s`` it may start.
+        """
+        end_s = start_s + slack_s + checked.compiled.summary.duration_s
+        bound = {n: max(checked.i2t_peak[n], checked.i2t_end[n]) for n in checked.i2t_peak}
+        return dataclasses.replace(self.heat(), playing=PlayingHeat(start_s, end_s, bound, dict(checked.duty_peak)))
+
+    def restore(self, heat: HeatState, now_s: float) -> None:
+        """Take a persisted state (device time), ``now_s`` being the present.
+
+        A :attr:`HeatState.playing` left behind means the process died while a sequence may
+        have played: its bounds are taken (see :class:`PlayingHeat`). Times in the future (a
+        clock set back) never cool. Coils the state does not name keep their idle state.
+        """
+        playing = heat.playing
+        with self._lock:
+            for name, st in self._state.items():
+                saved = heat.coils.get(name)
+                lim = self.rig.coil_limits(name)
+                idle = self._idle_a[name]
+                if saved is not None:
+                    st.i2t = cool(saved.i2t_a2s, now_s - saved.at_s, idle, lim.cooling_tau_s)
+                    st.on_s = [(a, min(b, now_s)) for a, b in saved.pulses_s if a < now_s]
+                else:
+                    st.i2t = cool(st.i2t, now_s - st.t_s, idle, lim.cooling_tau_s)
+                st.t_s = now_s
+                if playing is None or name not in playing.i2t_a2s:
+                    continue
+                st.i2t = max(st.i2t, cool(playing.i2t_a2s[name], now_s - playing.end_s, idle, lim.cooling_tau_s))
+                duty = playing.duty.get(name, 0.0)
+                crash_s = min(playing.end_s, now_s)
+                if duty > 0 and crash_s > playing.start_s:
+                    # At most ``duty`` of any window carried current, up to the crash: put it
+                    # where it weighs most, right before it.
+                    on_from = max(playing.start_s, crash_s - duty * lim.duty_window_s)
+                    st.on_s = _merged([*st.on_s, (on_from, crash_s)])
 
     # ---- the check ----------------------------------------------------------------------
 
@@ -421,6 +525,17 @@ def _recent(pulses: list[tuple[float, float]], since_s: float) -> list[tuple[flo
     out = [p for p in pulses[:-1] if p[1] > since_s]
     if pulses:
         out.append(pulses[-1])
+    return out
+
+
+def _merged(pulses: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Pulses in time order, overlapping ones joined."""
+    out: list[tuple[float, float]] = []
+    for a, b in sorted(pulses):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
     return out
 
 

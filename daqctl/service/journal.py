@@ -398,3 +398,35 @@ def _row_job(row: tuple[Any, ...], *, with_sequence: bool) -> Job:
             "sequence": json.loads(sequence) if with_sequence else None,
         }
     )
+
+
+class JournalHeatStore:
+    """The coils' heat (:class:`daqctl.heat.HeatStore`) in the journal's kv table, committed like every fact.
+
+    The service and the CLI's ``--state-dir`` share it through the same SQLite file.
+    """
+
+    KEY = "heat"
+
+    def __init__(self, journal: Journal) -> None:
+        self._journal = journal
+
+    def load(self) -> dict[str, Any] | None:
+        """The stored document (``{"unreadable": …}`` if it is not JSON: taken as hot), or ``None``."""
+        j = self._journal
+        with j._lock:
+            text = j._get(self.KEY)
+        if text is None:
+            return None
+        try:
+            value = json.loads(text)
+        except ValueError:
+            return {"unreadable": text[:80]}
+        return value if isinstance(value, dict) else {"unreadable": text[:80]}
+
+    def save(self, document: dict[str, Any]) -> None:
+        """Commit ``document`` (fsync'd: ``synchronous=FULL``)."""
+        text = json.dumps(document, sort_keys=True, allow_nan=False)
+        j = self._journal
+        with j._tx():
+            j._put(self.KEY, text)

@@ -48,7 +48,7 @@ from daqctl.service.auth import Principal
 from daqctl.service.budget import check_budget
 from daqctl.service.errors import JobNotCancellable, JobNotFound, NotReady, QueueFull, ServiceError
 from daqctl.service.events import EventBus
-from daqctl.service.journal import Journal, Recovery
+from daqctl.service.journal import Journal, JournalHeatStore, Recovery
 from daqctl.service.models import TERMINAL_STATES, ErrorInfo, EStopResult, Job, JobState, ServiceStatus
 
 log = logging.getLogger("daqctl.service")
@@ -146,6 +146,8 @@ class Scheduler:
         self.controller.on_outputs_change(lambda _state: self._on_loop(self._announce_outputs))
         # Outputs first: open() writes 0 V on every channel before anything else happens.
         await loop.run_in_executor(self._daq, self.controller.open)
+        # The coils' heat from before (cooled by the wall time since), before anything plays.
+        await loop.run_in_executor(self._daq, self.controller.attach_heat_store, JournalHeatStore(self.journal))
         if warm_up is not None:
             await self._warm_up(warm_up)
         rec = self.journal.recover()

@@ -1,0 +1,148 @@
+"""The coils' heat outlives the process: stored in the journal's SQLite file, restored cooled by the wall time."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from daqctl.backends import build_simulator
+from daqctl.cli import main
+from daqctl.config import Rig
+from daqctl.errors import InterlockTripped
+from daqctl.sequence import parse_sequence
+from daqctl.service.journal import Journal, JournalHeatStore
+from tests.conftest import RIGS
+
+#: 15 pulses of 8 A, 100 ms on / 100 ms off on A1.x: 3 s, duty 0.5, I²t ≈ 72 of 100 A²s (τ 5 s).
+HEAVY: dict[str, Any] = {
+    "items": [
+        item
+        for _ in range(15)
+        for item in ({"type": "pulse", "coils": ["A1.x"], "current_a": 8, "width_ms": 100}, {"type": "wait", "ms": 100})
+    ]
+}
+
+
+class RecordingStore(JournalHeatStore):
+    """The journal's store, keeping every document saved (the first is what a kill -9 mid-play leaves)."""
+
+    def __init__(self, journal: Journal) -> None:
+        super().__init__(journal)
+        self.saved: list[dict[str, Any]] = []
+
+    def save(self, document: dict[str, Any]) -> None:
+        self.saved.append(document)
+        super().save(document)
+
+
+@pytest.fixture
+def journal(tmp_path: Path) -> Any:
+    j = Journal(tmp_path / "journal.sqlite3")
+    yield j
+    j.close()
+
+
+def _wall(monkeypatch: pytest.MonkeyPatch, t: float) -> None:
+    monkeypatch.setattr("daqctl.controller.time.time", lambda: t)
+
+
+def test_heat_is_restored_cooled_by_the_wall_time(
+    rig_2x2: Rig, journal: Journal, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _wall(monkeypatch, 1_000_000.0)
+    first = build_simulator(rig_2x2, physics=False)
+    with first:
+        first.attach_heat_store(JournalHeatStore(journal))
+        p1 = 100 * (1 - first.run(parse_sequence(HEAVY)).i2t_headroom["A1.x"])  # its peak, at the last pulse's end
+        hot = first.interlocks.i2t_now(first.driver.clock_s())["A1.x"]
+    assert 60 < hot < 80
+    # A new process: its device clock starts again at 0; 10 s of wall time have passed.
+    _wall(monkeypatch, 1_000_010.0)
+    second = build_simulator(rig_2x2, physics=False)
+    with second:
+        second.attach_heat_store(JournalHeatStore(journal))
+        restored = second.interlocks.i2t_now(second.driver.clock_s())["A1.x"]
+        assert restored == pytest.approx(hot * 2.718281828459045 ** (-10 / 5.0), rel=1e-9)
+        assert second.status()["i2t_headroom"]["A1.x"] == pytest.approx(1 - restored / 100, abs=1e-6)
+        # the next dose starts from the restored heat, not from cold coils
+        again = second.run(parse_sequence(HEAVY))
+        assert 100 * (1 - again.i2t_headroom["A1.x"]) == pytest.approx(p1 + restored * 2.718281828459045 ** (-2.9 / 5))
+
+
+def test_a_crash_while_playing_leaves_the_sequence_counted(
+    rig_2x2: Rig, journal: Journal, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _wall(monkeypatch, 2_000_000.0)
+    store = RecordingStore(journal)
+    c = build_simulator(rig_2x2, physics=False)
+    with c:
+        c.attach_heat_store(store)
+        c.run(parse_sequence(HEAVY))
+    # saved before the first sample (a bound with slack), at the start (exact), after the end
+    assert [d["playing"] is not None for d in store.saved] == [True, True, False]
+    assert store.saved[1]["playing"]["end"] == pytest.approx(2_000_000.0 + 3.00001)
+    # What a kill -9 at any moment of the play leaves: the document saved at the start.
+    journal_text = json.dumps(store.saved[1])
+    JournalHeatStore(journal).save(json.loads(journal_text))
+    for wall in (2_000_001.0, 2_000_003.0):  # mid-sequence, or as it would have ended
+        _wall(monkeypatch, wall)
+        after = build_simulator(rig_2x2, physics=False)
+        with after:
+            after.attach_heat_store(JournalHeatStore(journal))
+            # the heat of the whole sequence is counted: the same dose again is refused...
+            with pytest.raises(InterlockTripped, match=r"coil A1\.x I²t"):
+                after.run(parse_sequence(HEAVY))
+    # ...as it would be had the sequence completed; on cold coils it passes
+    cold = build_simulator(rig_2x2, physics=False)
+    with cold:
+        cold.run(parse_sequence(HEAVY))
+        with pytest.raises(InterlockTripped, match=r"coil A1\.x I²t"):
+            cold.run(parse_sequence(HEAVY))
+
+
+def test_an_unreadable_store_is_taken_as_every_coil_at_its_budget(rig_2x2: Rig, journal: Journal) -> None:
+    with journal._tx():
+        journal._put(JournalHeatStore.KEY, "{not json")
+    c = build_simulator(rig_2x2, physics=False)
+    with c:
+        c.attach_heat_store(JournalHeatStore(journal))
+        assert all(v == pytest.approx(0.0, abs=1e-9) for v in c.status()["i2t_headroom"].values())
+        with pytest.raises(InterlockTripped, match="I²t"):
+            c.run(parse_sequence({"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 10}]}))
+
+
+def test_cli_run_and_validate_share_the_heat_of_a_state_dir(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rig = str(RIGS / "daa-2x2.toml")
+    heavy = tmp_path / "heavy.json"
+    heavy.write_text(json.dumps(HEAVY))
+    state = tmp_path / "state"
+    assert main(["validate", str(heavy), "--rig", rig, "--state-dir", str(state)]) == 0
+    assert main(["run", str(heavy), "--rig", rig, "--state-dir", str(state), "--json"]) == 0
+    capsys.readouterr()
+    # the same dose again, right after: refused from the stored heat, valid from cold coils
+    assert main(["validate", str(heavy), "--rig", rig, "--state-dir", str(state)]) == 3
+    assert "coil A1.x I²t" in capsys.readouterr().err
+    assert main(["validate", str(heavy), "--rig", rig]) == 0
+    assert (state / "journal.sqlite3").exists()
+
+
+def test_a_sequence_that_starts_after_its_check_is_committed_as_it_played(rig_2x2: Rig) -> None:
+    # The check assumes the sequence starts at once; the card may start it later (writes, a slow
+    # start), and the coil cools meanwhile: what is committed is the state of the actual start.
+    from daqctl.compiler import compile_sequence
+    from daqctl.interlocks import Interlocks
+
+    heavy = compile_sequence(rig_2x2, parse_sequence(HEAVY))
+    il = Interlocks(rig_2x2)
+    il.commit(il.check(heavy, 0.0), 0.0, heavy.summary.duration_s, completed=True)
+    t = heavy.summary.duration_s
+    light = compile_sequence(rig_2x2, parse_sequence({"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 5}]}))
+    late = il.check(light, t)  # checked at t, started 2 s later
+    exact = Interlocks(rig_2x2)
+    exact.restore(il.heat(), t)
+    il.commit(late, t + 2.0, t + 2.0 + light.summary.duration_s, completed=True)
+    on_time = exact.check(light, t + 2.0)
+    assert il.heat().coils["A1.x"].i2t_a2s == pytest.approx(on_time.i2t_end["A1.x"], rel=1e-12)
