@@ -63,9 +63,19 @@ def build_auth(settings: ServiceSettings) -> TokenAuth:
 async def open_container(settings: ServiceSettings) -> Container:
     """Load the rig, build the controller with the backend factory, recover the journal, start the scheduler."""
     rig = load_rig(settings.rig_path)
-    controller = build_controller(rig, settings.backend, grpc=settings.grpc, speed=settings.sim_speed)
     settings.state_dir.mkdir(parents=True, exist_ok=True)
     journal = Journal(settings.state_dir / JOURNAL_FILE)
+    # The journal keeps the device-server owner id the service used, so after a crash it
+    # reclaims its own sessions (and zeros through them) rather than finding the card "in use".
+    controller = build_controller(
+        rig,
+        settings.backend,
+        link=settings.grpc_link(),
+        speed=settings.sim_speed,
+        program="daqctl serve",
+        take_over=settings.grpc_take_over,
+        owner_journal=journal,
+    )
     bus = EventBus()
     scheduler = Scheduler(
         controller,

@@ -21,6 +21,7 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from daqctl.drivers.grpc_link import GrpcLink, GrpcTls
 from daqctl.errors import ConfigError
 
 DEFAULT_RIG = Path(__file__).resolve().parent.parent / "deploy" / "rigs" / "daa-2x2.toml"
@@ -51,6 +52,12 @@ class ServiceSettings(BaseSettings):
         default=1.0, description="simulator: device seconds per wall second (1.0 = real time, as on the card)"
     )
     grpc: str | None = Field(default=None, description="nidaqmx over NI's gRPC device server, host:port")
+    grpc_ca: Path | None = Field(default=None, description="TLS to the device server: the CA that signed its cert")
+    grpc_cert: Path | None = Field(default=None, description="mutual TLS: this service's client certificate")
+    grpc_key: Path | None = Field(default=None, description="mutual TLS: this service's client private key")
+    grpc_take_over: bool = Field(
+        default=False, description="take the card from an owner that cannot be proven gone (logged); a flag"
+    )
     tokens: list[TokenConfig] = Field(default_factory=list)
     api_token: SecretStr | None = Field(default=None, description="DAQCTL_API_TOKEN: one operator token")
     max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 1024 * 1024)] = 2 * 1024 * 1024
@@ -95,6 +102,15 @@ class ServiceSettings(BaseSettings):
                 raise ConfigError(f"{p}: service config not found", code="config.io")
             sources.append(TomlConfigSettingsSource(settings_cls, toml_file=p))
         return tuple(sources)
+
+    def grpc_link(self) -> GrpcLink | None:
+        """The link to the device server with its TLS files, or ``None`` (local NI-DAQmx or the simulator)."""
+        if self.grpc is None:
+            return None
+        if (self.grpc_cert is None) != (self.grpc_key is None) or (self.grpc_cert and self.grpc_ca is None):
+            raise ConfigError("grpc_cert and grpc_key go together, and need grpc_ca", code="config.tls")
+        tls = GrpcTls(self.grpc_ca, self.grpc_cert, self.grpc_key) if self.grpc_ca is not None else None
+        return GrpcLink(self.grpc, tls=tls)
 
     def token_triples(self) -> list[tuple[str, Literal["viewer", "operator"], str]]:
         """Every configured token as ``(name, role, secret)``."""

@@ -14,6 +14,8 @@ from typing import Any, Literal
 
 from daqctl.config import Rig
 from daqctl.controller import PlateReporter, RigController
+from daqctl.drivers.grpc_link import GrpcLink
+from daqctl.drivers.ownership import OwnerJournal
 from daqctl.errors import ConfigError
 
 Backend = Literal["sim", "nidaqmx"]
@@ -52,32 +54,67 @@ def build_simulator(
     return RigController(rig, daq, plant=plant, plate_reporter=reporter, speed=speed if math.isfinite(speed) else 1e9)
 
 
-def build_nidaqmx(rig: Rig, *, grpc: str | None = None, session_name: str = "daqctl") -> RigController:
-    """A controller on a real PCI-6733 through nidaqmx (local C library, or gRPC ``host:port``)."""
+def build_nidaqmx(
+    rig: Rig,
+    *,
+    grpc: str | None = None,
+    link: GrpcLink | None = None,
+    program: str = "daqctl",
+    take_over: bool = False,
+    owner_journal: OwnerJournal | None = None,
+) -> RigController:
+    """A controller on a real PCI-6733 through nidaqmx (local C library, or an NI gRPC device server).
+
+    Args:
+        rig: The setup.
+        grpc: ``host:port`` of the device server (a plain link); see ``link``.
+        link: The gRPC link in full (TLS files, deadlines); overrides ``grpc``.
+        program: Who drives the card, for its owner record (``daqctl run``, ``daqctl serve``).
+        take_over: Take the card from an owner that cannot be proven gone (logged).
+        owner_journal: Where the service keeps the owner id it used, to reclaim its own sessions after a crash.
+    """
     try:
         from daqctl.drivers.nidaqmx_driver import NidaqmxDriver
     except ImportError as e:
         raise ConfigError(f"the nidaqmx backend is not available: {e}", code="config.backend") from None
-    driver = NidaqmxDriver(rig.daq, grpc_address=grpc, session_name=session_name)
+    if link is None and grpc is not None:
+        link = GrpcLink(grpc)
+    driver = NidaqmxDriver(
+        rig.daq, link=link, program=program, rig_name=rig.name, take_over=take_over, owner_journal=owner_journal
+    )
     plant = None
     reporter = None
-    if grpc is not None and rig.physics is not None:
+    if link is not None and rig.physics is not None:
         # A simulated device server also answers for its plant; a real one does not (None).
         from daqctl.sim_backend.plant_service import RemotePlant
 
-        plant = RemotePlant.connect(grpc)
-        if plant is not None:
+        channel, _ = link.open_channel()
+        plant = RemotePlant.connect(channel, where=link.address)
+        if plant is None:
+            channel.close()
+        else:
             remote = plant  # the server's clock: its own record of when the generation started
             reporter = _plate_reporter(remote, lambda _start_s: remote.generation_start_s)
     return RigController(rig, driver, plant=plant, plate_reporter=reporter)
 
 
 def build_controller(
-    rig: Rig, backend: Backend, *, grpc: str | None = None, speed: float = math.inf, record: bool = False
+    rig: Rig,
+    backend: Backend,
+    *,
+    grpc: str | None = None,
+    link: GrpcLink | None = None,
+    speed: float = math.inf,
+    record: bool = False,
+    program: str = "daqctl",
+    take_over: bool = False,
+    owner_journal: OwnerJournal | None = None,
 ) -> RigController:
     """Pick a backend by name (CLI ``--backend``, service config)."""
     if backend == "sim":
         return build_simulator(rig, speed=speed, record=record)
     if backend == "nidaqmx":
-        return build_nidaqmx(rig, grpc=grpc)
+        return build_nidaqmx(
+            rig, grpc=grpc, link=link, program=program, take_over=take_over, owner_journal=owner_journal
+        )
     raise ConfigError(f"unknown backend {backend!r} (sim | nidaqmx)", code="config.backend")

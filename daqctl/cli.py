@@ -63,13 +63,36 @@ def _print_summary(s: SequenceSummary, out: Any) -> None:
         print(f"plate           moved ({dx:.2f}, {dy:.2f}) µm in {len(s.plate.steps_um)} steps{turned}", file=out)
 
 
+def _grpc_link(args: argparse.Namespace) -> Any:
+    """The ``--grpc`` link with its TLS files (``None`` for the local library)."""
+    from daqctl.drivers.grpc_link import GrpcLink, GrpcTls
+
+    ca, cert, key = (getattr(args, k, None) for k in ("grpc_ca", "grpc_cert", "grpc_key"))
+    if args.grpc is None:
+        if ca or cert or key:
+            raise ConfigError("--grpc-ca/--grpc-cert/--grpc-key need --grpc HOST:PORT", code="config.tls")
+        return None
+    if (cert or key) and not ca:
+        raise ConfigError("--grpc-cert/--grpc-key need --grpc-ca (the CA of the server)", code="config.tls")
+    tls = GrpcTls(Path(ca), Path(cert) if cert else None, Path(key) if key else None) if ca else None
+    return GrpcLink(args.grpc, tls=tls)
+
+
+def backend_kwargs(args: argparse.Namespace, program: str = "daqctl") -> dict[str, Any]:
+    """What the backend flags (``--grpc``, its TLS files, ``--take-over``) ask of ``build_controller``."""
+    return {"link": _grpc_link(args), "take_over": args.take_over, "program": program}
+
+
 def _build(args: argparse.Namespace, rig: Rig, *, realtime: bool) -> Any:
     from daqctl.backends import build_controller
 
     speed = math.inf
     if args.backend == "sim" and (realtime or args.sim_speed is not None):
         speed = args.sim_speed or 1.0
-    return build_controller(rig, args.backend, grpc=args.grpc, speed=speed)
+    link = _grpc_link(args)
+    if link is not None and args.backend != "nidaqmx":
+        raise ConfigError("--grpc needs --backend nidaqmx", code="config.backend")
+    return build_controller(rig, args.backend, link=link, speed=speed, program="daqctl run", take_over=args.take_over)
 
 
 def _progress(controller: Any, done: threading.Event) -> None:
@@ -191,10 +214,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from api.settings import ServiceSettings
 
     overrides: dict[str, Any] = {}
-    for key in ("rig", "backend", "host", "port", "state_dir", "sim_speed", "grpc", "config"):
+    keys = ("rig", "backend", "host", "port", "state_dir", "sim_speed", "grpc", "config")
+    for key in (*keys, "grpc_ca", "grpc_cert", "grpc_key"):
         v = getattr(args, key, None)
         if v is not None:
             overrides["rig_path" if key == "rig" else ("config_path" if key == "config" else key)] = v
+    if args.take_over:
+        overrides["grpc_take_over"] = True
     settings = ServiceSettings(**overrides)
     return run(settings)
 
@@ -203,15 +229,46 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     """Tell, in plain words, what of the NI stack and the card was found."""
     from daqctl.doctor import run_doctor
 
-    return run_doctor(load_rig(args.rig), args.grpc)
+    return run_doctor(load_rig(args.rig), args.grpc, link=_grpc_link(args))
 
 
 def cmd_sim_grpc_server(args: argparse.Namespace) -> int:
     """Run the simulated NI-DAQmx gRPC device server."""
-    from daqctl.sim_backend.grpc_server import serve
+    from daqctl.sim_backend.grpc_server import ServerTls, serve
 
+    if (args.tls_cert is None) != (args.tls_key is None):
+        raise ConfigError("--tls-cert and --tls-key go together", code="config.tls")
+    if args.tls_client_ca and not args.tls_cert:
+        raise ConfigError("--tls-client-ca needs --tls-cert/--tls-key", code="config.tls")
+    tls = None
+    if args.tls_cert is not None:
+        client_ca = Path(args.tls_client_ca) if args.tls_client_ca else None
+        tls = ServerTls(Path(args.tls_cert), Path(args.tls_key), client_ca)
     speed = math.inf if args.sim_speed is None else args.sim_speed
-    serve(load_rig(args.rig), args.host, args.port, speed=speed)
+    serve(load_rig(args.rig), args.host, args.port, speed=speed, tls=tls)
+    return 0
+
+
+def cmd_sim_probe(args: argparse.Namespace) -> int:
+    """Print what the simulated card outputs now and which sessions its server holds."""
+    import json
+
+    from daqctl.sim_backend.grpc_server.probe import read_probe
+
+    link = _grpc_link(args)
+    channel, _ = link.connect()
+    try:
+        answer = read_probe(channel, where=f"the gRPC server at {link.address}")
+    finally:
+        channel.close()
+    if args.json:
+        print(json.dumps(answer, indent=2, sort_keys=True))
+        return 0
+    print("outputs   " + "  ".join(f"{ch} {v:+.4f} V" for ch, v in answer["outputs_v"].items()))
+    for session in answer["sessions"]:
+        print(f"session   {session['name']!r}: {session['state']}, {session['samples_generated']} samples generated")
+    for rid, client in answer.get("reservations", {}).items():
+        print(f"reserved  {rid!r} by {client!r}")
     return 0
 
 
@@ -232,9 +289,24 @@ def build_parser() -> argparse.ArgumentParser:
             help="the service's state directory: start from the coils' heat stored there (and store it back)",
         )
 
+    def tls_args(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--grpc-ca", dest="grpc_ca", metavar="FILE", help="TLS: CA certificate (PEM) of the server")
+        sp.add_argument("--grpc-cert", dest="grpc_cert", metavar="FILE", help="mutual TLS: client certificate (PEM)")
+        sp.add_argument("--grpc-key", dest="grpc_key", metavar="FILE", help="mutual TLS: client private key (PEM)")
+
+    def take_over_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument(
+            "--take-over",
+            dest="take_over",
+            action="store_true",
+            help="take the card from an owner that cannot be proven gone (aborts its generation; logged)",
+        )
+
     def backend_args(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--backend", choices=["sim", "nidaqmx"], default="sim")
         sp.add_argument("--grpc", metavar="HOST:PORT", help="reach the card through NI's gRPC device server")
+        tls_args(sp)
+        take_over_arg(sp)
         sp.add_argument(
             "--sim-speed",
             type=float,
@@ -269,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rig")
     s.add_argument("--backend", choices=["sim", "nidaqmx"])
     s.add_argument("--grpc", metavar="HOST:PORT")
+    tls_args(s)
+    take_over_arg(s)
     s.add_argument("--host")
     s.add_argument("--port", type=int)
     s.add_argument("--state-dir", dest="state_dir")
@@ -279,6 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("doctor", help="check nidaqmx, the driver or gRPC server, and the card")
     rig_arg(d)
     d.add_argument("--grpc", metavar="HOST:PORT")
+    tls_args(d)
     d.set_defaults(func=cmd_doctor)
 
     g = sub.add_parser("sim-grpc-server", help="run the simulated NI-DAQmx gRPC device server")
@@ -288,7 +363,16 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument(
         "--sim-speed", type=float, dest="sim_speed", help="device seconds per wall second (default: virtual time)"
     )
+    g.add_argument("--tls-cert", dest="tls_cert", metavar="FILE", help="serve TLS with this certificate (PEM)")
+    g.add_argument("--tls-key", dest="tls_key", metavar="FILE", help="... and its private key (PEM)")
+    g.add_argument("--tls-client-ca", dest="tls_client_ca", metavar="FILE", help="mutual TLS: CA of the clients")
     g.set_defaults(func=cmd_sim_grpc_server)
+
+    sp = sub.add_parser("sim-probe", help="what the simulated card outputs now, and the server's sessions")
+    sp.add_argument("--grpc", metavar="HOST:PORT", required=True, help="the simulated device server")
+    tls_args(sp)
+    sp.add_argument("--json", action="store_true", help='print {"outputs_v": {...}, "sessions": [...]}')
+    sp.set_defaults(func=cmd_sim_probe)
 
     from daqctl.cli_planner import add_parsers  # step-table, plan
 

@@ -34,6 +34,7 @@ def _bar(done: int, total: int, out: Any, width: int = 40) -> None:
 def cmd_step_table(args: argparse.Namespace) -> int:
     """Measure a step table on the rig (the simulator: every step's displacement is known) and write the CSV."""
     from daqctl.backends import build_controller
+    from daqctl.cli import backend_kwargs
     from daqctl.execution.step_tables import ScanPlan, measure_step_table
 
     rig = load_rig(args.rig)
@@ -47,7 +48,7 @@ def cmd_step_table(args: argparse.Namespace) -> int:
         repeat=args.repeat,
     )
     show = sys.stderr.isatty() or args.progress
-    controller = build_controller(rig, args.backend, grpc=args.grpc)
+    controller = build_controller(rig, args.backend, **backend_kwargs(args))
     meta = {
         "source": f"daqctl step-table on rig {rig.name!r} ({args.backend} backend)",
         "rig": str(args.rig),
@@ -168,6 +169,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, rig: Rig, traj: Trajectory, planner: Planner) -> tuple[SequenceSummary, Plan]:
     from daqctl.backends import build_controller
+    from daqctl.cli import backend_kwargs
     from daqctl.execution.executor import TrajectoryExecutor, sim_camera, sim_rig_starting_at
 
     if args.backend == "sim":
@@ -183,7 +185,7 @@ def _run(args: argparse.Namespace, rig: Rig, traj: Trajectory, planner: Planner)
                 "(daqctl serve, POST /api/v1/positions); the CLI plays open loop only",
                 code="trajectory.no_position",
             )
-    controller = build_controller(run_rig, args.backend, grpc=args.grpc)
+    controller = build_controller(run_rig, args.backend, **backend_kwargs(args))
     planner = Planner(planner.table, run_rig, config=planner.config)
     with controller:
         executor = TrajectoryExecutor(controller, planner, source=sim_camera(controller))

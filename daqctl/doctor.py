@@ -11,16 +11,18 @@ import sys
 from typing import TextIO
 
 from daqctl.config import Rig
+from daqctl.drivers.grpc_link import GrpcLink
 from daqctl.errors import DaqctlError
 
 
-def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO = sys.stdout) -> int:
+def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO = sys.stdout, *, link: GrpcLink | None = None) -> int:
     """Check nidaqmx, the C library or gRPC server, the device, its product type, and a 0 V self-test.
 
     Args:
         rig: The rig whose ``[daq]`` table names the device and model.
         grpc_address: ``"host:port"`` of an NI gRPC Device Server, or ``None`` for the local C library.
         out: Where the report goes.
+        link: The gRPC link in full (TLS files); overrides ``grpc_address``.
 
     Returns:
         0 when every check passed, 1 otherwise.
@@ -39,8 +41,12 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO = sys.stdout) -> 
         return 1
     say(True, "nidaqmx", f"package {version} imports")
 
-    where = f"NI gRPC Device Server at {grpc_address}" if grpc_address else "local NI-DAQmx C library"
-    probe = nd.Probe(grpc_address)
+    if link is None and grpc_address is not None:
+        link = GrpcLink(grpc_address)
+    grpc_address = link.address if link is not None else None
+    tls = " (TLS)" if link is not None and link.secure else ""
+    where = f"NI gRPC Device Server at {grpc_address}{tls}" if grpc_address else "local NI-DAQmx C library"
+    probe = nd.Probe(link=link)
     try:
         try:
             system = probe.connect()
@@ -73,7 +79,7 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO = sys.stdout) -> 
     finally:
         probe.close()
 
-    driver = nd.NidaqmxDriver(daq, grpc_address=grpc_address, session_name="daqctl-doctor", exit_handlers=False)
+    driver = nd.NidaqmxDriver(daq, link=link, program="daqctl doctor", rig_name=rig.name, exit_handlers=False)
     try:
         driver.open()  # writes 0 V to every channel
         done = driver.self_test()

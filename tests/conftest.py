@@ -53,6 +53,18 @@ sign = -1
 """
 
 
+@pytest.fixture(scope="session", autouse=True)
+def private_lock_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Card lock files (daqctl.drivers.ownership) of this test run only, never the machine's own."""
+    old = os.environ.get("DAQCTL_LOCK_DIR")
+    os.environ["DAQCTL_LOCK_DIR"] = str(tmp_path_factory.mktemp("card-locks"))
+    yield
+    if old is None:
+        del os.environ["DAQCTL_LOCK_DIR"]
+    else:
+        os.environ["DAQCTL_LOCK_DIR"] = old
+
+
 @pytest.fixture(scope="session")
 def rig_2x2() -> Rig:
     return load_rig(RIGS / "daa-2x2.toml")

@@ -180,11 +180,20 @@ class AnalogOutputBase(ABC):
         return self._timing
 
     def open(self) -> None:
-        """Open the device and write 0 V to every channel before anything else."""
+        """Open the device and write 0 V to every channel before anything else.
+
+        A failed open writes nothing: the backend was not reached (or not owned), so there is
+        no link a zero could honestly go through; ``_open`` gives back what it took.
+        """
         with self._lock:
             if self._state is not GenerationState.CLOSED:
                 return
-            self._guarded(self._open)
+            try:
+                self._open()
+            except DaqctlError:
+                raise
+            except Exception as e:  # a backend bug must still give a typed error
+                raise DaqError(f"{type(e).__name__}: {e}", code="daq.internal") from e
             self._state = GenerationState.IDLE
             self._guarded(self._write_zeros)
 
@@ -282,9 +291,26 @@ class AnalogOutputBase(ABC):
                 raise GenerationAborted("generation aborted", code="daq.aborted")
             raise DaqError(f"cannot wait in state {self._state.value}", code="daq.state")
         self._guarded(lambda: self._wait(timeout_s))
+        self._guarded(self._check_complete)
         with self._lock:
             self._stop_quietly()
             self._state = GenerationState.DONE
+
+    def _check_complete(self) -> None:
+        """A generation that did not play every sample is never reported finished (the card's own count)."""
+        timing = self._timing
+        assert timing is not None
+        generated = self._samples_generated()
+        if generated < timing.samples_per_channel:
+            raise DaqError(
+                f"the generation ended after {generated} of {timing.samples_per_channel} samples per channel: "
+                f"{self._incomplete_reason()}",
+                code="daq.incomplete",
+            )
+
+    def _incomplete_reason(self) -> str:
+        """Why a generation stopped short, as far as the backend can tell (backends override it)."""
+        return "the card stopped before the end"
 
     def abort(self) -> None:
         """Stop now and write 0 V everywhere. Safe from any thread; never raises for a closed driver."""
@@ -294,8 +320,10 @@ class AnalogOutputBase(ABC):
         try:
             self._abort()
         finally:
-            self._write_zeros()
-            self._mark_idle()
+            try:
+                self._write_zeros()
+            finally:
+                self._mark_idle()  # a zero that failed still ends the generation here
 
     def write_zeros(self) -> None:
         """Write 0 V to every channel on demand."""
@@ -316,7 +344,7 @@ class AnalogOutputBase(ABC):
 
     def _samples_generated(self) -> int:
         """Backends override this with the card's own count; the default knows only what was written."""
-        return self._written if self._state is GenerationState.DONE else 0
+        return self._written if self._state in (GenerationState.RUNNING, GenerationState.DONE) else 0
 
     # ---- helpers ------------------------------------------------------------------------
 
@@ -346,8 +374,10 @@ class AnalogOutputBase(ABC):
         try:
             self._stop_quietly()
             self._write_zeros()
-        except Exception:  # the original error matters more; this one is logged
-            log.exception("could not write 0 V after a failure")
+        except DaqctlError as e:  # the original error matters more; this one is one log line
+            log.error("could not write 0 V after a failure: the outputs are unknown: %s", e.message)
+        except Exception:
+            log.exception("could not write 0 V after a failure: the outputs are unknown")
         self._mark_idle()
 
     def _mark_idle(self) -> None:

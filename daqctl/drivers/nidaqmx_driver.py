@@ -5,9 +5,30 @@ sample clock, always *finite* with regeneration off: a sequence that fits is
 written whole before start; a longer one (``Timing.streamed``) is fed in chunks
 through a bounded output buffer while it plays
 (:class:`nidaqmx.stream_writers.AnalogMultiChannelWriter`, ``auto_start=False``).
-Start is explicit, the wait uses the caller's timeout, abort is
+Start is explicit, the wait polls ``WaitUntilTaskDone`` in short slices (each
+RPC has a deadline, see :mod:`daqctl.drivers.grpc_link`), abort is
 ``DAQmxTaskControl(Abort)`` (the documented way to interrupt a wait from another
 thread).
+
+**A generation that did not finish is never reported finished.** After the
+wait the driver reads the card's own count (``TotalSampPerChanGenerated``);
+anything short of the samples it was given is a :class:`DaqError` naming what
+happened (aborted or cleared by another client, underflow, device lost).
+Only an abort this driver asked for is a
+:class:`~daqctl.drivers.base.GenerationAborted`.
+
+**One owner of the card** (:mod:`daqctl.drivers.ownership`): an OS lock on a
+file per card and link on this machine; on the device server NI's own
+reservation (``SessionUtilities.Reserve("daqctl <device>", <owner>)``), session
+names that carry the owner (``daqctl Dev1 <host> <rig> p<pid> <random> ao`` and
+``... zero``), and an owner record (who, as JSON, in the channel description of
+the well-known session ``daqctl Dev1 owner``). A client never aborts or clears
+a live session of another owner: it is refused with ``card Dev1 is in use by
+...``. The sessions of an owner that is provably gone (the lock was free and
+named it, or the service's journal does) are reclaimed: the old task is
+cleared, 0 V written through the old zero session, then its record and
+reservation dropped. ``take_over=True`` (``--take-over``) does the same to an
+owner that cannot be proven gone, and says so in the log.
 
 0 V on every exit path: the card keeps generating the last value after a task
 stops and a device reset does not zero the 671x/673x AO channels (NI,
@@ -15,8 +36,10 @@ stops and a device reset does not zero the 671x/673x AO channels (NI,
 on-demand task over *every* AO channel of the card writes 0 V when the driver
 opens, closes, aborts, after every DAQmx error (through
 :class:`~daqctl.drivers.base.AnalogOutputBase`), at interpreter exit (atexit)
-and on SIGTERM/SIGINT (zero, then the previous handler or exit). The main task
-is aborted first, so it does not hold the channels the zero task needs.
+and on SIGTERM/SIGINT (zero, then the previous handler or exit). A zero goes
+through the link the driver opened and no other: with ``--grpc`` given, the
+local NI-DAQmx library is never loaded, and when the link is down the error
+says so (the outputs are then unknown, never claimed as 0 V).
 
 Even channel count: the PCI-6733 takes only an even *total* number of samples
 per write (channels × samples per channel; DAQmx -200692
@@ -32,9 +55,10 @@ gRPC: a message is limited to 4 MiB by default on the NI server, so one
 channel, computed from the channel count; longer blocks are split here.
 
 ``nidaqmx`` and ``grpc`` are imported when the driver opens, so ``import daqctl``
-works on a machine without them. No ``nidaqmx`` exception leaves this module:
-every one becomes a :class:`~daqctl.errors.DaqError` (or ``DeviceLost``,
-``DaqTimeout``, ``GenerationAborted``) with the DAQmx code and message kept.
+works on a machine without them. No ``nidaqmx`` or ``grpc`` exception leaves
+this module: every one becomes a :class:`~daqctl.errors.DaqError` (or
+``DeviceLost``, ``DaqTimeout``, ``GenerationAborted``, ``CardInUse``) with the
+DAQmx code and message kept.
 """
 
 from __future__ import annotations
@@ -50,6 +74,7 @@ import time
 import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -57,6 +82,8 @@ import numpy as np
 
 from daqctl.config import DaqConfig
 from daqctl.drivers.base import AnalogOutputBase, Capabilities, GenerationAborted, GenerationState, Timing, Volts
+from daqctl.drivers.grpc_link import GrpcLink
+from daqctl.drivers.ownership import CardInUse, DeviceLock, Owner, OwnerJournal
 from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import DaqctlError, DaqError, DaqTimeout, DeviceLost
 
@@ -74,12 +101,21 @@ STREAM_BUFFER_MIN_SAMPLES = 262_144
 STREAM_BUFFER_CHUNKS = 4
 #: Extra time allowed for a blocking write, s.
 WRITE_MARGIN_S = 10.0
+#: One ``WaitUntilTaskDone`` call waits at most this long; the wait polls in slices so every
+#: RPC is short (a hung server is found within a slice plus its deadline margin).
+WAIT_SLICE_S = 1.0
+#: How long ``Reserve`` may wait for a reservation someone else holds before the card counts as in use, s.
+RESERVE_WAIT_S = 1.0
 
 # DAQmx codes the driver reacts to (nidaqmx.error_codes.DAQmxErrors).
 _TIMEOUT_CODES = frozenset({-200560, -200221, -200292, -200284})
 _LOST_CODES = frozenset({-201003, -200045, -88705, -50405})
 _ABORTED_CODES = frozenset({-201452, -88709, -88710})
+_UNDERFLOW_CODES = frozenset({-200290, -200018, -200016})
+_INVALID_TASK = -200088
 _RESOURCE_RESERVED = -50103
+_WAIT_NOT_DONE = -200560
+_LINK_DOWN_RPC = frozenset({"UNAVAILABLE", "CANCELLED", "DEADLINE_EXCEEDED"})
 
 
 def nidaqmx_capabilities(daq: DaqConfig) -> Capabilities:
@@ -120,16 +156,35 @@ def _import_nidaqmx() -> Any:
         ) from None
 
 
+def session_names(device: str, owner_id: str) -> tuple[str, str]:
+    """The names of an owner's main (``ao``) and zero sessions on the device server."""
+    return f"daqctl {device} {owner_id} ao", f"daqctl {device} {owner_id} zero"
+
+
+def record_session(device: str) -> str:
+    """The well-known session whose channel description says who owns ``device``."""
+    return f"daqctl {device} owner"
+
+
+def reservation_id(device: str) -> str:
+    """NI's reservation that daqctl clients take before they touch ``device``."""
+    return f"daqctl {device}"
+
+
 class NidaqmxDriver(AnalogOutputBase):
-    """The PCI-6733 through ``nidaqmx``: local NI-DAQmx, or an NI gRPC Device Server at ``grpc_address``.
+    """The PCI-6733 through ``nidaqmx``: local NI-DAQmx, or an NI gRPC Device Server.
 
     Args:
         daq: The rig's ``[daq]`` table (device name, model, channels, range).
-        grpc_address: ``"host:port"`` of an NI gRPC Device Server; ``None`` for the local C library.
-        session_name: Name of the server session of the main task (the zero task uses
-            ``<session_name>-zero``). A client that restarts with the same name finds the task
-            a dead predecessor left, aborts and clears it.
-        connect_timeout_s: How long to wait for the gRPC server when opening.
+        grpc_address: ``"host:port"`` of an NI gRPC Device Server (a plain link); ``None`` for the
+            local C library, unless ``link`` is given.
+        link: The gRPC link in full (TLS, deadlines); overrides ``grpc_address``.
+        program: Who opens the card, for the owner record (``daqctl run``, ``daqctl serve``).
+        rig_name: The rig's name, for the owner record.
+        take_over: Reclaim the card from an owner that cannot be proven gone (logged).
+        owner_journal: Where a long-lived owner (the service) keeps its owner id across crashes.
+        lock_directory: The per-card lock files (default :func:`daqctl.drivers.ownership.lock_dir`).
+        connect_timeout_s: How long to wait for the gRPC server when opening (with ``grpc_address``).
         exit_handlers: Zero the outputs at interpreter exit and on SIGTERM/SIGINT.
     """
 
@@ -138,24 +193,39 @@ class NidaqmxDriver(AnalogOutputBase):
         daq: DaqConfig,
         *,
         grpc_address: str | None = None,
-        session_name: str = "daqctl",
+        link: GrpcLink | None = None,
+        program: str = "daqctl",
+        rig_name: str = "rig",
+        take_over: bool = False,
+        owner_journal: OwnerJournal | None = None,
+        lock_directory: Path | None = None,
         connect_timeout_s: float = 5.0,
         exit_handlers: bool = True,
     ) -> None:
         super().__init__(nidaqmx_capabilities(daq))
         self.daq = daq
-        self.grpc_address = grpc_address
-        self.session_name = session_name
-        self.connect_timeout_s = connect_timeout_s
+        if link is None and grpc_address is not None:
+            link = GrpcLink(grpc_address, connect_timeout_s=connect_timeout_s)
+        self.link = link
+        self.grpc_address = link.address if link is not None else None
+        self.program = program
+        self.rig_name = rig_name
+        self.take_over = take_over
+        self.owner_journal = owner_journal
+        self.lock_directory = lock_directory
         self.exit_handlers = exit_handlers
+        #: Who this driver is on the card while it is open.
+        self.owner: Owner | None = None
+        self._device_lock: DeviceLock | None = None
         self._nidaqmx: Any = None
         self._grpc_channel: Any = None
+        self._reserved = False
+        self._record_task: Any = None
         self._task: Any = None
         self._task_channels: tuple[str, ...] = ()
         self._writer: Any = None
         self._zero_task: Any = None
         self._zero_writer: Any = None
-        self._rows: tuple[str, ...] = ()
         self._buffer_samples = 0
         self._started = False
         self._prestart = 0
@@ -174,6 +244,11 @@ class NidaqmxDriver(AnalogOutputBase):
         return self._task_channels
 
     @property
+    def device_key(self) -> str:
+        """Names this card on this link (lock file, journal): ``grpc HOST:PORT Dev1`` or ``local Dev1``."""
+        return f"grpc {self.grpc_address} {self.daq.device}" if self.grpc_address else f"local {self.daq.device}"
+
+    @property
     def max_samples_per_write(self) -> int:
         """Samples per channel per ``WriteAnalogF64`` (gRPC limit; unlimited on the local library)."""
         if self.grpc_address is None:
@@ -183,10 +258,23 @@ class NidaqmxDriver(AnalogOutputBase):
     def _physical(self, channels: tuple[str, ...]) -> str:
         return ", ".join(f"{self.daq.device}/{c}" for c in channels)
 
-    def _grpc_options(self, name: str) -> Any:
-        if self._grpc_channel is None:
+    def _grpc_options(self, name: str, behavior: str = "AUTO") -> Any:
+        """gRPC session options for session ``name``; ``None`` only for the local library.
+
+        Raises:
+            DeviceLost: the driver has a gRPC link that is not (or no longer) open. Returning
+                ``None`` then would make nidaqmx load the *local* library, another card.
+        """
+        if self.link is None:
             return None
-        return self._nidaqmx.GrpcSessionOptions(self._grpc_channel, name)
+        if self._grpc_channel is None:
+            raise DeviceLost(
+                f"no open link to the NI gRPC Device Server at {self.link.address}: nothing is sent to "
+                f"{self.daq.device}, and nothing through any other link",
+                code="daq.device_lost",
+            )
+        sib = self._nidaqmx.grpc_session_options.SessionInitializationBehavior
+        return self._nidaqmx.GrpcSessionOptions(self._grpc_channel, name, initialization_behavior=sib[behavior])
 
     @contextlib.contextmanager
     def _daqmx(self, what: str) -> Iterator[None]:
@@ -198,48 +286,82 @@ class NidaqmxDriver(AnalogOutputBase):
         except Exception as e:
             raise self._translate(e, what) from e
 
+    @contextlib.contextmanager
+    def _short_calls(self) -> Iterator[None]:
+        """The abort and zero path: every RPC of this thread gets the link's short deadline."""
+        if self.link is None:
+            yield
+            return
+        with self.link.deadline(self.link.abort_timeout_s):
+            yield
+
+    def _where(self) -> str:
+        return f"{self.daq.device} ({self.grpc_address or 'local NI-DAQmx'})"
+
     def _translate(self, e: Exception, what: str) -> DaqError:
         errors = getattr(self._nidaqmx, "errors", None)
-        where = f"{self.daq.device} ({self.grpc_address or 'local NI-DAQmx'})"
+        where = self._where()
         if errors is not None and isinstance(e, errors.DaqError):
             code = int(e.error_code)
             text = " ".join(str(e).split())
             msg = f"{what} on {where}: DAQmx error {code}: {text}"
-            if self._abort_requested:
+            if self._abort_requested and code not in _LOST_CODES and code != _INVALID_TASK:
                 return GenerationAborted(msg, code="daq.aborted", daqmx_code=code)
             if code in _TIMEOUT_CODES:
                 return DaqTimeout(msg, code="daq.timeout", daqmx_code=code)
             if code in _LOST_CODES:
                 return DeviceLost(msg, code="daq.device_lost", daqmx_code=code)
             if code in _ABORTED_CODES:
-                return GenerationAborted(msg, code="daq.aborted", daqmx_code=code)
+                # Not this driver's abort: another client (a take-over) or the server stopped it.
+                return DaqError(
+                    f"{what} on {where}: the generation was aborted by another client or the server "
+                    f"(DAQmx error {code})",
+                    code="daq.aborted_elsewhere",
+                    daqmx_code=code,
+                )
+            if code == _INVALID_TASK:
+                return DaqError(
+                    f"{what} on {where}: this client's session no longer exists on the server (cleared by "
+                    f"another client taking the card over, or a server reset) (DAQmx error {code})",
+                    code="daq.session_lost",
+                    daqmx_code=code,
+                )
+            if code in _UNDERFLOW_CODES:
+                return DaqError(
+                    f"{what} on {where}: the card ran out of samples (underflow) (DAQmx error {code}: {text})",
+                    code="daq.underflow",
+                    daqmx_code=code,
+                )
             return DaqError(msg, code="daq.daqmx", daqmx_code=code)
         if errors is not None and isinstance(e, errors.RpcError):
-            rpc = str(getattr(e.rpc_code, "name", e.rpc_code))
-            msg = f"{what} on {where}: gRPC {rpc}: {e.description}"
-            if rpc == "UNIMPLEMENTED":
-                return DaqError(msg, code="daq.unsupported")
-            if rpc in ("UNAVAILABLE", "CANCELLED", "DEADLINE_EXCEEDED"):
-                return DeviceLost(msg, code="daq.device_lost")
-            return DaqError(msg, code="daq.rpc")
+            return self._rpc_error(str(getattr(e.rpc_code, "name", e.rpc_code)), str(e.description), what)
+        grpc = importlib.import_module("grpc") if self.link is not None else None
+        if grpc is not None and isinstance(e, grpc.RpcError) and isinstance(e, grpc.Call):
+            return self._rpc_error(e.code().name, str(e.details()), what)
         if errors is not None and isinstance(e, errors.Error):  # DaqNotFoundError, DaqNotSupportedError, ...
             return DaqError(f"{what} on {where}: {e}", code="daq.no_driver")
         if isinstance(e, ValueError) and "closed channel" in str(e):  # grpc: the channel was closed under us
             return DeviceLost(f"{what} on {where}: the gRPC channel is closed", code="daq.device_lost")
         return DaqError(f"{what} on {where}: {type(e).__name__}: {e}", code="daq.internal")
 
+    def _rpc_error(self, rpc: str, description: str, what: str) -> DaqError:
+        msg = f"{what} on {self._where()}: gRPC {rpc}: {description}"
+        if rpc == "UNIMPLEMENTED":
+            return DaqError(msg, code="daq.unsupported")
+        if rpc == "DEADLINE_EXCEEDED":
+            return DeviceLost(
+                f"{what} on {self._where()}: no answer before the deadline: the server or the link is down "
+                "(gRPC DEADLINE_EXCEEDED)",
+                code="daq.device_lost",
+            )
+        if rpc in _LINK_DOWN_RPC:
+            return DeviceLost(msg, code="daq.device_lost")
+        return DaqError(msg, code="daq.rpc")
+
     def _new_task(self, name: str, channels: tuple[str, ...]) -> Any:
-        """An AO task over ``channels``; a leftover server session of that name is aborted and cleared first."""
+        """A new AO task over ``channels`` in a new session ``name`` (never someone else's)."""
         nidaqmx = self._nidaqmx
-        task = nidaqmx.Task(name, grpc_options=self._grpc_options(name))
-        # nidaqmx keeps CreateTask's ``new_session_initialized`` here; False means the server
-        # attached us to a session a previous client left behind (it may still be generating).
-        if not getattr(task, "_close_on_exit", True):
-            log.warning("session %r was left on the server by a previous client: aborting and clearing it", name)
-            with contextlib.suppress(Exception):
-                task.control(nidaqmx.constants.TaskMode.TASK_ABORT)
-            task.close()
-            task = nidaqmx.Task(name, grpc_options=self._grpc_options(name))
+        task = nidaqmx.Task(name, grpc_options=self._grpc_options(name, "INITIALIZE_SERVER_SESSION"))
         try:
             task.ao_channels.add_ao_voltage_chan(
                 self._physical(channels), min_val=self._caps.min_v, max_val=self._caps.max_v
@@ -250,11 +372,145 @@ class NidaqmxDriver(AnalogOutputBase):
             raise
         return task
 
+    def _attach(self, name: str) -> Any:
+        """The existing session ``name``, or ``None`` when the server has none of that name."""
+        try:
+            return self._nidaqmx.Task(name, grpc_options=self._grpc_options(name, "ATTACH_TO_SERVER_SESSION"))
+        except self._nidaqmx.errors.RpcError as e:
+            if getattr(e.rpc_code, "name", "") == "FAILED_PRECONDITION":
+                return None
+            raise
+
     def _close_main_task(self) -> None:
         task, self._task, self._writer, self._task_channels = self._task, None, None, ()
         if task is not None:
             with contextlib.suppress(Exception):
                 task.close()
+
+    # ---- ownership ---------------------------------------------------------------------
+
+    def _session_utilities(self) -> Any:
+        stubs = importlib.import_module("session_pb2_grpc")
+        return stubs.SessionUtilitiesStub(self._grpc_channel)
+
+    def _read_record(self) -> tuple[Any, Owner | None]:
+        """The owner record session (attached, not ours) and the owner it names."""
+        task = self._attach(record_session(self.daq.device))
+        if task is None:
+            return None, None
+        names = task.ao_channels.channel_names
+        text = task.ao_channels[names[0]].description if names else ""
+        return task, Owner.from_json(text)
+
+    def _claim_card(self, owner: Owner, gone: list[str]) -> None:
+        """Reserve the card on the server for ``owner``, reclaiming what provably-gone owners left.
+
+        Raises:
+            CardInUse: a live (or not provably gone) owner holds it and ``take_over`` is off.
+        """
+        pb = importlib.import_module("session_pb2")
+        utilities = self._session_utilities()
+        rid = reservation_id(self.daq.device)
+        for old in dict.fromkeys(gone):
+            if old != owner.id:
+                self._reclaim(old, why="its owner is gone")
+        record_task, holder = self._read_record()
+        if holder is not None and holder.id != owner.id:
+            if not self.take_over:
+                raise CardInUse(
+                    f"card {self.daq.device} is in use by {holder.describe()} (owner {holder.id!r} on "
+                    f"{self.grpc_address}); stop it, or pass --take-over if it is gone",
+                    code="daq.in_use",
+                )
+            log.warning(
+                "taking over card %s on %s from %s (--take-over): its generation is aborted and its sessions cleared",
+                self.daq.device,
+                self.grpc_address,
+                holder.describe(),
+                extra={"event": "daq.take_over", "previous_owner": holder.id},
+            )
+            self._reclaim(holder.id, why="--take-over")
+        elif record_task is not None and holder is None:
+            log.warning("clearing an unreadable owner record of %s", self.daq.device)
+            with contextlib.suppress(Exception):
+                record_task.close()
+        try:
+            utilities.Reserve(
+                pb.ReserveRequest(reservation_id=rid, client_id=owner.id),
+                timeout=RESERVE_WAIT_S,
+            )
+        except Exception as e:
+            grpc = importlib.import_module("grpc")
+            code = e.code() if isinstance(e, grpc.Call) else None
+            if code == grpc.StatusCode.UNIMPLEMENTED:
+                log.warning(
+                    "%s has no SessionUtilities reservations: ownership rests on the session names alone",
+                    self.grpc_address,
+                )
+                return
+            if code == grpc.StatusCode.DEADLINE_EXCEEDED:
+                raise CardInUse(
+                    f"card {self.daq.device} is in use by another client: it holds NI reservation {rid!r} on "
+                    f"{self.grpc_address} and left no daqctl owner record",
+                    code="daq.in_use",
+                ) from None
+            raise
+        self._reserved = True
+
+    def _reclaim(self, old: str, *, why: str) -> None:
+        """Clear ``old``'s sessions (its task first, then 0 V through its zero session) and its reservation."""
+        pb = importlib.import_module("session_pb2")
+        ao_name, zero_name = session_names(self.daq.device, old)
+        ao = self._attach(ao_name)
+        zero = self._attach(zero_name)
+        if ao is None and zero is None:
+            found = False
+        else:
+            found = True
+            log.warning(
+                "reclaiming card %s from %s (%s): clearing its task, writing 0 V through its zero session",
+                self.daq.device,
+                old,
+                why,
+                extra={"event": "daq.reclaim", "previous_owner": old},
+            )
+        if ao is not None:
+            ao.close()  # ClearTask: aborts it and releases the channels; the card holds its last value
+        if zero is not None:
+            writer = self._nidaqmx.stream_writers.AnalogMultiChannelWriter(zero.out_stream, auto_start=True)
+            writer.verify_array_shape = False
+            n = len(zero.ao_channels.channel_names)
+            writer.write_one_sample(np.zeros(n), timeout=WRITE_MARGIN_S)
+            zero.close()
+        record_task, holder = self._read_record()
+        if record_task is not None and holder is not None and holder.id == old:
+            record_task.close()
+        released = self._session_utilities().Unreserve(
+            pb.UnreserveRequest(reservation_id=reservation_id(self.daq.device), client_id=old)
+        )
+        if found or released.is_unreserved:
+            log.info("card %s reclaimed from %s", self.daq.device, old)
+
+    def _write_record(self, owner: Owner) -> None:
+        """The well-known session that tells other clients who owns the card."""
+        name = record_session(self.daq.device)
+        task = self._nidaqmx.Task(name, grpc_options=self._grpc_options(name, "INITIALIZE_SERVER_SESSION"))
+        self._record_task = task
+        chan = task.ao_channels.add_ao_voltage_chan(
+            f"{self.daq.device}/{self._caps.channels[0]}", min_val=self._caps.min_v, max_val=self._caps.max_v
+        )
+        chan.description = owner.to_json()
+
+    def owns_card(self) -> bool:
+        """Whether the server still grants this driver the card's reservation (``True`` locally)."""
+        if self.link is None or not self._reserved or self.owner is None:
+            return self.link is None or self.owner is not None
+        pb = importlib.import_module("session_pb2")
+        with self._daqmx("asking whether the card is still reserved"):
+            answer = self._session_utilities().IsReservedByClient(
+                pb.IsReservedByClientRequest(reservation_id=reservation_id(self.daq.device), client_id=self.owner.id)
+            )
+        return bool(answer.is_reserved)
 
     # ---- hooks -------------------------------------------------------------------------
 
@@ -272,6 +528,16 @@ class NidaqmxDriver(AnalogOutputBase):
         with self._daqmx("reading the samples generated"):
             return int(self._task.out_stream.total_samp_per_chan_generated)
 
+    def _incomplete_reason(self) -> str:
+        try:
+            if not self.owns_card():
+                _, holder = self._read_record()
+                who = holder.describe() if holder is not None else "another client"
+                return f"the card was taken over by {who}"
+        except Exception:  # the reason is a courtesy; the short count is the fact
+            log.debug("could not tell why the generation stopped short", exc_info=True)
+        return "the generation stopped before its end (aborted by another client, or the server)"
+
     def self_test(self) -> bool:
         """Write 0 V to every channel on demand and read the zero task's state back: ``True`` when done."""
         self.write_zeros()
@@ -280,53 +546,108 @@ class NidaqmxDriver(AnalogOutputBase):
 
     def _open(self) -> None:
         self._nidaqmx = _import_nidaqmx()
-        with self._daqmx("connecting"):
-            if self.grpc_address is not None:
-                grpc = importlib.import_module("grpc")
-                self._grpc_channel = grpc.insecure_channel(self.grpc_address)
-                try:
-                    grpc.channel_ready_future(self._grpc_channel).result(timeout=self.connect_timeout_s)
-                except grpc.FutureTimeoutError:
-                    self._grpc_channel.close()
-                    self._grpc_channel = None
-                    raise DeviceLost(
-                        f"NI gRPC Device Server at {self.grpc_address} not reachable within "
-                        f"{self.connect_timeout_s:g} s",
-                        code="daq.device_lost",
-                    ) from None
-        with self._daqmx("opening the zero task"):
-            self._open_zero_task()
-        with self._daqmx("reading the product type"):
-            device = self._nidaqmx.system.Device(self.daq.device, grpc_options=self._grpc_options(""))
-            product = device.product_type
-        if product != self.daq.model:
-            raise DaqError(
-                f"{self.daq.device} is a {product}, but the rig declares a {self.daq.model}", code="daq.device_mismatch"
-            )
-        with self._daqmx("creating the AO task"):
-            chans = padded_channels(tuple(self.daq.channels), self._caps.channels)
-            self._task = self._new_task(self.session_name, chans)
-            self._task_channels = chans
+        owner = Owner.new(program=self.program, rig=self.rig_name)
+        lock = DeviceLock(self.device_key, self.lock_directory)
+        try:
+            lock.acquire(owner)
+        except CardInUse as e:
+            raise CardInUse(f"card {self.daq.device} is {e.message}", code=e.code) from None
+        self._device_lock = lock
+        self.owner = owner
+        try:
+            self._open_owned(owner, lock)
+        except BaseException:
+            self._release(forget=not self._reserved)
+            raise
         if self.exit_handlers:
             _register(self)
 
+    def _open_owned(self, owner: Owner, lock: DeviceLock) -> None:
+        if self.link is not None:
+            self._grpc_channel, _ = self.link.connect()
+        with self._daqmx("reading the product type"):
+            product = self._nidaqmx.system.Device(self.daq.device, grpc_options=self._grpc_options("")).product_type
+        if product != self.daq.model:
+            raise DaqError(
+                f"{self.daq.device} is a {product}, but the rig declares a {self.daq.model}; nothing was written",
+                code="daq.device_mismatch",
+            )
+        if self.link is not None:
+            gone = [o.id for o in (lock.previous,) if o is not None]
+            journal = self.owner_journal.nidaqmx_owner(self.device_key) if self.owner_journal else None
+            if journal is not None:
+                gone.append(journal)
+            with self._daqmx("claiming the card"):
+                self._claim_card(owner, gone)
+            if self.owner_journal is not None:
+                self.owner_journal.set_nidaqmx_owner(self.device_key, owner.id)
+            with self._daqmx("writing the owner record"):
+                self._write_record(owner)
+        with self._daqmx("opening the zero task"):
+            self._open_zero_task()
+        with self._daqmx("creating the AO task"):
+            chans = padded_channels(tuple(self.daq.channels), self._caps.channels)
+            self._task = self._new_task(session_names(self.daq.device, owner.id)[0], chans)
+            self._task_channels = chans
+
     def _open_zero_task(self) -> None:
+        assert self.owner is not None
         stream_writers = self._nidaqmx.stream_writers
-        self._zero_task = self._new_task(f"{self.session_name}-zero", self._caps.channels)
+        self._zero_task = self._new_task(session_names(self.daq.device, self.owner.id)[1], self._caps.channels)
         self._zero_writer = stream_writers.AnalogMultiChannelWriter(self._zero_task.out_stream, auto_start=True)
         self._zero_writer.verify_array_shape = False
 
     def _close(self) -> None:
         _unregister(self)
-        self._close_main_task()
-        zero, self._zero_task, self._zero_writer = self._zero_task, None, None
-        if zero is not None:
-            with contextlib.suppress(Exception):
-                zero.close()
+        # Each clean-up RPC is short: a dead link must not hold the close for long, and what it
+        # leaves on the server (sessions, reservation) the next owner reclaims.
+        with self._short_calls():
+            self._release(forget=True)
+
+    def _release(self, *, forget: bool) -> None:
+        """Give back everything this driver holds: tasks, owner record, reservation, channel, lock.
+
+        ``forget``: drop the lock file's owner record too. It is kept when something could not be
+        given back on the server, so the next owner on this machine knows whom to reclaim from.
+        Once the link fails, the rest is not tried: each call would only wait out its deadline.
+        """
+        tasks = [t for t in (self._task, self._zero_task, self._record_task) if t is not None]
+        self._task, self._writer, self._task_channels = None, None, ()
+        self._zero_task, self._zero_writer, self._record_task = None, None, None
+        link_ok, left_behind = True, False
+        for task in tasks:
+            if not link_ok:
+                left_behind = True
+                continue
+            try:
+                task.close()  # ClearTask
+            except Exception as e:
+                left_behind = True
+                link_ok = not isinstance(self._translate(e, "clearing a session"), DeviceLost)
+        if self._reserved and self.owner is not None:
+            self._reserved = False
+            try:
+                if not link_ok:
+                    raise DeviceLost("the link is down", code="daq.device_lost")
+                pb = importlib.import_module("session_pb2")
+                self._session_utilities().Unreserve(
+                    pb.UnreserveRequest(reservation_id=reservation_id(self.daq.device), client_id=self.owner.id)
+                )
+                if self.owner_journal is not None:
+                    self.owner_journal.set_nidaqmx_owner(self.device_key, None)
+            except Exception:
+                left_behind = True
+                log.debug("could not release the reservation", exc_info=True)
+        if left_behind:
+            log.warning("left sessions of %s on %s: the next owner reclaims them", self.daq.device, self.grpc_address)
         if self._grpc_channel is not None:
             with contextlib.suppress(Exception):
                 self._grpc_channel.close()
             self._grpc_channel = None
+        if self._device_lock is not None:
+            self._device_lock.release(forget=forget and not left_behind)
+            self._device_lock = None
+        self.owner = None
 
     def _configure(self, timing: Timing) -> None:
         nidaqmx = self._nidaqmx
@@ -344,8 +665,9 @@ class NidaqmxDriver(AnalogOutputBase):
             buffer = min(total, wanted)
         with self._daqmx("configuring the AO task"):
             if self._task is None or chans != self._task_channels:
+                assert self.owner is not None
                 self._close_main_task()
-                self._task = self._new_task(self.session_name, chans)
+                self._task = self._new_task(session_names(self.daq.device, self.owner.id)[0], chans)
                 self._task_channels = chans
             task = self._task
             task.timing.cfg_samp_clk_timing(
@@ -357,7 +679,6 @@ class NidaqmxDriver(AnalogOutputBase):
             task.out_stream.output_buf_size = buffer
             self._writer = stream_writers.AnalogMultiChannelWriter(task.out_stream, auto_start=False)
             self._writer.verify_array_shape = False  # the base class checked the shape
-        self._rows = timing.channels
         self._buffer_samples = buffer
         self._started = False
         self._prestart = 0
@@ -399,8 +720,16 @@ class NidaqmxDriver(AnalogOutputBase):
     def _wait(self, timeout_s: float) -> None:
         timing = self._timing
         assert timing is not None
-        with self._daqmx("waiting for the generation"):
-            self._task.wait_until_done(timeout=timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                with self._daqmx("waiting for the generation"):
+                    self._task.wait_until_done(timeout=max(0.0, min(WAIT_SLICE_S, left)))
+                break
+            except DaqTimeout as e:
+                if e.daqmx_code != _WAIT_NOT_DONE or time.monotonic() >= deadline:
+                    raise
         # The card's clock cannot be behind its sample count (a simulated server may be faster).
         behind = self._start_clock_s + timing.duration_s - self.clock_s()
         if behind > 0:
@@ -412,17 +741,17 @@ class NidaqmxDriver(AnalogOutputBase):
             return
         if self._state is GenerationState.RUNNING:
             self._abort_requested = True
-        with self._daqmx("aborting the generation"):
+        with self._daqmx("aborting the generation"), self._short_calls():
             task.control(self._nidaqmx.constants.TaskMode.TASK_ABORT)
         self._started = False
 
     def _write_zeros(self) -> None:
-        if self._nidaqmx is None:
-            raise DaqError("nidaqmx was never loaded: nothing to zero", code="daq.state")
+        if self._nidaqmx is None or self.owner is None:
+            raise DaqError(f"{self.daq.device} is not open: nothing was written", code="daq.state")
         zeros = np.zeros(len(self._caps.channels))
-        with self._daqmx("writing 0 V"):
+        with self._daqmx("writing 0 V"), self._short_calls():
             if self._zero_task is None:
-                self._open_zero_task()
+                self._open_zero_task()  # through the same link: _grpc_options refuses a closed one
             try:
                 self._zero_writer.write_one_sample(zeros, timeout=WRITE_MARGIN_S)
             except self._nidaqmx.errors.DaqError as e:
@@ -468,33 +797,26 @@ class Probe:
 
     Args:
         grpc_address: ``"host:port"`` of an NI gRPC Device Server, or ``None`` for the local C library.
+        link: The gRPC link in full (TLS); overrides ``grpc_address``.
         connect_timeout_s: How long to wait for the gRPC server.
     """
 
-    def __init__(self, grpc_address: str | None = None, *, connect_timeout_s: float = 5.0) -> None:
+    def __init__(
+        self, grpc_address: str | None = None, *, link: GrpcLink | None = None, connect_timeout_s: float = 5.0
+    ) -> None:
         self._helper = NidaqmxDriver(
-            DaqConfig(), grpc_address=grpc_address, exit_handlers=False, connect_timeout_s=connect_timeout_s
+            DaqConfig(), grpc_address=grpc_address, link=link, exit_handlers=False, connect_timeout_s=connect_timeout_s
         )
         self._helper._nidaqmx = _import_nidaqmx()
-        self.grpc_address = grpc_address
+        self.grpc_address = self._helper.grpc_address
         self._system: Any = None
 
     def connect(self) -> SystemProbe:
         """Reach the C library or the gRPC server and list the devices."""
         h = self._helper
         nidaqmx = h._nidaqmx
-        if self.grpc_address is not None and h._grpc_channel is None:
-            grpc = importlib.import_module("grpc")
-            channel = grpc.insecure_channel(self.grpc_address)
-            try:
-                grpc.channel_ready_future(channel).result(timeout=h.connect_timeout_s)
-            except grpc.FutureTimeoutError:
-                channel.close()
-                raise DeviceLost(
-                    f"no NI gRPC Device Server answers at {self.grpc_address} (waited {h.connect_timeout_s:g} s)",
-                    code="daq.device_lost",
-                ) from None
-            h._grpc_channel = channel
+        if h.link is not None and h._grpc_channel is None:
+            h._grpc_channel, _ = h.link.connect()
         with h._daqmx("asking NI-DAQmx for its version"):
             self._system = nidaqmx.system.System(grpc_options=h._grpc_options(""))
             v = self._system.driver_version

@@ -162,6 +162,16 @@ class Journal:
         with self._tx():
             self._put("corners", json.dumps(corners, sort_keys=True))
 
+    def nidaqmx_owner(self, device_key: str) -> str | None:
+        """The owner id the service held the card under on ``device_key`` (NI driver), if any."""
+        with self._lock:
+            return self._get(f"nidaqmx_owner:{device_key}")
+
+    def set_nidaqmx_owner(self, device_key: str, owner_id: str | None) -> None:
+        """Persist (``None``: forget) the owner id of the card on ``device_key``, before the card is written."""
+        with self._tx():
+            self._put(f"nidaqmx_owner:{device_key}", owner_id)
+
     def mark_clean_shutdown(self) -> None:
         """Record that the service stopped on purpose with its outputs at 0 V."""
         with self._tx():

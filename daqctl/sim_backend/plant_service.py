@@ -17,13 +17,11 @@ from __future__ import annotations
 
 import json
 import logging
-from typing import Any
+from typing import Any, Protocol
 
 import grpc
 import numpy as np
 from numpy.typing import NDArray
-
-from daqctl.sim_backend.simdaq import SimDaq
 
 log = logging.getLogger(__name__)
 
@@ -38,13 +36,18 @@ def _decode(data: bytes) -> Any:
     return json.loads(data) if data else {}
 
 
-def plant_handler(plant: Any, simdaq: SimDaq) -> grpc.GenericRpcHandler:
-    """The ``daqctl.sim.v1.Plant`` service over ``plant`` (an ArrayPlant) driven by ``simdaq``."""
+class _Clocked(Protocol):
+    @property
+    def generation_start_s(self) -> float | None: ...
+
+
+def plant_handler(plant: Any, card: _Clocked) -> grpc.GenericRpcHandler:
+    """The ``daqctl.sim.v1.Plant`` service over ``plant`` (an ArrayPlant) driven by ``card``."""
 
     def status(request: Any, context: Any) -> dict[str, Any]:
         x, y, turn = plant.plate_pose()
         return {
-            "generation_start_s": simdaq.generation_start_s,
+            "generation_start_s": card.generation_start_s,
             "plate_position_um": [x, y],
             "plate_rotation_mrad": turn,
             "corners": plant.corners(),
@@ -72,8 +75,8 @@ def plant_handler(plant: Any, simdaq: SimDaq) -> grpc.GenericRpcHandler:
 class RemotePlant:
     """Client of ``daqctl.sim.v1.Plant``: the plant of a simulated device server, read over gRPC."""
 
-    def __init__(self, address: str, *, timeout_s: float = 5.0) -> None:
-        self._channel = grpc.insecure_channel(address)
+    def __init__(self, channel: grpc.Channel, *, timeout_s: float = 5.0) -> None:
+        self._channel = channel
         self._timeout_s = timeout_s
         self._status = self._channel.unary_unary(
             f"/{SERVICE}/Status", request_serializer=_encode, response_deserializer=_decode
@@ -86,13 +89,14 @@ class RemotePlant:
         )
 
     @classmethod
-    def connect(cls, address: str, *, timeout_s: float = 2.0) -> RemotePlant | None:
-        """The server's plant, or ``None`` when the server has none (a real NI device server)."""
-        remote = cls(address, timeout_s=timeout_s)
+    def connect(cls, channel: grpc.Channel, *, timeout_s: float = 2.0, where: str = "") -> RemotePlant | None:
+        """The server's plant over ``channel`` (closed with it), or ``None`` when it has none (a real NI server)."""
+        remote = cls(channel, timeout_s=timeout_s)
         try:
             remote.status()
         except grpc.RpcError as e:
-            log.info("no simulated plant at %s (%s): plate motion not reported", address, e.code())
+            code = e.code() if isinstance(e, grpc.Call) else e
+            log.info("no simulated plant at %s (%s): plate motion not reported", where or "the server", code)
             remote.close()
             return None
         return remote

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +24,7 @@ from daqctl.drivers.nidaqmx_driver import NidaqmxDriver
 from daqctl.errors import DaqError, DaqTimeout, DeviceLost
 from daqctl.sequence import parse_sequence
 from daqctl.sim_backend.grpc_server import start_server
+from daqctl.sim_backend.grpc_server.card import SimCard
 from daqctl.sim_backend.simdaq import Fault, SimDaq, pci6733_capabilities
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -33,8 +34,11 @@ ALL = tuple(f"ao{i}" for i in range(8))
 
 @dataclass
 class Backend:
+    """The driver under test, the card it drives (read it like a voltmeter), and how to make that card fail."""
+
     driver: AnalogOutputBase
-    card: SimDaq
+    card: SimDaq | SimCard
+    inject: Callable[[Fault, int], object]
 
 
 @pytest.fixture(scope="module")
@@ -46,13 +50,13 @@ def rig() -> Rig:
 def backend(request: pytest.FixtureRequest, rig: Rig) -> Iterator[Backend]:
     if request.param == "simdaq":
         sim = SimDaq(pci6733_capabilities(rig.daq))
-        yield Backend(sim, sim)
+        yield Backend(sim, sim, lambda f, k: sim.inject_fault(f, at_sample=k))
         sim.close()
         return
     srv = start_server(rig)
     driver = NidaqmxDriver(rig.daq, grpc_address=srv.address, exit_handlers=False)
     try:
-        yield Backend(driver, srv.simdaq)
+        yield Backend(driver, srv.card, lambda f, k: srv.faults.arm(f, at_sample=k))
     finally:
         try:
             driver.close()
@@ -195,7 +199,7 @@ def test_error_paths_raise_the_project_error_with_the_daqmx_code_at_0_v(
 ) -> None:
     d = backend.driver
     d.open()
-    backend.card.inject_fault(fault, at_sample=300)
+    backend.inject(fault, 300)
     with pytest.raises(exc) as e:
         _play(d, _volts(8, 2_000, level=5.0))
     assert e.value.daqmx_code == code

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import grpc
+
 from daqctl.backends import build_controller, build_simulator
 from daqctl.config import Rig
 from daqctl.sequence import parse_sequence
@@ -29,7 +31,7 @@ def test_same_summary_and_plate_motion_over_grpc(rig_2x2: Rig) -> None:
         remote = build_controller(rig_2x2, "nidaqmx", grpc=srv.address)
         with remote:
             got = remote.run(seq)
-        assert srv.simdaq.all_zero()
+        assert srv.card.all_zero()
     finally:
         srv.stop()
     assert expected.plate is not None and len(expected.plate.steps_um) == 3
@@ -41,7 +43,7 @@ def test_a_server_without_physics_reports_no_plate(rig_2x2: Rig) -> None:
     srv = start_server(rig_2x2, physics=False)
     try:
         assert srv.plant is None
-        assert RemotePlant.connect(srv.address) is None
+        assert RemotePlant.connect(grpc.insecure_channel(srv.address)) is None
         c = build_controller(rig_2x2, "nidaqmx", grpc=srv.address)
         with c:
             s = c.run(parse_sequence(STEPS))

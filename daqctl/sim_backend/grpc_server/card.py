@@ -1,0 +1,146 @@
+"""The simulated PCI-6733 behind the simulated device server: its outputs, its clock, what it played.
+
+Why a card of its own rather than a :class:`~daqctl.sim_backend.simdaq.SimDaq`:
+SimDaq is a *driver* (an :class:`~daqctl.drivers.base.AnalogOutputBase`), and
+the base class of every driver writes 0 V after each failure. Behind NI's
+server nobody does that for the client: the card keeps generating the last
+value it was given after a task stops, is aborted, runs dry or errors (NI,
+"Initialized States for Terminals and Output Channels"; the DAQmx task state
+model). So this card only ever changes its outputs when a generation plays a
+sample or a client writes on demand, and it never zeros on its own.
+
+It keeps a sample clock (virtual time by default, real time scaled by
+``speed`` on request), records what it played (tests), and hands every played
+block to its listeners (the physics of the array and plate), as
+``listener(t_start_s, sample_rate_hz, channels, block)``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from daqctl.drivers.base import Capabilities, Volts
+from daqctl.sim_backend.simdaq import PlayedBlock
+
+Listener = Callable[[float, float, tuple[str, ...], Volts], None]
+
+
+class SimCard:
+    """Eight analog outputs that hold their last value, on a sample clock.
+
+    Args:
+        capabilities: The card to imitate (channels, range, rate).
+        speed: ``math.inf`` for virtual time; 1.0 for real time; any other positive value plays
+            that many device seconds per wall second.
+        record: Keep every played block (tests). Bounded by ``max_record_samples``.
+        max_record_samples: Beyond this many recorded samples per channel the oldest blocks go.
+    """
+
+    def __init__(
+        self,
+        capabilities: Capabilities,
+        *,
+        speed: float = math.inf,
+        record: bool = True,
+        max_record_samples: int = 2_000_000,
+    ) -> None:
+        if not speed > 0:
+            raise ValueError("speed must be positive")
+        self.capabilities = capabilities
+        self.channels = capabilities.channels
+        self.speed = speed
+        self.record = record
+        self.max_record_samples = max_record_samples
+        self.recording: list[PlayedBlock] = []
+        #: On-demand writes of 0 V on every channel they named (what the drivers' zero tasks do).
+        self.zero_writes = 0
+        self._recorded = 0
+        self._listeners: list[Listener] = []
+        self._levels = np.zeros(len(self.channels))
+        self._virtual_s = 0.0
+        self._wall_origin = time.monotonic()
+        self._generation_start_s: float | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def realtime(self) -> bool:
+        """Whether generations play at wall-clock pace (scaled by ``speed``)."""
+        return math.isfinite(self.speed)
+
+    def clock_s(self) -> float:
+        """The card's clock: virtual time, or scaled wall time in real-time mode."""
+        if self.realtime:
+            return self._virtual_s + (time.monotonic() - self._wall_origin) * self.speed
+        return self._virtual_s
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener`` with every block the card plays (the physics hooks in here)."""
+        self._listeners.append(listener)
+
+    @property
+    def generation_start_s(self) -> float | None:
+        """Clock time of the first sample of the last generation started (``None`` before any)."""
+        return self._generation_start_s
+
+    def begin_generation(self) -> float:
+        """A generation starts now: remember when (the plant service reports it); returns the time."""
+        t0 = self.clock_s()
+        self._generation_start_s = t0
+        return t0
+
+    def play(self, t_start_s: float, sample_rate_hz: float, channels: tuple[str, ...], block: Volts) -> None:
+        """The card generated ``block`` from ``t_start_s`` on: its outputs now hold the last sample."""
+        n = block.shape[1]
+        if n == 0:
+            return
+        rows = [self.channels.index(c) for c in channels]
+        with self._lock:
+            self._levels[rows] = block[:, -1]
+            if not self.realtime:
+                self._virtual_s = max(self._virtual_s, t_start_s + n / sample_rate_hz)
+            if self.record:
+                self.recording.append(PlayedBlock(t_start_s, sample_rate_hz, channels, block))
+                self._recorded += n
+                while self._recorded > self.max_record_samples and len(self.recording) > 1:
+                    self._recorded -= self.recording.pop(0).volts.shape[1]
+        for listener in self._listeners:
+            listener(t_start_s, sample_rate_hz, channels, block)
+
+    def write_on_demand(self, channels: Sequence[str], values: Volts) -> None:
+        """An on-demand (untimed) write: the named channels take ``values`` now and hold them."""
+        rows = [self.channels.index(c) for c in channels]
+        with self._lock:
+            self._levels[rows] = values
+            if not np.any(values):
+                self.zero_writes += 1
+
+    def clear_recording(self) -> None:
+        """Forget what was played (a test starting afresh); the outputs keep their levels."""
+        with self._lock:
+            self.recording.clear()
+            self._recorded = 0
+
+    def output_levels(self) -> dict[str, float]:
+        """The voltage each channel is generating right now."""
+        with self._lock:
+            return {ch: float(v) for ch, v in zip(self.channels, self._levels, strict=True)}
+
+    def all_zero(self) -> bool:
+        """Whether every channel is at exactly 0 V."""
+        with self._lock:
+            return bool(np.all(self._levels == 0.0))
+
+    def recorded(self, channels: Sequence[str] | None = None) -> tuple[np.ndarray, Volts]:
+        """Concatenate the recording: (times_s, volts of shape (channels, n)), optionally one channel set."""
+        chans = tuple(channels) if channels is not None else None
+        with self._lock:
+            blocks = [b for b in self.recording if chans is None or b.channels == chans]
+        if not blocks:
+            return np.zeros(0), np.zeros((len(chans or ()), 0))
+        times = [b.t_start_s + np.arange(b.volts.shape[1]) / b.sample_rate_hz for b in blocks]
+        return np.concatenate(times), np.concatenate([b.volts for b in blocks], axis=1)
