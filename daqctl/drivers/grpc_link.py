@@ -121,16 +121,27 @@ class GrpcLink:
         """
         grpc = _grpc()
         channel, raw = self.open_channel()
-        try:
-            grpc.channel_ready_future(raw).result(timeout=self.connect_timeout_s)
-        except grpc.FutureTimeoutError:
-            channel.close()
-            raise DeviceLost(
-                f"NI gRPC Device Server at {self.address} not reachable within {self.connect_timeout_s:g} s: "
-                f"{diagnose(self.address, self.tls)}",
-                code="daq.device_lost",
-            ) from None
-        return channel, raw
+        settled = threading.Event()
+        seen: list[Any] = []
+        ends = (grpc.ChannelConnectivity.READY, grpc.ChannelConnectivity.TRANSIENT_FAILURE)
+
+        def on_state(state: Any) -> None:
+            if state in ends:
+                seen.append(state)
+                settled.set()
+
+        # The first failure to connect (refused, TLS refused) is an answer: no need to wait it out.
+        raw.subscribe(on_state, try_to_connect=True)
+        settled.wait(self.connect_timeout_s)
+        raw.unsubscribe(on_state)
+        if seen and seen[-1] == grpc.ChannelConnectivity.READY:
+            return channel, raw
+        channel.close()
+        when = "" if seen else f" within {self.connect_timeout_s:g} s"
+        raise DeviceLost(
+            f"NI gRPC Device Server at {self.address} not reachable{when}: {diagnose(self.address, self.tls)}",
+            code="daq.device_lost",
+        )
 
     @contextlib.contextmanager
     def deadline(self, seconds: float) -> Iterator[None]:

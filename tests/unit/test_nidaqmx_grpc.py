@@ -625,7 +625,7 @@ def test_unreachable_server_is_device_lost_and_nothing_is_left_open(rig: Rig, tm
     d = NidaqmxDriver(
         rig.daq, grpc_address=_closed_port(), exit_handlers=False, connect_timeout_s=0.5, lock_directory=tmp_path
     )
-    with pytest.raises(DeviceLost, match=r"not reachable within 0\.5 s: nothing accepts connections"):
+    with pytest.raises(DeviceLost, match=r"not reachable: nothing accepts connections"):
         d.open()
     assert d.state is GenerationState.CLOSED and d._grpc_channel is None
     assert list(tmp_path.glob("*.owner.json")) == []  # the lock was given back
