@@ -1,0 +1,248 @@
+"""``daqctl serve --backend nidaqmx --grpc`` against a separate ``daqctl sim-grpc-server`` process.
+
+Three real processes on 127.0.0.1: the simulated device server (real time, no
+physics), the service, and, where a test needs one, a second client. The
+simulated server never zeros anything by itself, so what ``daqctl sim-probe``
+shows is what the clients did.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import httpx
+import pytest
+
+from daqctl.client import Client
+from tests.integration.conftest import TOKENS, free_port, wait_until
+
+ROOT = Path(__file__).resolve().parents[2]
+STARTUP_S = 60.0
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "daqctl.cli", *args]
+
+
+@pytest.fixture(scope="module")
+def rig_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The 2×2 rig without its [physics] tables: these tests are about the card, not the plate."""
+    text = (ROOT / "deploy" / "rigs" / "daa-2x2.toml").read_text(encoding="utf-8")
+    path = tmp_path_factory.mktemp("rig") / "daa-2x2-card-only.toml"
+    path.write_text(text[: text.index("\n[physics]")] + "\n", encoding="utf-8")
+    return path
+
+
+@dataclass
+class DeviceServer:
+    proc: subprocess.Popen[bytes]
+    address: str
+
+    def probe(self) -> dict[str, Any]:
+        out = subprocess.run(_cli("sim-probe", "--grpc", self.address, "--json"), capture_output=True, timeout=30)
+        assert out.returncode == 0, out.stderr.decode()
+        answer: dict[str, Any] = json.loads(out.stdout)
+        return answer
+
+
+@pytest.fixture(scope="module")
+def device_server(rig_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[DeviceServer]:
+    port = free_port()
+    log = (tmp_path_factory.mktemp("devsrv") / "sim-grpc-server.log").open("wb")
+    proc = subprocess.Popen(
+        _cli("sim-grpc-server", "--rig", str(rig_file), "--port", str(port), "--sim-speed", "1"),
+        cwd=ROOT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    srv = DeviceServer(proc, f"127.0.0.1:{port}")
+    try:
+        deadline = time.monotonic() + STARTUP_S
+        while True:
+            assert proc.poll() is None, "sim-grpc-server exited"
+            probe = subprocess.run(_cli("sim-probe", "--grpc", srv.address, "--json"), capture_output=True)
+            if probe.returncode == 0:
+                break
+            assert time.monotonic() < deadline, probe.stderr.decode()
+            time.sleep(0.2)
+        yield srv
+    finally:
+        proc.kill()
+        proc.wait(10)
+        log.close()
+
+
+@dataclass
+class Service:
+    """``daqctl serve --backend nidaqmx --grpc`` in its own process; ``restart`` keeps the state directory."""
+
+    rig: Path
+    grpc: str
+    state_dir: Path
+    lock_dir: Path
+    port: int = field(default_factory=free_port)
+    proc: subprocess.Popen[bytes] | None = None
+    _log: TextIO | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def log_path(self) -> Path:
+        return self.state_dir.parent / f"service-{self.port}.log"
+
+    def client(self) -> Client:
+        return Client(self.url, TOKENS["operator"], timeout_s=30.0)
+
+    def start(self) -> Service:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
+        env["DAQCTL_TOKENS"] = json.dumps([{"name": r, "role": r, "token": t} for r, t in TOKENS.items()])
+        env["DAQCTL_LOCK_DIR"] = str(self.lock_dir)
+        self._log = self.log_path.open("a", encoding="utf-8")
+        args = ["serve", "--rig", str(self.rig), "--backend", "nidaqmx", "--grpc", self.grpc]
+        args += ["--host", "127.0.0.1", "--port", str(self.port), "--state-dir", str(self.state_dir)]
+        self.proc = subprocess.Popen(_cli(*args), cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + STARTUP_S
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"service exited with {self.proc.returncode}:\n{self.log_path.read_text()}")
+            try:
+                if httpx.get(f"{self.url}/api/v1/health", timeout=1.0).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            time.sleep(0.1)
+        self.kill9()
+        raise RuntimeError(f"service did not start in {STARTUP_S} s:\n{self.log_path.read_text()}")
+
+    def kill9(self) -> None:
+        if self.proc is not None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(10)
+            self.proc = None
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        self.proc = None
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def log_events(self) -> list[dict[str, Any]]:
+        out = []
+        for line in self.log_path.read_text(encoding="utf-8").splitlines():
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                continue
+        return out
+
+
+@pytest.fixture
+def service(rig_file: Path, device_server: DeviceServer, tmp_path: Path) -> Iterator[Service]:
+    svc = Service(rig_file, device_server.address, tmp_path / "state", tmp_path / "locks")
+    yield svc
+    svc.stop()
+    # Leave the device server as found: whatever this test's clients left is reclaimed by a clean run.
+    subprocess.run(
+        _cli("doctor", "--rig", str(rig_file), "--grpc", device_server.address),
+        env={**os.environ, "DAQCTL_LOCK_DIR": str(svc.lock_dir)},
+        capture_output=True,
+        timeout=60,
+    )
+
+
+def _always_on(seconds: float) -> dict[str, Any]:
+    """1 A pulses, x coils then y coils, 50 ms each: every sample but the last has current on four channels.
+
+    Wherever the stream is cut, the card is left generating a non-zero value (a mid-pulse hold).
+    """
+    x = ["A1.x", "A2.x", "A3.x", "A4.x"]
+    y = ["A1.y", "A2.y", "A3.y", "A4.y"]
+    items = []
+    for _ in range(int(seconds / 0.1)):
+        items.append({"type": "pulse", "coils": x, "current_a": 1.0, "width_ms": 50})
+        items.append({"type": "pulse", "coils": y, "current_a": 1.0, "width_ms": 50})
+    return {"name": "always-on", "items": items}
+
+
+def _live(svc: Service, device_server: DeviceServer, job_id: str) -> bool:
+    with svc.client() as c:
+        if c.status().running_job != job_id:
+            return False
+    return any(v != 0.0 for v in device_server.probe()["outputs_v"].values())
+
+
+@pytest.mark.timeout(180)
+def test_kill_9_leaves_the_card_held_and_the_restart_zeros_it_through_the_reclaimed_session(
+    service: Service, device_server: DeviceServer, tmp_path: Path
+) -> None:
+    service.start()
+    with service.client() as c:
+        job = c.submit(_always_on(12.0)).id  # 12 s: streamed (longer than one finite buffer)
+    wait_until(lambda: _live(service, device_server, job), 20, "the job to play on the card")
+    time.sleep(0.5)
+    service.kill9()  # no handler runs: nobody zeros the card
+    # The stream runs dry on the server; the card holds the last value it played, non-zero.
+    wait_until(
+        lambda: all(s["state"] != "running" for s in device_server.probe()["sessions"]), 10, "the stream to run dry"
+    )
+    held = device_server.probe()
+    assert any(v != 0.0 for v in held["outputs_v"].values()), held
+    old_sessions = {s["name"] for s in held["sessions"]}
+    assert len(old_sessions) == 3 and held["reservations"]
+    # Restart as after a reboot that wiped the lock directory: only the service's journal proves
+    # the old sessions were its own.
+    service.lock_dir = tmp_path / "locks-after-reboot"
+    t0 = time.monotonic()
+    service.start()
+    deadline = t0 + 5.0
+    while time.monotonic() < deadline and any(v != 0.0 for v in device_server.probe()["outputs_v"].values()):
+        time.sleep(0.05)
+    after = device_server.probe()
+    assert all(v == 0.0 for v in after["outputs_v"].values()), after
+    assert not old_sessions & {s["name"] for s in after["sessions"]} - {"daqctl Dev1 owner"}
+    with service.client() as c:
+        assert c.get_job(job).state == "interrupted"
+    assert "daq.reclaim" in [e.get("event") for e in service.log_events()]
+
+
+@pytest.mark.timeout(180)
+def test_a_job_aborted_by_another_client_fails_it_never_succeeds(
+    service: Service, device_server: DeviceServer, rig_file: Path, tmp_path: Path
+) -> None:
+    service.start()
+    with service.client() as c:
+        job = c.submit(_always_on(30.0)).id  # long: the take-over surely lands while it plays
+        wait_until(lambda: _live(service, device_server, job), 20, "the job to play on the card")
+        # Another PC (another lock directory) takes the card over while the job plays.
+        seq = tmp_path / "short.json"
+        seq.write_text(json.dumps({"items": [{"type": "wait", "ms": 10}]}))
+        env = {**os.environ, "DAQCTL_LOCK_DIR": str(tmp_path / "other-pc")}
+        run = _cli("run", str(seq), "--rig", str(rig_file), "--backend", "nidaqmx", "--grpc", device_server.address)
+        taken = subprocess.run([*run, "--take-over"], capture_output=True, text=True, timeout=60, env=env)
+        assert taken.returncode == 0, taken.stderr
+        final = c.wait(job, timeout=30)
+    assert final.state == "failed"
+    assert final.error is not None and final.error.code in ("daq.aborted_elsewhere", "daq.session_lost"), final.error
+    assert "taking over card Dev1" in taken.stderr and "daqctl serve" in taken.stderr  # logged, naming whom
+    assert all(v == 0.0 for v in device_server.probe()["outputs_v"].values())
