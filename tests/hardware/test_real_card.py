@@ -44,7 +44,7 @@ def daq() -> DaqConfig:
 
 @pytest.fixture
 def driver(daq: DaqConfig) -> Iterator[NidaqmxDriver]:
-    d = NidaqmxDriver(daq, grpc_address=os.environ.get("DAQCTL_NI_GRPC") or None, session_name="daqctl-hwtest")
+    d = NidaqmxDriver(daq, grpc_address=os.environ.get("DAQCTL_NI_GRPC") or None, program="daqctl hardware test")
     d.open()
     yield d
     d.close()
