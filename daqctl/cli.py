@@ -120,8 +120,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Play a sequence and print its summary."""
     rig, seq = _load_inputs(args)
     controller = _build(args, rig, realtime=args.realtime)
+    opened = False
     try:
         with controller, _shared_heat(args, controller):
+            opened = True  # a refused or failed open wrote nothing: the card is not ours to report on
             done = threading.Event()
             bar = None
             if (args.realtime or args.sim_speed) and (sys.stderr.isatty() or args.progress) and not args.json:
@@ -135,7 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 if bar is not None:
                     bar.join(timeout=1.0)
     except DaqError:
-        if controller.outputs != "zero":
+        if opened and controller.outputs != "zero":
             print("error: the outputs could NOT be confirmed at 0 V; switch the converters off", file=sys.stderr)
         raise
     except KeyboardInterrupt:

@@ -15,19 +15,20 @@ from daqctl.drivers.grpc_link import GrpcLink
 from daqctl.errors import DaqctlError
 
 
-def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO = sys.stdout, *, link: GrpcLink | None = None) -> int:
+def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *, link: GrpcLink | None = None) -> int:
     """Check nidaqmx, the C library or gRPC server, the device, its product type, and a 0 V self-test.
 
     Args:
         rig: The rig whose ``[daq]`` table names the device and model.
         grpc_address: ``"host:port"`` of an NI gRPC Device Server, or ``None`` for the local C library.
-        out: Where the report goes.
+        out: Where the report goes (default: the standard output as it is when called).
         link: The gRPC link in full (TLS files); overrides ``grpc_address``.
 
     Returns:
         0 when every check passed, 1 otherwise.
     """
     daq = rig.daq
+    out = out if out is not None else sys.stdout
 
     def say(ok: bool, what: str, detail: str) -> None:
         print(f"{'ok  ' if ok else 'FAIL'}  {what:<18} {detail}", file=out)

@@ -326,9 +326,18 @@ class AnalogOutputBase(ABC):
                 self._mark_idle()  # a zero that failed still ends the generation here
 
     def write_zeros(self) -> None:
-        """Write 0 V to every channel on demand."""
+        """Write 0 V to every channel on demand.
+
+        A zero that fails is not tried again through the failure path (abort, then zero): it
+        just failed, and on a hung link every further try only waits out another deadline.
+        """
         self._require_open()
-        self._guarded(self._write_zeros)
+        try:
+            self._write_zeros()
+        except DaqctlError:
+            raise
+        except Exception as e:  # a backend bug must still give a typed error
+            raise DaqError(f"{type(e).__name__}: {e}", code="daq.internal") from e
 
     @abstractmethod
     def clock_s(self) -> float:

@@ -99,8 +99,13 @@ STREAM_BUFFER_S = 2.0
 STREAM_BUFFER_MIN_SAMPLES = 262_144
 #: ... and at least this many of the rig's chunks (a player writes some before start).
 STREAM_BUFFER_CHUNKS = 4
-#: Extra time allowed for a blocking write, s.
-WRITE_MARGIN_S = 10.0
+#: Extra time allowed for a write, s: a streamed write waits for room in the buffer for at most
+#: its own length plus this (the buffer holds seconds of samples; data later than this is late).
+WRITE_MARGIN_S = 3.0
+#: After the link failed (no answer before a deadline, or unavailable), the abort and zero path
+#: gives each call this long until a call succeeds again: a healthy server answers in
+#: milliseconds, and a dead one must not hold an e-stop for a full deadline per call.
+SUSPECT_LINK_TIMEOUT_S = 0.5
 #: One ``WaitUntilTaskDone`` call waits at most this long; the wait polls in slices so every
 #: RPC is short (a hung server is found within a slice plus its deadline margin).
 WAIT_SLICE_S = 1.0
@@ -230,6 +235,7 @@ class NidaqmxDriver(AnalogOutputBase):
         self._started = False
         self._prestart = 0
         self._abort_requested = False
+        self._link_failed_at: float | None = None
         self._clock_origin = time.monotonic()
         self._clock_offset_s = 0.0
         self._start_clock_s = 0.0
@@ -278,21 +284,36 @@ class NidaqmxDriver(AnalogOutputBase):
 
     @contextlib.contextmanager
     def _daqmx(self, what: str) -> Iterator[None]:
-        """Translate anything ``nidaqmx``/``grpc`` raises into the project's errors."""
-        try:
-            yield
-        except DaqctlError:
-            raise
-        except Exception as e:
-            raise self._translate(e, what) from e
+        """Translate anything ``nidaqmx``/``grpc`` raises into the project's errors.
+
+        Once the link has failed, every call gets :data:`SUSPECT_LINK_TIMEOUT_S` until one succeeds.
+        """
+        with contextlib.ExitStack() as stack:
+            if self.link is not None and self._link_failed_at is not None:
+                stack.enter_context(self.link.deadline(SUSPECT_LINK_TIMEOUT_S))
+            try:
+                yield
+            except DaqctlError:
+                raise
+            except Exception as e:
+                err = self._translate(e, what)
+                if isinstance(err, DeviceLost) and err.daqmx_code is None:
+                    self._link_failed_at = time.monotonic()  # the link, not the card: calls get short
+                raise err from e
+        self._link_failed_at = None
 
     @contextlib.contextmanager
     def _short_calls(self) -> Iterator[None]:
-        """The abort and zero path: every RPC of this thread gets the link's short deadline."""
+        """The abort and zero path: every RPC of this thread gets the link's short deadline.
+
+        Shorter still (:data:`SUSPECT_LINK_TIMEOUT_S`) once the link has failed and no call has
+        succeeded since.
+        """
         if self.link is None:
             yield
             return
-        with self.link.deadline(self.link.abort_timeout_s):
+        seconds = self.link.abort_timeout_s if self._link_failed_at is None else SUSPECT_LINK_TIMEOUT_S
+        with self.link.deadline(seconds):
             yield
 
     def _where(self) -> str:

@@ -24,6 +24,7 @@ import pytest
 
 from daqctl.client import Client
 from tests.integration.conftest import TOKENS, free_port, wait_until
+from tests.proxy import FreezingProxy
 
 ROOT = Path(__file__).resolve().parents[2]
 STARTUP_S = 60.0
@@ -246,3 +247,52 @@ def test_a_job_aborted_by_another_client_fails_it_never_succeeds(
     assert final.error is not None and final.error.code in ("daq.aborted_elsewhere", "daq.session_lost"), final.error
     assert "taking over card Dev1" in taken.stderr and "daqctl serve" in taken.stderr  # logged, naming whom
     assert all(v == 0.0 for v in device_server.probe()["outputs_v"].values())
+
+
+@pytest.mark.timeout(180)
+def test_a_server_that_stops_answering_the_estop_returns_and_reports_the_outputs_unknown(
+    rig_file: Path, device_server: DeviceServer, tmp_path: Path
+) -> None:
+    """The device server accepts the connection, then never answers (a half-open link, a hung server).
+
+    The e-stop answers within its own deadline and says the outputs are unknown (the card really
+    is still generating); the driver's deadlines then turn the hung abort, zero and wait into
+    ``DeviceLost`` in bounded time, so the job ends (failed) instead of hanging for ever, and
+    nothing ever claims 0 V.
+    """
+    proxy = FreezingProxy(device_server.address)
+    svc = Service(rig_file, proxy.address, tmp_path / "state", tmp_path / "locks")
+    try:
+        svc.start()
+        with svc.client() as c:
+            job = c.submit(_always_on(30.0)).id
+            wait_until(lambda: _live(svc, device_server, job), 20, "the job to play on the card")
+            proxy.freeze()
+            # An idle baseline of the same request on this loaded machine, to bound the e-stop relatively.
+            t0 = time.monotonic()
+            c.status()
+            baseline_s = time.monotonic() - t0
+            t0 = time.monotonic()
+            answer = c.estop("test: the device server hangs")
+            estop_s = time.monotonic() - t0
+            assert answer.latched and answer.outputs == "unknown", answer
+            assert estop_s < 0.5 + 2.0 + 10 * baseline_s  # estop_zero_wait_s, plus HTTP on a loaded machine
+            # The driver's deadlines end the hung calls: the job fails, the outputs stay unknown.
+            t1 = time.monotonic()
+            final = c.wait(job, timeout=30)
+            ended_s = time.monotonic() - t1
+            assert final.state == "failed", final
+            assert ended_s < 20.0  # abort 2 s + zero 2 s, the wait's slice 1 + 2 s, then its own abort and zero
+            status = c.status()
+            assert status.outputs == "unknown" and status.estop_latched
+        held = device_server.probe()["outputs_v"]  # straight to the server, around the frozen proxy
+        assert any(v != 0.0 for v in held.values())  # unknown was the truth: nobody zeroed the card
+    finally:
+        svc.kill9()
+        proxy.close()
+        subprocess.run(  # the card is still held by the frozen service's sessions: reclaim and zero them
+            _cli("doctor", "--rig", str(rig_file), "--grpc", device_server.address),
+            env={**os.environ, "DAQCTL_LOCK_DIR": str(svc.lock_dir)},
+            capture_output=True,
+            timeout=60,
+        )
