@@ -188,12 +188,7 @@ class AnalogOutputBase(ABC):
         with self._lock:
             if self._state is not GenerationState.CLOSED:
                 return
-            try:
-                self._open()
-            except DaqctlError:
-                raise
-            except Exception as e:  # a backend bug must still give a typed error
-                raise DaqError(f"{type(e).__name__}: {e}", code="daq.internal") from e
+            self._typed(self._open)
             self._state = GenerationState.IDLE
             self._guarded(self._write_zeros)
 
@@ -332,12 +327,7 @@ class AnalogOutputBase(ABC):
         just failed, and on a hung link every further try only waits out another deadline.
         """
         self._require_open()
-        try:
-            self._write_zeros()
-        except DaqctlError:
-            raise
-        except Exception as e:  # a backend bug must still give a typed error
-            raise DaqError(f"{type(e).__name__}: {e}", code="daq.internal") from e
+        self._typed(self._write_zeros)
 
     @abstractmethod
     def clock_s(self) -> float:
@@ -367,16 +357,23 @@ class AnalogOutputBase(ABC):
             raise DaqError("no generation is configured", code="daq.state")
         return self._timing
 
-    def _guarded(self, action: Callable[[], object]) -> None:
-        """Run a hook; on any failure zero the outputs, then raise a :class:`DaqctlError`."""
+    @staticmethod
+    def _typed(action: Callable[[], object]) -> None:
+        """Run a hook; whatever it raises leaves as a :class:`DaqctlError` (a backend bug as ``daq.internal``)."""
         try:
             action()
         except DaqctlError:
+            raise
+        except Exception as e:
+            raise DaqError(f"{type(e).__name__}: {e}", code="daq.internal") from e
+
+    def _guarded(self, action: Callable[[], object]) -> None:
+        """Run a hook; on any failure zero the outputs, then raise a :class:`DaqctlError`."""
+        try:
+            self._typed(action)
+        except DaqctlError:
             self._safe_zero()
             raise
-        except Exception as e:  # a backend bug must still leave 0 V and a typed error
-            self._safe_zero()
-            raise DaqError(f"{type(e).__name__}: {e}", code="daq.internal") from e
 
     def _safe_zero(self) -> None:
         """Best effort 0 V on every channel after a failure; logs (never raises) if that fails too."""

@@ -86,6 +86,26 @@ class LiveServer:
     def http(self, role: str | None = "operator") -> httpx.Client:
         return httpx.Client(base_url=self.url, headers=self.headers(role), timeout=30.0)
 
+    def command(self) -> list[str]:
+        """The service's command line (a subclass picks another backend)."""
+        return [
+            sys.executable,
+            "-m",
+            "api",
+            "--backend",
+            "sim",
+            "--rig",
+            str(ROOT / "deploy/rigs/daa-2x2.toml"),
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(self.port),
+            "--state-dir",
+            str(self.state_dir),
+            "--sim-speed",
+            str(self.sim_speed),
+        ]
+
     def start(self) -> LiveServer:
         env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
         env["DAQCTL_TOKENS"] = json.dumps([{"name": role, "role": role, "token": tok} for role, tok in TOKENS.items()])
@@ -93,23 +113,7 @@ class LiveServer:
         env.update(self.env_extra)
         self._log = self.log_path.open("a", encoding="utf-8")
         self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "api",
-                "--backend",
-                "sim",
-                "--rig",
-                str(ROOT / "deploy/rigs/daa-2x2.toml"),
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(self.port),
-                "--state-dir",
-                str(self.state_dir),
-                "--sim-speed",
-                str(self.sim_speed),
-            ],
+            self.command(),
             cwd=ROOT,
             env=env,
             stdout=self._log,

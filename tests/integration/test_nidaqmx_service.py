@@ -10,20 +10,20 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
-import httpx
+import grpc
 import pytest
 
-from daqctl.client import Client
-from tests.integration.conftest import TOKENS, free_port, wait_until
+from daqctl.errors import DaqError
+from daqctl.sim_backend.grpc_server.probe import read_probe
+from tests.integration.conftest import LiveServer, free_port, wait_until
 from tests.proxy import FreezingProxy
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -47,8 +47,14 @@ def rig_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 class DeviceServer:
     proc: subprocess.Popen[bytes]
     address: str
+    channel: grpc.Channel
 
     def probe(self) -> dict[str, Any]:
+        """What the card outputs now (in-process, to poll cheaply)."""
+        return read_probe(self.channel)
+
+    def probe_cli(self) -> dict[str, Any]:
+        """The same through ``daqctl sim-probe --json``, as a user runs it."""
         out = subprocess.run(_cli("sim-probe", "--grpc", self.address, "--json"), capture_output=True, timeout=30)
         assert out.returncode == 0, out.stderr.decode()
         answer: dict[str, Any] = json.loads(out.stdout)
@@ -65,102 +71,42 @@ def device_server(rig_file: Path, tmp_path_factory: pytest.TempPathFactory) -> I
         stdout=log,
         stderr=subprocess.STDOUT,
     )
-    srv = DeviceServer(proc, f"127.0.0.1:{port}")
+    srv = DeviceServer(proc, f"127.0.0.1:{port}", grpc.insecure_channel(f"127.0.0.1:{port}"))
     try:
         deadline = time.monotonic() + STARTUP_S
         while True:
             assert proc.poll() is None, "sim-grpc-server exited"
-            probe = subprocess.run(_cli("sim-probe", "--grpc", srv.address, "--json"), capture_output=True)
-            if probe.returncode == 0:
+            try:
+                srv.probe()
                 break
-            assert time.monotonic() < deadline, probe.stderr.decode()
-            time.sleep(0.2)
+            except DaqError:
+                assert time.monotonic() < deadline, "sim-grpc-server did not answer"
+                time.sleep(0.2)
         yield srv
     finally:
+        srv.channel.close()
         proc.kill()
         proc.wait(10)
         log.close()
 
 
 @dataclass
-class Service:
-    """``daqctl serve --backend nidaqmx --grpc`` in its own process; ``restart`` keeps the state directory."""
+class Service(LiveServer):
+    """``daqctl serve --backend nidaqmx --grpc`` in its own process; ``start`` again keeps the state directory."""
 
-    rig: Path
-    grpc: str
-    state_dir: Path
-    lock_dir: Path
-    port: int = field(default_factory=free_port)
-    proc: subprocess.Popen[bytes] | None = None
-    _log: TextIO | None = None
+    rig: Path = Path()
+    grpc: str = ""
+    lock_dir: Path = Path()
 
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    @property
-    def log_path(self) -> Path:
-        return self.state_dir.parent / f"service-{self.port}.log"
-
-    def client(self) -> Client:
-        return Client(self.url, TOKENS["operator"], timeout_s=30.0)
-
-    def start(self) -> Service:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
-        env["DAQCTL_TOKENS"] = json.dumps([{"name": r, "role": r, "token": t} for r, t in TOKENS.items()])
-        env["DAQCTL_LOCK_DIR"] = str(self.lock_dir)
-        self._log = self.log_path.open("a", encoding="utf-8")
+    def command(self) -> list[str]:
+        self.env_extra["DAQCTL_LOCK_DIR"] = str(self.lock_dir)
         args = ["serve", "--rig", str(self.rig), "--backend", "nidaqmx", "--grpc", self.grpc]
-        args += ["--host", "127.0.0.1", "--port", str(self.port), "--state-dir", str(self.state_dir)]
-        self.proc = subprocess.Popen(_cli(*args), cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + STARTUP_S
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"service exited with {self.proc.returncode}:\n{self.log_path.read_text()}")
-            try:
-                if httpx.get(f"{self.url}/api/v1/health", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        self.kill9()
-        raise RuntimeError(f"service did not start in {STARTUP_S} s:\n{self.log_path.read_text()}")
-
-    def kill9(self) -> None:
-        if self.proc is not None:
-            self.proc.send_signal(signal.SIGKILL)
-            self.proc.wait(10)
-            self.proc = None
-        if self._log is not None:
-            self._log.close()
-            self._log = None
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        self.proc = None
-        if self._log is not None:
-            self._log.close()
-            self._log = None
-
-    def log_events(self) -> list[dict[str, Any]]:
-        out = []
-        for line in self.log_path.read_text(encoding="utf-8").splitlines():
-            try:
-                out.append(json.loads(line))
-            except ValueError:
-                continue
-        return out
+        return _cli(*args, "--host", "127.0.0.1", "--port", str(self.port), "--state-dir", str(self.state_dir))
 
 
 @pytest.fixture
 def service(rig_file: Path, device_server: DeviceServer, tmp_path: Path) -> Iterator[Service]:
-    svc = Service(rig_file, device_server.address, tmp_path / "state", tmp_path / "locks")
+    svc = Service(tmp_path / "state", 1.0, rig=rig_file, grpc=device_server.address, lock_dir=tmp_path / "locks")
     yield svc
     svc.stop()
     # Leave the device server as found: whatever this test's clients left is reclaimed by a clean run.
@@ -207,7 +153,7 @@ def test_kill_9_leaves_the_card_held_and_the_restart_zeros_it_through_the_reclai
     wait_until(
         lambda: all(s["state"] != "running" for s in device_server.probe()["sessions"]), 10, "the stream to run dry"
     )
-    held = device_server.probe()
+    held = device_server.probe_cli()
     assert any(v != 0.0 for v in held["outputs_v"].values()), held
     old_sessions = {s["name"] for s in held["sessions"]}
     assert len(old_sessions) == 3 and held["reservations"]
@@ -219,7 +165,7 @@ def test_kill_9_leaves_the_card_held_and_the_restart_zeros_it_through_the_reclai
     deadline = t0 + 5.0
     while time.monotonic() < deadline and any(v != 0.0 for v in device_server.probe()["outputs_v"].values()):
         time.sleep(0.05)
-    after = device_server.probe()
+    after = device_server.probe_cli()
     assert all(v == 0.0 for v in after["outputs_v"].values()), after
     assert not old_sessions & {s["name"] for s in after["sessions"]} - {"daqctl Dev1 owner"}
     with service.client() as c:
@@ -261,7 +207,7 @@ def test_a_server_that_stops_answering_the_estop_returns_and_reports_the_outputs
     nothing ever claims 0 V.
     """
     proxy = FreezingProxy(device_server.address)
-    svc = Service(rig_file, proxy.address, tmp_path / "state", tmp_path / "locks")
+    svc = Service(tmp_path / "state", 1.0, rig=rig_file, grpc=proxy.address, lock_dir=tmp_path / "locks")
     try:
         svc.start()
         with svc.client() as c:

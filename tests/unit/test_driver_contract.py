@@ -23,7 +23,7 @@ from daqctl.drivers.base import AnalogOutput, AnalogOutputBase, GenerationState,
 from daqctl.drivers.nidaqmx_driver import NidaqmxDriver
 from daqctl.errors import DaqError, DaqTimeout, DeviceLost
 from daqctl.sequence import parse_sequence
-from daqctl.sim_backend.grpc_server import start_server
+from daqctl.sim_backend.grpc_server import SimGrpcServer, start_server
 from daqctl.sim_backend.grpc_server.card import SimCard
 from daqctl.sim_backend.simdaq import Fault, SimDaq, pci6733_capabilities
 
@@ -46,6 +46,14 @@ def rig() -> Rig:
     return load_rig(ROOT / "deploy" / "rigs" / "daa-2x2.toml")
 
 
+@pytest.fixture(scope="module")
+def grpc_server(rig: Rig) -> Iterator[SimGrpcServer]:
+    """One simulated device server for the module; each test gets a fresh driver on it."""
+    srv = start_server(rig)
+    yield srv
+    srv.stop()
+
+
 @pytest.fixture(params=["simdaq", "nidaqmx-grpc"])
 def backend(request: pytest.FixtureRequest, rig: Rig) -> Iterator[Backend]:
     if request.param == "simdaq":
@@ -53,15 +61,15 @@ def backend(request: pytest.FixtureRequest, rig: Rig) -> Iterator[Backend]:
         yield Backend(sim, sim, lambda f, k: sim.inject_fault(f, at_sample=k))
         sim.close()
         return
-    srv = start_server(rig)
+    srv: SimGrpcServer = request.getfixturevalue("grpc_server")
+    srv.faults.clear()
+    srv.card.clear_recording()
     driver = NidaqmxDriver(rig.daq, grpc_address=srv.address, exit_handlers=False)
     try:
         yield Backend(driver, srv.card, lambda f, k: srv.faults.arm(f, at_sample=k))
     finally:
-        try:
-            driver.close()
-        finally:
-            srv.stop()
+        driver.close()
+    assert srv.sessions.tasks() == [] and srv.sessions.reservations() == {}  # nothing left behind
 
 
 def _volts(n_channels: int, n: int, level: float | None = None, seed: int = 0) -> np.ndarray:
@@ -73,11 +81,13 @@ def _volts(n_channels: int, n: int, level: float | None = None, seed: int = 0) -
     return v
 
 
-def _play(d: AnalogOutput, volts: np.ndarray, channels: tuple[str, ...] = ALL, rate: float = 100_000.0) -> None:
+def _play(
+    d: AnalogOutput, volts: np.ndarray, channels: tuple[str, ...] = ALL, rate: float = 100_000.0, margin_s: float = 5.0
+) -> None:
     d.configure(Timing(channels, rate, volts.shape[1]))
     d.write(volts)
     d.start()
-    d.wait(timeout_s=volts.shape[1] / rate + 5.0)
+    d.wait(timeout_s=volts.shape[1] / rate + margin_s)
 
 
 def test_implements_the_protocol_with_the_same_capabilities(backend: Backend) -> None:
@@ -201,7 +211,7 @@ def test_error_paths_raise_the_project_error_with_the_daqmx_code_at_0_v(
     d.open()
     backend.inject(fault, 300)
     with pytest.raises(exc) as e:
-        _play(d, _volts(8, 2_000, level=5.0))
+        _play(d, _volts(8, 2_000, level=5.0), margin_s=1.0)  # a stalled clock times out after 1 s
     assert e.value.daqmx_code == code
     assert backend.card.all_zero()
     assert d.state is GenerationState.IDLE
