@@ -56,7 +56,7 @@ def _print_summary(s: SequenceSummary, out: Any) -> None:
             f"  {coil:<12} {peak:7.3f}   {s.i2t_headroom.get(coil, 1.0):12.1%}   {s.duty_peak.get(coil, 0.0):5.1%}",
             file=out,
         )
-    print("final corners   " + ", ".join(f"{a} {c}" for a, c in s.final_corners.items()), file=out)
+    print("final corners   " + ", ".join(f"{a} {c or 'unknown'}" for a, c in s.final_corners.items()), file=out)
     if s.plate is not None:
         dx, dy = s.plate.displacement_um
         turned = "" if s.plate.final_rotation_mrad is None else f", turned {s.plate.final_rotation_mrad:.3f} mrad"

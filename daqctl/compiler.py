@@ -36,14 +36,14 @@ from typing import Literal
 
 import numpy as np
 
-from daqctl.config import Rig
+from daqctl.config import UNKNOWN_SIDE, Rig
 from daqctl.drivers.base import Volts
 from daqctl.errors import Problem, SequenceError
-from daqctl.sequence import PulseItem, RampItem, Sequence, StepItem, WaitItem
+from daqctl.sequence import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
 
-SegmentKind = Literal["driving", "return", "reposition", "pulse", "ramp", "wait", "settle", "tail"]
+SegmentKind = Literal["driving", "return", "reposition", "home", "pulse", "ramp", "wait", "settle", "tail"]
 #: Kinds that count as one current pulse in the summary.
-PULSE_KINDS = frozenset({"driving", "return", "reposition", "pulse"})
+PULSE_KINDS = frozenset({"driving", "return", "reposition", "home", "pulse"})
 #: Longest sequence accepted, s (a typo of a few zeros should not book the rig for a year).
 MAX_SEQUENCE_S = 24 * 3600.0
 #: Samples of 0 V appended after the last item.
@@ -299,6 +299,8 @@ class CompiledSequence:
             loc = f"items[{idx}]"
             if isinstance(item, StepItem):
                 order = self._return_order(item, loc, probs)
+                if not self._corners_known(item, corners, loc, probs):
+                    continue
                 yield block(self._step(new_rep(), item, idx, order, pulse_n), idx)
                 left = item.repeat - 1
                 while left > 0:
@@ -334,6 +336,9 @@ class CompiledSequence:
                 peak = item.to_a if abs(item.to_a) >= abs(item.from_a) else item.from_a
                 currents = {c: (item.from_a, item.to_a) for c in item.coils}
                 rep.add(n, idx, "ramp", currents, switches=raw_switches(item.coils, peak))
+                yield block(rep, idx)
+            elif isinstance(item, HomeItem):
+                rep = self._home(new_rep(), item, idx, self._return_order(item, loc, probs), pulse_n, probs)
                 yield block(rep, idx)
             elif isinstance(item, WaitItem):
                 rep = new_rep()
@@ -382,7 +387,58 @@ class CompiledSequence:
                 rep.add(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),))
         return rep
 
-    def _return_order(self, item: StepItem, loc: str, problems: list[Problem]) -> list[str]:
+    def _corners_known(self, item: StepItem, corners: dict[str, str], loc: str, problems: list[Problem]) -> bool:
+        """Whether every side this step needs is known; if not, say which MPMs and how to home them."""
+        ax = item.axis
+        other = "y" if ax == "x" else "x"
+        unknown = [
+            a
+            for a in self.rig.actuator_ids
+            if _side(corners[a], ax) == UNKNOWN_SIDE
+            or (item.holding_a > 0 and _side(corners[a], other) == UNKNOWN_SIDE)
+        ]
+        if unknown:
+            problems.append(
+                Problem(
+                    loc=loc,
+                    message=(
+                        f"the corner of {', '.join(unknown)} is not known (as after a crash): a step needs it "
+                        'to choose its return and holding currents; home the MPMs first with an item {"type": '
+                        '"home", "corner": "x-y-"} before the step (any corner), or give "initial_corners"'
+                    ),
+                    value=",".join(unknown),
+                )
+            )
+        return not unknown
+
+    def _home(
+        self, rep: _Rep, item: HomeItem, idx: int, order: list[str], pulse_n: int, problems: list[Problem]
+    ) -> _Rep:
+        """Every MPM to ``item.corner``: a return pulse along x, then along y, each MPM alone."""
+        corners = rep.corners
+        for a in order:
+            for axis in ("x", "y"):
+                side = _side(item.corner, axis)
+                coil = self.rig.coil_by_name.get(f"{a}.{axis}")
+                if coil is None or coil.channel is None:
+                    # Nothing can move it along this axis: it must already rest on that side.
+                    if _side(corners[a], axis) != side:
+                        problems.append(
+                            Problem(
+                                loc=f"items[{idx}].corner",
+                                message=(
+                                    f"{a} cannot be brought to {axis}{side}: it has no wired {axis} coil and rests "
+                                    f"on {axis}{_side(corners[a], axis)}"
+                                ),
+                                value=item.corner,
+                            )
+                        )
+                    continue
+                i = item.return_a if side == "+" else -item.return_a
+                rep.add(pulse_n, idx, "home", {f"{a}.{axis}": (i, i)}, a, ((a, axis, side),))
+        return rep
+
+    def _return_order(self, item: StepItem | HomeItem, loc: str, problems: list[Problem]) -> list[str]:
         actuators = self.rig.actuator_ids
         order = item.return_order or actuators
         bad = [a for a in order if a not in actuators]

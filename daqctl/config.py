@@ -37,6 +37,16 @@ from daqctl.rig_planner import PlannerConfig
 #: rests on along x and along y (seed 001 §2.1: "four equilibrium positions").
 Corner = Literal["x-y-", "x+y-", "x+y+", "x-y+"]
 CORNERS: tuple[str, ...] = ("x-y-", "x+y-", "x+y+", "x-y+")
+#: The side of a stroke nobody knows (after a crash): a tracked corner may read ``x?y?``.
+UNKNOWN_SIDE = "?"
+TRACKED_CORNER_RE = re.compile(r"^x[-+?]y[-+?]$")
+
+
+def known_corner(corner: str) -> str | None:
+    """The corner, or ``None`` while either of its sides is unknown (what ``/status`` shows)."""
+    return None if UNKNOWN_SIDE in corner else corner
+
+
 Axis = Literal["x", "y"]
 
 CHANNEL_RE = re.compile(r"^ao([0-9]|[1-9][0-9])$")

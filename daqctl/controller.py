@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from daqctl.compiler import CompiledSequence, compile_sequence
-from daqctl.config import Rig
+from daqctl.config import TRACKED_CORNER_RE, UNKNOWN_SIDE, Rig, known_corner
 from daqctl.drivers.base import AnalogOutput
 from daqctl.errors import ConverterFault, DaqctlError, DeviceLost, OutputsUnknown
 from daqctl.heat import HeatStore, at_budget, decode, encode
@@ -117,6 +117,32 @@ class RigController:
     def on_outputs_change(self, listener: Callable[[Outputs], None] | None) -> None:
         """Call ``listener`` with the new state after each change (on the thread that made it)."""
         self._outputs.on_change = listener
+
+    # ---- corners ----------------------------------------------------------------------------
+
+    def mark_corners_unknown(self) -> None:
+        """Forget where the MPMs rest (after a crash: they may have moved since the corners were stored).
+
+        Only the sides a wired coil can change become unknown; along an axis without one an MPM
+        never leaves the side the rig declares. A step is refused until a ``home`` item (or the
+        sequence's ``initial_corners``) makes them known again.
+        """
+        wired = {c.name for c in self.rig.coils if c.channel is not None}
+        out = {}
+        for a, corner in self.corners.items():
+            x = UNKNOWN_SIDE if f"{a}.x" in wired else corner[1]
+            y = UNKNOWN_SIDE if f"{a}.y" in wired else corner[3]
+            out[a] = f"x{x}y{y}"
+        self.corners = out
+
+    def restore_corners(self, corners: dict[str, str]) -> bool:
+        """Take stored corners (unknown sides included) if they are this rig's; returns whether they were."""
+        if set(corners) != set(self.corners) or not all(
+            isinstance(c, str) and TRACKED_CORNER_RE.match(c) for c in corners.values()
+        ):
+            return False
+        self.corners = dict(corners)
+        return True
 
     # ---- heat that outlives the process ---------------------------------------------------
 
@@ -227,8 +253,8 @@ class RigController:
             peak_current_a=s.peak_current_a,
             i2t_headroom={k: round(v, 6) for k, v in checked.i2t_headroom.items()},
             duty_peak={k: round(v, 6) for k, v in checked.duty_peak.items()},
-            initial_corners=s.initial_corners,
-            final_corners=s.final_corners if outcome in (None, "completed") else dict(self.corners),
+            initial_corners=_public(s.initial_corners),
+            final_corners=_public(s.final_corners if outcome in (None, "completed") else self.corners),
             outcome=outcome,
             plate=PlateMotion.model_validate(plate) if plate is not None else None,
             simulated_corners=self.plant.corners() if self.plant is not None else None,
@@ -442,7 +468,7 @@ class RigController:
             "outputs": self.outputs,
             "running": self._running is not None,
             "i2t_headroom": {k: round(v, 6) for k, v in self.interlocks.headroom(now).items()},
-            "corners": dict(self.corners),
+            "corners": _public(self.corners),
             "pulses_played": self.pulses_played,
         }
         if self.plant is not None:
@@ -451,3 +477,8 @@ class RigController:
             out["plate_rotation_mrad"] = turn
             out["simulated_corners"] = self.plant.corners()
         return out
+
+
+def _public(corners: dict[str, str]) -> dict[str, str | None]:
+    """Corners as reported: ``None`` where a side is not known."""
+    return {a: known_corner(c) for a, c in corners.items()}

@@ -72,8 +72,8 @@ class SequenceSummary(BaseModel):
     peak_current_a: dict[str, float]
     i2t_headroom: dict[str, float] = Field(description="fraction of each coil's I²t budget left at its lowest")
     duty_peak: dict[str, float]
-    initial_corners: dict[str, str]
-    final_corners: dict[str, str]
+    initial_corners: dict[str, str | None] = Field(description="each MPM's corner before; null: not known")
+    final_corners: dict[str, str | None] = Field(description="each MPM's corner after; null: not known")
     outcome: str | None = Field(default=None, description="completed | aborted, after a run")
     plate: PlateMotion | None = None
     simulated_corners: dict[str, str] | None = None

@@ -1,4 +1,4 @@
-"""The sequence document: steps, pulses, ramps and waits (JSON; the REST API's schema too).
+"""The sequence document: steps, pulses, ramps, waits and homing (JSON; the REST API's schema too).
 
 ::
 
@@ -81,7 +81,25 @@ class WaitItem(_Item):
     ms: Millis
 
 
-Item = Annotated[StepItem | PulseItem | RampItem | WaitItem, Field(discriminator="type")]
+class HomeItem(_Item):
+    """Bring every MPM to ``corner``, one at a time, so the plate stays (as in a return phase).
+
+    Each MPM gets a return pulse along x towards the corner's x side, then one along y
+    towards its y side, each alone: the others hold the plate. Where an MPM already rests
+    the pulse pushes it against its wall and it does not move, so the item works whatever
+    the corners were — after a crash, when nobody knows them.
+    """
+
+    type: Literal["home"]
+    corner: Corner
+    #: Current of each pulse, A (seed 001 §5.2: 7 A gave the smallest return displacement, Fig. 12).
+    return_a: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)] = 7.0
+    #: Actuators in the order they are brought home (default: rig order).
+    return_order: list[str] | None = None
+
+
+AnyItem = StepItem | PulseItem | RampItem | WaitItem | HomeItem
+Item = Annotated[AnyItem, Field(discriminator="type")]
 
 
 class Sequence(BaseModel):
@@ -98,9 +116,7 @@ class Sequence(BaseModel):
 
     @field_validator("items")
     @classmethod
-    def _coil_lists_unique(
-        cls, v: list[StepItem | PulseItem | RampItem | WaitItem]
-    ) -> list[StepItem | PulseItem | RampItem | WaitItem]:
+    def _coil_lists_unique(cls, v: list[AnyItem]) -> list[AnyItem]:
         for item in v:
             coils = getattr(item, "coils", None)
             if coils is not None and len(set(coils)) != len(coils):

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqctl.config import Rig
+from daqctl.config import Rig, known_corner
 from daqctl.controller import RigController
 from daqctl.errors import PlanningError, Problem
 from daqctl.execution.cooling import run_cooled
@@ -281,7 +281,7 @@ def _merge(
     """One summary for every chunk played: sums, worst headroom and duty, first and last corners."""
     rig = controller.rig
     if not summaries:
-        corners = dict(controller.corners)
+        corners = {a: known_corner(c) for a, c in controller.corners.items()}  # None: not known
         return SequenceSummary(
             duration_s=0.0,
             samples_per_channel=0,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from daqctl.config import Rig
 from daqctl.errors import Problem
-from daqctl.sequence import PulseItem, RampItem, Sequence, StepItem, WaitItem
+from daqctl.sequence import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
 from daqctl.service.errors import SequenceTooLarge
 
 
@@ -39,6 +39,8 @@ def sequence_bounds(sequence: Sequence, n_actuators: int) -> tuple[float, int]:
         elif isinstance(item, RampItem | WaitItem):
             duration_ms += item.ms
             segments += 1
+        elif isinstance(item, HomeItem):  # up to an x and a y pulse per MPM (an unwired axis has none)
+            segments += 2 * n_actuators * settle_factor
     return duration_ms / 1000.0, segments
 
 

@@ -112,7 +112,7 @@ class ServiceStatus(BaseModel):
     running_duration_s: float | None = Field(default=None, description="device time the running job lasts")
     queue_length: int
     i2t_headroom: dict[str, float]
-    corners: dict[str, str]
+    corners: dict[str, str | None] = Field(description="each MPM's tracked corner; null: not known (after a crash)")
     pulses_played: int
     interlock_trips: int
     estops: int

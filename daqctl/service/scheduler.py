@@ -153,8 +153,8 @@ class Scheduler:
         rec = self.journal.recover()
         fault_reason = self.controller.interlocks.estop_reason  # a fault during the warm-up latched it
         self.recovery = rec
-        if rec.corners is not None and set(rec.corners) == set(self.controller.corners):
-            self.controller.corners = dict(rec.corners)
+        if rec.corners is not None and self.controller.restore_corners(rec.corners):
+            pass
         elif rec.corners is not None:
             log.warning(
                 "journal corners %s do not match rig %s; using the rig's",
@@ -167,6 +167,9 @@ class Scheduler:
         if fault_reason is not None and rec.estop_reason is None:
             self.journal.set_estop(self.controller.interlocks.estop_reason)
         if rec.unclean:
+            # The MPMs may have moved since their corners were stored: a step waits for a home.
+            self.controller.mark_corners_unknown()
+            self.journal.set_corners(self.controller.corners)
             self.controller.interlocks.latch_estop(RECOVERY_REASON)
             self.journal.set_estop(self.controller.interlocks.estop_reason)
             log.warning(

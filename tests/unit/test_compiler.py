@@ -289,3 +289,47 @@ def test_one_corner_rule_for_the_summary_and_the_next_sequence(rig_2x2: Rig) -> 
         # the next +x step therefore starts with individual repositioning pulses
         kinds = [x.kind for x in c.compile(seq(dict(STEP_X))).segments()]
         assert kinds[:4] == ["reposition"] * 4
+
+
+def test_home_brings_every_mpm_to_the_corner_one_pulse_at_a_time(rig_2x2: Rig) -> None:
+    c = compile_sequence(rig_2x2, seq({"type": "home", "corner": "x+y-"}, settle_ms=1))
+    pulses = [s for s in c.segments() if s.kind == "home"]
+    # an x and a y return pulse per MPM, each alone, towards the corner's sides, 7 A by default
+    assert [(s.actuator, s.coil_currents) for s in pulses] == [
+        (a, {f"{a}.{axis}": (i, i)}) for a in ("A1", "A2", "A3", "A4") for axis, i in (("x", 7.0), ("y", -7.0))
+    ]
+    assert [s.kind for s in c.segments()][:4] == ["home", "settle", "home", "settle"]
+    assert c.summary.pulse_count == 8 and c.summary.step_count == 0
+    unknown = {a: "x?y?" for a in rig_2x2.actuator_ids}
+    after = compile_sequence(rig_2x2, seq({"type": "home", "corner": "x+y-"}), unknown)
+    assert after.summary.final_corners == {a: "x+y-" for a in rig_2x2.actuator_ids}
+
+
+def test_a_step_needs_known_corners(rig_2x2: Rig) -> None:
+    unknown = {"A1": "x?y?", "A2": "x-y-", "A3": "x?y-", "A4": "x-y?"}
+    with pytest.raises(SequenceError) as e:
+        compile_sequence(rig_2x2, seq(STEP_X), unknown)
+    (p,) = e.value.problems
+    # A4 only lacks its y side, which the 1 A holding current needs
+    assert p.loc == "items[0]" and p.message.startswith("the corner of A1, A3, A4 is not known")
+    assert '{"type": "home", "corner": "x-y-"}' in p.message and "initial_corners" in p.message
+    # without holding the y side is not needed; a home or initial_corners makes the rest known
+    with pytest.raises(SequenceError, match="the corner of A1, A3 is not known"):
+        compile_sequence(rig_2x2, seq(dict(STEP_X, holding_a=0)), unknown)
+    compile_sequence(rig_2x2, seq({"type": "home", "corner": "x-y+"}, STEP_X), unknown)
+    given = {a: "x-y-" for a in rig_2x2.actuator_ids}
+    assert compile_sequence(rig_2x2, seq(STEP_X, initial_corners=given), unknown).summary.step_count == 1
+    # a raw pulse above the switching current makes its side known
+    pulses = [{"type": "pulse", "coils": [f"{a}.x", f"{a}.y"], "current_a": -7} for a in ("A1", "A3", "A4")]
+    compile_sequence(rig_2x2, seq(*pulses, STEP_X), unknown)
+
+
+def test_home_pulses_only_what_a_coil_can_move(rig_8: Rig, rig_series: Rig) -> None:
+    # conveyor-8: y coils unwired: only x pulses; the y side can only be the one the MPMs rest on
+    c = compile_sequence(rig_8, seq({"type": "home", "corner": "x+y-"}))
+    assert {next(iter(s.coil_currents)) for s in c.segments() if s.kind == "home"} == {f"A{i}.x" for i in range(1, 9)}
+    with pytest.raises(SequenceError, match=r"items\[0\]\.corner: A1 cannot be brought to y\+: it has no wired y coil"):
+        compile_sequence(rig_8, seq({"type": "home", "corner": "x+y+"}))
+    # coils in series cannot move one MPM alone: refused, naming the channel
+    with pytest.raises(SequenceError, match=r"channel ao0 drives A1\.x, A2\.x in series: this home pulse"):
+        compile_sequence(rig_series, seq({"type": "home", "corner": "x-y-"}))

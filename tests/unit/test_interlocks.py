@@ -13,7 +13,7 @@ import pytest
 from daqctl.compiler import compile_sequence
 from daqctl.config import Rig, load_rig_text
 from daqctl.controller import RigController
-from daqctl.errors import EStopLatched, InterlockTripped
+from daqctl.errors import EStopLatched, InterlockTripped, SequenceError
 from daqctl.interlocks import Interlocks
 from daqctl.player import play
 from daqctl.sequence import parse_sequence, parse_sequence_json
@@ -353,3 +353,22 @@ def test_checking_costs_segments_not_duration(sim: RigController) -> None:
     assert t_steps < 1.0 and t_wait < 1.0, (t_steps, t_wait)
     # continuous 3 A / 7 A stepping settles near its steady I²t: the whole hour is judged
     assert 0.3 < long.i2t_headroom["A1.x"] < 0.5
+
+
+def test_corners_unknown_after_a_crash_are_null_until_homed(rig_8: Rig) -> None:
+    from daqctl.backends import build_simulator
+
+    c = build_simulator(rig_8, physics=False)
+    with c:
+        c.mark_corners_unknown()
+        # conveyor-8's y coils are unwired: along y an MPM never leaves its side, so only x is unknown
+        assert set(c.corners.values()) == {"x?y-"}
+        assert c.status()["corners"] == {a: None for a in rig_8.actuator_ids}
+        with pytest.raises(SequenceError, match="home the MPMs first"):
+            c.run(seq(dict(STEP_X, holding_a=0.0, return_a=5.0, driving_a=5.0)))
+        s = c.run(seq({"type": "home", "corner": "x-y-"}, dict(STEP_X, holding_a=0.0, return_a=5.0, driving_a=5.0)))
+        assert s.initial_corners == {a: None for a in rig_8.actuator_ids}
+        assert s.final_corners == {a: "x-y-" for a in rig_8.actuator_ids} == c.status()["corners"]
+        assert not c.restore_corners({"A1": "x+y-"})  # another rig's (or a damaged) record is not taken
+        assert c.restore_corners({a: "x?y-" for a in rig_8.actuator_ids})
+        assert c.status()["corners"]["A1"] is None

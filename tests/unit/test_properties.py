@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from daqctl.backends import build_simulator
-from daqctl.config import Rig, load_rig, load_rig_text
+from daqctl.config import CORNERS, Rig, load_rig, load_rig_text
 from daqctl.errors import DaqctlError, InterlockTripped, SequenceError
 from daqctl.sequence import parse_sequence
 from tests.conftest import RIGS, SERIES_RIG
@@ -73,6 +73,7 @@ def items(coils: list[str]) -> st.SearchStrategy[dict[str, Any]]:
             lambda c, a, b, m: {"type": "ramp", "coils": c, "from_a": a, "to_a": b, "ms": m}, some, amps, amps, ms
         ),
         st.builds(lambda m: {"type": "wait", "ms": m}, ms),
+        st.builds(lambda c, r: {"type": "home", "corner": c, "return_a": r}, st.sampled_from(CORNERS), amps.map(abs)),
     )
 
 
