@@ -182,3 +182,20 @@ def test_doctor_and_probe_speak_tls_too(
     assert "(TLS) answers" in capsys.readouterr().out
     assert main(["sim-probe", "--grpc", tls_server.address, "--grpc-ca", str(pki.ca), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["outputs_v"]["ao0"] == 0.0
+
+
+def test_the_service_config_carries_the_tls_files(pki: Pki, tmp_path: Path) -> None:
+    from api.settings import ServiceSettings
+    from daqctl.errors import ConfigError
+
+    config = tmp_path / "service.toml"
+    config.write_text(
+        f'backend = "nidaqmx"\ngrpc = "rigpc:31763"\ngrpc_ca = "{pki.ca}"\n'
+        f'grpc_cert = "{pki.client_cert}"\ngrpc_key = "{pki.client_key}"\n'
+    )
+    link = ServiceSettings(config=config).grpc_link()
+    assert link is not None and link.address == "rigpc:31763" and link.tls is not None
+    assert (link.tls.ca_path, link.tls.cert_path, link.tls.key_path) == (pki.ca, pki.client_cert, pki.client_key)
+    with pytest.raises(ConfigError, match="grpc_cert and grpc_key go together"):
+        ServiceSettings(grpc="rigpc:31763", grpc_cert=pki.client_cert).grpc_link()
+    assert ServiceSettings(grpc="rigpc:31763").grpc_link() == type(link)("rigpc:31763")  # plain: no TLS
