@@ -21,6 +21,7 @@ const NEW_ITEM = {
   pulse: (coils) => ({ type: "pulse", coils: coils.slice(0, 1), current_a: 2, width_ms: 20 }),
   ramp: (coils) => ({ type: "ramp", coils: coils.slice(0, 1), from_a: 0, to_a: 2, ms: 40 }),
   wait: () => ({ type: "wait", ms: 50 }),
+  home: () => ({ type: "home", corner: "x-y-", return_a: 7 }),
 };
 
 // Field → [label, kind, extra]; kinds: num, int, axis, dir, bool, coils.
@@ -46,12 +47,16 @@ const FIELDS = {
     ["ms", "Duration (ms)", "num"],
   ],
   wait: [["ms", "Duration (ms)", "num"]],
+  home: [
+    ["corner", "Corner", "corner"],
+    ["return_a", "Return (A)", "num"],
+  ],
 };
 
 // "sequence.items[2].step.driving_a" / "items[2].driving_a" / "items[2]" / "pulse_ms" → where to show it.
 export function locate(loc) {
   const rest = String(loc || "").replace(/^(body\.)?(sequence\.)?/, "");
-  const m = /^items\[(\d+)\](?:\.(?:step|pulse|ramp|wait))?(?:\.([a-z_]+))?/.exec(rest);
+  const m = /^items\[(\d+)\](?:\.(?:step|pulse|ramp|wait|home))?(?:\.([a-z_]+))?/.exec(rest);
   if (m) return { item: Number(m[1]), field: m[2] || null };
   const top = /^([a-z_]+)/.exec(rest);
   if (top && ["name", "pulse_ms", "settle_ms", "initial_corners", "items"].includes(top[1])) return { item: null, field: top[1] };
@@ -192,7 +197,7 @@ export class Composer {
     const type = document.createElement("select");
     type.setAttribute("aria-label", `item ${i} type`);
     type.dataset.path = `items.${i}.type`;
-    for (const t of ["step", "pulse", "ramp", "wait"]) type.add(new Option(t, t, false, t === kind));
+    for (const t of ["step", "pulse", "ramp", "wait", "home"]) type.add(new Option(t, t, false, t === kind));
     if (!FIELDS[kind]) type.add(new Option(String(kind), String(kind), true, true));
     type.addEventListener("change", () => {
       this.doc.items[i] = NEW_ITEM[type.value](this.coils);
@@ -245,9 +250,9 @@ export class Composer {
       this.changed(false);
     };
     let input;
-    if (how === "axis" || how === "dir") {
+    if (how === "axis" || how === "dir" || how === "corner") {
       input = document.createElement("select");
-      const opts = how === "axis" ? ["x", "y"] : ["+", "-"];
+      const opts = how === "axis" ? ["x", "y"] : how === "dir" ? ["+", "-"] : ["x-y-", "x+y-", "x+y+", "x-y+"];
       for (const o of opts) input.add(new Option(o, o, false, item[key] === o));
       input.addEventListener("change", () => set(input.value));
     } else if (how === "bool") {

@@ -119,7 +119,9 @@ export class RigView {
       }, svg);
     }
     const listed = rig.actuators.map((a) => `${a.id} ${corners[a.id] ?? "unknown"}`).join(" · ");
-    this.cornersText.textContent = `Corners: ${listed}`;
+    const unknown = rig.actuators.some((a) => !/^x[+-]y[+-]$/.test(String(corners[a.id])));
+    this.cornersText.textContent = `Corners: ${listed}${unknown ? " — not known (after a crash): a step waits for a home item first" : ""}`;
+    this.cornersText.classList.toggle("why", unknown);
     if (st.plate_position_um) {
       const [x, y] = st.plate_position_um;
       this.plateText.classList.remove("muted");

@@ -283,6 +283,31 @@ def test_tablet_and_dark_mode_keep_the_estop_in_view(pages: Pages, web_server: L
     pages.shot(desk, "desktop-dark")
 
 
+def test_after_a_crash_the_corners_show_unknown_until_a_home_item_runs(
+    pages: Pages, web_server: LiveServer, clean: None
+) -> None:
+    """kill -9 the service (it restarts e-stop latched, corners forgotten): the page shows both, and a home item fixes them."""
+    web_server.kill9()
+    web_server.start()
+    page = pages.open()
+    sign_in(page)
+    expect(page.locator("#estop-state")).to_contain_text("LATCHED")
+    expect(page.locator("#corners-text")).to_contain_text("not known")
+    expect(page.locator('#rig-svg [data-actuator="A1"] .corner')).to_have_text("unknown")
+    pages.shot(page, "corners-unknown")
+    page.get_by_role("button", name="Reset e-stop…").click()
+    page.get_by_role("button", name="Reset the e-stop").click()
+    expect(page.locator("#estop-state")).to_have_text("E-stop clear")
+    page.locator("#json").fill('{"name": "home", "items": [{"type": "home", "corner": "x-y-"}]}')
+    expect(page.locator('[data-path="items.0.corner"]')).to_have_value("x-y-")
+    page.get_by_role("button", name="Validate").click()
+    expect(page.locator("#validation")).to_contain_text("Valid")
+    page.locator("#run").click()
+    expect(page.locator("#submitted p")).to_contain_text("succeeded", timeout=30_000)
+    expect(page.locator('#rig-svg [data-actuator="A1"] .corner')).to_have_text("x-y-")
+    expect(page.locator("#corners-text")).not_to_contain_text("not known")
+
+
 def test_the_page_says_when_the_stream_drops_and_reconnects(pages: Pages, web_server: LiveServer, clean: None) -> None:
     """The service restarts under an open page (last in the module: it restarts the shared server)."""
     page = pages.open()
