@@ -286,7 +286,7 @@ def test_tablet_and_dark_mode_keep_the_estop_in_view(pages: Pages, web_server: L
 def test_after_a_crash_the_corners_show_unknown_until_a_home_item_runs(
     pages: Pages, web_server: LiveServer, clean: None
 ) -> None:
-    """kill -9 the service (it restarts e-stop latched, corners forgotten): the page shows both, and a home item fixes them."""
+    """kill -9 the service (it restarts latched, corners forgotten): the page shows both; a home item fixes them."""
     web_server.kill9()
     web_server.start()
     page = pages.open()
