@@ -17,6 +17,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backend", choices=["sim", "nidaqmx"])
     p.add_argument("--host")
     p.add_argument("--port", type=int)
+    p.add_argument("--estop-port", type=int)
     p.add_argument("--state-dir")
     p.add_argument("--sim-speed", type=float)
     p.add_argument("--grpc")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from types import FrameType
@@ -21,6 +22,7 @@ from fastapi import FastAPI
 
 from api.container import Container, open_container
 from api.errors import install_error_handlers
+from api.estop_listener import SWITCH_INTERVAL_S, start_listener
 from api.metrics import Metrics
 from api.middleware import RequestMiddleware
 from api.routers import (
@@ -58,12 +60,20 @@ def create_app(settings: ServiceSettings) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         container = await open_container(settings)
+        try:
+            listener = await start_listener(settings, container, app.state.metrics, API_PREFIX)
+        except BaseException:
+            await container.close()
+            raise
         app.state.container = container
+        app.state.estop_listener = listener
         app.state.metrics.attach(container.scheduler)
         try:
             yield
         finally:
             app.state.container = None
+            listener.stop()
+            app.state.estop_listener = None
             await container.close()
             app.state.metrics.attach(None)
 
@@ -80,6 +90,7 @@ def create_app(settings: ServiceSettings) -> FastAPI:
     )
     app.state.settings = settings
     app.state.container = None
+    app.state.estop_listener = None
     app.state.metrics = Metrics()
     install_error_handlers(app)
     for r in (
@@ -92,6 +103,7 @@ def create_app(settings: ServiceSettings) -> FastAPI:
         jobs.router,
         trajectories.router,
         estop.router,
+        estop.reset_router,
         events.router,
     ):
         app.include_router(r, prefix=API_PREFIX)
@@ -144,6 +156,8 @@ class _Server(uvicorn.Server):
 def run(settings: ServiceSettings) -> int:
     """Serve until SIGTERM/SIGINT; returns the process exit code (0 clean, 2 bad config, 1 failed start)."""
     configure_logging(settings.log_level)
+    # A thread waiting for the interpreter lock (the e-stop listener's) gets it within this.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         load_rig(settings.rig_path)  # fail fast with the rig's own message, before binding a port
     except DaqctlError as e:

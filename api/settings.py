@@ -47,6 +47,14 @@ class ServiceSettings(BaseSettings):
     backend: Literal["sim", "nidaqmx"] = "sim"
     host: str = Field(default="127.0.0.1", description="bind address; 127.0.0.1 unless told otherwise")
     port: Annotated[int, Field(ge=0, le=65535)] = 8000
+    estop_port: Annotated[int, Field(ge=0, le=65535)] | None = Field(
+        default=None, description="the e-stop listener's port (default: port + 1; 0: any free port)"
+    )
+    estop_allow_origins: list[str] | None = Field(
+        default=None,
+        description="origins whose pages may call the e-stop listener (default: the main port's, "
+        "as http://127.0.0.1, http://localhost and http://<host>)",
+    )
     state_dir: Path = Field(default=Path("state"), description="journal, generated token")
     sim_speed: Annotated[float, Field(gt=0.0, le=1000.0, allow_inf_nan=False)] = Field(
         default=1.0, description="simulator: device seconds per wall second (1.0 = real time, as on the card)"
@@ -111,6 +119,12 @@ class ServiceSettings(BaseSettings):
             raise ConfigError("grpc_cert and grpc_key go together, and need grpc_ca", code="config.tls")
         tls = GrpcTls(self.grpc_ca, self.grpc_cert, self.grpc_key) if self.grpc_ca is not None else None
         return GrpcLink(self.grpc, tls=tls)
+
+    def resolved_estop_port(self) -> int:
+        """The e-stop listener's port: ``estop_port``, else the main port + 1 (any free port if that is 0)."""
+        if self.estop_port is not None:
+            return self.estop_port
+        return self.port + 1 if 0 < self.port < 65535 else 0
 
     def token_triples(self) -> list[tuple[str, Literal["viewer", "operator"], str]]:
         """Every configured token as ``(name, role, secret)``."""

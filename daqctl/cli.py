@@ -216,7 +216,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from api.settings import ServiceSettings
 
     overrides: dict[str, Any] = {}
-    keys = ("rig", "backend", "host", "port", "state_dir", "sim_speed", "grpc", "config")
+    keys = ("rig", "backend", "host", "port", "estop_port", "state_dir", "sim_speed", "grpc", "config")
     for key in (*keys, "grpc_ca", "grpc_cert", "grpc_key"):
         v = getattr(args, key, None)
         if v is not None:
@@ -347,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     take_over_arg(s)
     s.add_argument("--host")
     s.add_argument("--port", type=int)
+    s.add_argument("--estop-port", type=int, dest="estop_port", help="the e-stop listener (default: port + 1)")
     s.add_argument("--state-dir", dest="state_dir")
     s.add_argument("--sim-speed", type=float, dest="sim_speed")
     s.add_argument("--config", help="service config TOML (tokens, limits)")

@@ -23,11 +23,17 @@ Why it looks like this:
 * :meth:`Client.submit` always sends an ``Idempotency-Key`` (a new one unless
   given), so its one retry after a dropped connection cannot queue a job twice;
 * :meth:`Client.wait` follows the event stream instead of polling, and
-  re-reads the job after every (re)connect, so a missed event cannot hang it.
+  re-reads the job after every (re)connect, so a missed event cannot hang it;
+* :meth:`Client.estop` goes to the service's e-stop listener (``estop_url`` of
+  ``/health``, learnt by :meth:`Client.health` or on the first e-stop) on a
+  connection pool of its own, so it never waits behind this client's other
+  requests or the service's ordinary traffic; if that listener does not answer
+  it falls back to ``POST /api/v1/estop`` on the main port.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -185,15 +191,20 @@ class Client:
         *,
         timeout_s: float = 30.0,
         transport: httpx.BaseTransport | None = None,
+        estop_url: str | None = None,
     ) -> None:
         token = token if token is not None else os.environ.get("DAQCTL_API_TOKEN")
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.url = url.rstrip("/")
         self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout_s, transport=transport)
+        #: Where :meth:`estop` goes first (``None``: not learnt yet; see :meth:`health`).
+        self.estop_url = estop_url
+        self._estop_http = httpx.Client(headers=headers, timeout=timeout_s, transport=transport)
 
     def close(self) -> None:
-        """Close the connection pool."""
+        """Close the connection pools."""
         self._http.close()
+        self._estop_http.close()
 
     def __enter__(self) -> Client:
         return self
@@ -231,8 +242,11 @@ class Client:
     # ---- API ----------------------------------------------------------------------------
 
     def health(self) -> Health:
-        """Liveness (no token needed)."""
-        return Health.model_validate(self._request("GET", f"{API}/health").json())
+        """Liveness (no token needed); also learns the e-stop listener's URL for :meth:`estop`."""
+        h = Health.model_validate(self._request("GET", f"{API}/health").json())
+        if h.estop_url is not None:
+            self.estop_url = h.estop_url
+        return h
 
     def status(self) -> ServiceStatus:
         """Backend, rig, e-stop, running job, queue, I²t headroom, corners (and the plate in simulation)."""
@@ -282,8 +296,25 @@ class Client:
         return Job.model_validate(self._request("POST", f"{API}/jobs/{job_id}/cancel").json())
 
     def estop(self, reason: str | None = None) -> EStopResult:
-        """Latch the emergency stop: the running job is aborted, outputs zeroed, the queue failed."""
+        """Latch the emergency stop: the running job is aborted, outputs zeroed, the queue failed.
+
+        Sent to the e-stop listener (learnt from ``/health`` if not yet known), else to the main
+        port. Check ``outputs`` in the answer: ``"unknown"`` means the service could not confirm
+        0 V (the e-stop stays latched; use the hardware stop).
+        """
         body = {"reason": reason} if reason else None
+        if self.estop_url is None:
+            with contextlib.suppress(ApiError):  # no listener advertised or no answer: the main port below
+                self.health()
+        if self.estop_url is not None:
+            try:
+                r = self._estop_http.post(self.estop_url, json=body)
+            except httpx.TransportError:
+                pass  # the listener did not answer: try the main port
+            else:
+                if not r.is_success:
+                    raise _error_from(r)
+                return EStopResult.model_validate(r.json())
         return EStopResult.model_validate(self._request("POST", f"{API}/estop", json_body=body).json())
 
     def reset(self) -> ServiceStatus:

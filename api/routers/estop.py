@@ -8,7 +8,10 @@ from api.dependencies import OperatorDep, PrincipalDep, SchedulerDep
 from api.errors import ERROR_RESPONSES
 from daqctl.service.models import ErrorBody, EStopRequest, EStopResult, ServiceStatus
 
+#: ``POST /estop`` alone: the main port and the e-stop listener both serve it.
 router = APIRouter(prefix="/estop", tags=["estop"], responses=ERROR_RESPONSES)
+#: ``POST /estop/reset``: the main port only (a reset is no emergency).
+reset_router = APIRouter(prefix="/estop", tags=["estop"], responses=ERROR_RESPONSES)
 
 
 @router.post("", summary="Latch the e-stop: abort the running job, zero outputs, fail the queue")
@@ -17,7 +20,7 @@ async def estop(scheduler: SchedulerDep, principal: PrincipalDep, body: EStopReq
     return await scheduler.estop(body.reason if body is not None else None, principal=principal)
 
 
-@router.post(
+@reset_router.post(
     "/reset",
     summary="Clear the e-stop (operator); refused (409) until a zero succeeds",
     responses={409: {"model": ErrorBody, "description": "the outputs are not confirmed at 0 V"}},

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from importlib.metadata import PackageNotFoundError, version
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from daqctl.service.models import Health
 
@@ -18,7 +18,9 @@ def _version() -> str:
         return "0+unknown"
 
 
-@router.get("/health", summary="Liveness (no token needed)")
-async def health() -> Health:
-    """Answer as long as the event loop runs."""
-    return Health(version=_version())
+@router.get("/health", summary="Liveness (no token needed), and where to send an e-stop")
+async def health(request: Request) -> Health:
+    """Answer as long as the event loop runs; ``estop_url`` once the e-stop listener serves."""
+    listener = getattr(request.app.state, "estop_listener", None)
+    host = request.url.hostname or "127.0.0.1"
+    return Health(version=_version(), estop_url=listener.url(host) if listener is not None else None)

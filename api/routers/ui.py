@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-from fastapi import APIRouter, Path, Response
+from fastapi import APIRouter, Path, Request, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 router = APIRouter(include_in_schema=False)
@@ -51,19 +51,21 @@ def page_headers(extra_connect_src: str = "") -> dict[str, str]:
     }
 
 
-def _asset(name: str) -> Response:
+def _asset(name: str, extra_connect_src: str = "") -> Response:
     body = ASSETS.get(name)
     suffix = name[name.rfind(".") :] if "." in name else ""
     if body is None or suffix not in _MEDIA_TYPES:
         # The same answer as an unknown route (api.errors translates it).
         raise StarletteHTTPException(404, f"no file {name!r} in the web page")
-    return Response(body, media_type=_MEDIA_TYPES[suffix], headers=page_headers())
+    return Response(body, media_type=_MEDIA_TYPES[suffix], headers=page_headers(extra_connect_src))
 
 
 @router.get("/")
-async def index() -> Response:
-    """The control page (it signs in with a token, then talks to ``/api/v1``)."""
-    return _asset("index.html")
+async def index(request: Request) -> Response:
+    """The control page (it signs in with a token, then talks to ``/api/v1`` and the e-stop listener)."""
+    listener = getattr(request.app.state, "estop_listener", None)
+    estop_origin = listener.origin(request.url.hostname or "127.0.0.1") if listener is not None else ""
+    return _asset("index.html", estop_origin)
 
 
 @router.get("/ui/{name}")

@@ -360,14 +360,17 @@ class Journal:
 
     @staticmethod
     def _fail_queued(db: sqlite3.Connection, error: ErrorInfo) -> list[Job]:
-        """Inside a transaction on ``db``: every queued job to ``failed``, in submission order."""
-        ids = [str(r[0]) for r in db.execute("SELECT id FROM jobs WHERE state = 'queued' ORDER BY seq").fetchall()]
-        db.execute(
-            "UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued'",
+        """Inside a transaction on ``db``: every queued job to ``failed``, in submission order.
+
+        One statement (``RETURNING``): on the e-stop's path each statement is one more wait for
+        the interpreter lock under load.
+        """
+        rows = db.execute(
+            f"UPDATE jobs SET state = 'failed', finished_at = ?, error = ? WHERE state = 'queued' "
+            f"RETURNING seq, {_COLUMNS}",
             (utc_now(), error.model_dump_json()),
-        )
-        rows = [db.execute(f"SELECT {_COLUMNS} FROM jobs WHERE id = ?", (i,)).fetchone() for i in ids]
-        return [_row_job(r, with_sequence=False) for r in rows if r is not None]
+        ).fetchall()
+        return [_row_job(tuple(r[1:]), with_sequence=False) for r in sorted(rows, key=lambda r: int(r[0]))]
 
     def queued_ids(self) -> list[str]:
         """Ids of queued jobs in submission order."""

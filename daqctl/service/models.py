@@ -153,10 +153,15 @@ class EStopResult(BaseModel):
 
 
 class Health(BaseModel):
-    """Liveness."""
+    """Liveness, and the e-stop's own listener."""
 
     status: Literal["ok"] = "ok"
     version: str
+    estop_url: str | None = Field(
+        default=None,
+        description="POST the e-stop here: a listener of its own that never queues behind ordinary requests "
+        "(CORS allows the main port's page); POST /api/v1/estop on this port is the fallback",
+    )
 
 
 # ---- the payloads of ``GET /events`` (the ``data`` of each kind of event) -------------------

@@ -110,6 +110,7 @@ class LiveServer:
         env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
         env["DAQCTL_TOKENS"] = json.dumps([{"name": role, "role": role, "token": tok} for role, tok in TOKENS.items()])
         env["DAQCTL_SSE_KEEPALIVE_S"] = "1"
+        env["DAQCTL_ESTOP_PORT"] = "0"  # any free port: /health says which
         env.update(self.env_extra)
         self._log = self.log_path.open("a", encoding="utf-8")
         self.proc = subprocess.Popen(
@@ -270,6 +271,7 @@ class InProcessServer:
             state_dir=self.state_dir,
             sim_speed=self.sim_speed,
             sse_keepalive_s=1.0,
+            estop_port=0,
             tokens=[TokenConfig.model_validate({"name": r, "role": r, "token": t}) for r, t in TOKENS.items()],
         )
         app = create_app(settings)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import httpx
 import pytest
 
+from daqctl.client import ConflictError
 from tests.integration.conftest import TOKENS, LiveServer, step_sequence
 
 NONE, VIEWER, OPERATOR = None, "viewer", "operator"
@@ -77,7 +79,8 @@ def _tidy(server: LiveServer) -> None:
         if c.status().estop_latched:
             c.reset()
         for job in c.list_jobs(state="queued").jobs + c.list_jobs(state="running").jobs:
-            c.cancel(job.id)
+            with contextlib.suppress(ConflictError):  # it may finish between the list and the cancel
+                c.cancel(job.id)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and (c.status().running_job or c.status().queue_length):
             time.sleep(0.05)

@@ -1,0 +1,198 @@
+"""E-stop latency under load (not a test): a real uvicorn process on the simulator, loaded by ``wrk``.
+
+Prints the end-to-end latency of ``POST /api/v1/estop`` (request sent → answer read, the outputs
+confirmed at 0 V) on the e-stop listener (``estop_url`` of ``/health``) and on the main port:
+
+* idle;
+* while ``wrk`` keeps ``--connections`` (50) connections reading ``GET /api/v1/status``;
+* while a viewer's 1.7 MB validate (75 000 one-millisecond waits) is being parsed and checked;
+
+next to ``/status``'s own median under the same load (from ``wrk --latency``), and the ratios
+the issue sets: under load at most 3× idle and below ``/status``'s median.
+
+The load generator is external (``wrk``, C, its own process) so that it does not share the
+bench's interpreter. Debian: ``apt-get update && apt-get install -y wrk``.
+
+Usage: ``python bench/bench_estop.py [--samples 30] [--connections 50] [--threads 1]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+TOKEN = "bench-operator-token-0123456789"
+HEADERS = {"Authorization": f"Bearer {TOKEN}"}
+INSTALL = "apt-get update && apt-get install -y wrk"
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _estops(h: httpx.Client, url: str, n: int, gap_s: float = 0.05) -> list[float]:
+    """``n`` e-stops on one keep-alive connection; each answer must confirm 0 V."""
+    out = []
+    for _ in range(n):
+        t = time.perf_counter()
+        r = h.post(url, json={"reason": "bench"})
+        out.append(time.perf_counter() - t)
+        assert r.status_code == 200 and r.json()["outputs"] == "zero", r.text
+        time.sleep(gap_s)
+    return out
+
+
+def _wrk_median_ms(text: str) -> float:
+    """The 50 % line of ``wrk --latency``."""
+    m = re.search(r"^\s*50%\s+([\d.]+)(us|ms|s)\s*$", text, re.MULTILINE)
+    if m is None:
+        raise RuntimeError(f"no latency distribution in wrk's output:\n{text}")
+    value, unit = float(m.group(1)), m.group(2)
+    return value * {"us": 1e-3, "ms": 1.0, "s": 1e3}[unit]
+
+
+def _ms(xs: list[float]) -> str:
+    return f"median {statistics.median(xs) * 1e3:7.2f} ms  p90 {sorted(xs)[int(0.9 * (len(xs) - 1))] * 1e3:7.2f} ms"
+
+
+def _big_validate_body() -> bytes:
+    doc = {"sequence": {"items": [{"type": "wait", "ms": 1} for _ in range(75_000)]}}
+    return json.dumps(doc, separators=(",", ":")).encode()
+
+
+def bench(url: str, samples: int, connections: int, threads: int) -> None:
+    with httpx.Client(headers=HEADERS, timeout=60) as h:
+        listener = h.get(f"{url}/api/v1/health").json()["estop_url"]
+        main = f"{url}/api/v1/estop"
+        _estops(h, listener, 3)  # warm the connection and the path
+        idle = _estops(h, listener, samples)
+        idle_main = _estops(h, main, samples)
+        print(f"e-stop idle, listener        {_ms(idle)}")
+        print(f"e-stop idle, main port       {_ms(idle_main)}")
+
+        duration_s = max(8, int(samples * 0.12) * 2 + 4)
+        wrk = subprocess.Popen(
+            [
+                "wrk",
+                f"-t{threads}",
+                f"-c{connections}",
+                f"-d{duration_s}s",
+                "--latency",
+                "-H",
+                f"Authorization: Bearer {TOKEN}",
+                f"{url}/api/v1/status",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        try:
+            time.sleep(1.0)  # let the load settle
+            loaded = _estops(h, listener, samples)
+            loaded_main = _estops(h, main, samples)
+            out, _ = wrk.communicate(timeout=duration_s + 30)
+        finally:
+            if wrk.poll() is None:
+                wrk.kill()
+                wrk.wait(10)
+        status_ms = _wrk_median_ms(out)
+        rps = re.search(r"Requests/sec:\s+([\d.]+)", out)
+        rate = rps.group(1) if rps else "?"
+        print(f"GET /status under wrk -c{connections}: median {status_ms:7.2f} ms  ({rate} req/s)")
+        print(f"e-stop under load, listener  {_ms(loaded)}")
+        print(f"e-stop under load, main port {_ms(loaded_main)}")
+        ratio = statistics.median(loaded) / statistics.median(idle)
+        vs_status = statistics.median(loaded) * 1e3 / status_ms
+        print(
+            f"listener under load / idle: {ratio:.2f}x (limit 3x)   "
+            f"listener under load / /status median: {vs_status:.2f}x (limit 1x)   "
+            f"{'OK' if ratio <= 3 and vs_status < 1 else 'NOT MET'}"
+        )
+
+        # A viewer's 1.7 MB validate, sent again and again while e-stops are timed.
+        body = _big_validate_body()
+        stop = threading.Event()
+        validations: list[float] = []
+
+        def validate_loop() -> None:
+            with httpx.Client(headers={**HEADERS, "Content-Type": "application/json"}, timeout=120) as v:
+                while not stop.is_set():
+                    t = time.perf_counter()
+                    r = v.post(f"{url}/api/v1/sequences/validate", content=body)
+                    validations.append(time.perf_counter() - t)
+                    assert r.status_code == 200, r.text[:300]
+
+        th = threading.Thread(target=validate_loop, daemon=True)
+        th.start()
+        time.sleep(0.3)
+        during = _estops(h, listener, samples, gap_s=0.1)
+        stop.set()
+        th.join(120)
+        print(
+            f"e-stop during 1.7 MB validates ({len(body) / 1e6:.2f} MB, {len(validations)} done, median "
+            f"{statistics.median(validations):.2f} s each), listener  {_ms(during)}  "
+            f"({statistics.median(during) / statistics.median(idle):.2f}x idle, limit 3x)"
+        )
+        h.post(f"{url}/api/v1/estop/reset")
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--samples", type=int, default=30)
+    p.add_argument("--connections", type=int, default=50)
+    p.add_argument("--threads", type=int, default=1, help="wrk threads (the machine's cores are shared)")
+    args = p.parse_args()
+    if shutil.which("wrk") is None:
+        print(f"wrk (the external load generator) is not installed: {INSTALL}", file=sys.stderr)
+        return 2
+    port = _port()
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
+        env.update(DAQCTL_API_TOKEN=TOKEN, DAQCTL_LOG_LEVEL="warning", DAQCTL_ESTOP_PORT="0")
+        log = open(Path(tmp) / "server.log", "w")  # noqa: SIM115 - closed in finally, after the process
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state", "--sim-speed", "5"],
+            cwd=ROOT,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        try:
+            url = f"http://127.0.0.1:{port}"
+            for _ in range(600):
+                try:
+                    if httpx.get(f"{url}/api/v1/health", timeout=1).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    time.sleep(0.1)
+            else:
+                print("server did not start", file=sys.stderr)
+                return 1
+            print(json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], "wrk_threads": args.threads}))
+            bench(url, args.samples, args.connections, args.threads)
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
+            log.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

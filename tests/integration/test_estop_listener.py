@@ -1,0 +1,80 @@
+"""The e-stop's own listener: advertised by /health, callable from the page's origin, never behind ordinary traffic."""
+
+from __future__ import annotations
+
+import httpx
+
+from daqctl.client import Client
+from tests.integration.conftest import TOKENS, LiveServer
+
+
+def estop_url(srv: LiveServer) -> str:
+    url = httpx.get(f"{srv.url}/api/v1/health", timeout=10).json()["estop_url"]
+    assert isinstance(url, str)
+    return url
+
+
+def test_health_advertises_the_listener_and_it_latches(server: LiveServer) -> None:
+    url = estop_url(server)
+    assert url.startswith("http://127.0.0.1:") and url.endswith("/api/v1/estop") and not url.startswith(server.url)
+    with httpx.Client(timeout=10) as h:
+        assert h.post(url, json={"reason": "listener"}).status_code == 401  # the same tokens as the main port
+        r = h.post(url, json={"reason": "listener"}, headers=server.headers("viewer"))
+        assert r.status_code == 200, r.text
+        assert r.json()["latched"] and r.json()["outputs"] == "zero"
+        # only the e-stop is served there: a reset is the main port's
+        reset_there = url.removesuffix("/estop") + "/estop/reset"
+        assert h.post(reset_there, headers=server.headers("operator")).status_code in (404, 405)
+    with server.client() as c:
+        st = c.status()
+        assert st.estop_latched and st.estop_reason == "listener"
+        c.reset()
+
+
+def test_the_page_origin_may_call_the_listener(server: LiveServer) -> None:
+    url = estop_url(server)
+    page = server.url  # the page is served from the main port: another origin than the listener
+    with httpx.Client(timeout=10) as h:
+        pre = h.options(
+            url,
+            headers={
+                "Origin": page,
+                "Access-Control-Request-Method": "POST",
+                "Access-Control-Request-Headers": "authorization, content-type",
+            },
+        )
+        assert pre.status_code == 200
+        assert pre.headers["access-control-allow-origin"] == page
+        assert "POST" in pre.headers["access-control-allow-methods"]
+        assert {"authorization", "content-type"} <= {
+            x.strip().lower() for x in pre.headers["access-control-allow-headers"].split(",")
+        }
+        assert int(pre.headers["access-control-max-age"]) >= 60
+        foreign = h.options(
+            url, headers={"Origin": "http://evil.example:8000", "Access-Control-Request-Method": "POST"}
+        )
+        assert "access-control-allow-origin" not in foreign.headers
+        r = h.post(url, headers={"Origin": page, **server.headers("viewer")})
+        assert r.status_code == 200 and r.headers["access-control-allow-origin"] == page
+    # the page's Content-Security-Policy lets it connect there
+    csp = httpx.get(f"{server.url}/", timeout=10).headers["content-security-policy"]
+    connect = next(d for d in csp.split(";") if d.strip().startswith("connect-src"))
+    assert url.removesuffix("/api/v1/estop") in connect
+    with server.client() as c:
+        c.reset()
+
+
+def test_the_client_sends_its_estop_to_the_listener(server: LiveServer) -> None:
+    url = estop_url(server)
+    # The main port given to this client answers nothing: only the listener can latch the e-stop.
+    with Client("http://127.0.0.1:9", TOKENS["viewer"], estop_url=url, timeout_s=5) as c:
+        assert c.estop("from the client").latched
+    with server.client() as c:
+        assert c.status().estop_reason == "from the client"
+        c.reset()
+    # and a client learns the URL from /health by itself
+    with server.client("viewer") as v:
+        v.estop("learnt")
+        assert v.estop_url == url
+    with server.client() as c:
+        c.reset()
