@@ -12,6 +12,7 @@ import re
 import time
 from typing import Any
 
+import httpx
 import pytest
 from playwright.sync_api import Page, expect
 
@@ -160,7 +161,11 @@ def test_estop_during_a_long_sequence_latches_disables_play_and_reset_restores(
     expect(page.locator("#running")).to_contain_text("Playing", timeout=20_000)
     pages.shot(page, "playing")
     job_id = page.locator("#submitted p").get_attribute("data-job")
-    page.get_by_role("button", name=re.compile("EMERGENCY STOP")).click()
+    estop_url = httpx.get(f"{web_server.url}/api/v1/health").json()["estop_url"]
+    assert estop_url and not estop_url.startswith(web_server.url + "/")  # a listener of its own
+    with page.expect_response(lambda r: r.request.method == "POST" and r.url.endswith("/api/v1/estop")) as sent:
+        page.get_by_role("button", name=re.compile("EMERGENCY STOP")).click()
+    assert sent.value.url == estop_url and sent.value.status == 200  # the page used the fast path
     expect(page.locator("#estop-state")).to_contain_text("LATCHED")
     expect(page.locator("#latch-banner")).to_be_visible()
     expect(page.locator("#submitted p")).to_contain_text("failed", timeout=10_000)
