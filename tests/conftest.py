@@ -65,6 +65,31 @@ def private_lock_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]
         os.environ["DAQCTL_LOCK_DIR"] = old
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_once(private_lock_dir: None) -> None:
+    """Compile every numba kernel once (physics, interlock scan, A*) before any test starts a server.
+
+    Numba keeps what it compiles in an on-disk cache beside the sources; every ``daqctl serve``
+    or ``sim-grpc-server`` a test starts is a new process that loads it from there. On a fresh
+    checkout the first such process would otherwise compile the kernels itself, inside its
+    start-up deadline: tens of seconds on a loaded 2-core machine. Warm, this costs ~1 s.
+    """
+    from daqctl.planner import Planner, Trajectory, plate_start_um
+    from daqctl.planner.table import resolve_step_table
+    from daqctl.sequence import parse_sequence
+
+    warm_up = parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]})
+    for name in ("daa-2x2", "conveyor-8"):
+        path = RIGS / f"{name}.toml"
+        rig = load_rig(path)
+        with build_simulator(rig) as controller:
+            controller.run(warm_up)
+        if name == "daa-2x2":
+            start = plate_start_um(rig)
+            planner = Planner(resolve_step_table(rig, path), rig)
+            planner.plan(Trajectory(start_um=start, targets_um=[start], safety_margin_um=0.0))
+
+
 @pytest.fixture(scope="session")
 def rig_2x2() -> Rig:
     return load_rig(RIGS / "daa-2x2.toml")
