@@ -25,7 +25,9 @@ export function ticks(lo, hi, count = 5) {
 
 export function fmt(v, digits = 3) {
   if (v === null || v === undefined || Number.isNaN(v)) return "—";
-  return Number(v).toPrecision(digits).replace(/\.?0+(e|$)/, "$1");
+  const s = Number(v).toPrecision(digits);
+  if (s.includes("e")) return String(Number(s)); // 1.200e+4 → 12000
+  return s.includes(".") ? s.replace(/\.?0+$/, "") : s; // 2.500 → 2.5, but 2000 stays 2000
 }
 
 export function text(parent, x, y, str, attrs = {}) {

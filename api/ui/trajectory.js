@@ -94,6 +94,8 @@ export class TrajectoryView {
           <div><strong>Obstacles</strong> <button type="button" class="link" id="traj-clear-obstacles">clear</button><ol id="traj-obstacles" class="traj-list"></ol></div>
           <label>Safety margin (µm) <input id="traj-margin" type="number" step="any" min="0" value="1000"></label>
           <label>Holding (A) <input id="traj-holding" type="number" step="any" min="0" value="1"></label>
+          <label title="closed loop: measure the position after every N steps and plan the rest from there">Re-plan every
+            <input id="traj-replan" type="number" step="1" min="1" placeholder="never"> steps</label>
           <label>Object footprint (µm) <input id="traj-ow" type="number" step="any" min="0" placeholder="rig's" aria-label="object width (µm)">
             × <input id="traj-oh" type="number" step="any" min="0" placeholder="rig's" aria-label="object height (µm)"></label>
           <div class="actions">
@@ -129,7 +131,7 @@ export class TrajectoryView {
       this.obstacles.push({ rect_um: [Math.min(v[0], v[2]), Math.min(v[1], v[3]), Math.max(v[0], v[2]), Math.max(v[1], v[3])] });
       this.changed();
     });
-    for (const id of ["#traj-margin", "#traj-holding", "#traj-ow", "#traj-oh"]) $(id).addEventListener("input", () => this.changed());
+    for (const id of ["#traj-margin", "#traj-holding", "#traj-ow", "#traj-oh", "#traj-replan"]) $(id).addEventListener("input", () => this.changed());
     $("#traj-plan").addEventListener("click", () => this.doPlan());
     $("#traj-run").addEventListener("click", () => this.doRun());
     this.svg.addEventListener("pointerdown", (e) => this.pointerDown(e));
@@ -156,6 +158,7 @@ export class TrajectoryView {
     };
     // the start is the plate's position, which the service knows; the footprint the rig's unless given
     if ($("#traj-ow").value !== "" && $("#traj-oh").value !== "") d.object_um = [num("#traj-ow"), num("#traj-oh")];
+    if ($("#traj-replan").value !== "") d.replan_every_steps = num("#traj-replan");
     return d;
   }
 

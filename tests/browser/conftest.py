@@ -138,6 +138,8 @@ class Pages:
     def shot(self, page: Page, state: str, *, full_page: bool = False) -> Path:
         SHOTS.mkdir(parents=True, exist_ok=True)
         path = SHOTS / f"{self.name}--{state}.png"
+        if full_page:  # from the top, so the sticky bar is where a reader expects it
+            page.evaluate("window.scrollTo(0, 0)")
         page.screenshot(path=str(path), full_page=full_page)
         return path
 
