@@ -77,6 +77,13 @@ async def open_container(settings: ServiceSettings) -> Container:
         owner_journal=journal,
     )
     bus = EventBus()
+    trajectories = TrajectoryService.for_rig(
+        controller,
+        settings.rig_path,
+        step_table=settings.step_table,
+        position_timeout_s=settings.position_timeout_s,
+        posted=settings.positions == "posted",
+    )
     scheduler = Scheduler(
         controller,
         journal,
@@ -89,11 +96,9 @@ async def open_container(settings: ServiceSettings) -> Container:
             cancel_wait_s=settings.cancel_wait_s,
             estop_zero_wait_s=settings.estop_zero_wait_s,
         ),
+        trajectories=trajectories,
     )
     auth = build_auth(settings)
-    trajectories = TrajectoryService.for_rig(
-        controller, settings.rig_path, step_table=settings.step_table, position_timeout_s=settings.position_timeout_s
-    )
     # On the simulator, play 10 ms of 0 A once so its physics is compiled before the first job.
     warm_up = (
         parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]})

@@ -16,7 +16,7 @@ from daqctl.jsonio import loads_strict
 from daqctl.service.auth import Principal
 from daqctl.service.errors import NotReady
 from daqctl.service.events import EventBus
-from daqctl.service.models import JobRequest, PlanRequest
+from daqctl.service.models import JobRequest, PlanRequest, PositionRequest, SubmitRequest
 from daqctl.service.scheduler import Scheduler
 from daqctl.service.trajectories import TrajectoryService
 
@@ -75,6 +75,15 @@ def get_operator(principal: PrincipalDep) -> Principal:
 OperatorDep = Annotated[Principal, Depends(get_operator)]
 
 
+def get_camera(principal: PrincipalDep) -> Principal:
+    """A token that may post positions: the camera role, or an operator."""
+    principal.require("camera")
+    return principal
+
+
+CameraDep = Annotated[Principal, Depends(get_camera)]
+
+
 def get_metrics(request: Request) -> Metrics:
     """The app's metrics registry."""
     metrics: Metrics = request.app.state.metrics
@@ -101,6 +110,19 @@ async def get_job_request(request: Request, body: Annotated[JobRequest, Body()])
 JobRequestDep = Annotated[JobRequest, Depends(get_job_request)]
 
 
+async def get_submit_request(request: Request, body: Annotated[SubmitRequest, Body()]) -> SubmitRequest:
+    """``POST /jobs``: a sequence or a trajectory document, strictly (as :func:`get_job_request`)."""
+    raw = await request.body()
+    loads_strict(raw, "request body")  # duplicate keys, NaN/Infinity: refused, located
+    try:
+        return SubmitRequest.model_validate_json(raw, strict=True)
+    except ValidationError as e:
+        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+
+
+SubmitRequestDep = Annotated[SubmitRequest, Depends(get_submit_request)]
+
+
 def get_trajectories(container: ContainerDep) -> TrajectoryService:
     """Planning and trajectory jobs on this rig (its step table)."""
     return container.trajectories
@@ -120,3 +142,16 @@ async def get_plan_request(request: Request, body: Annotated[PlanRequest, Body()
 
 
 PlanRequestDep = Annotated[PlanRequest, Depends(get_plan_request)]
+
+
+async def get_position_request(request: Request, body: Annotated[PositionRequest, Body()]) -> PositionRequest:
+    """``POST /positions``: ``{"position_um": [x, y]}``, strictly."""
+    raw = await request.body()
+    loads_strict(raw, "request body")
+    try:
+        return PositionRequest.model_validate_json(raw, strict=True)
+    except ValidationError as e:
+        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+
+
+PositionRequestDep = Annotated[PositionRequest, Depends(get_position_request)]

@@ -33,7 +33,7 @@ class TokenConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: Annotated[str, Field(min_length=1, max_length=100)]
-    role: Literal["viewer", "operator"]
+    role: Literal["viewer", "camera", "operator"]
     token: Annotated[SecretStr, Field(min_length=16)]
 
 
@@ -79,6 +79,9 @@ class ServiceSettings(BaseSettings):
     step_table: Path | None = Field(default=None, description="trajectory step table CSV (default: the rig's)")
     position_timeout_s: Annotated[float, Field(gt=0.0, le=600.0)] = Field(
         default=5.0, description="closed loop: how long to wait for a fresh POST /positions"
+    )
+    positions: Literal["auto", "posted"] = Field(
+        default="auto", description="closed loops: auto = the simulator's camera if any, else POST /positions"
     )
     sse_keepalive_s: Annotated[float, Field(gt=0.0, le=300.0)] = 15.0
     sse_max_stream_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = Field(
@@ -126,9 +129,9 @@ class ServiceSettings(BaseSettings):
             return self.estop_port
         return self.port + 1 if 0 < self.port < 65535 else 0
 
-    def token_triples(self) -> list[tuple[str, Literal["viewer", "operator"], str]]:
+    def token_triples(self) -> list[tuple[str, Literal["viewer", "camera", "operator"], str]]:
         """Every configured token as ``(name, role, secret)``."""
-        out: list[tuple[str, Literal["viewer", "operator"], str]] = [
+        out: list[tuple[str, Literal["viewer", "camera", "operator"], str]] = [
             (t.name, t.role, t.token.get_secret_value()) for t in self.tokens
         ]
         if self.api_token is not None and self.api_token.get_secret_value():

@@ -45,8 +45,19 @@ from typing import Any
 
 import httpx
 
-from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, OutputsUnknown, Problem, SequenceError
+from daqctl.errors import (
+    DaqctlError,
+    DaqError,
+    EStopLatched,
+    InterlockTripped,
+    OutputsUnknown,
+    PlanningError,
+    Problem,
+    SequenceError,
+)
 from daqctl.models import SequenceSummary
+from daqctl.planner.models import Plan
+from daqctl.planner.trajectory import Trajectory
 from daqctl.sequence import Sequence
 from daqctl.service.models import (
     TERMINAL_STATES,
@@ -72,6 +83,7 @@ __all__ = [
     "ResetRefused",
     "SequenceRejected",
     "ServiceUnreachable",
+    "TrajectoryRejected",
 ]
 
 API = "/api/v1"
@@ -98,6 +110,10 @@ class ConflictError(ApiError):
 
 class SequenceRejected(ApiError, SequenceError):
     """422: the sequence document is invalid, too large, or does not compile on this rig."""
+
+
+class TrajectoryRejected(ApiError, PlanningError):
+    """422: the trajectory cannot be planned (an unreachable target, named with what blocks it; no step table)."""
 
 
 class InterlockRefused(ApiError, InterlockTripped):
@@ -161,11 +177,19 @@ def _error_from(response: httpx.Response) -> ApiError:
         cls = ConflictError
     elif status == 422 and code.startswith("interlock."):
         cls = InterlockRefused
+    elif status == 422 and code.startswith(("trajectory.", "step_table.")):
+        cls = TrajectoryRejected
     elif status in (400, 413, 422):
         cls = SequenceRejected
     elif status == 503:
         cls = ServiceUnavailable
     return cls(message, problems, code=code, status_code=status)
+
+
+def _trajectory(trajectory: Trajectory | Mapping[str, Any] | None) -> dict[str, Any]:
+    if isinstance(trajectory, Trajectory):
+        return trajectory.model_dump(mode="json", exclude_none=True)
+    return dict(trajectory or {})
 
 
 def _document(sequence: Sequence | Mapping[str, Any]) -> dict[str, Any]:
@@ -261,20 +285,41 @@ class Client:
         r = self._request("POST", f"{API}/sequences/validate", json_body={"sequence": _document(sequence)})
         return SequenceSummary.model_validate(r.json())
 
-    def submit(self, sequence: Sequence | Mapping[str, Any], *, idempotency_key: str | None = None) -> JobAccepted:
-        """Queue a sequence; the job is in the service's journal when this returns.
+    def plan(self, trajectory: Trajectory | Mapping[str, Any]) -> Plan:
+        """Plan a trajectory on the service (steps, currents, predicted positions, the sequence); nothing played.
+
+        Raises:
+            TrajectoryRejected: an unreachable target (the problem names it and what blocks it), a bad document.
+            InterlockRefused: the planned sequence would trip an interlock now.
+        """
+        r = self._request("POST", f"{API}/trajectories/plan", json_body={"trajectory": _trajectory(trajectory)})
+        return Plan.model_validate(r.json())
+
+    def submit(
+        self,
+        sequence: Sequence | Mapping[str, Any] | None = None,
+        *,
+        trajectory: Trajectory | Mapping[str, Any] | None = None,
+        idempotency_key: str | None = None,
+    ) -> JobAccepted:
+        """Queue a sequence or a trajectory; the job is in the service's journal when this returns.
 
         Args:
             sequence: A :class:`Sequence` or its JSON document.
+            trajectory: Instead of a sequence, a :class:`Trajectory` or its document: planned now
+                and again when it runs; its summary carries ``trajectory`` (positions step by step).
             idempotency_key: Submitting again with the same key and body returns the same job;
                 by default a fresh key is made, which also makes the one retry after a dropped
                 connection safe.
         """
+        if (sequence is None) == (trajectory is None):
+            raise ValueError("give exactly one of sequence or trajectory")
+        body = {"sequence": _document(sequence)} if sequence is not None else {"trajectory": _trajectory(trajectory)}
         key = idempotency_key or uuid.uuid4().hex
         r = self._request(
             "POST",
             f"{API}/jobs",
-            json_body={"sequence": _document(sequence)},
+            json_body=body,
             headers={"Idempotency-Key": key},
             retries=1,
         )

@@ -34,6 +34,7 @@ from daqctl.service.models import (
     JobEvent,
     OutputsEvent,
     ServiceStatus,
+    TrajectoryEvent,
 )
 from daqctl.service.scheduler import Scheduler
 
@@ -49,6 +50,7 @@ EVENT_KINDS: dict[str, tuple[type[BaseModel], bool]] = {
     "estop_reset": (EStopResetEvent, True),
     "outputs": (OutputsEvent, True),
     "interlock": (InterlockEvent, True),
+    "trajectory": (TrajectoryEvent, True),
     "status": (ServiceStatus, False),
 }
 

@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Response
 
-from api.dependencies import JobRequestDep, OperatorDep, SchedulerDep, ViewerDep
+from api.dependencies import OperatorDep, SchedulerDep, SubmitRequestDep, ViewerDep
 from api.errors import ERROR_RESPONSES
 from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobState
 
@@ -28,7 +28,7 @@ IdempotencyKey = Annotated[
 @router.post(
     "",
     status_code=202,
-    summary="Queue a sequence (committed to the journal before the 202)",
+    summary="Queue a sequence or a trajectory (committed to the journal before the 202)",
     responses={
         409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
         429: {"model": ErrorBody, "description": "queue full"},
@@ -36,13 +36,16 @@ IdempotencyKey = Annotated[
 )
 async def submit_job(
     principal: OperatorDep,
-    body: JobRequestDep,
+    body: SubmitRequestDep,
     response: Response,
     scheduler: SchedulerDep,
     idempotency_key: IdempotencyKey = None,
 ) -> JobAccepted:
-    """Check the sequence now (it is checked again right before it plays) and queue it."""
-    job, created = await scheduler.submit(body.sequence, principal=principal, idempotency_key=idempotency_key)
+    """Check the sequence now (it is checked again right before it plays) and queue it; a trajectory is
+    planned now (an unreachable target is a 422) and again when it runs, from where the object is then."""
+    job, created = await scheduler.submit(
+        body.sequence, trajectory=body.trajectory, principal=principal, idempotency_key=idempotency_key
+    )
     response.headers["Location"] = f"/api/v1/jobs/{job.id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"

@@ -17,7 +17,12 @@ from pathlib import Path
 from daqctl.service.errors import Forbidden, Unauthenticated
 from daqctl.service.models import Role
 
-_RANK: dict[str, int] = {"viewer": 0, "operator": 1}
+#: What each role may do: a camera reads and posts positions (nothing else); an operator may do it all.
+_GRANTS: dict[str, frozenset[str]] = {
+    "viewer": frozenset({"viewer"}),
+    "camera": frozenset({"viewer", "camera"}),
+    "operator": frozenset({"viewer", "camera", "operator"}),
+}
 
 
 @dataclass(frozen=True)
@@ -28,8 +33,8 @@ class Principal:
     role: Role
 
     def require(self, role: Role) -> None:
-        """Raise :class:`Forbidden` unless this principal has ``role`` (operator includes viewer)."""
-        if _RANK[self.role] < _RANK[role]:
+        """Raise :class:`Forbidden` unless this principal has ``role`` (operator includes the others)."""
+        if role not in _GRANTS[self.role]:
             raise Forbidden(f"this needs the {role} role; token {self.name!r} is a {self.role}", code="auth.forbidden")
 
 

@@ -394,6 +394,13 @@ class Journal:
         return doc
 
 
+def _document(doc: dict[str, Any] | None) -> dict[str, Any]:
+    """The stored document as the job's ``sequence`` or, for a trajectory job, its ``trajectory``."""
+    if doc is not None and set(doc) == {"trajectory"}:
+        return {"sequence": None, "trajectory": doc["trajectory"]}
+    return {"sequence": doc}
+
+
 def _row_job(row: tuple[Any, ...], *, with_sequence: bool) -> Job:
     (job_id, state, name, sequence, key, by, created, started, finished, summary, error) = row
     return Job.model_validate(
@@ -408,7 +415,7 @@ def _row_job(row: tuple[Any, ...], *, with_sequence: bool) -> Job:
             "finished_at": finished,
             "summary": json.loads(summary) if summary else None,
             "error": json.loads(error) if error else None,
-            "sequence": json.loads(sequence) if with_sequence else None,
+            **_document(json.loads(sequence) if with_sequence else None),
         }
     )
 

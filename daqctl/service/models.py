@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from daqctl.errors import DaqctlError
 from daqctl.models import Located, SequenceSummary
@@ -15,7 +15,7 @@ from daqctl.sequence import Sequence
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
 #: States a job never leaves.
 TERMINAL_STATES: frozenset[str] = frozenset({"succeeded", "failed", "cancelled", "interrupted"})
-Role = Literal["viewer", "operator"]
+Role = Literal["viewer", "camera", "operator"]
 
 
 class ErrorInfo(BaseModel):
@@ -51,6 +51,21 @@ class JobRequest(BaseModel):
     sequence: Sequence
 
 
+class SubmitRequest(BaseModel):
+    """``POST /jobs``: exactly one of a sequence document or a trajectory document."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    sequence: Sequence | None = None
+    trajectory: Trajectory | None = None
+
+    @model_validator(mode="after")
+    def _exactly_one(self) -> SubmitRequest:
+        if (self.sequence is None) == (self.trajectory is None):
+            raise ValueError("give exactly one of sequence or trajectory")
+        return self
+
+
 class PlanRequest(BaseModel):
     """``POST /trajectories/plan``: one trajectory document."""
 
@@ -82,6 +97,9 @@ class Job(BaseModel):
     )
     error: ErrorInfo | None = None
     sequence: dict[str, Any] | None = Field(default=None, description="the submitted document (GET /jobs/{id})")
+    trajectory: dict[str, Any] | None = Field(
+        default=None, description="a trajectory job's submitted trajectory document (GET /jobs/{id})"
+    )
 
 
 class JobList(BaseModel):
@@ -165,6 +183,39 @@ class Health(BaseModel):
 
 
 # ---- the payloads of ``GET /events`` (the ``data`` of each kind of event) -------------------
+
+
+class TrajectoryEvent(BaseModel):
+    """``event: trajectory``: a trajectory job played one more step (predicted and measured position)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    job_id: str
+    step: int = Field(description="steps played so far (1 = the first)")
+    steps_total: int = Field(description="played + still planned (a closed loop's re-plans change it)")
+    target: int = Field(description="index in targets_um the step heads to")
+    predicted_um: list[float] = Field(description="[x, y] where the plan expected the object after it")
+    measured_um: list[float] | None = Field(description="[x, y] the simulated plate after it (null on a real rig)")
+
+
+class PositionRequest(BaseModel):
+    """``POST /positions``: the object's centre as a camera process measured it, µm in the array's frame."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    position_um: tuple[
+        Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False)],
+        Annotated[float, Field(ge=-1e7, le=1e7, allow_inf_nan=False)],
+    ]
+
+
+class PositionReport(BaseModel):
+    """The last known position of the object."""
+
+    position_um: list[float] | None = Field(description="null: none known yet")
+    by: str | None = Field(default=None, description="simulated camera, or the token that posted it")
+    age_s: float | None = Field(default=None, description="seconds since it was taken")
+    source: Literal["simulated camera", "posted"] = Field(description="what closed loops use on this service")
 
 
 class JobEvent(BaseModel):

@@ -29,6 +29,7 @@ Why it is built this way:
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import functools
 import hashlib
 import json
@@ -40,8 +41,10 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from daqctl.controller import EStopOutcome, RigController
-from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, SequenceError
+from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, PlanningError, SequenceError
+from daqctl.execution.executor import StepEvent
 from daqctl.models import SequenceSummary
+from daqctl.planner.trajectory import Trajectory
 from daqctl.player import Outputs
 from daqctl.sequence import Sequence, parse_sequence
 from daqctl.service.auth import Principal
@@ -50,6 +53,7 @@ from daqctl.service.errors import JobNotCancellable, JobNotFound, NotReady, Queu
 from daqctl.service.events import EventBus
 from daqctl.service.journal import Journal, JournalHeatStore, Recovery
 from daqctl.service.models import TERMINAL_STATES, ErrorInfo, EStopResult, Job, JobState, ServiceStatus
+from daqctl.service.trajectories import TrajectoryService
 
 log = logging.getLogger("daqctl.service")
 
@@ -99,6 +103,7 @@ class Scheduler:
         bus: Where state changes are announced.
         backend: ``sim`` or ``nidaqmx`` (reported in ``/status``).
         limits: Queue and sequence limits.
+        trajectories: Plans and plays trajectory jobs (``None``: only sequences are accepted).
     """
 
     def __init__(
@@ -109,8 +114,10 @@ class Scheduler:
         *,
         backend: str,
         limits: SchedulerLimits | None = None,
+        trajectories: TrajectoryService | None = None,
     ) -> None:
         self.controller = controller
+        self.trajectories = trajectories
         self.journal = journal
         self.bus = bus
         self.backend = backend
@@ -281,9 +288,16 @@ class Scheduler:
             raise
 
     async def submit(
-        self, sequence: Sequence, *, principal: Principal, idempotency_key: str | None = None
+        self,
+        sequence: Sequence | None,
+        *,
+        principal: Principal,
+        idempotency_key: str | None = None,
+        trajectory: Trajectory | None = None,
     ) -> tuple[Job, bool]:
-        """Check a sequence and commit it as a queued job (before anyone is told it was accepted).
+        """Check a sequence (or a trajectory: planned, its sequence checked) and commit it as a queued
+        job (before anyone is told it was accepted). A trajectory job is planned again when it runs,
+        from where the object is then.
 
         Returns:
             The job and whether it was created by this call (``False``: the same key and body
@@ -291,27 +305,35 @@ class Scheduler:
 
         Raises:
             SequenceError, InterlockTripped: the sequence can never run as it is.
+            PlanningError: the trajectory cannot be planned (a target unreachable, ...).
             IdempotencyConflict: the key was used with another body.
             QueueFull, NotReady: not accepted now.
         """
         if not self.ready:
             raise NotReady("the service is starting or stopping; submit again shortly", code="service.not_ready")
-        doc = sequence.model_dump(mode="json", exclude_none=True)
+        if trajectory is not None:
+            doc: dict[str, Any] = {"trajectory": trajectory.model_dump(mode="json", exclude_none=True)}
+        else:
+            assert sequence is not None
+            doc = sequence.model_dump(mode="json", exclude_none=True)
         digest = body_sha256(doc)
         if idempotency_key is not None:
             existing = self._lookup_key(idempotency_key, digest)
             if existing is not None:
                 return existing, False
-        check_budget(
-            sequence,
-            self.controller.rig,
-            max_duration_s=self.limits.max_sequence_s,
-            max_segments=self.limits.max_segments,
-        )
-        # Every limit is checked even while the e-stop is latched (the job is then held until
-        # reset); the check alone, without the summary validate would build and throw away.
-        check = functools.partial(self.controller.check, validation_only=True)
-        await self._in_check_thread(check, sequence, source="submit")
+        if trajectory is not None:
+            sequence = await self._planned(trajectory)
+        if sequence is not None:
+            check_budget(
+                sequence,
+                self.controller.rig,
+                max_duration_s=self.limits.max_sequence_s,
+                max_segments=self.limits.max_segments,
+            )
+            # Every limit is checked even while the e-stop is latched (the job is then held until
+            # reset); the check alone, without the summary validate would build and throw away.
+            check = functools.partial(self.controller.check, validation_only=True)
+            await self._in_check_thread(check, sequence, source="submit")
         if self._queue.qsize() >= self.limits.max_queue:
             raise QueueFull(
                 f"the queue already holds {self._queue.qsize()} jobs (max_queue {self.limits.max_queue})",
@@ -320,7 +342,7 @@ class Scheduler:
         job, created = self.journal.add_job(
             sequence=doc,
             body_sha256=digest,
-            name=sequence.name,
+            name=trajectory.name if trajectory is not None else sequence.name if sequence is not None else None,
             idempotency_key=idempotency_key,
             submitted_by=principal.name,
         )
@@ -329,6 +351,17 @@ class Scheduler:
             self._queue.put_nowait(job.id)
             self._announce(job, by=principal.name)
         return job, created
+
+    async def _planned(self, trajectory: Trajectory) -> Sequence | None:
+        """The sequence a trajectory compiles to now (``None``: no step needed), planned on the check thread."""
+        if self.trajectories is None:
+            raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
+        loop = asyncio.get_running_loop()
+        try:
+            plan = await loop.run_in_executor(self._check, self.trajectories.plan, trajectory)
+        except PlanningError as e:
+            raise e.within("trajectory") from None
+        return None if plan.sequence is None else parse_sequence(plan.sequence, "the planned sequence")
 
     def _lookup_key(self, key: str, digest: str) -> Job | None:
         # add_job is the atomic check; this early look lets a repeat skip re-validation and
@@ -604,9 +637,12 @@ class Scheduler:
         error: BaseException | None = None
         try:
             doc = self.journal.sequence_of(job_id) or {}
-            sequence = parse_sequence(doc, f"job {job_id}")
             loop = asyncio.get_running_loop()
-            summary = await loop.run_in_executor(self._daq, self._play, job_id, sequence)
+            if set(doc) == {"trajectory"}:  # a sequence document never has that key (extra="forbid")
+                summary = await loop.run_in_executor(self._daq, self._play_trajectory, job_id, doc["trajectory"])
+            else:
+                sequence = parse_sequence(doc, f"job {job_id}")
+                summary = await loop.run_in_executor(self._daq, self._play, job_id, sequence)
         except Exception as e:  # classified below; nothing escapes the worker
             error = e
         finally:
@@ -650,6 +686,21 @@ class Scheduler:
         if job_id in self._cancel_requested or self._stopping:
             raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
         return self.controller.run(sequence)
+
+    def _play_trajectory(self, job_id: str, doc: dict[str, Any]) -> SequenceSummary:
+        """DAQ thread: plan from where the object is now and play, step by step; each step announced."""
+        if job_id in self._cancel_requested or self._stopping:
+            raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
+        if self.trajectories is None:
+            raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
+        traj = self.trajectories.parse(doc, f"job {job_id}")
+
+        def on_step(ev: StepEvent) -> None:
+            self._on_loop(self.bus.publish, "trajectory", {"job_id": job_id, **dataclasses.asdict(ev)})
+
+        return self.trajectories.run(
+            traj, on_step=on_step, should_stop=lambda: job_id in self._cancel_requested or self._stopping
+        )
 
     def _classify(
         self, job_id: str, summary: SequenceSummary | None, error: BaseException | None, *, estop_changed: bool

@@ -35,6 +35,7 @@ class TrajectoryService:
         planner: The rig's planner (``None``: no step table; planning is refused with why).
         missing: Why there is no planner (the message a plan request gets).
         position_timeout_s: How long a closed loop waits for a fresh posted position.
+        posted: Use posted positions even on the simulator (to try a camera process on it).
     """
 
     def __init__(
@@ -44,12 +45,13 @@ class TrajectoryService:
         *,
         missing: str | None = None,
         position_timeout_s: float = 5.0,
+        posted: bool = False,
     ) -> None:
         self.controller = controller
         self.planner = planner
         self.missing = missing
         self.board = PositionBoard()
-        camera = sim_camera(controller)
+        camera = None if posted else sim_camera(controller)
         #: The simulator's camera when there is one, else what a camera process posts.
         self.source: PositionSource = camera if camera is not None else self.board
         self.position_timeout_s = position_timeout_s
@@ -62,13 +64,14 @@ class TrajectoryService:
         *,
         step_table: str | Path | None = None,
         position_timeout_s: float = 5.0,
+        posted: bool = False,
     ) -> TrajectoryService:
         """Load the step table (given, else the rig's); without one the service runs, and says why it cannot plan."""
         try:
             table = resolve_step_table(controller.rig, rig_path, step_table)
         except PlanningError as e:
             log.warning("no trajectory planning: %s", e.message, extra={"event": "trajectory.no_table"})
-            return cls(controller, None, missing=e.message, position_timeout_s=position_timeout_s)
+            return cls(controller, None, missing=e.message, position_timeout_s=position_timeout_s, posted=posted)
         planner = Planner(table, controller.rig)
         log.info(
             "step table loaded: %s (%d rows)",
@@ -76,7 +79,7 @@ class TrajectoryService:
             len(table.rows),
             extra={"event": "trajectory.table", "sha256": table.digest},
         )
-        return cls(controller, planner, position_timeout_s=position_timeout_s)
+        return cls(controller, planner, position_timeout_s=position_timeout_s, posted=posted)
 
     def warm_up(self) -> threading.Thread | None:
         """Compile the search (numba) in the background, so the first plan answers at once."""

@@ -23,6 +23,8 @@ MATRIX: dict[tuple[str, str], tuple[int | str, int | str, int | str]] = {
     ("POST", "/api/v1/sequences/validate"): (401, OK, OK),
     ("POST", "/api/v1/sequences/waveform"): (401, OK, OK),
     ("POST", "/api/v1/trajectories/plan"): (401, OK, OK),
+    ("POST", "/api/v1/positions"): (401, 403, OK),
+    ("GET", "/api/v1/positions"): (401, OK, OK),
     ("POST", "/api/v1/jobs"): (401, 403, OK),
     ("GET", "/api/v1/jobs"): (401, OK, OK),
     ("GET", "/api/v1/jobs/{job_id}"): (401, OK, OK),
@@ -57,6 +59,8 @@ def _call(server: LiveServer, method: str, template: str, role: str | None, toke
         body = {"sequence": step_sequence(1)}
     if template == "/api/v1/trajectories/plan":
         body = {"trajectory": {"start_um": [4950, 4950], "targets_um": [[5100, 4950]]}}
+    if template == "/api/v1/positions" and method == "POST":
+        body = {"position_um": [4950, 4950]}
     with httpx.Client(base_url=server.url, timeout=30.0) as h:
         if template == "/api/v1/events":
             with h.stream("GET", path, headers=headers) as r:

@@ -61,3 +61,95 @@ def test_plan_route_refuses_bad_documents_and_no_token(server: LiveServer) -> No
     assert r.status_code == 422
     assert [p["loc"] for p in r.json()["error"]["problems"]] == ["trajectory.holding_a"]
     assert _plan(server, RECT, role=None).status_code == 401
+
+
+def test_trajectory_job_reports_positions_step_by_step(server: LiveServer) -> None:
+    with server.client("operator") as c:
+        job = c.wait(c.submit(trajectory={**RECT, "name": "rectangle"}).id, timeout=120)
+        assert job.state == "succeeded", job.error
+        assert job.name == "rectangle"
+        assert job.summary is not None and job.summary.trajectory is not None
+        t = job.summary.trajectory
+        assert len(t.predicted_um) == len(t.measured_um) == t.steps + 1 == job.summary.step_count + 1
+        assert t.final_error_um is not None and max(abs(e) for e in t.final_error_um) < 20.0
+        again = c.get_job(job.id)
+        assert again.trajectory is not None and again.trajectory["targets_um"][0] == [4950.0, 4691.0]
+        assert again.sequence is None
+        steps = []
+        for ev in c.events(last_event_id=0, read_timeout_s=10):
+            if ev.kind == "trajectory" and ev.data["job_id"] == job.id:
+                steps.append(ev.data)
+            if ev.kind == "job" and ev.data["id"] == job.id and ev.data["state"] == "succeeded":
+                break
+    assert [s["step"] for s in steps] == list(range(1, t.steps + 1))
+    assert steps[-1]["steps_total"] == t.steps
+    assert [s["predicted_um"] for s in steps] == t.predicted_um[1:]
+    assert [s["measured_um"] for s in steps] == t.measured_um[1:]
+
+
+def test_trajectory_job_refusals(server: LiveServer) -> None:
+    with server.http("operator") as h:
+        both = h.post("/api/v1/jobs", json={"trajectory": RECT, "sequence": {"items": [{"type": "wait", "ms": 1}]}})
+        assert both.status_code == 422 and "exactly one" in both.text
+        far = h.post("/api/v1/jobs", json={"trajectory": {**RECT, "targets_um": [[4950, 20000]]}})
+        assert far.status_code == 422
+        (p,) = far.json()["error"]["problems"]
+        assert p["loc"] == "trajectory.targets_um[0]" and "outside the reachable area" in p["message"]
+
+
+def test_camera_role_posts_positions_and_nothing_else(start_server: Any) -> None:
+    import json
+
+    from tests.integration.conftest import TOKENS
+
+    tokens = [{"name": r, "role": r, "token": t} for r, t in TOKENS.items()]
+    tokens.append({"name": "cam", "role": "camera", "token": "camera-token-0123456789abcdef"})
+    s = start_server(tokens=json.dumps(tokens), positions="posted", position_timeout_s="1.5", name="cam")
+    cam = {"Authorization": "Bearer camera-token-0123456789abcdef"}
+    with s.http(None) as h:
+        r = h.post("/api/v1/positions", json={"position_um": [4950, 4950]}, headers=cam)
+        assert r.status_code == 200, r.text
+        assert r.json()["by"] == "cam" and r.json()["source"] == "posted"
+        assert h.post("/api/v1/jobs", json={"trajectory": RECT}, headers=cam).status_code == 403
+        assert h.post("/api/v1/positions", json={"position_um": ["1", 2]}, headers=cam).status_code == 422
+    with s.http("viewer") as h:
+        assert h.post("/api/v1/positions", json={"position_um": [1, 2]}).status_code == 403
+        assert h.get("/api/v1/positions").json()["position_um"] == [4950.0, 4950.0]
+
+
+def test_closed_loop_without_a_camera_fails_clearly_then_works_with_one(start_server: Any) -> None:
+    """positions = posted on the simulator: the job waits for POST /positions; with none it fails at
+    the first re-plan; with a camera process (here a thread reading the simulated plate) it succeeds."""
+    import threading
+
+    s = start_server(positions="posted", position_timeout_s="1.5", name="closed", sim_speed=20.0)
+    traj = {"start_um": START, "targets_um": [[5500, 4950]], "replan_every_steps": 2}
+    with s.client("operator") as c:
+        job = c.wait(c.submit(trajectory=traj).id, timeout=120)
+        assert job.state == "failed" and job.error is not None
+        assert job.error.code == "trajectory.no_position" and "POST /api/v1/positions" in job.error.message
+        stop = threading.Event()
+
+        def camera() -> None:  # the plate as a camera sees it, in the array's frame, every 50 ms
+            with s.client("operator") as cc, s.http("operator") as h:
+                x0, y0 = cc._request("GET", "/api/v1/rig").json()["plate_start_mm"]
+                for _ in range(2000):
+                    if stop.is_set():
+                        return
+                    x, y = cc.status().plate_position_um or [0.0, 0.0]
+                    h.post("/api/v1/positions", json={"position_um": [x0 * 1000 + x, y0 * 1000 + y]})
+                    stop.wait(0.05)
+
+        cam = threading.Thread(target=camera, daemon=True)
+        cam.start()
+        try:
+            start = c.status().plate_position_um or [0.0, 0.0]
+            here = [START[0] + start[0], START[1] + start[1]]
+            job = c.wait(c.submit(trajectory={**traj, "start_um": here}).id, timeout=120)
+        finally:
+            stop.set()
+            cam.join(10)
+    assert job.state == "succeeded", job.error
+    t = job.summary.trajectory  # type: ignore[union-attr]
+    assert t is not None and t.replans >= 2 and all(r.by == "operator" for r in t.camera_um)
+    assert t.final_error_um is not None and max(abs(e) for e in t.final_error_um) < 20.0
