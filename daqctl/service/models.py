@@ -51,16 +51,32 @@ class JobRequest(BaseModel):
     sequence: Sequence
 
 
+def _exactly_one_schema(schema: dict[str, Any], cls: type) -> None:
+    """``sequence`` and ``trajectory``: each its document (not null), exactly one of them present."""
+    for name in ("sequence", "trajectory"):
+        prop = schema["properties"][name]
+        branches = prop.pop("anyOf", [])
+        prop.pop("default", None)
+        prop.update(next(b for b in branches if b.get("type") != "null"))
+    schema["oneOf"] = [{"required": ["sequence"]}, {"required": ["trajectory"]}]
+
+
 class SubmitRequest(BaseModel):
     """``POST /jobs``: exactly one of a sequence document or a trajectory document."""
 
-    model_config = ConfigDict(extra="forbid")
+    # the schema says "exactly one, never null" too, so a client (and the fuzzer) builds bodies that
+    # mean one thing only
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one_schema)
 
     sequence: Sequence | None = None
     trajectory: Trajectory | None = None
 
     @model_validator(mode="after")
     def _exactly_one(self) -> SubmitRequest:
+        # (an "after" check: a "before" validator would make strict JSON validation refuse [x, y] pairs)
+        for name in ("sequence", "trajectory"):
+            if name in self.model_fields_set and getattr(self, name) is None:
+                raise ValueError(f"{name}: leave it out rather than null")
         if (self.sequence is None) == (self.trajectory is None):
             raise ValueError("give exactly one of sequence or trajectory")
         return self
