@@ -33,57 +33,75 @@ U8 = npt.NDArray[np.uint8]
 #: Move order: +x, -x, +y, -y (index d); side after the move: 0 for +, 1 for -.
 DI = np.array([1, -1, 0, 0], dtype=np.int64)
 DJ = np.array([0, 0, 1, -1], dtype=np.int64)
+#: Or-ed into a state's parent link once it is expanded.
+CLOSED = np.int64(1) << 62
+
+
+@njit(cache=True, inline="always")
+def _less(heap: I64, a: int, b: int) -> bool:
+    """Entry a before entry b: smaller f, then smaller h (the deeper state)."""
+    return bool(heap[a, 0] < heap[b, 0] or (heap[a, 0] == heap[b, 0] and heap[a, 1] < heap[b, 1]))
+
+
+@njit(cache=True, inline="always")
+def _swap(heap: I64, a: int, b: int) -> None:
+    for c in range(3):
+        heap[a, c], heap[b, c] = heap[b, c], heap[a, c]
 
 
 @njit(cache=True)
-def _less(fa: int, ha: int, fb: int, hb: int) -> bool:
-    return bool(fa < fb or (fa == fb and ha < hb))
+def _push(heap: I64, size: int, f: int, h: int, s: int) -> int:
+    """Add (f, h, state) at ``size`` (the caller made room); returns the new size.
 
-
-@njit(cache=True)
-def _push(hf: I64, hh: I64, hs: I64, size: int, f: int, h: int, s: int) -> int:
+    A 4-ary heap: half the levels of a binary one, and the four children of an entry are
+    neighbours in memory, so a sift touches fewer cache lines (the search is bound by them).
+    """
     i = size
-    hf[i] = f
-    hh[i] = h
-    hs[i] = s
+    heap[i, 0] = f
+    heap[i, 1] = h
+    heap[i, 2] = s
     while i > 0:
-        p = (i - 1) // 2
-        if _less(hf[i], hh[i], hf[p], hh[p]):
-            hf[i], hf[p] = hf[p], hf[i]
-            hh[i], hh[p] = hh[p], hh[i]
-            hs[i], hs[p] = hs[p], hs[i]
-            i = p
-        else:
+        p = (i - 1) // 4
+        if not _less(heap, i, p):
             break
+        _swap(heap, i, p)
+        i = p
     return size + 1
 
 
 @njit(cache=True)
-def _pop(hf: I64, hh: I64, hs: I64, size: int) -> int:
+def _pop(heap: I64, size: int) -> int:
+    """Drop the first entry (read it before); returns the new size."""
     last = size - 1
-    hf[0] = hf[last]
-    hh[0] = hh[last]
-    hs[0] = hs[last]
+    for c in range(3):
+        heap[0, c] = heap[last, c]
     i = 0
     while True:
-        left = 2 * i + 1
-        if left >= last:
+        first = 4 * i + 1
+        if first >= last:
             break
-        best = left
-        right = left + 1
-        if right < last and _less(hf[right], hh[right], hf[left], hh[left]):
-            best = right
-        if _less(hf[best], hh[best], hf[i], hh[i]):
-            hf[i], hf[best] = hf[best], hf[i]
-            hh[i], hh[best] = hh[best], hh[i]
-            hs[i], hs[best] = hs[best], hs[i]
-            i = best
-        else:
+        best = first
+        for child in range(first + 1, min(first + 4, last)):
+            if _less(heap, child, best):
+                best = child
+        if not _less(heap, best, i):
             break
+        _swap(heap, i, best)
+        i = best
     return last
 
 
 @njit(cache=True)
+def _grown(heap: I64, size: int) -> I64:
+    """The heap with room for one more entry (doubled when full)."""
+    if size < heap.shape[0]:
+        return heap
+    bigger = np.empty((heap.shape[0] * 2, 3), dtype=np.int64)
+    bigger[:size] = heap[:size]
+    return bigger
+
+
+@njit(cache=True, inline="always")
 def _heuristic(i: int, j: int, goals: I64, goal_min: I64, cost: I64) -> int:
     """Cheapest obstacle-free cost to any goal; ``cost`` is the least per direction over both walls."""
     best = -1
@@ -98,7 +116,26 @@ def _heuristic(i: int, j: int, goals: I64, goal_min: I64, cost: I64) -> int:
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def _goal_at(i: int, j: int, goals: I64) -> int:
+    """Index of the goal at node (i, j), -1 if none (a handful of goals: no look-up table)."""
+    for k in range(goals.shape[0]):
+        if goals[k, 0] == i and goals[k, 1] == j:
+            return k
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _dominated(rec: I64, node: int, g: int, slack: int) -> bool:
+    """Whether some reached state of ``node`` is cheaper than ``g`` by more than ``slack``."""
+    for side in range(4):
+        other = rec[node, side]
+        if other >= 0 and g > other + slack:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
 def _blocked(i: int, j: int, d: int, nx: int, ny: int, block_h: U8, block_v: U8) -> bool:
     if d == 0:
         return i + 1 >= nx or block_h[j, i] != 0
@@ -144,53 +181,67 @@ def astar_grid(
         number of states expanded.
     """
     n_states = nx * ny * 4
-    g = np.full(n_states, np.int64(-1))
-    parent = np.full(n_states, np.int64(-1))
-    closed = np.zeros(n_states, dtype=np.uint8)
-    goal_of = np.full(nx * ny, np.int64(-1))
+    # One 64-byte row per node, so a neighbour costs one cache miss: the g of each side state
+    # (-1: not reached) and the parent link of each (parent*4 + move, CLOSED or-ed in once expanded).
+    rec = np.full((nx * ny, 8), -1, dtype=np.int64)
     goal_min = np.empty(goals.shape[0], dtype=np.int64)
     cmin = np.empty(4, dtype=np.int64)
     for d in range(4):
         cmin[d] = min(cost[d, 0], cost[d, 1])
+    # Dominance: when a move costs the same on both walls, two states of one node differ in what
+    # follows by at most one repositioning per axis and the spread of a goal's terminal costs, so a
+    # state dearer than another of its node by more than that is never on a cheaper path. Without
+    # that equality, or with a goal that some side states may not end at, nothing is pruned.
+    prune = True
+    for d in range(4):
+        prune = prune and cost[d, 0] == cost[d, 1]
+    spread = 0
     for k in range(goals.shape[0]):
-        goal_of[goals[k, 1] * nx + goals[k, 0]] = k
-        m = np.int64(-1)
+        lo = terminal[k, 0]
+        hi = terminal[k, 0]
+        for s in range(4):
+            lo = min(lo, terminal[k, s])
+            hi = max(hi, terminal[k, s])
+        if lo < 0 <= hi:
+            prune = False
+        spread = max(spread, hi - lo)
+    slack = max(reposition[0], reposition[1]) + max(reposition[2], reposition[3]) + spread if prune else -1
+    for k in range(goals.shape[0]):
+        m = -1
         for s in range(4):
             t = terminal[k, s]
             if t >= 0 and (m < 0 or t < m):
                 m = t
         goal_min[k] = m if m >= 0 else 0
-    cap = 1 << 16
-    hf = np.empty(cap, dtype=np.int64)
-    hh = np.empty(cap, dtype=np.int64)
-    hs = np.empty(cap, dtype=np.int64)
-    size = 0
-    s0 = (start_j * nx + start_i) * 4 + start_side
-    g[s0] = 0
+    heap = np.empty((1 << 16, 3), dtype=np.int64)
+    node0 = start_j * nx + start_i
+    s0 = node0 * 4 + start_side
+    rec[node0, start_side] = 0
+    rec[node0, 4 + start_side] = 0
     h0 = _heuristic(start_i, start_j, goals, goal_min, cmin)
-    size = _push(hf, hh, hs, size, h0, h0, s0)
+    size = _push(heap, 0, h0, h0, s0)
     expanded = 0
     found = -1
     while size > 0:
-        state = hs[0]
-        size = _pop(hf, hh, hs, size)
+        state = heap[0, 2]
+        size = _pop(heap, size)
         if state >= n_states:  # a sink: the cheapest way to finish
             found = int(state - n_states)
             break
-        if closed[state]:
-            continue
-        closed[state] = 1
-        expanded += 1
         node = state // 4
         side = state % 4
+        if rec[node, 4 + side] >= CLOSED:
+            continue
+        rec[node, 4 + side] |= CLOSED
+        expanded += 1
         i = node % nx
         j = node // nx
         visited[j, i] = 1
-        gs = g[state]
-        k = goal_of[node]
+        gs = rec[node, side]
+        k = _goal_at(i, j, goals)
         if k >= 0 and terminal[k, side] >= 0:
-            hf, hh, hs = _ensure(hf, hh, hs, size)
-            size = _push(hf, hh, hs, size, gs + terminal[k, side], 0, n_states + state)
+            heap = _grown(heap, size)
+            size = _push(heap, size, gs + terminal[k, side], 0, n_states + state)
         for d in range(4):
             if _blocked(i, j, d, nx, ny, block_h, block_v):
                 continue
@@ -205,17 +256,18 @@ def astar_grid(
                 cur = side % 2
                 wall = side // 2
                 nside = wall * 2 + want
-            step_cost = cost[d, wall] + (reposition[d] if cur != want else 0)
-            ns = (nj * nx + ni) * 4 + nside
-            if closed[ns]:
+            nn = nj * nx + ni
+            if rec[nn, 4 + nside] >= CLOSED:
                 continue
-            ng = gs + step_cost
-            if g[ns] < 0 or ng < g[ns]:
-                g[ns] = ng
-                parent[ns] = state * 4 + d
+            ng = gs + cost[d, wall] + (reposition[d] if cur != want else 0)
+            if slack >= 0 and _dominated(rec, nn, ng, slack):
+                continue  # a state of that node already reached is cheaper by more than the slack
+            if rec[nn, nside] < 0 or ng < rec[nn, nside]:
+                rec[nn, nside] = ng
+                rec[nn, 4 + nside] = state * 4 + d
                 h = _heuristic(ni, nj, goals, goal_min, cmin)
-                hf, hh, hs = _ensure(hf, hh, hs, size)
-                size = _push(hf, hh, hs, size, ng + h, h, ns)
+                heap = _grown(heap, size)
+                size = _push(heap, size, ng + h, h, nn * 4 + nside)
     if found < 0:
         return np.zeros(0, dtype=np.int64), -1, expanded
     # walk back from the goal state
@@ -223,27 +275,14 @@ def astar_grid(
     s = found
     while s != s0:
         n += 1
-        s = int(parent[s] // 4)
+        s = int((rec[s // 4, 4 + s % 4] & ~CLOSED) // 4)
     moves = np.empty(n, dtype=np.int64)
     s = found
     idx = n - 1
     while s != s0:
-        moves[idx] = parent[s] % 4
-        s = int(parent[s] // 4)
+        link = rec[s // 4, 4 + s % 4] & ~CLOSED
+        moves[idx] = link % 4
+        s = int(link // 4)
         idx -= 1
-    return moves, goal_of[found // 4], expanded
-
-
-@njit(cache=True)
-def _ensure(hf: I64, hh: I64, hs: I64, size: int) -> tuple[I64, I64, I64]:
-    """Room for one more entry: the heap's arrays doubled when full."""
-    if size < hf.shape[0]:
-        return hf, hh, hs
-    cap = hf.shape[0] * 2
-    nf = np.empty(cap, dtype=np.int64)
-    nh = np.empty(cap, dtype=np.int64)
-    ns = np.empty(cap, dtype=np.int64)
-    nf[:size] = hf[:size]
-    nh[:size] = hh[:size]
-    ns[:size] = hs[:size]
-    return nf, nh, ns
+    fnode = found // 4
+    return moves, _goal_at(fnode % nx, fnode // nx, goals), expanded

@@ -201,6 +201,9 @@ class Planner:
         inflated = inflate(list(traj.obstacles), obj, traj.safety_margin_um)
         if not measured_start:
             self._check_point(start, "start_um", "the start", ws, inflated)
+        else:
+            grid = [g for g in model.grid_um.values() if g is not None]
+            inflated = _narrowed(inflated, start, traj.safety_margin_um, 0.5 * min(grid) if grid else 1.0)
         targets = [(float(t[0]), float(t[1])) for t in traj.targets_um]
         for k in range(first_target, len(targets)):
             self._check_point(targets[k], f"targets_um[{k}]", f"target {k}", ws, inflated)
@@ -363,14 +366,18 @@ class Planner:
 
     def _costs(self, model: StepModel, objective: str) -> tuple[np.ndarray, np.ndarray]:
         """Integer move costs (+x, -x, +y, -y) and the extra cost of each when it needs a repositioning."""
+        # A move is costed alike on both walls (their grid currents differ by well under 1 %: the
+        # mean), which lets the search drop dominated states; the plan's energy is then summed exactly.
         n = model.actuators
         cost = np.zeros((4, 2), dtype=np.int64)
         rep = np.zeros(4, dtype=np.int64)
         for (axis, direction), d in _DIR_INDEX.items():
-            for w, wall in enumerate(("-", "+")):
-                ch = model.grid_steps.get((axis, direction, wall))
-                e = model.step_energy_a2s(ch.driving_a) if ch is not None else 0.0
-                cost[d, w] = self._move_cost(e, objective)
+            energies = [
+                model.step_energy_a2s(ch.driving_a)
+                for wall in ("-", "+")
+                if (ch := model.grid_steps.get((axis, direction, wall))) is not None
+            ]
+            cost[d, :] = self._move_cost(sum(energies) / len(energies) if energies else 0.0, objective)
             rep[d] = self._rep_cost(n * model.reposition_a2s, objective)
         return cost, rep
 
@@ -709,6 +716,21 @@ class Planner:
             search={"expanded_states": float(expanded), "time_ms": (time.perf_counter() - t0) * 1000.0},
             sequence=compile_steps(planned, self.table, name=traj.name),
         )
+
+
+def _narrowed(inflated: list[Inflated], p: Point, margin_um: float, room_um: float) -> list[Inflated]:
+    """The obstacles, an object measured inside a safety margin (the closed loop: it drifted there)
+    planned out of it: that margin narrowed to leave ``room_um`` between the object and the shape
+    (room for the predicted straightness error), never below the obstacle itself (margin 0)."""
+    out = []
+    for ob in inflated:
+        d = ob.distance_um(p)
+        if d > ob.radius_um:
+            out.append(ob)
+            continue
+        bare = ob.radius_um - margin_um  # the obstacle ⊕ the footprint, no margin
+        out.append(Inflated(ob.index, ob.obstacle, ob.box_um, max(bare, d - room_um)))
+    return out
 
 
 def _curve_key(axis: str, direction: str, wall: str) -> str:

@@ -357,11 +357,13 @@ def _networkx_cost(
 
 def test_astar_kernel_finds_the_cheapest_path_networkx_finds() -> None:
     rnd = random.Random(11)
-    for _case in range(25):
+    for _case in range(40):
         nxn, nyn = rnd.randint(2, 14), rnd.randint(2, 12)
         bh = (np.array([[rnd.random() < 0.25 for _ in range(nxn - 1)] for _ in range(nyn)])).astype(np.uint8)
         bv = (np.array([[rnd.random() < 0.25 for _ in range(nxn)] for _ in range(nyn - 1)])).astype(np.uint8)
         cost = np.array([[rnd.randint(1, 9) << 4, rnd.randint(1, 9) << 4] for _ in range(4)], dtype=np.int64)
+        if _case % 2:  # equal on both walls: the kernel's dominance pruning is on, and must stay exact
+            cost[:, 1] = cost[:, 0]
         rep = np.array([rnd.randint(0, 12) << 4 for _ in range(4)], dtype=np.int64)
         si, sj, ss = rnd.randrange(nxn), rnd.randrange(nyn), rnd.randrange(4)
         goals = sorted({(rnd.randrange(nxn), rnd.randrange(nyn)) for _ in range(rnd.randint(1, 4))})
