@@ -173,7 +173,8 @@ class TrajectoryExecutor:
                 outcome = "aborted"
                 break
             part = remaining[:chunk]
-            doc = compile_steps(part, self.planner.table, name=traj.name)
+            home = plan.home_corner if not played else None  # corners unknown (a crash): home first
+            doc = compile_steps(part, self.planner.table, name=traj.name, home=home)
             assert doc is not None
             summary, waited = run_cooled(
                 self.controller, parse_sequence(doc, "the planned sequence"), max_wait_s=self.max_cooling_s

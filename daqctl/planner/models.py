@@ -109,6 +109,9 @@ class Plan(BaseModel):
     predicted_final_error_um: list[float] = Field(description="last target − predicted end")
     table: PlanTable
     search: dict[str, float] = Field(description="expanded states and planning time (ms)")
+    home_corner: str | None = Field(
+        default=None, description="the corners were unknown (after a crash): the sequence homes every MPM here first"
+    )
     sequence: dict[str, Any] | None = Field(
         description="the core sequence document the plan compiles to (null when no step is needed)"
     )

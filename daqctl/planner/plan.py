@@ -44,6 +44,8 @@ from daqctl.rig_planner import PlannerConfig
 from daqctl.sequence import parse_sequence
 
 Point = tuple[float, float]
+#: Where a plan brings the MPMs when their corners are unknown: where a + step starts on both axes.
+HOME_CORNER = "x-y-"
 _DIR_INDEX = {("x", "+"): 0, ("x", "-"): 1, ("y", "+"): 2, ("y", "-"): 3}
 _DIR_OF = {v: k for k, v in _DIR_INDEX.items()}
 #: Residuals below this are what no step corrects: half the smallest step of that direction.
@@ -207,7 +209,11 @@ class Planner:
         targets = [(float(t[0]), float(t[1])) for t in traj.targets_um]
         for k in range(first_target, len(targets)):
             self._check_point(targets[k], f"targets_um[{k}]", f"target {k}", ws, inflated)
-        sides = Sides.from_corners(corners if corners is not None else self.rig.initial_corners())
+        now = corners if corners is not None else self.rig.initial_corners()
+        # After a crash nobody knows the corners ("x?y?"): the plan brings every MPM home first (a
+        # core "home" item: each MPM alone, the plate stays) and goes on from there.
+        home = HOME_CORNER if any("?" in c for c in now.values()) else None
+        sides = Sides.from_corners({a: HOME_CORNER for a in now} if home else now)
         pos = start
         steps: list[_Step] = []
         legs: list[PlanLeg] = []
@@ -231,7 +237,7 @@ class Planner:
                 sides = sides.after(s.choice.axis, s.choice.direction)
             steps.extend(leg.steps)
             pos = end
-        return self._assemble(traj, start, targets, obj, ws, inflated, model, steps, legs, expanded, t0)
+        return self._assemble(traj, start, targets, obj, ws, inflated, model, steps, legs, expanded, t0, home)
 
     # ---- checks ---------------------------------------------------------------------------
 
@@ -634,12 +640,16 @@ class Planner:
         legs: list[PlanLeg],
         expanded: int,
         t0: float,
+        home: str | None,
     ) -> Plan:
         t = model.pulse_ms / 1000.0
         n = model.actuators
         planned: list[PlannedStep] = []
         drive = hold = ret = repo = 0.0
         duration = 0.0
+        if home is not None:  # two return-current pulses per MPM, one per axis
+            repo += 2 * n * model.reposition_a2s
+            duration += 2 * n * (model.pulse_ms + model.settle_ms) / 1000.0
         for s in steps:
             ch = s.choice
             e = model.step_energy_a2s(ch.driving_a) + s.repositioned * model.reposition_a2s
@@ -714,7 +724,8 @@ class Planner:
                 correction_range_um=ranges,
             ),
             search={"expanded_states": float(expanded), "time_ms": (time.perf_counter() - t0) * 1000.0},
-            sequence=compile_steps(planned, self.table, name=traj.name),
+            home_corner=home,
+            sequence=compile_steps(planned, self.table, name=traj.name, home=home),
         )
 
 
@@ -747,15 +758,20 @@ def _around(nodes: np.ndarray, v: float) -> list[int]:
     return sorted(out)
 
 
-def compile_steps(steps: list[PlannedStep], table: StepTable, *, name: str | None = None) -> dict[str, object] | None:
-    """The core sequence document of ``steps``: one ``step`` item per run of equal steps.
+def compile_steps(
+    steps: list[PlannedStep], table: StepTable, *, name: str | None = None, home: str | None = None
+) -> dict[str, object] | None:
+    """The core sequence document of ``steps``: one ``step`` item per run of equal steps, after a
+    ``home`` item to ``home`` when given (the corners were unknown).
 
-    Returns ``None`` when there is no step. The document is validated as any sequence; the
+    Returns ``None`` when there is nothing to play. The document is validated as any sequence; the
     compiler and the interlocks then check it against the rig like any other.
     """
-    if not steps:
+    if not steps and home is None:
         return None
     items: list[dict[str, object]] = []
+    if home is not None:
+        items.append({"type": "home", "corner": home, "return_a": table.return_a})
     for s in steps:
         item: dict[str, object] = {
             "type": "step",
@@ -767,7 +783,11 @@ def compile_steps(steps: list[PlannedStep], table: StepTable, *, name: str | Non
             "repeat": 1,
         }
         last = items[-1] if items else None
-        if last is not None and all(last[f] == item[f] for f in ("axis", "direction", "driving_a", "holding_a")):
+        if (
+            last is not None
+            and last["type"] == "step"
+            and all(last[f] == item[f] for f in ("axis", "direction", "driving_a", "holding_a"))
+        ):
             repeat = last["repeat"]
             assert isinstance(repeat, int)
             last["repeat"] = repeat + 1

@@ -150,3 +150,22 @@ def test_step_table_scan_on_the_simulator_feeds_the_planner(rig_2x2: Rig) -> Non
         parse_trajectory({"start_um": [x0, y0], "targets_um": [[x0 + 150, y0]], "holding_a": 1.0})
     )
     assert plan.step_count >= 2 and plan.table.source == "test scan"
+
+
+def test_unknown_corners_are_homed_first(rig_2x2: Rig, shipped_table: StepTable) -> None:
+    """After a crash the corners are unknown: the plan's sequence homes every MPM, then steps."""
+    x0, y0 = plate_start_um(rig_2x2)
+    traj = parse_trajectory({"start_um": [x0, y0], "targets_um": [[x0 - 300, y0]], "holding_a": 1.0})
+    controller = build_simulator(rig_2x2)
+    with controller:
+        controller.mark_corners_unknown()
+        assert all("?" in c for c in controller.corners.values())
+        ex = TrajectoryExecutor(controller, Planner(shipped_table, rig_2x2), source=sim_camera(controller))
+        plan = ex.plan(traj)
+        assert plan.home_corner == "x-y-" and plan.sequence is not None
+        assert plan.sequence["items"][0] == {"type": "home", "corner": "x-y-", "return_a": 7.0}
+        assert plan.steps[0].repositioned == 4  # -x from x-: every MPM repositioned after homing
+        s = ex.run(traj)
+    assert s.outcome == "completed" and s.trajectory is not None and s.trajectory.final_error_um is not None
+    assert max(abs(e) for e in s.trajectory.final_error_um) < 20.0
+    assert not any("?" in c for c in controller.corners.values())
