@@ -61,6 +61,7 @@ def _doc_shown(page: Page) -> dict[str, Any]:
         "obstacles": [{"rect_um": r[:4]} for r in rects],
         "safety_margin_um": float(page.input_value("#traj-margin")),
         "holding_a": float(page.input_value("#traj-holding")),
+        **({"replan_every_steps": int(page.input_value("#traj-replan"))} if page.input_value("#traj-replan") else {}),
     }
 
 
@@ -72,7 +73,31 @@ def _plan_of(server: LiveServer, doc: dict[str, Any]) -> dict[str, Any]:
         return plan
 
 
-def test_the_rectangle_of_seed_001_is_planned_around_nothing(pages: Pages, web_server: LiveServer) -> None:
+def _run_and_follow(page: Page, server: LiveServer, plan: dict[str, Any], *, final_within_um: float) -> dict[str, Any]:
+    """Run the plan from the page; the measured steps appear as they play; the job succeeds."""
+    run = page.get_by_role("button", name="Run", exact=True).last
+    expect(run).to_be_enabled()
+    run.click()
+    result = page.locator("#traj-result p")
+    expect(result).to_contain_text(re.compile(r"Step \d+ of \d+"), timeout=30_000)  # followed step by step
+    expect(result).to_contain_text("succeeded", timeout=60_000)
+    expect(result).to_contain_text("final error")
+    job_id = re.search(r"Job ([0-9a-f]{8})", result.inner_text()).group(1)  # type: ignore[union-attr]
+    with server.http("viewer") as h:
+        job = next(j for j in h.get("/api/v1/jobs", params={"limit": 5}).json()["jobs"] if j["id"].startswith(job_id))
+        job = h.get(f"/api/v1/jobs/{job['id']}").json()
+    traj = job["summary"]["trajectory"]
+    measured = page.locator('#traj-svg path[data-kind="measured"]')
+    expect(measured).to_have_count(1)
+    assert measured.get_attribute("d").count("L") == len(traj["measured_um"]) - 1
+    ex, ey = traj["final_error_um"]
+    assert abs(ex) < final_within_um and abs(ey) < final_within_um, traj["final_error_um"]
+    return dict(job)
+
+
+def test_the_rectangle_of_seed_001_is_planned_and_run_around_nothing(
+    pages: Pages, web_server: LiveServer, clean: None
+) -> None:
     page = pages.open()
     sign_in(page)
     _open_trajectory(page)
@@ -94,9 +119,11 @@ def test_the_rectangle_of_seed_001_is_planned_around_nothing(pages: Pages, web_s
         assert abs(end[0] - target[0]) < 20 and abs(end[1] - target[1]) < 20
     assert path.get_attribute("d").count("L") == plan["step_count"]
     pages.shot(page, "rectangle-planned", full_page=True)
+    _run_and_follow(page, web_server, plan, final_within_um=20.0)
+    pages.shot(page, "rectangle-run", full_page=True)
 
 
-def test_a_path_around_a_drawn_obstacle(pages: Pages, web_server: LiveServer) -> None:
+def test_a_path_around_a_drawn_obstacle_is_planned_and_run(pages: Pages, web_server: LiveServer, clean: None) -> None:
     page = pages.open()
     sign_in(page)
     _open_trajectory(page)
@@ -118,6 +145,7 @@ def test_a_path_around_a_drawn_obstacle(pages: Pages, web_server: LiveServer) ->
     page.fill("#traj-tx", str(TARGET[0]))
     page.fill("#traj-ty", str(TARGET[1]))
     page.get_by_role("button", name="Add target").click()
+    page.fill("#traj-replan", "6")  # closed loop: 42 open-loop steps drift by several 100 µm on the simulator
     text = _plan(page)
     assert text.startswith("Planned"), text
     expect(page.locator("#traj-svg .inflated")).to_have_count(1)
@@ -131,3 +159,16 @@ def test_a_path_around_a_drawn_obstacle(pages: Pages, web_server: LiveServer) ->
     first_leg_y = sum(s["expected_um"][1] for s in steps[:first_x])
     assert first_leg_y < -2000, f"only {first_leg_y} µm down before moving across"
     pages.shot(page, "around-obstacle-planned", full_page=True)
+    job = _run_and_follow(page, web_server, plan, final_within_um=60.0)
+    # it went around: the plan keeps the plate's corner a margin from the obstacle; the measured plate never hits it
+    half = [v / 2 for v in plan["object_um"]]
+
+    def clearance(x: float, y: float) -> float:
+        cx, cy = x + half[0], y + half[1]
+        dx = max(OBSTACLE[0] - cx, 0.0, cx - OBSTACLE[2])
+        dy = max(OBSTACLE[1] - cy, 0.0, cy - OBSTACLE[3])
+        return float((dx * dx + dy * dy) ** 0.5)
+
+    assert min(clearance(x, y) for x, y in plan["predicted_um"]) >= plan["safety_margin_um"] - 1.0
+    assert min(clearance(x, y) for x, y in job["summary"]["trajectory"]["measured_um"]) > 0.0
+    pages.shot(page, "around-obstacle-run", full_page=True)
