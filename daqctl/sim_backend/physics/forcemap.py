@@ -26,6 +26,7 @@ import importlib
 import json
 import os
 import tempfile
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -67,8 +68,21 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "daqctl"
 
 
+#: map_key of each configuration object seen (the hash is ~20 µs; a plant is built per run).
+_KEYS: weakref.WeakKeyDictionary[PhysicsConfig, str] = weakref.WeakKeyDictionary()
+
+
 def map_key(physics: PhysicsConfig) -> str:
     """Hash of every parameter a force map depends on (and of the map format version)."""
+    hit = _KEYS.get(physics)
+    if hit is not None:
+        return hit
+    key = _map_key(physics)
+    _KEYS[physics] = key
+    return key
+
+
+def _map_key(physics: PhysicsConfig) -> str:
     doc = {
         "version": MAP_VERSION,
         "mpm": physics.mpm.model_dump(mode="json"),
@@ -225,6 +239,22 @@ def load_maps(physics: PhysicsConfig, *, directory: Path | None = None) -> Force
         arr.flags.writeable = False  # shared by every plant of this process
     _LOADED[path] = maps
     return maps
+
+
+#: The kernel's (n, n, 9) table of each map set loaded in this process, by key.
+_TABLES: dict[str, F64] = {}
+
+
+def force_table(maps: ForceMaps) -> F64:
+    """The maps as the kernel reads them: one contiguous (n, n, 9) table, FPM force then the x and y
+    coils' force per ampere (read-only, shared by every plant of this process)."""
+    hit = _TABLES.get(maps.key)
+    if hit is not None and hit.shape[0] == maps.axis_m.shape[0]:
+        return hit
+    table = np.ascontiguousarray(np.concatenate([maps.magnetic_n, maps.coil_x_n_per_a, maps.coil_y_n_per_a], axis=2))
+    table.flags.writeable = False
+    _TABLES[maps.key] = table
+    return table
 
 
 def _read_or_build(physics: PhysicsConfig, path: Path, key: str) -> ForceMaps:

@@ -20,7 +20,7 @@ from daqctl.compiler import CompiledSequence
 from daqctl.config import Rig
 from daqctl.rig_physics import PhysicsConfig
 from daqctl.sim_backend.physics import kernel, records
-from daqctl.sim_backend.physics.forcemap import ForceMaps, fpm_yaw_stiffness, load_maps
+from daqctl.sim_backend.physics.forcemap import ForceMaps, force_table, fpm_yaw_stiffness, load_maps
 from daqctl.sim_backend.simdaq import SimDaq
 
 F64 = NDArray[np.float64]
@@ -88,35 +88,28 @@ class ArrayPlant:
         self.seed = self.physics.seed if seed is None else seed
         self.maps: ForceMaps = load_maps(self.physics)
         # one contiguous (n, n, 9) table: FPM force, x coil and y coil force per ampere
-        self._table = np.ascontiguousarray(
-            np.concatenate([self.maps.magnetic_n, self.maps.coil_x_n_per_a, self.maps.coil_y_n_per_a], axis=2)
-        )
+        self._table = force_table(self.maps)
         ph = self.physics
         self.actuators = list(rig.actuator_ids)
         n = len(self.actuators)
         self._n = n
         self._half = ph.geometry.stroke_mm / 2 * MM
         self._cav = np.array([a.position_mm for a in rig.array.actuators], dtype=np.float64) * MM
-        rng = np.random.default_rng([self.seed, 0])
-        spread = ph.friction.spread
-        mu_s = np.empty((n, 3))
-        mu_k = np.empty((n, 3))
-        for c, name in enumerate(_CONTACTS):
-            cf = getattr(ph.friction, name)
-            factor = np.clip(1.0 + spread * rng.standard_normal(n), 0.5, 1.5) if spread > 0 else np.ones(n)
-            mu_s[:, c] = cf.mu_s * factor
-            mu_k[:, c] = cf.mu_k * factor
-        self._mu_s = mu_s
-        self._mu_k = mu_k
-        self._camera_rng = np.random.default_rng([self.seed, 1])
+        self._mu_s, self._mu_k = self._friction_draws()
+        self._camera_stream: np.random.Generator | None = None
         # Face-angle errors of each MPM (x faces, y faces), rad: their own seeded stream, so that
-        # switching yaw on leaves the friction and camera draws as they were.
-        emax = ph.yaw.face_error_mrad * 1e-3
-        self._face_err = np.ascontiguousarray(np.random.default_rng([self.seed, 2]).uniform(-emax, emax, (n, 2)))
+        # switching yaw on leaves the friction and camera draws as they were (unused without yaw).
+        self._face_err = np.zeros((n, 2))
+        if ph.yaw.enabled:
+            emax = ph.yaw.face_error_mrad * 1e-3
+            self._face_err = np.ascontiguousarray(np.random.default_rng([self.seed, 2]).uniform(-emax, emax, (n, 2)))
         self._yaw_k = fpm_yaw_stiffness(ph) if ph.yaw.enabled else 0.0
         self._channels: tuple[str, ...] | None = None
         self._rate: float | None = None
+        self._rec: KernelRecords | None = None
         self._hist = _History([], [], [], [], [])
+        self._hist_every = 1
+        self.dt_s = ph.integrator_dt_us * 1e-6
         self._t0_s: float | None = None
         self._t_end_s: float | None = None
         if ph.plate.start_center_mm is not None:
@@ -130,12 +123,53 @@ class ArrayPlant:
                 for a in rig.array.actuators
             ]
         )
-        self._init_state(("",), 1.0)
+        self._ms, self._plate = self._initial_state()
+        self._mw = np.zeros(n, dtype=records.MPM_WORK)
+        self._pw = np.zeros(1, dtype=records.PLATE_WORK)
+        self._sp = np.zeros(n + 4, dtype=records.SUPPORT_POINT)
 
     # ---- set-up: every record the kernel reads is built here ---------------------------------
 
-    def _build_records(self, channels: tuple[str, ...], rate: float) -> None:
-        """The kernel's constant records for playing ``channels`` at ``rate``: model, converters, EDAs."""
+    def _friction_draws(self) -> tuple[F64, F64]:
+        """μ_s and μ_k of each MPM's glass, plate and wall contacts: the rig's, times a seeded spread."""
+        fr = self.physics.friction
+        n = self._n
+        rng = np.random.default_rng([self.seed, 0]) if fr.spread > 0 else None
+        mu_s = np.empty((n, 3))
+        mu_k = np.empty((n, 3))
+        for c, name in enumerate(_CONTACTS):
+            cf = getattr(fr, name)
+            factor = np.clip(1.0 + fr.spread * rng.standard_normal(n), 0.5, 1.5) if rng is not None else np.ones(n)
+            mu_s[:, c] = cf.mu_s * factor
+            mu_k[:, c] = cf.mu_k * factor
+        return mu_s, mu_k
+
+    def _initial_state(self) -> tuple[NDArray[np.void], NDArray[np.void]]:
+        """MPMs in their initial corners with every contact stuck, the plate where it starts, at rest."""
+        n = self._n
+        ms = np.zeros(n, dtype=records.MPM_STATE)
+        ms["pos"] = self._corner_signs * self._half
+        if self.physics.yaw.enabled:
+            # each MPM starts with its y faces flush with the y walls (ψ = −e_y) and every corner inside
+            ms["yaw"] = -self._face_err[:, 1]
+            hx, hy = (d / 2 * MM for d in self.physics.mpm.dimensions_mm[:2])
+            for i in range(n):
+                kernel.yaw_project(ms[i], self._face_err[i], self._half, hx, hy)
+        ms["normal_glass"] = np.nan  # unknown until the first step
+        ms["normal_glass_min"] = np.inf
+        ms["stuck"] = 1
+        plate = np.zeros(1, dtype=records.PLATE_STATE)
+        plate[0]["pos"] = self._plate_start
+        plate[0]["struct_stuck"] = 1
+        return ms, plate
+
+    def _configure(self, channels: tuple[str, ...], rate: float) -> None:
+        """Build the records for playing ``channels`` at ``rate`` (the first block, or another generation).
+
+        The MPMs and the plate carry over; so do the converter outputs, by channel name. The
+        pending input group, the rest, the history phase and the smallest glass normal force
+        since the last history row start again.
+        """
         ph = self.physics
         period = 1.0 / rate
         dt_cfg = ph.integrator_dt_us * 1e-6
@@ -145,10 +179,34 @@ class ArrayPlant:
         else:
             group, substeps = max(1, round(dt_cfg / period)), 1
             dt = group * period
-        self._model = self._model_record(dt, group, substeps, rate)
-        self._chans = self._channel_records(channels, dt)
-        self._mpms = self._mpm_records(channels)
-        self._hist_every = int(self._model[0]["hist_every"])
+        model = self._model_record(dt, group, substeps, rate)
+        cs = np.zeros(len(channels), dtype=records.CHANNEL_STATE)
+        old_ch = self._channels or ()
+        if self._rec is not None:
+            old_cs = self._rec.channel_state
+            for c, ch in enumerate(channels):
+                if ch in old_ch:
+                    cs[c]["current"] = old_cs[old_ch.index(ch)]["current"]
+            self._ms["normal_glass_min"] = np.inf
+            for field in ("group_count", "rest", "hist_phase"):
+                self._plate[0][field] = 0
+        self._rec = KernelRecords(
+            model,
+            self._channel_records(channels, dt),
+            self._mpm_records(channels),
+            self._table,
+            cs,
+            self._ms,
+            self._plate,
+            self._mw,
+            self._pw,
+            self._sp,
+        )
+        # the coils as wired on these channels (the kernel recomputes them only when an output moves)
+        kernel.coil_currents(self._rec.mpms, cs, self._ms)
+        self._channels = channels
+        self._rate = rate
+        self._hist_every = int(model[0]["hist_every"])
         self.dt_s = dt
 
     def _model_record(self, dt: float, group: int, substeps: int, rate: float) -> NDArray[np.void]:
@@ -159,66 +217,69 @@ class ArrayPlant:
         lg = ph.friction.lugre
         sb = ph.friction.stribeck
         g = ph.gravity_m_s2
-        md = np.zeros(1, dtype=records.MODEL)
-        r = md[0]
-        r["dt"] = dt
-        r["group"] = group
-        r["substeps"] = substeps
-        r["hist_every"] = max(1, int(rate // HISTORY_HZ))
-        r["map_x0"] = float(self.maps.axis_m[0])
-        r["map_dx"] = float(self.maps.axis_m[1] - self.maps.axis_m[0])
-        r["mpm_mass"] = ph.mpm.mass_mg * 1e-6
-        r["plate_mass"] = ph.plate.mass_mg * 1e-6
-        r["gravity"] = g
-        r["half_stroke"] = self._half
-        r["tilt_accel"] = (g * ph.plate.tilt_mrad[0] * 1e-3, g * ph.plate.tilt_mrad[1] * 1e-3)
-        r["plate_half"] = (ph.plate.size_mm[0] / 2 * MM, ph.plate.size_mm[1] / 2 * MM)
-        r["mpm_half"] = (a / 2 * MM, b / 2 * MM)
-        # Hooke's law of seed 000 Eq. 13: k = E A / H
-        r["support_stiffness"] = ph.mpm_young_gpa * 1e9 * area / (h * MM)
-        r["protrusion"] = ph.geometry.mpm_protrusion_mm * MM
-        r["friction_model"] = _MODELS[ph.friction.model]
-        r["stribeck_v0"] = sb.v0_mm_s * MM
-        r["stribeck_zeta"] = sb.zeta_s_per_mm / MM
-        r["collision_model"] = 1 if col.model == "weir_tallon" else 0
-        r["restitution"] = col.restitution
-        r["weir_tallon_c"] = (col.yield_gpa * 1e9) ** 0.625 * (col.e_star_gpa * 1e9) ** -0.5 * col.density_kg_m3**-0.125
-        r["lugre_sigma0"] = lg.sigma0_per_um / UM
-        r["lugre_sigma1"] = lg.sigma1_s_per_m
-        r["lugre_sigma2"] = lg.sigma2_s_per_m
-        r["lugre_vs"] = lg.vs_mm_s * MM
-        r["mu_s_structure"] = ph.friction.structure.mu_s
-        r["mu_k_structure"] = ph.friction.structure.mu_k
-        r["yaw"] = ph.yaw.enabled
-        # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
         m_kg = ph.mpm.mass_mg * 1e-6
-        inertia = (
-            m_kg * ((a * MM) ** 2 + (b * MM) ** 2) / 12 if ph.mpm.shape == "cuboid" else m_kg * (a * MM / 2) ** 2 / 2
-        )
-        r["mpm_inertia"] = inertia
-        r["fpm_yaw_stiffness"] = self._yaw_k
+        mp_kg = ph.plate.mass_mg * 1e-6
+        # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
+        if ph.mpm.shape == "cuboid":
+            inertia = m_kg * ((a * MM) ** 2 + (b * MM) ** 2) / 12
+        else:
+            inertia = m_kg * (a * MM / 2) ** 2 / 2
         # lever of the friction torque of a face under uniform pressure: the mean distance of
         # its points from the centre, a (√2 + asinh 1) / 6 for a square of side a
         r_tor = (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
-        r["torsion_lever"] = r_tor
         # plate moment of inertia about z: m (w² + h²) / 12 (0: the plate does not turn)
         w_m, h_m = ph.plate.size_mm[0] * MM, ph.plate.size_mm[1] * MM
         i_plate = ph.plate.mass_mg * 1e-6 * (w_m**2 + h_m**2) / 12 if ph.plate.rotation else 0.0
-        r["plate_inertia"] = i_plate
-        inv_m = 1.0 / float(r["mpm_mass"])
-        inv_mp = 1.0 / float(r["plate_mass"])
-        inv_ip = 1.0 / i_plate if i_plate > 0.0 else 0.0
-        hw, hh = (float(v) for v in r["plate_half"])
+        hw, hh = ph.plate.size_mm[0] / 2 * MM, ph.plate.size_mm[1] / 2 * MM
         r_corner = math.sqrt(hw * hw + hh * hh)
-        r["inv_mpm_mass"] = inv_m
-        r["inv_plate_mass"] = inv_mp
-        r["pair_mass"] = 1.0 / (inv_m + inv_mp)
-        r["inv_mpm_inertia"] = 1.0 / inertia if ph.yaw.enabled else 0.0
-        r["inv_plate_inertia"] = inv_ip
-        r["spin_k"] = r_tor * r_tor * inv_ip
-        r["corner_lever"] = r_corner
-        r["corner_spin_k"] = r_corner * r_corner * inv_ip
-        return md
+        inv_m, inv_mp = 1.0 / m_kg, 1.0 / mp_kg
+        inv_ip = 1.0 / i_plate if i_plate > 0.0 else 0.0
+        fields = {
+            "dt": dt,
+            "group": group,
+            "substeps": substeps,
+            "hist_every": max(1, int(rate // HISTORY_HZ)),
+            "map_x0": float(self.maps.axis_m[0]),
+            "map_dx": float(self.maps.axis_m[1] - self.maps.axis_m[0]),
+            "mpm_mass": m_kg,
+            "plate_mass": mp_kg,
+            "gravity": g,
+            "half_stroke": self._half,
+            "tilt_accel": (g * ph.plate.tilt_mrad[0] * 1e-3, g * ph.plate.tilt_mrad[1] * 1e-3),
+            "plate_half": (hw, hh),
+            "mpm_half": (a / 2 * MM, b / 2 * MM),
+            # Hooke's law of seed 000 Eq. 13: k = E A / H
+            "support_stiffness": ph.mpm_young_gpa * 1e9 * area / (h * MM),
+            "protrusion": ph.geometry.mpm_protrusion_mm * MM,
+            "friction_model": _MODELS[ph.friction.model],
+            "stribeck_v0": sb.v0_mm_s * MM,
+            "stribeck_zeta": sb.zeta_s_per_mm / MM,
+            "collision_model": 1 if col.model == "weir_tallon" else 0,
+            "restitution": col.restitution,
+            "weir_tallon_c": (col.yield_gpa * 1e9) ** 0.625
+            * (col.e_star_gpa * 1e9) ** -0.5
+            * col.density_kg_m3**-0.125,
+            "lugre_sigma0": lg.sigma0_per_um / UM,
+            "lugre_sigma1": lg.sigma1_s_per_m,
+            "lugre_sigma2": lg.sigma2_s_per_m,
+            "lugre_vs": lg.vs_mm_s * MM,
+            "mu_s_structure": ph.friction.structure.mu_s,
+            "mu_k_structure": ph.friction.structure.mu_k,
+            "yaw": ph.yaw.enabled,
+            "mpm_inertia": inertia,
+            "fpm_yaw_stiffness": self._yaw_k,
+            "torsion_lever": r_tor,
+            "plate_inertia": i_plate,
+            "inv_mpm_mass": inv_m,
+            "inv_plate_mass": inv_mp,
+            "pair_mass": 1.0 / (inv_m + inv_mp),
+            "inv_mpm_inertia": 1.0 / inertia if ph.yaw.enabled else 0.0,
+            "inv_plate_inertia": inv_ip,
+            "spin_k": r_tor * r_tor * inv_ip,
+            "corner_lever": r_corner,
+            "corner_spin_k": r_corner * r_corner * inv_ip,
+        }
+        return records.build(records.MODEL, [fields])
 
     def _channel_records(self, channels: tuple[str, ...], dt: float) -> NDArray[np.void]:
         out = np.zeros(len(channels), dtype=records.CHANNEL)
@@ -229,7 +290,17 @@ class ArrayPlant:
             tau = conv.lag_ms * 1e-3
             alpha = 1.0 if tau == 0 else -math.expm1(-dt / tau)
             # The current source saturates at its own maximum and at ±10 A (seed 001 §4.1).
-            out[c] = (conv.gain_a_per_v, conv.offset_a, min(conv.max_current_a, 10.0), alpha)
+            out[c] = records.build(
+                records.CHANNEL,
+                [
+                    {
+                        "gain": conv.gain_a_per_v,
+                        "offset": conv.offset_a,
+                        "i_max": min(conv.max_current_a, 10.0),
+                        "alpha": alpha,
+                    }
+                ],
+            )[0]
         return out
 
     def _mpm_records(self, channels: tuple[str, ...]) -> NDArray[np.void]:
@@ -248,61 +319,13 @@ class ArrayPlant:
                     out[i]["coil_sign"][ax_i] = coil.sign
         return out
 
-    def _init_state(self, channels: tuple[str, ...], rate: float) -> None:
-        """A fresh state: MPMs in their initial corners, every contact stuck, the plate where it starts."""
-        n = self._n
-        ms = np.zeros(n, dtype=records.MPM_STATE)
-        ms["pos"] = self._corner_signs * self._half
-        if self.physics.yaw.enabled:
-            # each MPM starts with its y faces flush with the y walls (ψ = −e_y) and every corner inside
-            ms["yaw"] = -self._face_err[:, 1]
-            hx, hy = (d / 2 * MM for d in self.physics.mpm.dimensions_mm[:2])
-            for i in range(n):
-                kernel.yaw_project(ms[i], self._face_err[i], self._half, hx, hy)
-        ms["normal_glass"] = np.nan  # unknown until the first step
-        ms["normal_glass_min"] = np.inf
-        ms["stuck"] = 1  # every contact starts at rest: stuck
-        plate = np.zeros(1, dtype=records.PLATE_STATE)
-        plate[0]["pos"] = self._plate_start
-        plate[0]["struct_stuck"] = 1
-        self._ms, self._plate = ms, plate
-        self._cs = np.zeros(len(channels), dtype=records.CHANNEL_STATE)
-        self._mw = np.zeros(n, dtype=records.MPM_WORK)
-        self._pw = np.zeros(1, dtype=records.PLATE_WORK)
-        self._sp = np.zeros(n + 4, dtype=records.SUPPORT_POINT)
-        self._channels = channels
-        self._rate = rate
-        self._build_records(channels, rate)
-        self._rec = KernelRecords(
-            self._model, self._chans, self._mpms, self._table, self._cs, ms, plate, self._mw, self._pw, self._sp
-        )
-
-    def _rechannel(self, channels: tuple[str, ...], rate: float) -> None:
-        """A generation on other channels or at another rate: keep the mechanics, remap the inputs.
-
-        The MPMs and the plate carry over (but not the smallest glass normal force since the last
-        history row); the converter outputs carry over by channel name; the pending input group,
-        the rest and the history phase start again.
-        """
-        old_ms, old_plate, old_cs, old_ch = self._ms, self._plate, self._cs, self._channels or ()
-        self._init_state(channels, rate)
-        keep_min = self._ms["normal_glass_min"].copy()
-        self._ms[:] = old_ms
-        self._ms["normal_glass_min"] = keep_min
-        self._plate[:] = old_plate
-        for field in ("group_count", "rest", "hist_phase"):
-            self._plate[0][field] = 0
-        for c, ch in enumerate(channels):  # converter outputs carry over by channel name
-            if ch in old_ch:
-                self._cs[c]["current"] = old_cs[old_ch.index(ch)]["current"]
-
     # ---- the listener -----------------------------------------------------------------------
 
     def on_played(self, t_start_s: float, sample_rate_hz: float, channels: tuple[str, ...], volts: F64) -> None:
         """Advance the plant over one played block (the :class:`SimDaq` listener signature)."""
         channels = tuple(channels)
-        if channels != self._channels or sample_rate_hz != self._rate:
-            self._rechannel(channels, sample_rate_hz)
+        if self._rec is None or channels != self._channels or sample_rate_hz != self._rate:
+            self._configure(channels, sample_rate_hz)
         v = np.ascontiguousarray(volts, dtype=np.float64)
         n = v.shape[1]
         if n == 0:
@@ -317,7 +340,7 @@ class ArrayPlant:
         hm = np.empty((rows_max, self._n, 2))
         hc = np.empty((rows_max, self._n, 2))
         hn = np.empty((rows_max, self._n))
-        rows = kernel.advance(v, n, *self._rec.args(), hp, hm, hc, hn)
+        rows = kernel.advance(v, n, *self.records.args(), hp, hm, hc, hn)
         t = t_start_s + (k0 + he * np.arange(rows)) / sample_rate_hz
         hist = self._hist
         hist.t_s.append(t)
@@ -336,7 +359,13 @@ class ArrayPlant:
 
     @property
     def records(self) -> KernelRecords:
-        """The kernel's records as they are now (for tests of its steps and for tools; the kernel owns them)."""
+        """The kernel's records as they are now (for tests of its steps and for tools; the kernel owns them).
+
+        Raises:
+            RuntimeError: nothing was played yet (the records depend on the channels and the rate).
+        """
+        if self._rec is None:
+            raise RuntimeError("the plant has not been given any samples yet")
         return self._rec
 
     def _plate_m(self) -> F64:
@@ -361,7 +390,9 @@ class ArrayPlant:
         cam = self.physics.camera
         p = self._plate_m() / UM
         if cam.noise_um > 0:
-            p = p + cam.noise_um * self._camera_rng.standard_normal(2)
+            if self._camera_stream is None:
+                self._camera_stream = np.random.default_rng([self.seed, 1])
+            p = p + cam.noise_um * self._camera_stream.standard_normal(2)
         if cam.resolution_um > 0:
             p = np.round(p / cam.resolution_um) * cam.resolution_um
         return float(p[0]), float(p[1])

@@ -1,7 +1,8 @@
 """The typed records the kernel reads and writes: parameters, state and per-step scratch, by name.
 
 Each is a numpy structured dtype. :class:`~daqctl.sim_backend.physics.plant.ArrayPlant` builds
-every one of them (``_build_records``, ``_init_state``) and the numba kernel reads their fields
+every one of them (``_model_record``, ``_channel_records``, ``_mpm_records``, ``_initial_state``, with
+:func:`build` checking the field names) and the numba kernel reads their fields
 by name (``model.dt``, ``ms[i].pos[0]``), so packing and unpacking cannot disagree: a field
 the kernel reads that the plant did not fill is a zero from ``np.zeros``, and a misspelt one
 is an error at build or compile time, never a neighbouring number.
@@ -12,7 +13,11 @@ Contacts of an MPM: index ``C_GLASS``, ``C_PLATE``, ``C_WALL`` (see :mod:`.kerne
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from typing import Any
+
 import numpy as np
+from numpy.typing import NDArray
 
 F8 = np.float64
 I8 = np.int64
@@ -207,8 +212,6 @@ PLATE_WORK = np.dtype(
         ("struct_n", F8, (4,)),  # solve_support's corner forces
         ("support_mat", F8, (3, 3)),  # its normal equations
         ("support_rhs", F8, (3,)),
-        ("fast", np.bool_),  # something moved faster than V_REST this step
-        ("all_stuck", np.bool_),  # every loaded contact stuck this step
     ],
     align=True,
 )
@@ -223,3 +226,21 @@ SUPPORT_POINT = np.dtype(
     ],
     align=True,
 )
+
+
+def build(dtype: np.dtype[Any], rows: Sequence[Mapping[str, Any]]) -> NDArray[np.void]:
+    """Records of ``dtype`` from one mapping per record, field by field name.
+
+    Every field must be given, and no other: a misspelt or forgotten field is an error here,
+    not a zero (or a neighbour's value) read by the kernel.
+
+    Raises:
+        KeyError: a field is missing, or a name is not a field of ``dtype``.
+    """
+    names = dtype.names or ()
+    for row in rows:
+        if set(row) != set(names):
+            missing = sorted(set(names) - set(row))
+            extra = sorted(set(row) - set(names))
+            raise KeyError(f"{dtype}: missing fields {missing}, unknown fields {extra}")
+    return np.array([tuple(row[n] for n in names) for row in rows], dtype=dtype)
