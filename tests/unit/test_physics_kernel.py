@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from daqctl.config import Rig, load_rig
-from daqctl.sim_backend.physics import kernel
+from daqctl.sim_backend.physics import kernel, records
 from daqctl.sim_backend.physics.plant import ArrayPlant, KernelRecords
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -59,7 +59,8 @@ def test_converter_lag_is_a_first_order_lag_that_saturates_and_settles(rec: Kern
     assert 0.0 < alpha < 0.1  # 10 µs steps through a 0.5 ms lag
     cs["held"][0] = 3.0  # V on ao0: 3 A at 1 A/V
     cs["held"][1] = 25.0  # beyond the converter's 10 A
-    drift = kernel.converter_lag(ch, cs, ps)
+    drift, moved = kernel.converter_lag(ch, cs, ps)
+    assert moved
     assert cs["current"][0] == pytest.approx(alpha * 3.0, rel=1e-12)
     assert cs["current"][1] == pytest.approx(alpha * 10.0, rel=1e-12)
     assert drift == pytest.approx(alpha * 10.0, rel=1e-12)  # the largest move from the rest's currents
@@ -70,6 +71,7 @@ def test_converter_lag_is_a_first_order_lag_that_saturates_and_settles(rec: Kern
             assert cs["current"][0] == pytest.approx(3.0 * (1 - (1 - alpha) ** 50), rel=1e-9)
     assert cs["current"][0] == 3.0 and cs["current"][1] == 10.0  # snapped to the target
     assert ps["settled"] == 1
+    assert kernel.converter_lag(ch, cs, ps) == (10.0, False)  # on target: nothing moves (drift from rest 0 A)
 
 
 def test_coil_currents_follow_the_wiring(rec: KernelRecords) -> None:
@@ -183,16 +185,14 @@ def test_glass_sweep_stops_a_slow_mpm_and_only_brakes_a_fast_one(rec: KernelReco
     md, w = rec.model[0], rec.mpm_work[0]
     m_kg = md["mpm_mass"]
     w["p_glass"] = (0.0, 0.0)
-    w["u"] = (1e-4, -2e-4)
     w["r_glass"] = 1.0  # anything
-    change = kernel.sweep_glass(w, m_kg, md["inv_mpm_mass"], 0.0)
-    assert abs(w["u"][0]) < 1e-18 and abs(w["u"][1]) < 1e-18  # stuck
+    ux, uy, change = kernel.sweep_glass(w, 1e-4, -2e-4, m_kg, md["inv_mpm_mass"], 0.0)
+    assert abs(ux) < 1e-18 and abs(uy) < 1e-18  # stuck
     assert change == pytest.approx(m_kg * 3e-4)
     w["p_glass"] = (0.0, 0.0)
-    w["u"] = (0.1, 0.0)
     w["r_glass"] = 1e-9  # μ N dt
-    kernel.sweep_glass(w, m_kg, md["inv_mpm_mass"], 0.0)
-    assert w["u"][0] == pytest.approx(0.1 - 1e-9 / m_kg)  # slides, braked by μ N dt / m
+    ux, _, _ = kernel.sweep_glass(w, 0.1, 0.0, m_kg, md["inv_mpm_mass"], 0.0)
+    assert ux == pytest.approx(0.1 - 1e-9 / m_kg)  # slides, braked by μ N dt / m
     assert w["p_glass"][0] == pytest.approx(-1e-9)
 
 
@@ -204,16 +204,13 @@ def test_wall_sweep_stops_motion_into_the_wall_and_lets_the_mpm_leave(rec: Kerne
     w["p_wall_n"] = (0.0, 0.0)
     w["p_wall_t"] = (0.0, 0.0)
     w["mu_wall"] = 0.5
-    w["u"] = (0.01, 0.001)
-    kernel.sweep_walls(w, m_kg, md["inv_mpm_mass"], 0.0)
-    assert abs(w["u"][0]) < 1e-15  # the wall stopped it
+    ux, uy, _ = kernel.sweep_walls(w, 0.01, 0.001, m_kg, md["inv_mpm_mass"], 0.0)
+    assert abs(ux) < 1e-15  # the wall stopped it
     assert w["p_wall_n"][0] == pytest.approx(m_kg * 0.01)
-    assert abs(w["u"][1]) < 1e-15  # and its friction (F_f3) the sliding along it (0.5 × N is enough)
+    assert abs(uy) < 1e-15  # and its friction (F_f3) the sliding along it (0.5 × N is enough)
     w["p_wall_n"] = (0.0, 0.0)
     w["p_wall_t"] = (0.0, 0.0)
-    w["u"] = (-0.01, 0.0)
-    assert kernel.sweep_walls(w, m_kg, md["inv_mpm_mass"], 0.0) == 0.0  # unilateral: no pull
-    assert w["u"][0] == -0.01
+    assert kernel.sweep_walls(w, -0.01, 0.0, m_kg, md["inv_mpm_mass"], 0.0) == (-0.01, 0.0, 0.0)  # no pull
 
 
 def test_plate_sweep_conserves_momentum_and_sticks_mpm_to_plate(rec: KernelRecords) -> None:
@@ -222,10 +219,9 @@ def test_plate_sweep_conserves_momentum_and_sticks_mpm_to_plate(rec: KernelRecor
     m_kg, mp = md["mpm_mass"], md["plate_mass"]
     w["p_plate"] = (0.0, 0.0)
     w["r_plate"] = 1.0
-    w["u"] = (0.02, 0.0)
-    vx, vy, wpl, _ = kernel.sweep_plate(md, w, -0.001, 0.0, 0.0, 0.0)
-    assert w["u"][0] == pytest.approx(vx, abs=1e-15)  # one velocity: stuck
-    assert m_kg * w["u"][0] + mp * vx == pytest.approx(m_kg * 0.02 + mp * -0.001, rel=1e-12)
+    ux, _, vx, vy, wpl, _ = kernel.sweep_plate(md, w, 0.02, 0.0, -0.001, 0.0, 0.0, 0.0)
+    assert ux == pytest.approx(vx, abs=1e-15)  # one velocity: stuck
+    assert m_kg * ux + mp * vx == pytest.approx(m_kg * 0.02 + mp * -0.001, rel=1e-12)
     assert vy == 0.0 and wpl == 0.0
 
 
@@ -358,6 +354,41 @@ def test_a_square_mpm_in_its_corner_touches_the_two_walls_of_that_corner(daa: Ri
     kernel.corner_contacts(md, mpm, m, w)
     walls = {(int(w["c_axis"][j]), float(w["c_side"][j])) for j in range(w["n_corner"])}
     assert w["n_corner"] == 4 and walls == {(0, -1.0), (1, -1.0)}  # two corners on each of x− and y−
+
+
+# ---- shortcuts that must not change a bit ---------------------------------------------------------
+
+
+def test_the_friction_disc_projection_skips_the_root_only_where_the_answer_cannot_change() -> None:
+    """_clip_disc skips sqrt well inside the disc; near the rim and outside it must equal the plain formula."""
+    rng = np.random.default_rng(13)
+    r = 10.0 ** rng.uniform(-12, -6, 4000)
+    scale = np.concatenate([1 + rng.uniform(-1e-9, 1e-9, 2000), rng.uniform(0, 2, 2000)])  # at the rim, anywhere
+    ang = rng.uniform(0, 2 * np.pi, 4000)
+    px, py = r * scale * np.cos(ang), r * scale * np.sin(ang)
+    for x, y, rr in zip(px, py, r, strict=True):
+        m = math.sqrt(x * x + y * y)
+        want = ((x * (rr / m), y * (rr / m), True) if m > 0 else (0.0, 0.0, True)) if m > rr else (x, y, False)
+        assert kernel._clip_disc(x, y, rr) == want
+    assert kernel._clip_disc(0.0, 0.0, 0.0) == (0.0, 0.0, False)
+
+
+def test_an_idle_coil_adds_nothing_to_the_map_force(rec: KernelRecords) -> None:
+    md, table = rec.model[0], rec.table
+    out0, out1 = np.zeros(3), np.zeros(3)
+    kernel.map_forces(table, md, 3e-5, -7e-5, 2.5, 0.0, out0)
+    kernel.map_forces(table, md, 3e-5, -7e-5, 2.5, 1e-300, out1)  # the same sum with the term computed
+    np.testing.assert_array_equal(out0, out1)
+
+
+def test_records_are_built_by_field_name_and_refuse_a_missing_or_unknown_one() -> None:
+    ok = {"gain": 1.0, "offset": 0.0, "i_max": 10.0, "alpha": 0.5}
+    rec = records.build(records.CHANNEL, [ok])
+    assert rec[0]["i_max"] == 10.0 and rec[0]["alpha"] == 0.5
+    with pytest.raises(KeyError, match="alpha"):
+        records.build(records.CHANNEL, [{k: v for k, v in ok.items() if k != "alpha"}])
+    with pytest.raises(KeyError, match="gian"):
+        records.build(records.CHANNEL, [{**ok, "gian": 1.0}])
 
 
 # ---- the shape of the kernel ----------------------------------------------------------------------

@@ -122,8 +122,15 @@ _INLINE: dict[str, Any] = {**_JIT, "inline": "always"}
 
 @njit(**_INLINE)
 def _clip_disc(px: float, py: float, r: float) -> tuple[float, float, bool]:
-    """``(px, py)`` projected onto the disc of radius ``r`` (the friction cone at impulse level)."""
-    m = math.sqrt(px * px + py * py)
+    """``(px, py)`` projected onto the disc of radius ``r`` (the friction cone at impulse level).
+
+    Clearly inside (|P|² below r² by a margin far above rounding) needs no square root; near
+    the rim and outside, |P| is taken as ``sqrt(px² + py²)``, so the answer is the same to the bit.
+    """
+    m2 = px * px + py * py
+    if m2 < r * r * (1.0 - 1e-12):
+        return px, py, False
+    m = math.sqrt(m2)
     if m > r:
         if m > 0.0:
             s = r / m
@@ -176,7 +183,7 @@ def _mu_slip(model: int, mus: float, muk: float, v: float, v0: float, zeta: floa
         # Eq. 3's parabola (0 at rest, F_s at v0) is a smooth stand-in for stiction; here the
         # velocity-level stick test is the stiction, so a contact that slow may hold up to F_s
         # (taking the parabola literally, a contact could never stick again).
-        if v < v0:
+        if v < v0 or mus == muk:  # (μ_s = μ_k: the curve is flat, and e^{…} ≤ 1 adds exactly 0)
             return mus
         return muk + (mus - muk) * math.exp(-zeta * (v - v0))
     return muk
@@ -195,16 +202,18 @@ def _mu(md: Rec, stuck: int, mus: float, muk: float, v: float) -> float:
 
 
 @njit(**_INLINE)
-def converter_lag(chans: Recs, cs: Recs, ps: Rec) -> float:
-    """Advance every converter by one step; return the largest drift from the current rest, A.
+def converter_lag(chans: Recs, cs: Recs, ps: Rec) -> tuple[float, bool]:
+    """Advance every converter by one step; the largest drift from the current rest (A), and whether any output moved.
 
     The V→A converter (seed 001 §4.1: ±10 A current sources) outputs ``gain·V + offset``,
     saturated at its maximum (the input: the held group mean ``cs.held``), through a first-order
     lag ``I += α (I* − I)`` with ``α = 1 − e^{−dt/τ}`` (the exact discretisation of
-    τ İ = I* − I for a held input). An
-    output within ``SETTLED_A`` of its target snaps to it; ``ps.settled`` says whether all did.
+    τ İ = I* − I for a held input). An output within ``SETTLED_A`` of its target snaps to it;
+    ``ps.settled`` says whether all did. An output on its target stays there (the update would
+    add α × 0), so it is not computed.
     """
     drift = 0.0
+    moved = False
     ps.settled = 1
     for c in range(cs.shape[0]):
         ch = chans[c]
@@ -214,16 +223,18 @@ def converter_lag(chans: Recs, cs: Recs, ps: Rec) -> float:
         if target < -ch.i_max:
             target = -ch.i_max
         cur = cs[c].current
-        cur += ch.alpha * (target - cur)
-        if abs(target - cur) < SETTLED_A:
-            cur = target
-        else:
-            ps.settled = 0
-        cs[c].current = cur
+        if cur != target:
+            cur += ch.alpha * (target - cur)
+            if abs(target - cur) < SETTLED_A:
+                cur = target
+            else:
+                ps.settled = 0
+            cs[c].current = cur
+            moved = True
         d = abs(cur - cs[c].rest_current)
         if d > drift:
             drift = d
-    return drift
+    return drift, moved
 
 
 @njit(**_INLINE)
@@ -556,6 +567,8 @@ def map_forces(table: F64, md: Rec, x: float, y: float, ix: float, iy: float, ou
     for c in range(3):
         v = 0.0
         for k, s in ((c, 1.0), (c + 3, ix), (c + 6, iy)):
+            if s == 0.0:
+                continue  # an idle coil: adding 0 × its force changes nothing
             v += s * (
                 w00 * table[i, j, k]
                 + w10 * table[i + 1, j, k]
@@ -676,14 +689,19 @@ def friction_discs(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec) -> None:
         w.r_plate = 0.0
         w.mu_wall = mpm.mu_k[C_WALL]
         return
-    vg = math.sqrt(m.vel[0] ** 2 + m.vel[1] ** 2)
+    # (the sliding speeds are only needed by a contact that slipped)
+    vg = 0.0
+    if m.stuck[C_GLASS] != 1 or m.stuck[C_WALL] != 1:
+        vg = math.sqrt(m.vel[0] ** 2 + m.vel[1] ** 2)
     mu = _mu(md, m.stuck[C_GLASS], mpm.mu_s[C_GLASS], mpm.mu_k[C_GLASS], vg)
     w.r_glass = mu * w.n_glass * md.dt
-    wp0 = ps.turn_rate
-    vpx = m.vel[0] - (ps.vel[0] - wp0 * w.arm[1])
-    vpy = m.vel[1] - (ps.vel[1] + wp0 * w.arm[0])
-    vpw = wp0 * md.torsion_lever
-    vp = math.sqrt(vpx * vpx + vpy * vpy + vpw * vpw)
+    vp = 0.0
+    if m.stuck[C_PLATE] != 1:
+        wp0 = ps.turn_rate
+        vpx = m.vel[0] - (ps.vel[0] - wp0 * w.arm[1])
+        vpy = m.vel[1] - (ps.vel[1] + wp0 * w.arm[0])
+        vpw = wp0 * md.torsion_lever
+        vp = math.sqrt(vpx * vpx + vpy * vpy + vpw * vpw)
     mu = _mu(md, m.stuck[C_PLATE], mpm.mu_s[C_PLATE], mpm.mu_k[C_PLATE], vp)
     w.r_plate = mu * w.n_plate * md.dt
     w.mu_wall = _mu(md, m.stuck[C_WALL], mpm.mu_s[C_WALL], mpm.mu_k[C_WALL], vg)
@@ -925,60 +943,76 @@ def structure_contact(md: Rec, ps: Rec, pw: Rec, vx: float, vy: float, wpl: floa
 
 
 @njit(**_INLINE)
-def sweep_walls(w: Rec, m: float, inv_m: float, change: float) -> float:
-    """One pass over an MPM's wall contacts: unilateral normal impulse, then friction along the wall (F_f3).
+def _wall_row(
+    w: Rec, ax: int, un: float, ut: float, m: float, inv_m: float, change: float
+) -> tuple[float, float, float]:
+    """The wall of axis ``ax``: its unilateral normal impulse, then its friction along the wall (F_f3).
 
-    Returns ``change`` plus the impulse changes, N·s (each sweep function adds to the running
-    sum in the order of the rows, so that the stopping test sees the same sum however the sweep is cut).
+    ``un``, ``ut``: the MPM's velocity along the wall's normal axis and along the wall.
     """
-    for ax in range(2):
-        sd = w.side[ax]
-        if sd != 0:
-            # impulse λ ≥ 0 pushes away from the wall until u·side ≤ gap/dt
-            vn = w.u[ax] * sd - w.gap_rate[ax]
-            old = w.p_wall_n[ax]
-            new = old + m * vn
-            if new < 0.0:
-                new = 0.0
-            d = new - old
-            if d != 0.0:
-                w.p_wall_n[ax] = new
-                w.u[ax] -= d * sd * inv_m
-                change += abs(d)
-            t = 1 - ax
-            old = w.p_wall_t[ax]
-            r = w.mu_wall * w.p_wall_n[ax]
-            new = old - m * w.u[t]
-            if new > r:
-                new = r
-            if new < -r:
-                new = -r
-            d = new - old
-            if d != 0.0:
-                w.p_wall_t[ax] = new
-                w.u[t] += d * inv_m
-                change += abs(d)
-    return change
+    sd = w.side[ax]
+    # impulse λ ≥ 0 pushes away from the wall until u·side ≤ gap/dt
+    vn = un * sd - w.gap_rate[ax]
+    old = w.p_wall_n[ax]
+    new = old + m * vn
+    if new < 0.0:
+        new = 0.0
+    d = new - old
+    if d != 0.0:
+        w.p_wall_n[ax] = new
+        un -= d * sd * inv_m
+        change += abs(d)
+    old = w.p_wall_t[ax]
+    r = w.mu_wall * w.p_wall_n[ax]
+    new = old - m * ut
+    if new > r:
+        new = r
+    if new < -r:
+        new = -r
+    d = new - old
+    if d != 0.0:
+        w.p_wall_t[ax] = new
+        ut += d * inv_m
+        change += abs(d)
+    return un, ut, change
 
 
 @njit(**_INLINE)
-def sweep_glass(w: Rec, m: float, inv_m: float, change: float) -> float:
+def sweep_walls(w: Rec, ux: float, uy: float, m: float, inv_m: float, change: float) -> tuple[float, float, float]:
+    """One pass over an MPM's wall contacts (the x wall, then the y wall); returns its velocity and ``change``.
+
+    ``change`` is the running sum of the impulse changes, N·s: each sweep function adds to it in
+    the order of the rows, so the stopping test sees the same sum however the sweep is cut. The
+    MPM's velocity is passed in and out as numbers (not through its record) so that it stays
+    in registers through its rows.
+    """
+    if w.side[0] != 0:
+        ux, uy, change = _wall_row(w, 0, ux, uy, m, inv_m, change)
+    if w.side[1] != 0:
+        uy, ux, change = _wall_row(w, 1, uy, ux, m, inv_m, change)
+    return ux, uy, change
+
+
+@njit(**_INLINE)
+def sweep_glass(w: Rec, ux: float, uy: float, m: float, inv_m: float, change: float) -> tuple[float, float, float]:
     """One pass over an MPM's glass contact: the impulse that stops it, within its friction disc."""
     if not w.r_glass > 0.0:
-        return change
+        return ux, uy, change
     ox = w.p_glass[0]
     oy = w.p_glass[1]
-    nx, ny, _c = _clip_disc(ox - m * w.u[0], oy - m * w.u[1], w.r_glass)
-    w.u[0] += (nx - ox) * inv_m
-    w.u[1] += (ny - oy) * inv_m
+    nx, ny, _c = _clip_disc(ox - m * ux, oy - m * uy, w.r_glass)
+    ux += (nx - ox) * inv_m
+    uy += (ny - oy) * inv_m
     w.p_glass[0] = nx
     w.p_glass[1] = ny
     change += abs(nx - ox) + abs(ny - oy)
-    return change
+    return ux, uy, change
 
 
 @njit(**_INLINE)
-def sweep_plate(md: Rec, w: Rec, vx: float, vy: float, wpl: float, change: float) -> tuple[float, float, float, float]:
+def sweep_plate(
+    md: Rec, w: Rec, ux: float, uy: float, vx: float, vy: float, wpl: float, change: float
+) -> tuple[float, float, float, float, float, float]:
     """One pass over the plate's contact with one MPM's top (the impulse on the MPM, the opposite on the plate).
 
     Without rotation the relative velocity is the MPM's minus the plate's, effective mass
@@ -987,22 +1021,22 @@ def sweep_plate(md: Rec, w: Rec, vx: float, vy: float, wpl: float, change: float
     of the disc (the limit surface of :func:`warm_start`).
 
     Returns:
-        The plate's velocity and turn rate after the pass, and ``change`` plus the impulse changes, N·s.
+        The MPM's velocity, the plate's velocity and turn rate after the pass, and ``change``.
     """
     if not w.r_plate > 0.0:
-        return vx, vy, wpl, change
+        return ux, uy, vx, vy, wpl, change
     inv_m = md.inv_mpm_mass
     inv_mp = md.inv_plate_mass
     inv_ip = md.inv_plate_inertia
     ox = w.p_plate[0]
     oy = w.p_plate[1]
     if inv_ip == 0.0:
-        rvx = w.u[0] - vx
-        rvy = w.u[1] - vy
+        rvx = ux - vx
+        rvy = uy - vy
         nx, ny, _c = _clip_disc(ox - md.pair_mass * rvx, oy - md.pair_mass * rvy, w.r_plate)
     else:
-        rvx = w.u[0] - (vx - wpl * w.arm[1])
-        rvy = w.u[1] - (vy + wpl * w.arm[0])
+        rvx = ux - (vx - wpl * w.arm[1])
+        rvy = uy - (vy + wpl * w.arm[0])
         ms = w.m_slide
         nx, ny, _c = _clip_disc(ox - ms * rvx, oy - ms * rvy, w.r_plate)
         wpl -= (w.arm[0] * (ny - oy) - w.arm[1] * (nx - ox)) * inv_ip
@@ -1013,14 +1047,14 @@ def sweep_plate(md: Rec, w: Rec, vx: float, vy: float, wpl: float, change: float
         wpl -= md.torsion_lever * (nq - oq) * inv_ip
         w.p_spin = nq
         change += abs(nq - oq)
-    w.u[0] += (nx - ox) * inv_m
-    w.u[1] += (ny - oy) * inv_m
+    ux += (nx - ox) * inv_m
+    uy += (ny - oy) * inv_m
     vx -= (nx - ox) * inv_mp
     vy -= (ny - oy) * inv_mp
     w.p_plate[0] = nx
     w.p_plate[1] = ny
     change += abs(nx - ox) + abs(ny - oy)
-    return vx, vy, wpl, change
+    return ux, uy, vx, vy, wpl, change
 
 
 @njit(**_INLINE)
@@ -1058,7 +1092,8 @@ def solve_contacts(md: Rec, mw: Recs, pw: Rec, ps: Rec) -> None:
     Each impulse in turn is the one that makes its contact stick (or, for a wall, stop
     closing), projected onto its friction disc (Coulomb's law at impulse level, seed 000
     Eq. 8) or onto λ ≥ 0; the velocities follow (Newton, seed 000 Eqs. 1–2). Order per sweep:
-    each MPM's walls, corners (yaw), glass, plate; then the structure.
+    each MPM's walls, corners (yaw), glass, plate; then the structure. An MPM's velocity is
+    carried through its rows as numbers (registers), the plate's through the whole sweep.
     """
     m = md.mpm_mass
     inv_m = md.inv_mpm_mass
@@ -1066,19 +1101,27 @@ def solve_contacts(md: Rec, mw: Recs, pw: Rec, ps: Rec) -> None:
     vx = pw.v[0]
     vy = pw.v[1]
     wpl = pw.w
+    sweeps = 0
     for _it in range(PGS_ITERATIONS_YAW if md.yaw else PGS_ITERATIONS):
-        ps.sweeps += 1
+        sweeps += 1
         change = 0.0
         for i in range(mw.shape[0]):
             w = mw[i]
-            change = sweep_walls(w, m, inv_m, change)
+            ux, uy, change = sweep_walls(w, w.u[0], w.u[1], m, inv_m, change)
             if md.yaw:
+                w.u[0] = ux
+                w.u[1] = uy
                 change += sweep_corners(w, inv_m, inv_i)
-            change = sweep_glass(w, m, inv_m, change)
-            vx, vy, wpl, change = sweep_plate(md, w, vx, vy, wpl, change)
+                ux = w.u[0]
+                uy = w.u[1]
+            ux, uy, change = sweep_glass(w, ux, uy, m, inv_m, change)
+            ux, uy, vx, vy, wpl, change = sweep_plate(md, w, ux, uy, vx, vy, wpl, change)
+            w.u[0] = ux
+            w.u[1] = uy
         vx, vy, wpl, change = sweep_structure(md, pw, vx, vy, wpl, change)
         if change < PGS_TOL:
             break
+    ps.sweeps += sweeps
     pw.v[0] = vx
     pw.v[1] = vy
     pw.w = wpl
@@ -1378,8 +1421,9 @@ def advance(
         if not take_sample(md, volts, k, cs, ps):
             continue
         for _sub in range(md.substeps):
-            drift = converter_lag(chans, cs, ps)
-            coil_currents(mpms, cs, ms)
+            drift, moved = converter_lag(chans, cs, ps)
+            if moved:
+                coil_currents(mpms, cs, ms)
             if ps.rest == 1 and drift < REST_DRIFT_A:
                 continue  # at rest and the currents barely moved: the step would reproduce the state
             integrator_step(md, mpms, table, cs, ms, ps, mw, pw, support_points)
