@@ -1,21 +1,27 @@
-"""Real-time factor of the simulator physics (simulated device time / wall time).
+"""Real-time factor of the simulator physics (simulated device time / wall time), against its baseline.
 
-Two runs, each played through the simulated PCI-6733 with the plant attached, as the
-CLI does:
+Two runs, each played through the simulated PCI-6733 with the plant attached, as the CLI
+does (compiler, simulated card, plant and plate report: the whole run):
 
-* one 2×2 step on ``daa-2x2`` (driving pulse + four returns: 100 ms of device time);
+* one 2×2 step on ``daa-2x2`` with the plate's rotation on (driving pulse + four returns:
+  100 ms of device time);
 * seed 000's long-range run on ``conveyor-8``: 400 sequences at 5 A (72 s of device time).
 
-Prints the ratios and what the wall time went to (the integrator alone vs. the card, the
-compiler and the report; integrator steps taken vs. skipped at rest, cost per step), and what
-the plate's rotation costs (the 2×2 step with ``[physics.plate] rotation`` off, same process).
-Not a test: no timing is asserted. ``python bench/bench_physics.py``
+Each is timed on this kernel and, alternately in the same process, on the frozen kernel it
+replaced (``daqctl.sim_backend.physics.reference``, commit 8d559f9: today's code path before
+issue 13), so the ratio holds on a busy machine; the factors recorded before issue 13 are
+printed too, labelled as such. Then what the wall time went to (the integrator alone against
+the rest; steps taken and skipped at rest, Gauss–Seidel sweeps) and what the plate's rotation
+costs. Not a test: no timing is asserted. ``python bench/bench_physics.py [--quick]``
 """
 
 from __future__ import annotations
 
+import argparse
+import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,72 +33,85 @@ from daqctl.config import Rig, load_rig  # noqa: E402
 from daqctl.sequence import parse_sequence  # noqa: E402
 from daqctl.sim_backend.physics import kernel  # noqa: E402
 from daqctl.sim_backend.physics.plant import ArrayPlant  # noqa: E402
+from daqctl.sim_backend.physics.reference.plant import ArrayPlant as ReferencePlant  # noqa: E402
+from daqctl.sim_backend.physics.reference.run import play_on_plant as play_on_reference  # noqa: E402
 from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402
 
-
-def step(axis: str, driving_a: float, return_a: float, repeat: int, holding_a: float = 0.0) -> dict[str, Any]:
-    return {
-        "pulse_ms": 20,
-        "items": [
-            {
-                "type": "step",
-                "axis": axis,
-                "direction": "+",
-                "driving_a": driving_a,
-                "holding_a": holding_a,
-                "return_a": return_a,
-                "repeat": repeat,
-            }
-        ],
-    }
+#: This bench's whole-run factors before issue 13 (2026-12-15, the shared 2-core box, three runs).
+RECORDED_BEFORE = {"daa-2x2": "30-34x", "conveyor-8": "28-45x"}
 
 
-def integrator_best(rig: Rig, compiled: CompiledSequence, repeats: int) -> float:
-    """Best wall time of the integrator alone: the sequence's samples handed to a fresh plant in one block."""
-    volts = compiled.volts()
-    best = float("inf")
+def step(axis: str, driving_a: float, return_a: float, repeat: int) -> dict[str, Any]:
+    item = {"type": "step", "axis": axis, "direction": "+", "driving_a": driving_a, "return_a": return_a}
+    return {"pulse_ms": 20, "items": [{**item, "holding_a": 0.0, "repeat": repeat}]}
+
+
+def alternate(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, list[float]]:
+    """Wall time of each function, called in turn ``repeats`` times (so load hits all alike)."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(repeats):
-        fresh = ArrayPlant(rig)
-        t = time.perf_counter()
-        fresh.on_played(0.0, compiled.sample_rate_hz, compiled.channels, volts)
-        best = min(best, time.perf_counter() - t)
-    return best
+        for k, f in fns.items():
+            t = time.perf_counter()
+            f()
+            times[k].append(time.perf_counter() - t)
+    return times
 
 
-def run(name: str, rig_file: str, seq: dict[str, Any], repeats: int) -> None:
+def integrator_alone(plant_cls: type[Any], rig: Rig, compiled: CompiledSequence) -> Callable[[], object]:
+    """The sequence's samples handed to a fresh plant in one block: the integrator without card or compiler."""
+    volts = compiled.volts()
+
+    def run() -> object:
+        plant = plant_cls(rig)
+        plant.on_played(0.0, compiled.sample_rate_hz, compiled.channels, volts)
+        return plant
+
+    return run
+
+
+def report(name: str, rig_file: str, seq: dict[str, Any], repeats: int) -> None:
     rig = load_rig(ROOT / "deploy" / "rigs" / rig_file)
     t = time.perf_counter()
-    play_on_plant(rig, step(seq["items"][0]["axis"], 3.0, 7.0, 1))  # force maps + JIT warm-up
+    warm_up = step("x", 3.0, 7.0, 1)  # force maps and JIT, both kernels
+    play_on_plant(rig, warm_up)
+    play_on_reference(rig, warm_up)
     warm = time.perf_counter() - t
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        plant, compiled, motion = play_on_plant(rig, seq)
-        best = min(best, time.perf_counter() - t)
+    compiled = compile_sequence(rig, parse_sequence(seq))
     device = compiled.summary.duration_s
-    kern = integrator_best(rig, compiled, repeats)
+    whole = alternate({"new": lambda: play_on_plant(rig, seq), "old": lambda: play_on_reference(rig, seq)}, repeats)
+    alone = alternate(
+        {"new": integrator_alone(ArrayPlant, rig, compiled), "old": integrator_alone(ReferencePlant, rig, compiled)},
+        repeats,
+    )
+    key = rig_file.removesuffix(".toml")
+    print(f"{name}: {device:.3f} s of device time (first runs incl. force maps/JIT: {warm:.2f} s)")
+    for label, times in (("whole run", whole), ("integrator alone", alone)):
+        new, old = min(times["new"]), min(times["old"])
+        ratios = sorted(o / n for o, n in zip(times["old"], times["new"], strict=True))
+        print(
+            f"  {label:16s} this kernel {new * 1e3:8.1f} ms -> {device / new:4.0f}x real time | "
+            f"before issue 13, same process {old * 1e3:8.1f} ms -> {device / old:4.0f}x | "
+            f"speed-up {old / new:.2f} (alternated pairs: median {statistics.median(ratios):.2f}, "
+            f"range {ratios[0]:.2f}-{ratios[-1]:.2f}; best of {repeats})"
+        )
+    print(f"  recorded before issue 13 by this bench (whole run): {RECORDED_BEFORE[key]}")
+    plant, _, motion = play_on_plant(rig, seq)
     c = plant.counters()
     possible = device / plant.dt_s
-    print(
-        f"{name}: {device:.3f} s of device time in {best * 1e3:.1f} ms wall -> real-time factor {device / best:.0f}x"
-        f"  (first run incl. force maps/JIT: {warm:.2f} s)"
-    )
-    print(
-        f"  integrator alone: {kern * 1e3:.1f} ms ({device / kern:.0f}x, {100 * kern / best:.0f} % of the run); "
-        f"the rest is the simulated card, the compiler and the report"
-    )
+    kern = min(alone["new"])
     print(
         f"  integrator: {c['steps']} of {possible:.0f} steps of {plant.dt_s * 1e6:.0f} µs taken "
         f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest), "
         f"{c['pgs_sweeps'] / max(c['steps'], 1):.1f} Gauss–Seidel sweeps/step (max {kernel.PGS_ITERATIONS}), "
-        f"{c['support_solves']} support solves; {1e9 * kern / max(c['steps'], 1):.0f} ns per step taken"
+        f"{c['support_solves']} support solves; {1e9 * kern / max(c['steps'], 1):.0f} ns per step taken; "
+        f"{100 * kern / min(whole['new']):.0f} % of the whole run"
     )
     steps = motion["steps_um"]
     assert isinstance(steps, list)
     print(f"  plate: displacement {motion['displacement_um']} µm over {len(steps)} steps")
 
 
-def rotation_cost() -> None:
+def rotation_cost(repeats: int) -> None:
     """The 2×2 step's integrator with and without the plate's rotation, measured in alternation."""
     rig = load_rig(ROOT / "deploy" / "rigs" / "daa-2x2.toml")
     assert rig.physics is not None
@@ -101,27 +120,38 @@ def rotation_cost() -> None:
         update={"physics": ph.model_copy(update={"plate": ph.plate.model_copy(update={"rotation": False})})}
     )
     seq = parse_sequence(step("x", 3.0, 7.0, 1))
-    compiled = {"turning": compile_sequence(rig, seq), "still": compile_sequence(flat, seq)}
-    rigs = {"turning": rig, "still": flat}
-    for k in rigs:
-        integrator_best(rigs[k], compiled[k], 1)  # JIT warm-up
-    best = {k: float("inf") for k in rigs}
-    for _ in range(20):
-        for k in rigs:
-            best[k] = min(best[k], integrator_best(rigs[k], compiled[k], 1))
-    turning, still = best["turning"], best["still"]
-    device = compiled["turning"].summary.duration_s
+    turning = integrator_alone(ArrayPlant, rig, compile_sequence(rig, seq))
+    still = integrator_alone(ArrayPlant, flat, compile_sequence(flat, seq))
+    turning()
+    still()
+    times = alternate({"turning": turning, "still": still}, repeats)
+    device = compile_sequence(rig, seq).summary.duration_s
+    t_turn, t_still = min(times["turning"]), min(times["still"])
     print(
-        f"plate rotation (daa-2x2 step, integrator alone): {device / turning:.0f}x with it, {device / still:.0f}x "
-        f"without; it costs {turning / still:.2f}x the time"
+        f"plate rotation (daa-2x2 step, integrator alone): {device / t_turn:.0f}x with it, {device / t_still:.0f}x "
+        f"without; it costs {t_turn / t_still:.2f}x the time"
     )
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    run("daa-2x2, one x step at 3 A (driving + four 7 A returns)", "daa-2x2.toml", step("x", 3.0, 7.0, 1), 20)
-    rotation_cost()
-    run("conveyor-8, seed 000 long range: 400 sequences at 5 A", "conveyor-8.toml", step("x", 5.0, 5.0, 400), 2)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats (a rough look, not a measurement)")
+    args = ap.parse_args(argv)
+    few = args.quick
+    report(
+        "daa-2x2, one x step at 3 A, rotation on (driving + four 7 A returns)",
+        "daa-2x2.toml",
+        step("x", 3.0, 7.0, 1),
+        10 if few else 60,
+    )
+    rotation_cost(5 if few else 20)
+    report(
+        "conveyor-8, seed 000 long range: 400 sequences at 5 A",
+        "conveyor-8.toml",
+        step("x", 5.0, 5.0, 400),
+        1 if few else 3,
+    )
     return 0
 
 
