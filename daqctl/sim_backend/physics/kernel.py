@@ -109,8 +109,8 @@ C_WALL = 2
 #: decrefs of an array argument passed to a helper with branches, and those atomic operations cost
 #: ~90 ns a call (numba issue #2350), more than the helper itself: without the runtime the named
 #: steps cost what one monolithic function did. The price: these functions allocate nothing (all
-#: scratch lives in the plant's records); :func:`solve_support`, called at most every 10 µm of
-#: travel, keeps the runtime for its own scratch.
+#: scratch lives in the plant's records; :func:`solve_support`, the public form of the support
+#: solve, allocates its scratch in Python).
 _JIT: dict[str, Any] = {"cache": True, "error_model": "numpy", "_nrt": False}
 #: Small helpers of the hot loops are also inlined by numba itself (LLVM does not always, and a call
 #: per contact and sweep costs as much as the contact).
@@ -249,7 +249,6 @@ def coil_currents(mpms: Recs, cs: Recs, ms: Recs) -> None:
 # ==== support forces (seed 000 Eqs. 9–13) ===============================================================
 
 
-@njit(cache=True, error_model="numpy")
 def solve_support(
     px: float,
     py: float,
@@ -284,12 +283,11 @@ def solve_support(
     Returns:
         Number of MPMs in contact.
     """
+    # (a Python wrapper: the scratch's dtype is then an argument of the compiled function, so an
+    # edit of records.py recompiles it)
     sp = np.zeros(sx.shape[0] + 4, dtype=SUPPORT_POINT)
-    mat = np.zeros((3, 3))
-    rhs = np.zeros(3)
     args = (px, py, half_w, half_h, weight, sx, sy, s_ok, k_mpm, gap, out_mpm, out_struct, cos_t, sin_t)
-    touching: int = _solve_support(*args, sp, mat, rhs)
-    return touching
+    return int(_solve_support(*args, sp, np.zeros((3, 3)), np.zeros(3)))
 
 
 @njit(**_JIT)
