@@ -2,21 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Body, Depends, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from api.container import Container
 from api.metrics import Metrics
 from api.settings import ServiceSettings
 from daqctl.jsonio import loads_strict
 from daqctl.service.auth import Principal
-from daqctl.service.errors import NotReady
+from daqctl.service.errors import NotReady, UnsupportedMediaType
 from daqctl.service.events import EventBus
-from daqctl.service.models import JobRequest, PlanRequest, PositionRequest, SubmitRequest
+from daqctl.service.models import EStopRequest, JobRequest, PlanRequest, PositionRequest, SubmitRequest
 from daqctl.service.scheduler import Scheduler
 from daqctl.service.trajectories import TrajectoryService
 
@@ -93,34 +93,32 @@ def get_metrics(request: Request) -> Metrics:
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
 
 
-async def get_job_request(request: Request, body: Annotated[JobRequest, Body()]) -> JobRequest:
-    """The sequence document, validated again in strict mode on the raw JSON.
+async def get_json_body(request: Request) -> bytes:
+    """The raw body of a request that must be ``application/json`` (415 otherwise), unread.
 
-    Why twice: FastAPI's validation (which also documents the body in the OpenAPI
-    schema) is lax — it would take ``"3"`` for 3 A or ``4.0`` repeats. Strict mode
-    accepts exactly what the schema says, so input that breaks the schema never
-    reaches the scheduler.
+    Why raw: reading it (the strict JSON reader refusing duplicate keys, then the strict schema)
+    and checking it happen in a worker process (:mod:`daqctl.service.checks`), never on the
+    event loop. The middleware has already read it, within ``max_body_bytes``.
     """
-    try:
-        return JobRequest.model_validate_json(await request.body(), strict=True)
-    except ValidationError as e:
-        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+    media = request.headers.get("content-type", "").partition(";")[0].strip().lower()
+    if media != "application/json":
+        raise UnsupportedMediaType(
+            f"the body must be application/json (got {media or 'no Content-Type'})", code="request.media_type"
+        )
+    return await request.body()
 
 
-JobRequestDep = Annotated[JobRequest, Depends(get_job_request)]
+JsonBodyDep = Annotated[bytes, Depends(get_json_body)]
 
 
-async def get_submit_request(request: Request, body: Annotated[SubmitRequest, Body()]) -> SubmitRequest:
-    """``POST /jobs``: a sequence or a trajectory document, strictly (as :func:`get_job_request`)."""
-    raw = await request.body()
-    loads_strict(raw, "request body")  # duplicate keys, NaN/Infinity: refused, located
-    try:
-        return SubmitRequest.model_validate_json(raw, strict=True)
-    except ValidationError as e:
-        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+def json_body(model: type[BaseModel], *, required: bool = True) -> dict[str, Any]:
+    """``openapi_extra`` documenting a JSON body of ``model`` that the route reads itself (:func:`get_json_body`)."""
+    schema = {"$ref": f"#/components/schemas/{model.__name__}"}
+    return {"requestBody": {"required": required, "content": {"application/json": {"schema": schema}}}}
 
 
-SubmitRequestDep = Annotated[SubmitRequest, Depends(get_submit_request)]
+#: The models of the bodies documented with :func:`json_body` (their schemas join the document's components).
+BODY_MODELS: tuple[type[BaseModel], ...] = (JobRequest, SubmitRequest, EStopRequest)
 
 
 def get_trajectories(container: ContainerDep) -> TrajectoryService:
@@ -132,7 +130,7 @@ TrajectoriesDep = Annotated[TrajectoryService, Depends(get_trajectories)]
 
 
 async def get_plan_request(request: Request, body: Annotated[PlanRequest, Body()]) -> PlanRequest:
-    """The trajectory document, validated again in strict mode on the raw JSON (as :func:`get_job_request`)."""
+    """The trajectory document, read by the strict JSON reader, then validated in strict mode on the raw JSON."""
     raw = await request.body()
     loads_strict(raw, "request body")  # duplicate keys, NaN/Infinity: refused, located
     try:

@@ -18,18 +18,19 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import Scope
 
-from daqctl.config import format_loc
 from daqctl.errors import (
     ConfigError,
     DaqctlError,
     DaqError,
     EStopLatched,
     InterlockTripped,
+    JsonInputError,
     OutputsUnknown,
     PlanningError,
     SequenceError,
 )
 from daqctl.models import Located
+from daqctl.service.checks import request_problems
 from daqctl.service.errors import (
     BodyTooLarge,
     Forbidden,
@@ -38,7 +39,9 @@ from daqctl.service.errors import (
     JobNotFound,
     NotReady,
     QueueFull,
+    TooManyChecks,
     Unauthenticated,
+    UnsupportedMediaType,
 )
 from daqctl.service.models import ErrorBody, ErrorInfo
 
@@ -52,11 +55,14 @@ STATUS_BY_ERROR: tuple[tuple[type[DaqctlError], int], ...] = (
     (JobNotCancellable, 409),
     (IdempotencyConflict, 409),
     (BodyTooLarge, 413),
+    (UnsupportedMediaType, 415),
     (QueueFull, 429),
+    (TooManyChecks, 429),
     (NotReady, 503),
     (EStopLatched, 409),
     (OutputsUnknown, 409),
     (InterlockTripped, 422),
+    (JsonInputError, 400),
     (SequenceError, 422),
     (PlanningError, 422),
     (DaqError, 503),
@@ -66,7 +72,7 @@ STATUS_BY_ERROR: tuple[tuple[type[DaqctlError], int], ...] = (
 
 #: Error responses every documented route may give (for the OpenAPI document and schemathesis).
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    400: {"model": ErrorBody, "description": "malformed JSON"},
+    400: {"model": ErrorBody, "description": "a body that does not read one way only: malformed JSON, a duplicate key"},
     401: {"model": ErrorBody, "description": "no valid bearer token"},
     403: {"model": ErrorBody, "description": "the token's role may not do this"},
     413: {"model": ErrorBody, "description": "body larger than max_body_bytes"},
@@ -90,37 +96,14 @@ def error_response(status: int, info: ErrorInfo, headers: dict[str, str] | None 
     )
 
 
-def _format_loc(loc: tuple[int | str, ...]) -> str:
-    """The key path inside the request body (FastAPI prefixes body errors with ``"body"``)."""
-    return format_loc(loc[1:] if loc and loc[0] == "body" else loc)
-
-
-_LIMIT_KEYS = ("le", "ge", "lt", "gt", "max_length", "min_length", "pattern", "expected")
-
-
-def _scalar(value: object) -> object:
-    return value if isinstance(value, (int, float, str, bool)) and not isinstance(value, dict) else None
-
-
 def validation_info(exc: RequestValidationError) -> tuple[int, ErrorInfo]:
     """Every problem of a rejected request, located like ``sequence.items[2].step.driving_a``."""
-    problems: list[Located] = []
-    malformed = False
-    for e in exc.errors():
-        if e.get("type") == "json_invalid":
-            malformed = True
-        ctx = e.get("ctx") or {}
-        limit = next((ctx[k] for k in _LIMIT_KEYS if k in ctx), None)
-        value = e.get("input")
-        problems.append(
-            Located(
-                loc=_format_loc(tuple(e.get("loc", ()))),
-                message=str(e.get("msg", "invalid")).removeprefix("Value error, "),
-                value=_scalar(value) if value is not None else None,
-                limit=_scalar(limit) if limit is not None else None,
-            )
-        )
-    if malformed:
+    errors = [
+        {**e, "loc": tuple(e.get("loc", ()))[1:] if tuple(e.get("loc", ()))[:1] == ("body",) else e.get("loc", ())}
+        for e in exc.errors()
+    ]
+    problems = [Located.model_validate(p.as_dict()) for p in request_problems(errors)]
+    if any(e.get("type") == "json_invalid" for e in errors):
         return 400, ErrorInfo(code="request.json", message="the body is not valid JSON", problems=problems)
     return 422, ErrorInfo(
         code="request.invalid", message=f"invalid request ({len(problems)} problem(s))", problems=problems

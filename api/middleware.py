@@ -42,6 +42,8 @@ class RequestMiddleware:
         self.api_prefix = api_prefix
         self.max_body_bytes = max_body_bytes
         self.metrics = metrics
+        #: Never refused for its body: an oversized one is dropped (``request.state.body_ignored``).
+        self.never_refused = frozenset({f"{api_prefix}/estop"})
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -67,6 +69,9 @@ class RequestMiddleware:
                     await error_response(401, denied, {"WWW-Authenticate": "Bearer"})(scope, receive, send_wrapper)
                     return
                 body = await self._read_limited(scope, receive)
+                if body is None and scope["path"] in self.never_refused:
+                    scope.setdefault("state", {})["body_ignored"] = f"larger than {self.max_body_bytes} bytes"
+                    body = b""
                 if body is None:
                     status[0] = 413
                     resp = error_response(

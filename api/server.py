@@ -10,6 +10,7 @@ comes up with the e-stop latched (see :meth:`Scheduler.start`).
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import sys
 from collections.abc import AsyncIterator
@@ -19,8 +20,10 @@ from typing import Any
 
 import uvicorn
 from fastapi import FastAPI
+from pydantic.json_schema import models_json_schema
 
 from api.container import Container, open_container
+from api.dependencies import BODY_MODELS
 from api.errors import install_error_handlers
 from api.estop_listener import SWITCH_INTERVAL_S, start_listener
 from api.metrics import Metrics
@@ -69,6 +72,11 @@ def create_app(settings: ServiceSettings) -> FastAPI:
         app.state.container = container
         app.state.estop_listener = listener
         app.state.metrics.attach(container.scheduler)
+        # What start-up built (the app, the schemas, numba, the rig) lives as long as the process:
+        # out of the collector's sight, a full collection no longer stops every thread, the e-stop
+        # listener's too, for the 0.1 s it takes to walk ~140 000 objects.
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:
@@ -127,10 +135,21 @@ def _document_event_stream(app: FastAPI) -> None:
         if app.openapi_schema is None:
             schema = build()
             events.document_event_stream(schema, f"{API_PREFIX}/events")
+            _document_bodies(schema)
             app.openapi_schema = schema
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to customise the schema
+
+
+def _document_bodies(schema: dict[str, Any]) -> None:
+    """The schemas of the bodies the routes read themselves (``json_body``), as components."""
+    _, top = models_json_schema(
+        [(model, "validation") for model in BODY_MODELS], ref_template="#/components/schemas/{model}"
+    )
+    components = schema.setdefault("components", {}).setdefault("schemas", {})
+    for name, definition in top.get("$defs", {}).items():
+        components.setdefault(name, definition)
 
 
 class _Server(uvicorn.Server):

@@ -6,9 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Header, Path, Query, Response
 
-from api.dependencies import OperatorDep, SchedulerDep, SubmitRequestDep, ViewerDep
+from api.dependencies import JsonBodyDep, OperatorDep, SchedulerDep, ViewerDep, json_body
 from api.errors import ERROR_RESPONSES
-from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobState
+from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobState, SubmitRequest
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
 
@@ -31,21 +31,22 @@ IdempotencyKey = Annotated[
     summary="Queue a sequence or a trajectory (committed to the journal before the 202)",
     responses={
         409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
-        429: {"model": ErrorBody, "description": "queue full"},
+        415: {"model": ErrorBody, "description": "the body is not application/json"},
+        429: {"model": ErrorBody, "description": "queue full, or too many submissions in flight for this token"},
     },
+    openapi_extra=json_body(SubmitRequest),
 )
 async def submit_job(
     principal: OperatorDep,
-    body: SubmitRequestDep,
+    body: JsonBodyDep,
     response: Response,
     scheduler: SchedulerDep,
     idempotency_key: IdempotencyKey = None,
 ) -> JobAccepted:
-    """Check the sequence now (it is checked again right before it plays) and queue it; a trajectory is
-    planned now (an unreachable target is a 422) and again when it runs, from where the object is then."""
-    job, created = await scheduler.submit(
-        body.sequence, trajectory=body.trajectory, principal=principal, idempotency_key=idempotency_key
-    )
+    """Check the sequence now, in the submission lane's worker (again right before it plays), and queue it; a
+    trajectory is planned now (an unreachable target is a 422) and again when it runs, from where the object is
+    then."""
+    job, created = await scheduler.submit(body, principal=principal, idempotency_key=idempotency_key)
     response.headers["Location"] = f"/api/v1/jobs/{job.id}"
     if not created:
         response.headers["Idempotent-Replayed"] = "true"

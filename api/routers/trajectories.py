@@ -9,7 +9,6 @@ from api.dependencies import PlanRequestDep, SchedulerDep, TrajectoriesDep, View
 from api.errors import ERROR_RESPONSES
 from daqctl.errors import PlanningError
 from daqctl.planner.models import Plan
-from daqctl.sequence import parse_sequence
 from daqctl.service.models import ErrorBody
 
 router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERROR_RESPONSES)
@@ -27,7 +26,7 @@ router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERRO
     },
 )
 async def plan_trajectory(
-    _: ViewerDep, body: PlanRequestDep, trajectories: TrajectoriesDep, scheduler: SchedulerDep
+    principal: ViewerDep, body: PlanRequestDep, trajectories: TrajectoriesDep, scheduler: SchedulerDep
 ) -> Plan:
     """A viewer may plan: nothing reaches the hardware. The planned sequence is checked by the interlocks
     from the present thermal state, as ``/sequences/validate`` would."""
@@ -36,5 +35,5 @@ async def plan_trajectory(
     except PlanningError as e:
         raise e.within("trajectory") from None
     if plan.sequence is not None:
-        await scheduler.validate(parse_sequence(plan.sequence, "the planned sequence"))
+        await scheduler.validate_document(plan.sequence, principal=principal)
     return plan

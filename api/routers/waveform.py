@@ -2,30 +2,29 @@
 
 from __future__ import annotations
 
-import asyncio
-
 from fastapi import APIRouter
 
-from api.dependencies import JobRequestDep, SchedulerDep, ViewerDep
+from api.dependencies import JsonBodyDep, PrincipalDep, SchedulerDep, json_body
 from api.errors import ERROR_RESPONSES
-from daqctl.service.budget import check_budget
-from daqctl.waveform import Waveform, waveform
+from daqctl.service.models import ErrorBody, JobRequest
+from daqctl.waveform import Waveform
 
 router = APIRouter(prefix="/sequences", tags=["sequences"], responses=ERROR_RESPONSES)
 
 
-@router.post("/waveform", summary="Each coil's current over time (compiled, not checked against the interlocks)")
-async def sequence_waveform(_: ViewerDep, body: JobRequestDep, scheduler: SchedulerDep) -> Waveform:
+@router.post(
+    "/waveform",
+    summary="Each coil's current over time (compiled, not checked against the interlocks)",
+    responses={
+        415: {"model": ErrorBody, "description": "the body is not application/json"},
+        429: {"model": ErrorBody, "description": "too many validations or submissions in flight for this token"},
+    },
+    openapi_extra=json_body(JobRequest),
+)
+async def sequence_waveform(principal: PrincipalDep, body: JsonBodyDep, scheduler: SchedulerDep) -> Waveform:
     """The compiled sequence as points per coil (an envelope for long ones); 422 if it does not compile.
 
     It is not an interlock check (``/sequences/validate`` is): a sequence over a limit still
-    has a waveform, which shows where it goes over.
+    has a waveform, which shows where it goes over. Read and compiled in the validation lane's worker.
     """
-    controller = scheduler.controller
-    limits = scheduler.limits
-    check_budget(body.sequence, controller.rig, max_duration_s=limits.max_sequence_s, max_segments=limits.max_segments)
-
-    def build() -> Waveform:
-        return waveform(controller.compile(body.sequence))
-
-    return await asyncio.to_thread(build)
+    return await scheduler.waveform(body, principal=principal)

@@ -47,3 +47,15 @@ class SequenceTooLarge(SequenceError):
 
 class BodyTooLarge(ServiceError):
     """The request body is larger than ``max_body_bytes``."""
+
+
+class RequestInvalid(SequenceError):
+    """A request body that reads as JSON but breaks the schema (422), every problem located."""
+
+
+class TooManyChecks(ServiceError):
+    """The principal already has as many validations or submissions in flight as it may (429)."""
+
+
+class UnsupportedMediaType(ServiceError):
+    """A request body that is not ``application/json`` (415)."""

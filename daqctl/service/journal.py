@@ -221,13 +221,15 @@ class Journal:
     def add_job(
         self,
         *,
-        sequence: dict[str, Any],
+        sequence_text: str,
         body_sha256: str,
         name: str | None,
         idempotency_key: str | None,
         submitted_by: str | None,
     ) -> tuple[Job, bool]:
         """Commit a new queued job, or return the one already submitted under ``idempotency_key``.
+
+        ``sequence_text`` is the canonical document (:func:`daqctl.service.checks.canonical`).
 
         Returns:
             The job, and whether it was created now.
@@ -257,7 +259,7 @@ class Journal:
                 (
                     job_id,
                     name,
-                    json.dumps(sequence, sort_keys=True),
+                    sequence_text,
                     body_sha256,
                     idempotency_key,
                     submitted_by,

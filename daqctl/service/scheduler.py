@@ -6,9 +6,12 @@ Why it is built this way:
   blocking :meth:`RigController.run` runs in a single-thread executor (the
   "DAQ thread"), so the event loop keeps answering ``/status``, ``/estop`` and
   the event stream while a sequence plays.
-* Validation (compile + interlock scan, ~12 ms per sequence-second) runs in a
-  second single-thread executor, so a long validation neither blocks the loop
-  nor waits behind a playing job.
+* Reading a body, validating and checking it run in worker processes, one lane
+  for validations and one for submissions, with a limit per principal
+  (:mod:`daqctl.service.checks`): never on the loop, never in this process's
+  interpreter (where they would delay the e-stop), and a viewer's validations
+  never delay an operator's submission. A job is checked again on the DAQ
+  thread, against the live state, right before it plays.
 * Every state change is committed to the journal before it is announced (event
   bus, HTTP answer, log).
 * The e-stop latches first, in memory and then in the journal (its own
@@ -30,8 +33,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import functools
-import hashlib
 import json
 import logging
 import time
@@ -44,16 +45,16 @@ from daqctl.controller import EStopOutcome, RigController
 from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, PlanningError, SequenceError
 from daqctl.execution.executor import StepEvent
 from daqctl.models import SequenceSummary
-from daqctl.planner.trajectory import Trajectory
 from daqctl.player import Outputs
 from daqctl.sequence import Sequence, parse_sequence
 from daqctl.service.auth import Principal
-from daqctl.service.budget import check_budget
+from daqctl.service.checks import CheckLanes, Kind, Lane, Limits, Outcome, outcome_error, snapshot
 from daqctl.service.errors import JobNotCancellable, JobNotFound, NotReady, QueueFull, ServiceError
 from daqctl.service.events import EventBus
 from daqctl.service.journal import Journal, JournalHeatStore, Recovery
 from daqctl.service.models import TERMINAL_STATES, ErrorInfo, EStopResult, Job, JobState, ServiceStatus
 from daqctl.service.trajectories import TrajectoryService
+from daqctl.waveform import Waveform
 
 log = logging.getLogger("daqctl.service")
 
@@ -89,11 +90,6 @@ class SchedulerStats:
     runtime_interlock_trips: int = 0
 
 
-def body_sha256(doc: dict[str, Any]) -> str:
-    """Digest of a canonical sequence document (Idempotency-Key compares bodies by it)."""
-    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
-
-
 class Scheduler:
     """Owns the controller: queue, run, cancel, e-stop, recovery.
 
@@ -104,6 +100,7 @@ class Scheduler:
         backend: ``sim`` or ``nidaqmx`` (reported in ``/status``).
         limits: Queue and sequence limits.
         trajectories: Plans and plays trajectory jobs (``None``: only sequences are accepted).
+        lanes: Where bodies are read and checked (default: a validation and a submission worker).
     """
 
     def __init__(
@@ -115,9 +112,13 @@ class Scheduler:
         backend: str,
         limits: SchedulerLimits | None = None,
         trajectories: TrajectoryService | None = None,
+        lanes: CheckLanes | None = None,
     ) -> None:
         self.controller = controller
         self.trajectories = trajectories
+        self.lanes = lanes or CheckLanes(controller.rig)
+        # Planning needs the live position (the simulator's camera, posted positions): here, not in a worker.
+        self._plan = ThreadPoolExecutor(max_workers=1, thread_name_prefix="daqctl-plan")
         self.journal = journal
         self.bus = bus
         self.backend = backend
@@ -126,7 +127,6 @@ class Scheduler:
         self.ready = False
         self.recovery: Recovery | None = None
         self._daq = ThreadPoolExecutor(max_workers=1, thread_name_prefix="daqctl-daq")
-        self._check = ThreadPoolExecutor(max_workers=1, thread_name_prefix="daqctl-check")
         self._queue: asyncio.Queue[str] = asyncio.Queue()
         self._clear = asyncio.Event()
         self._worker: asyncio.Task[None] | None = None
@@ -151,12 +151,14 @@ class Scheduler:
         loop = asyncio.get_running_loop()
         self._loop = loop
         self.controller.on_outputs_change(lambda _state: self._on_loop(self._announce_outputs))
+        lanes = asyncio.create_task(self.lanes.start())  # the check workers start meanwhile
         # Outputs first: open() writes 0 V on every channel before anything else happens.
         await loop.run_in_executor(self._daq, self.controller.open)
         # The coils' heat from before (cooled by the wall time since), before anything plays.
         await loop.run_in_executor(self._daq, self.controller.attach_heat_store, JournalHeatStore(self.journal))
         if warm_up is not None:
             await self._warm_up(warm_up)
+        await lanes
         rec = self.journal.recover()
         fault_reason = self.controller.interlocks.estop_reason  # a fault during the warm-up latched it
         self.recovery = rec
@@ -247,7 +249,8 @@ class Scheduler:
         except Exception:  # the close must not hide the shutdown; next start zeros again
             log.exception("could not close the controller cleanly", extra={"event": "service.close_failed"})
         self._daq.shutdown(wait=False, cancel_futures=True)
-        self._check.shutdown(wait=False, cancel_futures=True)
+        self.lanes.close()
+        self._plan.shutdown(wait=False, cancel_futures=True)
         try:
             self.journal.set_corners(self.controller.corners)
             if clean:
@@ -259,90 +262,103 @@ class Scheduler:
 
     # ---- validate / submit -------------------------------------------------------------
 
-    async def validate(self, sequence: Sequence) -> SequenceSummary:
-        """Compile and check every interlock from the present state; nothing is played.
+    async def validate(self, body: bytes, *, principal: Principal) -> SequenceSummary:
+        """Read the body, compile and check every interlock from the present state; nothing is played.
 
-        Answers while the e-stop is latched too (a pre-check during a stop).
+        In the validation lane's worker process (see :mod:`daqctl.service.checks`). Answers
+        while the e-stop is latched too (a pre-check during a stop).
 
         Raises:
+            JsonInputError: the body does not read one way only (400).
             SequenceError, InterlockTripped: with every problem located.
+            TooManyChecks: ``principal`` has too many requests in flight.
         """
-        check_budget(
-            sequence,
-            self.controller.rig,
-            max_duration_s=self.limits.max_sequence_s,
-            max_segments=self.limits.max_segments,
-        )
-        return await self._in_check_thread(self.controller.validate, sequence, source="validate")
+        outcome = await self._check_body("validate", "validate", body, principal)
+        self._raise_for(outcome, source="validate")
+        assert outcome.answer_json is not None
+        summary = SequenceSummary.model_validate_json(outcome.answer_json)
+        plant = self.controller.plant
+        if plant is not None:  # the worker has no plant: where the simulated MPMs are now, from here
+            summary = summary.model_copy(update={"simulated_corners": plant.corners()})
+        return summary
 
-    async def _in_check_thread(self, fn: Callable[[Sequence], _T], sequence: Sequence, *, source: str) -> _T:
-        loop = asyncio.get_running_loop()
-        trips = self.controller.interlocks.trips
-        try:
-            return await loop.run_in_executor(self._check, fn, sequence)
-        except InterlockTripped as e:
-            if self.controller.interlocks.trips != trips and not isinstance(e, EStopLatched):
-                self.bus.publish(
-                    "interlock", {"source": source, "job_id": None, **ErrorInfo.from_error(e).model_dump(mode="json")}
-                )
-            raise
+    async def validate_document(self, doc: dict[str, Any], *, principal: Principal) -> SequenceSummary:
+        """:meth:`validate` of a sequence document built here (a planned trajectory's), not received."""
+        return await self.validate(json.dumps({"sequence": doc}).encode(), principal=principal)
+
+    async def waveform(self, body: bytes, *, principal: Principal) -> Waveform:
+        """Read the body and compile it into each coil's current over time (validation lane); nothing is played."""
+        outcome = await self._check_body("validate", "waveform", body, principal)
+        self._raise_for(outcome, source="validate")
+        assert outcome.answer_json is not None
+        return Waveform.model_validate_json(outcome.answer_json)
+
+    async def _check_body(self, lane: Lane, kind: Kind, body: bytes, principal: Principal) -> Outcome:
+        limits = Limits(max_sequence_s=self.limits.max_sequence_s, max_segments=self.limits.max_segments)
+        return await self.lanes.run(lane, principal.name, kind, body, snapshot(self.controller), limits)
+
+    def _raise_for(self, outcome: Outcome, *, source: str) -> None:
+        """Raise the worker's error, if any; an interlock that tripped counts and is announced."""
+        err = outcome_error(outcome)
+        if err is None:
+            return
+        if outcome.tripped and isinstance(err, InterlockTripped) and not isinstance(err, EStopLatched):
+            self.controller.interlocks.trips += 1  # the worker counted it on its copy
+            self.bus.publish(
+                "interlock", {"source": source, "job_id": None, **ErrorInfo.from_error(err).model_dump(mode="json")}
+            )
+        raise err
 
     async def submit(
-        self,
-        sequence: Sequence | None,
-        *,
-        principal: Principal,
-        idempotency_key: str | None = None,
-        trajectory: Trajectory | None = None,
+        self, body: bytes, *, principal: Principal, idempotency_key: str | None = None
     ) -> tuple[Job, bool]:
-        """Check a sequence (or a trajectory: planned, its sequence checked) and commit it as a queued
-        job (before anyone is told it was accepted). A trajectory job is planned again when it runs,
-        from where the object is then.
+        """Read and check a body (submission lane) and commit it as a queued job before anyone is told.
+
+        The body holds a sequence, or a trajectory: planned here (it needs the live position), its
+        sequence then checked in the submission lane like any; a trajectory job is planned again
+        when it runs, from where the object is then.
 
         Returns:
             The job and whether it was created by this call (``False``: the same key and body
             were submitted before, and that job is returned).
 
         Raises:
+            JsonInputError: the body does not read one way only (400).
             SequenceError, InterlockTripped: the sequence can never run as it is.
             PlanningError: the trajectory cannot be planned (a target unreachable, ...).
             IdempotencyConflict: the key was used with another body.
-            QueueFull, NotReady: not accepted now.
+            QueueFull, NotReady, TooManyChecks: not accepted now.
         """
         if not self.ready:
             raise NotReady("the service is starting or stopping; submit again shortly", code="service.not_ready")
-        if trajectory is not None:
-            doc: dict[str, Any] = {"trajectory": trajectory.model_dump(mode="json", exclude_none=True)}
-        else:
-            assert sequence is not None
-            doc = sequence.model_dump(mode="json", exclude_none=True)
-        digest = body_sha256(doc)
+        # Every limit is checked even while the e-stop is latched (the job is then held until reset).
+        outcome = await self._check_body("submit", "submit", body, principal)
+        if outcome.digest is None:  # the body could not be read: there is nothing a key could match
+            self._raise_for(outcome, source="submit")
+        assert outcome.digest is not None and outcome.doc_text is not None
         if idempotency_key is not None:
-            existing = self._lookup_key(idempotency_key, digest)
+            # Before the check's verdict: the same key and body are the same job even if the
+            # present state would refuse it now, and another body under the key is a 409.
+            existing = self.journal.find_by_key(idempotency_key, outcome.digest)
             if existing is not None:
                 return existing, False
-        if trajectory is not None:
-            sequence = await self._planned(trajectory)
-        if sequence is not None:
-            check_budget(
-                sequence,
-                self.controller.rig,
-                max_duration_s=self.limits.max_sequence_s,
-                max_segments=self.limits.max_segments,
-            )
-            # Every limit is checked even while the e-stop is latched (the job is then held until
-            # reset); the check alone, without the summary validate would build and throw away.
-            check = functools.partial(self.controller.check, validation_only=True)
-            await self._in_check_thread(check, sequence, source="submit")
+        self._raise_for(outcome, source="submit")
+        if outcome.trajectory:
+            planned = await self._planned(json.loads(outcome.doc_text)["trajectory"])
+            if planned is not None:
+                checked = await self._check_body(
+                    "submit", "submit", json.dumps({"sequence": planned}).encode(), principal
+                )
+                self._raise_for(checked, source="submit")
         if self._queue.qsize() >= self.limits.max_queue:
             raise QueueFull(
                 f"the queue already holds {self._queue.qsize()} jobs (max_queue {self.limits.max_queue})",
                 code="service.queue_full",
             )
         job, created = self.journal.add_job(
-            sequence=doc,
-            body_sha256=digest,
-            name=trajectory.name if trajectory is not None else sequence.name if sequence is not None else None,
+            sequence_text=outcome.doc_text,
+            body_sha256=outcome.digest,
+            name=outcome.name,
             idempotency_key=idempotency_key,
             submitted_by=principal.name,
         )
@@ -352,21 +368,18 @@ class Scheduler:
             self._announce(job, by=principal.name)
         return job, created
 
-    async def _planned(self, trajectory: Trajectory) -> Sequence | None:
-        """The sequence a trajectory compiles to now (``None``: no step needed), planned on the check thread."""
-        if self.trajectories is None:
+    async def _planned(self, doc: dict[str, Any]) -> dict[str, Any] | None:
+        """The sequence document a trajectory plans to now (``None``: no step needed), on the planning thread."""
+        trajectories = self.trajectories
+        if trajectories is None:
             raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
         loop = asyncio.get_running_loop()
         try:
-            plan = await loop.run_in_executor(self._check, self.trajectories.plan, trajectory)
+            traj = trajectories.parse(doc, "trajectory")
+            plan = await loop.run_in_executor(self._plan, trajectories.plan, traj)
         except PlanningError as e:
             raise e.within("trajectory") from None
-        return None if plan.sequence is None else parse_sequence(plan.sequence, "the planned sequence")
-
-    def _lookup_key(self, key: str, digest: str) -> Job | None:
-        # add_job is the atomic check; this early look lets a repeat skip re-validation and
-        # makes "same key, different body" a 409 even when the new body would not validate.
-        return self.journal.find_by_key(key, digest)
+        return plan.sequence
 
     # ---- queries ------------------------------------------------------------------------
 
@@ -636,13 +649,8 @@ class Scheduler:
         summary: SequenceSummary | None = None
         error: BaseException | None = None
         try:
-            doc = self.journal.sequence_of(job_id) or {}
             loop = asyncio.get_running_loop()
-            if set(doc) == {"trajectory"}:  # a sequence document never has that key (extra="forbid")
-                summary = await loop.run_in_executor(self._daq, self._play_trajectory, job_id, doc["trajectory"])
-            else:
-                sequence = parse_sequence(doc, f"job {job_id}")
-                summary = await loop.run_in_executor(self._daq, self._play, job_id, sequence)
+            summary = await loop.run_in_executor(self._daq, self._play, job_id)
         except Exception as e:  # classified below; nothing escapes the worker
             error = e
         finally:
@@ -681,16 +689,24 @@ class Scheduler:
             assert info is not None
             self.bus.publish("interlock", {"source": "run", "job_id": job_id, **info.model_dump(mode="json")})
 
-    def _play(self, job_id: str, sequence: Sequence) -> SequenceSummary:
-        """DAQ thread: re-validate (thermal state and corners may have changed) and play."""
+    def _play(self, job_id: str) -> SequenceSummary:
+        """DAQ thread: read the journaled document, re-validate (thermal state and corners may have changed), play.
+
+        Read here, not on the event loop: a large document takes pydantic a while, and the
+        outputs are at rest meanwhile (the previous job ended at 0 V; this one has not started).
+        """
+        if job_id in self._cancel_requested or self._stopping:
+            raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
+        doc = self.journal.sequence_of(job_id) or {}
+        if set(doc) == {"trajectory"}:  # a sequence document never has that key (extra="forbid")
+            return self._play_trajectory(job_id, doc["trajectory"])
+        sequence = parse_sequence(doc, f"job {job_id}")
         if job_id in self._cancel_requested or self._stopping:
             raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
         return self.controller.run(sequence)
 
     def _play_trajectory(self, job_id: str, doc: dict[str, Any]) -> SequenceSummary:
         """DAQ thread: plan from where the object is now and play, step by step; each step announced."""
-        if job_id in self._cancel_requested or self._stopping:
-            raise _NotStarted("stopped before the hardware was touched", code="job.not_started")
         if self.trajectories is None:
             raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
         traj = self.trajectories.parse(doc, f"job {job_id}")

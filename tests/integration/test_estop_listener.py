@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import httpx
+import pytest
 
 from daqctl.client import Client
 from tests.integration.conftest import TOKENS, LiveServer
@@ -77,4 +78,30 @@ def test_the_client_sends_its_estop_to_the_listener(server: LiveServer) -> None:
         v.estop("learnt")
         assert v.estop_url == url
     with server.client() as c:
+        c.reset()
+
+
+@pytest.mark.parametrize(
+    ("what", "body", "media", "named"),
+    [
+        ("a duplicate key", b'{"reason": "door", "reason": "window"}', "application/json", "'reason' appears twice"),
+        ("not JSON", b"stop!", "text/plain", "not application/json"),
+        ("malformed", b'{"reason": ', "application/json", "not valid JSON"),
+        ("an unknown field", b'{"reason": "x", "colour": "red"}', "application/json", "colour"),
+        ("over the body limit", b'{"reason": "' + b"x" * (3 * 1024 * 1024) + b'"}', "application/json", "larger than"),
+    ],
+)
+@pytest.mark.parametrize("port", ["listener", "main"])
+def test_an_estop_is_never_refused_for_its_body(
+    server: LiveServer, what: str, body: bytes, media: str, named: str, port: str
+) -> None:
+    url = estop_url(server) if port == "listener" else f"{server.url}/api/v1/estop"
+    with httpx.Client(timeout=30) as h:
+        r = h.post(url, content=body, headers={"Content-Type": media, **server.headers("viewer")})
+    assert r.status_code == 200, r.text
+    answer = r.json()
+    assert answer["latched"] and answer["outputs"] == "zero"
+    assert "its body was ignored" in answer["reason"] and named in answer["reason"]
+    with server.client() as c:
+        assert c.status().estop_latched
         c.reset()

@@ -92,10 +92,23 @@ def test_events_follow_a_job(server: LiveServer) -> None:
 
 
 BAD_BODIES: list[tuple[str, bytes, int, str]] = [
-    ("malformed JSON", b'{"sequence": {"items": [', 400, "request.json"),
+    ("malformed JSON", b'{"sequence": {"items": [', 400, "input.json"),
+    (
+        "a duplicate key",
+        b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 11, "current_a": 2}]}}',
+        400,
+        '"loc": "sequence.items[0].current_a"',
+    ),
+    (
+        "two sequences",
+        b'{"sequence": {"items": [{"type": "wait", "ms": 1}]}, "sequence": {"items": [{"type": "wait", "ms": 2}]}}',
+        400,
+        "key 'sequence' appears twice",
+    ),
     ("unknown field", json.dumps({"sequence": {**step_sequence(1), "colour": "red"}}).encode(), 422, "colour"),
-    ("NaN", b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}}', 422, "current_a"),
-    ("Infinity", b'{"sequence": {"items": [{"type": "wait", "ms": Infinity}]}}', 422, "ms"),
+    # not JSON at all: the strict reader refuses them before any schema (400)
+    ("NaN", b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}}', 400, "NaN is not"),
+    ("Infinity", b'{"sequence": {"items": [{"type": "wait", "ms": Infinity}]}}', 400, "Infinity is not"),
     (
         "over the model's limit",
         json.dumps({"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 12}]}}).encode(),

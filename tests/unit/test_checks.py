@@ -1,0 +1,86 @@
+"""Checks in a worker process see what the live controller would: the snapshot carries its state."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import pytest
+
+from daqctl.backends import build_simulator
+from daqctl.config import Rig
+from daqctl.errors import InterlockTripped, JsonInputError
+from daqctl.sequence import parse_sequence
+from daqctl.service import checks
+from daqctl.service.errors import RequestInvalid
+from tests.conftest import step_seq
+
+LIMITS = checks.Limits(max_sequence_s=3600.0, max_segments=1_000_000)
+
+
+def body(doc: dict[str, object]) -> bytes:
+    return json.dumps({"sequence": doc}).encode()
+
+
+def hot(n: int = 20) -> dict[str, object]:
+    """~2 s at 60 % duty of 9.5 A on A1.x: within the I²t budget from cold, not from warm."""
+    items: list[dict[str, object]] = []
+    for _ in range(n):
+        items += [{"type": "pulse", "coils": ["A1.x"], "current_a": 9.5, "width_ms": 60}, {"type": "wait", "ms": 40}]
+    return {"items": items}
+
+
+@pytest.fixture
+def worker(rig_2x2: Rig) -> None:
+    checks._init_worker(pickle.dumps(rig_2x2))  # this process plays the worker's part
+
+
+def test_a_worker_check_sees_the_heat_the_corners_and_the_latch(rig_2x2: Rig, worker: None) -> None:
+    c = build_simulator(rig_2x2, physics=False)
+    with c:
+        c.run(parse_sequence(hot()))  # the coil is warm now, and the MPMs moved
+        live = c.validate(parse_sequence(step_seq("x", 3, 1)))
+        out = checks.work("validate", body(step_seq("x", 3, 1)), checks.snapshot(c), LIMITS)
+        assert out.error is None and out.answer_json is not None
+        assert json.loads(out.answer_json) == json.loads(live.model_dump_json())
+        # the warm coil refuses in the worker as it would here
+        with pytest.raises(InterlockTripped):
+            c.validate(parse_sequence(hot()))
+        refused = checks.work("submit", body(hot()), checks.snapshot(c), LIMITS)
+        assert refused.error is not None and refused.tripped
+        err = refused.error.error()
+        assert isinstance(err, InterlockTripped) and "A1.x" in str(err) and err.problems
+        c.estop("latched")
+        latched = checks.work("validate", body(step_seq("x", 3, 1)), checks.snapshot(c), LIMITS)
+        assert latched.answer_json is not None and json.loads(latched.answer_json)["estop_latched"] is True
+
+
+def test_a_duplicate_key_is_refused_naming_it(rig_2x2: Rig, worker: None) -> None:
+    c = build_simulator(rig_2x2, physics=False)
+    raw = b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": 11, "current_a": 2}]}}'
+    out = checks.work("submit", raw, checks.snapshot(c), LIMITS)
+    assert out.digest is None and out.error is not None
+    err = out.error.error()
+    assert isinstance(err, JsonInputError) and err.code == "input.duplicate_key"
+    assert err.problems[0].loc == "sequence.items[0].current_a"
+
+
+def test_a_body_that_breaks_the_schema_is_located(rig_2x2: Rig, worker: None) -> None:
+    c = build_simulator(rig_2x2, physics=False)
+    out = checks.work(
+        "validate", body({"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": "3"}]}), None, LIMITS
+    )
+    assert out.error is not None
+    err = out.error.error()
+    assert isinstance(err, RequestInvalid) and err.code == "request.invalid"
+    assert [p.loc for p in err.problems] == ["sequence.items[0].pulse.current_a"]
+    del c
+
+
+def test_the_canonical_document_ignores_key_order_and_spacing(rig_2x2: Rig, worker: None) -> None:
+    doc = step_seq("x", 3, 1)
+    a = checks.work("parse", body(doc), None, LIMITS)
+    b = checks.work(
+        "parse", json.dumps({"sequence": dict(reversed(list(doc.items())))}, indent=2).encode(), None, LIMITS
+    )
+    assert a.digest == b.digest and a.doc_text == b.doc_text and a.digest is not None
