@@ -290,8 +290,24 @@ def _init_worker(rig_bytes: bytes) -> None:
     global _RIG
     if hasattr(os, "nice"):  # POSIX; on Windows the worker keeps the normal priority
         os.nice(WORKER_NICENESS)
-    _RIG = pickle.loads(rig_bytes)
-    import daqctl.waveform  # noqa: F401  # the waveform lane's code, imported now rather than on a request
+    rig: Rig = pickle.loads(rig_bytes)
+    _RIG = rig
+    _warm_up(rig)
+
+
+def _warm_up(rig: Rig) -> None:
+    """Check a one-pulse sequence once, so the first request does not pay for imports and JIT caches."""
+    coil = next((c.name for c in rig.coils if c.channel is not None), None)
+    if coil is None:
+        return
+    doc = {"sequence": {"items": [{"type": "pulse", "coils": [coil], "current_a": 0.5, "width_ms": 1}]}}
+    snap = snapshot(RigController(rig, _FrozenClock(0.0)))  # type: ignore[arg-type]  # a check reads clock_s()
+    limits = Limits(max_sequence_s=1.0, max_segments=1000)
+    for kind in ("validate", "submit", "waveform"):
+        outcome = work(kind, json.dumps(doc).encode(), snap, limits)
+        if outcome.error is not None:  # a rig whose limits refuse even this: the first request warms up
+            log.info("check worker warm-up: %s", outcome.error.message)
+            return
 
 
 def _ping() -> bool:
