@@ -76,7 +76,9 @@ async def open_container(settings: ServiceSettings) -> Container:
         take_over=settings.grpc_take_over,
         owner_journal=journal,
     )
-    bus = EventBus()
+    # Event ids go on from where the last run left them (a Last-Event-ID from before a restart
+    # still means "everything after it").
+    bus = EventBus(first_id=journal.event_ids_reserved() + 1, reserve=journal.reserve_event_ids)
     trajectories = TrajectoryService.for_rig(
         controller,
         settings.rig_path,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import Body, Depends, Request
+from fastapi import Body, Depends, Header, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ValidationError
@@ -15,7 +15,7 @@ from api.settings import ServiceSettings
 from daqctl.jsonio import loads_strict
 from daqctl.service.auth import Principal
 from daqctl.service.errors import NotReady, UnsupportedMediaType
-from daqctl.service.events import EventBus
+from daqctl.service.events import EventBus, parse_last_event_id
 from daqctl.service.models import EStopRequest, JobRequest, PlanRequest, PositionRequest, SubmitRequest
 from daqctl.service.scheduler import Scheduler
 from daqctl.service.trajectories import TrajectoryService
@@ -91,6 +91,16 @@ def get_metrics(request: Request) -> Metrics:
 
 
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+
+
+async def get_last_event_id(
+    value: Annotated[str | None, Header(alias="Last-Event-ID", description="replay the events after this id")] = None,
+) -> int | None:
+    """The id a reconnecting stream saw last; 400 before the stream starts if it is not an event id."""
+    return parse_last_event_id(value)
+
+
+LastEventIdDep = Annotated[int | None, Depends(get_last_event_id)]
 
 
 async def get_json_body(request: Request) -> bytes:

@@ -32,6 +32,7 @@ from daqctl.errors import (
 from daqctl.models import Located
 from daqctl.service.checks import request_problems
 from daqctl.service.errors import (
+    BadHeader,
     BodyTooLarge,
     Forbidden,
     IdempotencyConflict,
@@ -56,6 +57,7 @@ STATUS_BY_ERROR: tuple[tuple[type[DaqctlError], int], ...] = (
     (IdempotencyConflict, 409),
     (BodyTooLarge, 413),
     (UnsupportedMediaType, 415),
+    (BadHeader, 400),
     (QueueFull, 429),
     (TooManyChecks, 429),
     (NotReady, 503),

@@ -12,7 +12,7 @@ import os
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import (
     BaseSettings,
     InitSettingsSource,
@@ -23,6 +23,7 @@ from pydantic_settings import (
 
 from daqctl.drivers.grpc_link import GrpcLink, GrpcTls
 from daqctl.errors import ConfigError
+from daqctl.service.auth import MIN_TOKEN_LENGTH
 
 DEFAULT_RIG = Path(__file__).resolve().parent.parent / "deploy" / "rigs" / "daa-2x2.toml"
 
@@ -34,7 +35,7 @@ class TokenConfig(BaseModel):
 
     name: Annotated[str, Field(min_length=1, max_length=100)]
     role: Literal["viewer", "camera", "operator"]
-    token: Annotated[SecretStr, Field(min_length=16)]
+    token: Annotated[SecretStr, Field(min_length=MIN_TOKEN_LENGTH)]
 
 
 class ServiceSettings(BaseSettings):
@@ -67,7 +68,9 @@ class ServiceSettings(BaseSettings):
         default=False, description="take the card from an owner that cannot be proven gone (logged); a flag"
     )
     tokens: list[TokenConfig] = Field(default_factory=list)
-    api_token: SecretStr | None = Field(default=None, description="DAQCTL_API_TOKEN: one operator token")
+    api_token: SecretStr | None = Field(
+        default=None, description=f"DAQCTL_API_TOKEN: one operator token, at least {MIN_TOKEN_LENGTH} characters"
+    )
     max_body_bytes: Annotated[int, Field(ge=1024, le=64 * 1024 * 1024)] = 2 * 1024 * 1024
     max_queue: Annotated[int, Field(ge=1, le=100_000)] = 1000
     max_sequence_s: Annotated[float, Field(gt=0.0, le=24 * 3600.0)] = 3600.0
@@ -122,6 +125,19 @@ class ServiceSettings(BaseSettings):
             raise ConfigError("grpc_cert and grpc_key go together, and need grpc_ca", code="config.tls")
         tls = GrpcTls(self.grpc_ca, self.grpc_cert, self.grpc_key) if self.grpc_ca is not None else None
         return GrpcLink(self.grpc, tls=tls)
+
+    @field_validator("api_token")
+    @classmethod
+    def _api_token_long_enough(cls, v: SecretStr | None) -> SecretStr | None:
+        if v is None or not v.get_secret_value():
+            return None  # not set (an empty variable is not a token)
+        if len(v.get_secret_value()) < MIN_TOKEN_LENGTH:
+            raise ValueError(
+                f"DAQCTL_API_TOKEN must be at least {MIN_TOKEN_LENGTH} characters, like a configured token "
+                f"(a short one can be guessed); make one with: "
+                'python -c "import secrets; print(secrets.token_urlsafe(32))"'
+            )
+        return v
 
     def resolved_estop_port(self) -> int:
         """The e-stop listener's port: ``estop_port``, else the main port + 1 (any free port if that is 0)."""

@@ -212,8 +212,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """Run the REST service under uvicorn."""
+    from pydantic import ValidationError
+
     from api.server import run
     from api.settings import ServiceSettings
+    from daqctl.config import validation_problems
 
     overrides: dict[str, Any] = {}
     keys = ("rig", "backend", "host", "port", "estop_port", "state_dir", "sim_speed", "grpc", "config")
@@ -223,7 +226,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
             overrides["rig_path" if key == "rig" else ("config_path" if key == "config" else key)] = v
     if args.take_over:
         overrides["grpc_take_over"] = True
-    settings = ServiceSettings(**overrides)
+    try:
+        settings = ServiceSettings(**overrides)
+    except ValidationError as e:  # a bad flag, DAQCTL_* variable or config key (a short token, say)
+        raise ConfigError("invalid service settings", validation_problems(e), code="config.service") from None
     return run(settings)
 
 

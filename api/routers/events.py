@@ -19,12 +19,12 @@ import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Query
+from fastapi import APIRouter, Query
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel
 from pydantic.json_schema import models_json_schema
 
-from api.dependencies import BusDep, SchedulerDep, SettingsDep, ViewerDep
+from api.dependencies import BusDep, LastEventIdDep, SchedulerDep, SettingsDep, ViewerDep
 from api.errors import ERROR_RESPONSES
 from daqctl.service.events import Subscription
 from daqctl.service.models import (
@@ -148,7 +148,7 @@ async def events(
     scheduler: SchedulerDep,
     settings: SettingsDep,
     _: ViewerDep,
-    last_event_id: Annotated[str | None, Header(alias="Last-Event-ID", max_length=20)] = None,
+    last_event_id: LastEventIdDep,
     status_ms: Annotated[
         int | None,
         Query(
@@ -162,8 +162,7 @@ async def events(
 
     ``Last-Event-ID`` replays the events after it that are still in the history (the last 1000).
     """
-    after = int(last_event_id) if last_event_id is not None and last_event_id.isdigit() else None
-    sub = bus.subscribe(after)
+    sub = bus.subscribe(last_event_id)
     async for ev in _stream(
         sub,
         scheduler,

@@ -14,8 +14,12 @@ import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
+from daqctl.errors import ConfigError
 from daqctl.service.errors import Forbidden, Unauthenticated
 from daqctl.service.models import Role
+
+#: Shortest token accepted anywhere (configured, ``DAQCTL_API_TOKEN``, the generated file), characters.
+MIN_TOKEN_LENGTH = 16
 
 #: What each role may do: a camera reads and posts positions (nothing else); an operator may do it all.
 _GRANTS: dict[str, frozenset[str]] = {
@@ -92,6 +96,12 @@ def load_or_create_token(path: Path) -> str:
     try:
         text = path.read_text(encoding="utf-8").strip()
         if text:
+            if len(text) < MIN_TOKEN_LENGTH:
+                raise ConfigError(
+                    f"{path}: the token in it is shorter than {MIN_TOKEN_LENGTH} characters; write a longer "
+                    "one, or delete the file to have one generated",
+                    code="config.token",
+                )
             return text
     except FileNotFoundError:
         pass

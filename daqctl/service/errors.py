@@ -57,5 +57,9 @@ class TooManyChecks(ServiceError):
     """The principal already has as many validations or submissions in flight as it may (429)."""
 
 
+class BadHeader(ServiceError):
+    """A request header that does not read one way only (400), e.g. a ``Last-Event-ID`` that is no event id."""
+
+
 class UnsupportedMediaType(ServiceError):
     """A request body that is not ``application/json`` (415)."""

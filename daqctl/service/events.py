@@ -5,16 +5,45 @@ must not make the service grow without bound (a subscriber that falls
 ``max_pending`` events behind is dropped and reconnects with ``Last-Event-ID``),
 and a client that reconnects gets what it missed from the last ``history``
 events instead of a gap.
+
+Why ids reserved in blocks: a client's ``Last-Event-ID`` from before a restart must
+still mean "everything after it", so ids never repeat across restarts or crashes.
+Before an id beyond the reserved block is used, the next block's end is made
+durable (``reserve``, the journal); a restart starts after the reserved end,
+skipping what the last run had reserved but not used.
 """
 
 from __future__ import annotations
 
 import asyncio
-import itertools
 import json
+import re
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+from daqctl.service.errors import BadHeader
+
+#: An event id as ``Last-Event-ID`` carries it: ASCII digits only (``"¹"`` is a digit to
+#: ``str.isdigit`` and not to ``int``), at most 19 of them (a 64-bit id).
+_EVENT_ID = re.compile(r"[0-9]{1,19}")
+
+
+def parse_last_event_id(value: str | None) -> int | None:
+    """The event id a reconnecting client last saw (``None``: none given, or empty as the SSE spec allows).
+
+    Raises:
+        BadHeader: anything but the decimal id of an event (400).
+    """
+    if value is None or value == "":
+        return None
+    if _EVENT_ID.fullmatch(value) is None:
+        raise BadHeader(
+            f"Last-Event-ID must be the decimal id of an event this service sent, not {value[:40]!r}",
+            code="request.last_event_id",
+        )
+    return int(value)
 
 
 @dataclass(frozen=True)
@@ -51,10 +80,25 @@ class EventBus:
     Args:
         history: Events kept for replay to a reconnecting client.
         max_pending: Events a subscriber may fall behind before it is dropped.
+        first_id: The id of the first event (after the ids a previous run reserved).
+        reserve: Makes "ids up to N are taken" durable; called before an id beyond the
+            reserved block is used (``None``: ids restart with the process).
+        block: How many ids one call of ``reserve`` covers.
     """
 
-    def __init__(self, *, history: int = 1000, max_pending: int = 1000) -> None:
-        self._ids = itertools.count(1)
+    def __init__(
+        self,
+        *,
+        history: int = 1000,
+        max_pending: int = 1000,
+        first_id: int = 1,
+        reserve: Callable[[int], None] | None = None,
+        block: int = 10_000,
+    ) -> None:
+        self._next_id = first_id
+        self._reserved = first_id - 1 if reserve is not None else None
+        self._reserve = reserve
+        self._block = block
         self._history: deque[Event] = deque(maxlen=history)
         self._subs: set[Subscription] = set()
         self._max_pending = max_pending
@@ -62,7 +106,7 @@ class EventBus:
 
     def publish(self, kind: str, data: dict[str, Any]) -> Event:
         """Announce ``data`` to every subscriber (after the fact was committed)."""
-        ev = Event(next(self._ids), kind, data)
+        ev = Event(self._take_id(), kind, data)
         self._history.append(ev)
         for sub in list(self._subs):
             if sub.queue.qsize() >= self._max_pending:
@@ -72,6 +116,14 @@ class EventBus:
             else:
                 sub.queue.put_nowait(ev)
         return ev
+
+    def _take_id(self) -> int:
+        event_id = self._next_id
+        if self._reserve is not None and self._reserved is not None and event_id > self._reserved:
+            self._reserve(event_id + self._block - 1)  # durable before the id is used
+            self._reserved = event_id + self._block - 1
+        self._next_id += 1
+        return event_id
 
     def subscribe(self, last_event_id: int | None = None) -> Subscription:
         """A new subscription, primed with the events after ``last_event_id`` still in the history."""

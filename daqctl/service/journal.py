@@ -30,7 +30,7 @@ from typing import Any
 from daqctl.service.errors import IdempotencyConflict
 from daqctl.service.models import ErrorInfo, Job, JobState
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -40,13 +40,15 @@ CREATE TABLE IF NOT EXISTS jobs (
     name TEXT,
     sequence TEXT NOT NULL,
     body_sha256 TEXT NOT NULL,
-    idempotency_key TEXT UNIQUE,
+    idempotency_key TEXT,
     submitted_by TEXT,
     created_at TEXT NOT NULL,
     started_at TEXT,
     finished_at TEXT,
     summary TEXT,
-    error TEXT
+    error TEXT,
+    -- an Idempotency-Key is the submitter's own: two principals may use the same one
+    UNIQUE (submitted_by, idempotency_key)
 );
 CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state);
 CREATE TABLE IF NOT EXISTS kv (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -97,10 +99,28 @@ class Journal:
         version = int(self._db.execute("PRAGMA user_version").fetchone()[0])
         if version > SCHEMA_VERSION:
             raise RuntimeError(f"{path}: journal schema {version} is newer than this daqctl ({SCHEMA_VERSION})")
+        if version == 1:
+            self._migrate_from_1()
         self._db.executescript(_SCHEMA)
         self._db.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         self._estop_lock = threading.Lock()
         self._estop_db = _connect(path)
+
+    def _migrate_from_1(self) -> None:
+        """Schema 1 → 2: idempotency keys unique per submitter, not across the service (one transaction)."""
+        columns = (
+            "seq, id, state, name, sequence, body_sha256, idempotency_key, submitted_by, created_at, "
+            "started_at, finished_at, summary, error"
+        )
+        with self._tx():
+            self._db.execute("ALTER TABLE jobs RENAME TO jobs_v1")
+            self._db.execute("DROP INDEX IF EXISTS jobs_state")
+            for statement in _SCHEMA.split(";"):
+                if "CREATE TABLE IF NOT EXISTS jobs" in statement:
+                    self._db.execute(statement)
+            self._db.execute(f"INSERT INTO jobs({columns}) SELECT {columns} FROM jobs_v1")
+            self._db.execute("DROP TABLE jobs_v1")
+            self._db.execute("PRAGMA user_version=2")
 
     @contextmanager
     def _tx(self, *, estop: bool = False) -> Iterator[None]:
@@ -151,6 +171,17 @@ class Journal:
         """
         with self._tx(estop=True):
             self._put("estop_reason", reason, db=self._estop_db)
+
+    def event_ids_reserved(self) -> int:
+        """The highest event id a run has reserved (0 before any): the next run starts after it."""
+        with self._lock:
+            value = self._get("event_ids_reserved")
+        return int(value) if value is not None else 0
+
+    def reserve_event_ids(self, up_to: int) -> None:
+        """Make "event ids up to ``up_to`` are taken" durable (before any of them is used)."""
+        with self._tx():
+            self._put("event_ids_reserved", str(up_to))
 
     def estop_reason(self) -> str | None:
         """The latch as committed (``None``: not latched)."""
@@ -240,7 +271,8 @@ class Journal:
         with self._tx():
             if idempotency_key is not None:
                 row = self._db.execute(
-                    "SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?", (idempotency_key,)
+                    "SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ? AND submitted_by IS ?",
+                    (idempotency_key, submitted_by),
                 ).fetchone()
                 if row is not None:  # a concurrent twin committed first
                     if row[1] != body_sha256:
@@ -270,15 +302,16 @@ class Journal:
             assert job is not None
             return job, True
 
-    def find_by_key(self, idempotency_key: str, body_sha256: str) -> Job | None:
-        """The job submitted under ``idempotency_key``, if any.
+    def find_by_key(self, idempotency_key: str, body_sha256: str, *, submitted_by: str) -> Job | None:
+        """The job ``submitted_by`` submitted under ``idempotency_key``, if any (keys are per principal).
 
         Raises:
             IdempotencyConflict: it was submitted with a different body.
         """
         with self._lock:
             row = self._db.execute(
-                "SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ?", (idempotency_key,)
+                "SELECT id, body_sha256 FROM jobs WHERE idempotency_key = ? AND submitted_by IS ?",
+                (idempotency_key, submitted_by),
             ).fetchone()
             if row is None:
                 return None

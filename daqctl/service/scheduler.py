@@ -339,7 +339,7 @@ class Scheduler:
         if idempotency_key is not None:
             # Before the check's verdict: the same key and body are the same job even if the
             # present state would refuse it now, and another body under the key is a 409.
-            existing = self.journal.find_by_key(idempotency_key, outcome.digest)
+            existing = self.journal.find_by_key(idempotency_key, outcome.digest, submitted_by=principal.name)
             if existing is not None:
                 return existing, False
         self._raise_for(outcome, source="submit")
