@@ -4,8 +4,9 @@ Prints:
 
 * requests/s of ``GET /status`` against ``GET /health`` (no auth, no service state) as the
   baseline measured the same way in the same run;
-* p50/p99 latency of ``POST /jobs`` with 50 concurrent clients (each job is validated —
-  compile + interlock scan — and committed with fsync before its 202);
+* p50/p99 latency of ``POST /jobs`` with 50 concurrent clients, each with a token of its own
+  (each job is read and checked in the submission lane's worker and committed with fsync before
+  its 202);
 * the time from ``POST /estop`` to 0 V on every channel, as the controller measured it
   (``outputs_zeroed_s``), and end to end from the client (request sent → answer read), with
   a job playing each time.
@@ -71,15 +72,22 @@ async def _submit(client: httpx.AsyncClient, n: int, concurrency: int) -> list[f
     lat: list[float] = []
     todo = iter(range(n))
 
-    async def worker() -> None:
+    async def worker(k: int) -> None:
+        # each client its own operator token: the service lets one token have only a few
+        # submissions in flight (429 beyond), and 50 clients are 50 lab scripts, not one
+        headers = {"Authorization": f"Bearer {_client_token(k)}"}
         for i in todo:
             t = time.perf_counter()
-            r = await client.post("/api/v1/jobs", json={"sequence": {**STEP, "name": f"bench-{i}"}})
+            r = await client.post("/api/v1/jobs", json={"sequence": {**STEP, "name": f"bench-{i}"}}, headers=headers)
             lat.append(time.perf_counter() - t)
             assert r.status_code == 202, r.text
 
-    await asyncio.gather(*(worker() for _ in range(concurrency)))
+    await asyncio.gather(*(worker(k) for k in range(concurrency)))
     return lat
+
+
+def _client_token(k: int) -> str:
+    return f"bench-client-{k:03d}-token-0123456789"
 
 
 async def bench(url: str, requests: int, concurrency: int, estops: int) -> None:
@@ -166,7 +174,10 @@ def main() -> int:
     port = _port()
     with tempfile.TemporaryDirectory() as tmp:
         env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
-        env.update(DAQCTL_API_TOKEN=TOKEN, DAQCTL_LOG_LEVEL="warning")
+        clients = [
+            {"name": f"client-{k}", "role": "operator", "token": _client_token(k)} for k in range(args.concurrency)
+        ]
+        env.update(DAQCTL_API_TOKEN=TOKEN, DAQCTL_LOG_LEVEL="warning", DAQCTL_TOKENS=json.dumps(clients))
         log = open(Path(tmp) / "server.log", "w")  # noqa: SIM115 - closed in finally, after the process
         proc = subprocess.Popen(
             [sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state", "--sim-speed", "5"],
