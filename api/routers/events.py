@@ -105,28 +105,45 @@ def _status_event(scheduler: Scheduler) -> ServerSentEvent:
 async def _stream(
     sub: Subscription, scheduler: Scheduler, *, keepalive_s: float, max_stream_s: float, status_s: float | None
 ) -> AsyncIterator[ServerSentEvent]:
+    """The frames of one stream: the replay first, then live events, status snapshots and keepalives.
+
+    Why the replay is sent in full even past ``max_stream_s``: a client that reconnects with
+    ``Last-Event-ID`` must get what it missed; a window that ended halfway through the replay
+    would hand it the same gap again on its next reconnect (on a loaded PC, where each status
+    snapshot can take tens of ms, a short window did end that way). Why one status snapshot
+    after the replay rather than one after each replayed event: they would all show the same
+    present state.
+    """
     try:
         yield ServerSentEvent(comment="connected", retry=RETRY_MS)
+        backlog = sub.queue.qsize()  # what subscribe() primed: the replay
         end = time.monotonic() + max_stream_s
         last_status: dict[str, Any] | None = None
         next_status = time.monotonic()
         next_keepalive = time.monotonic() + keepalive_s
-        while (now := time.monotonic()) < end:
-            if status_s is not None and now >= next_status:
+        while True:
+            now = time.monotonic()
+            if status_s is not None and now >= next_status and backlog == 0:
                 next_status = now + status_s
                 ev = _status_event(scheduler)
                 if ev.data != last_status:
                     last_status = ev.data
                     next_keepalive = now + keepalive_s
                     yield ev
-            wake = min(end, next_keepalive, next_status if status_s is not None else end)
-            try:
-                item = await asyncio.wait_for(sub.queue.get(), timeout=max(0.0, wake - time.monotonic()))
-            except TimeoutError:
-                if time.monotonic() >= next_keepalive:
-                    next_keepalive = time.monotonic() + keepalive_s
-                    yield ServerSentEvent(comment="keepalive")
-                continue
+            if now >= end and backlog == 0:
+                return
+            if backlog > 0:
+                backlog -= 1
+                item = sub.queue.get_nowait()  # already queued: never waits
+            else:
+                wake = min(end, next_keepalive, next_status if status_s is not None else end)
+                try:
+                    item = await asyncio.wait_for(sub.queue.get(), timeout=max(0.0, wake - time.monotonic()))
+                except TimeoutError:
+                    if time.monotonic() >= next_keepalive:
+                        next_keepalive = time.monotonic() + keepalive_s
+                        yield ServerSentEvent(comment="keepalive")
+                    continue
             if item is None:
                 return
             next_keepalive = time.monotonic() + keepalive_s

@@ -68,3 +68,21 @@ def test_a_405_names_every_allowed_method(server: LiveServer) -> None:
             assert r.status_code == 405, (method, path, r.status_code)
             assert r.headers.get("Allow") == allowed, (method, path, r.headers.get("Allow"))
             assert r.json()["error"]["code"] == "http.405"
+
+
+def test_a_replay_is_sent_whole_even_when_the_stream_window_is_shorter(start_server: ServerFactory) -> None:
+    # A 1 ms window ends long before nine replayed events and their status snapshot are written:
+    # the replay must still be whole, or a reconnecting client would get the same gap forever.
+    srv = start_server(sim_speed=20.0, sse_max_stream_s="0.001")
+    with srv.http() as h:
+        _one_event_of_each_kind(srv, h)
+        wait_until(lambda: h.get("/api/v1/status").json()["running_job"] is None, 20, "the job to end")
+        r = h.get("/api/v1/events", headers={"Last-Event-ID": "0"}, params={"status_ms": 100}, timeout=30)
+    assert r.status_code == 200
+    blocks = [dict(line.split(": ", 1) for line in b.splitlines() if ": " in b) for b in r.text.split("\n\n")]
+    replayed = [(int(b["id"]), b["event"]) for b in blocks if "id" in b]
+    ids = [i for i, _ in replayed]
+    assert ids == list(range(1, len(ids) + 1)), replayed  # none missing, in order
+    assert replayed[-1][1] == "estop_reset", replayed  # the last thing that happened made it
+    assert {"job", "estop", "interlock", "outputs"} <= {k for _, k in replayed}, replayed
+    assert sum(1 for b in blocks if b.get("event") == "status") == 1, r.text  # one snapshot, after the replay
