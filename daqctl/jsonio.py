@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import json.decoder
 import json.scanner
+import re
 from typing import Any
 
 from daqctl.errors import JsonInputError, Problem
@@ -79,9 +80,16 @@ def loads_strict(text: str | bytes, source: str = "<json>") -> Any:
             [Problem(loc="", message=f"not valid JSON: {e.msg} ({where})")],
             code="input.json",
         ) from None
-    except ValueError as e:  # NaN / Infinity
+    except ValueError:  # NaN / Infinity (json.JSONDecodeError, a ValueError too, is caught above)
+        try:
+            loc, name, line, col = _locate_constant(s)
+        except RecursionError:  # the locating parser needs ~3 frames a level, the C one 1
+            raise _too_deep_to_locate(source, "NaN or Infinity, which JSON does not allow,", "input.json") from None
+        message = f"not valid JSON: {name} is not a number JSON allows (line {line}, column {col})"
         raise JsonInputError(
-            f"{source}: not valid JSON: {e}", [Problem(loc="", message=f"not valid JSON: {e}")], code="input.json"
+            f"{source}: {loc or 'document'}: {message}",
+            [Problem(loc=loc, message=message, value=name)],
+            code="input.json",
         ) from None
     except RecursionError:
         raise JsonInputError(
@@ -89,11 +97,20 @@ def loads_strict(text: str | bytes, source: str = "<json>") -> Any:
             [Problem(loc="", message="not valid JSON: nested too deeply")],
             code="input.json",
         ) from None
-    loc, key, line, col = _locate_duplicate(s)
+    try:
+        loc, key, line, col = _locate_duplicate(s)
+    except RecursionError:
+        raise _too_deep_to_locate(source, "a key that appears twice in one object", "input.duplicate_key") from None
     message = f"key {key!r} appears twice in one object (line {line}, column {col}); JSON must read one way only"
     raise JsonInputError(
         f"{source}: {loc}: {message}", [Problem(loc=loc, message=message, value=key)], code="input.duplicate_key"
     )
+
+
+def _too_deep_to_locate(source: str, what: str, code: str) -> JsonInputError:
+    """Refused all the same, unlocated: the document nests deeper than the locating pass can follow."""
+    message = f"the document has {what} and nests too deeply to say where; JSON must read one way only"
+    return JsonInputError(f"{source}: {message}", [Problem(loc="", message=message)], code=code)
 
 
 class _Object:
@@ -106,8 +123,22 @@ class _Object:
         self.positions = positions
 
 
-def _locate_duplicate(s: str) -> tuple[str, str, int, int]:
-    """Key path, key, line and column of the first duplicate key (document order)."""
+class _Constant:
+    """``NaN``, ``Infinity`` or ``-Infinity`` as the locating pass met it."""
+
+    __slots__ = ("name",)
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+def _located_tree(s: str, *, constants: bool) -> Any:
+    """The document decoded by the stdlib's pure-Python parser, keeping where things start.
+
+    Objects become :class:`_Object` (every pair, with where each key starts); with
+    ``constants``, ``NaN``/``Infinity`` become :class:`_Constant` instead of being refused.
+    Slow: only run once the fast pass has found something to locate.
+    """
     decoder = json.JSONDecoder(parse_constant=_reject_constant)
 
     def parse_object(
@@ -142,14 +173,57 @@ def _locate_duplicate(s: str) -> tuple[str, str, int, int]:
         return result
 
     decoder.parse_object = parse_object  # type: ignore[attr-defined]  # the pure-Python parser's hook
+    if constants:
+        decoder.parse_constant = _Constant
     decoder.scan_once = json.scanner.py_make_scanner(decoder)  # type: ignore[attr-defined]  # idem
-    tree = decoder.decode(s)
+    return decoder.decode(s)
+
+
+#: A JSON string (skipped) or a constant JSON does not have, in the text.
+_STRING_OR_CONSTANT = re.compile(r'"(?:[^"\\]|\\.)*"|(-?Infinity|NaN)')
+
+
+def _line_col(s: str, pos: int) -> tuple[int, int]:
+    return s.count("\n", 0, pos) + 1, pos - (s.rfind("\n", 0, pos) + 1) + 1
+
+
+def _locate_duplicate(s: str) -> tuple[str, str, int, int]:
+    """Key path, key, line and column of the first duplicate key (document order)."""
+    tree = _located_tree(s, constants=False)
     found = _first_duplicate(tree, "")
     assert found is not None, "the fast pass saw a duplicate key"
     loc, key, pos = found
-    line = s.count("\n", 0, pos) + 1
-    col = pos - (s.rfind("\n", 0, pos) + 1) + 1
+    line, col = _line_col(s, pos)
     return loc, key, line, col
+
+
+def _locate_constant(s: str) -> tuple[str, str, int, int]:
+    """Key path, name, line and column of the first ``NaN``/``Infinity`` (document order).
+
+    The path comes from the decoded tree; the position from the text: the first constant
+    outside a string there is the same one (objects keep their pairs in text order).
+    """
+    found = _first_constant(_located_tree(s, constants=True), "")
+    assert found is not None, "the fast pass saw a constant"
+    loc, const = found
+    pos = next(m.start(1) for m in _STRING_OR_CONSTANT.finditer(s) if m.group(1) is not None)
+    line, col = _line_col(s, pos)
+    return loc, const.name, line, col
+
+
+def _first_constant(node: Any, path: str) -> tuple[str, _Constant] | None:
+    if isinstance(node, _Constant):
+        return path, node
+    children: list[tuple[str, Any]] = []
+    if isinstance(node, _Object):
+        children = [((f"{path}.{key}" if path else key), value) for key, value in node.pairs]
+    elif isinstance(node, list):
+        children = [(f"{path}[{i}]", value) for i, value in enumerate(node)]
+    for child_path, value in children:
+        found = _first_constant(value, child_path)
+        if found is not None:
+            return found
+    return None
 
 
 def _first_duplicate(node: Any, path: str) -> tuple[str, str, int] | None:

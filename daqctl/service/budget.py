@@ -1,9 +1,10 @@
 """A cheap bound on what a sequence document asks of the compiler, checked before compiling.
 
 Why: the document model allows 100 000 items each repeated 100 000 times and
-waits of an hour; compiling and interlock-scanning such a document costs minutes
-of CPU (about 12 ms per second of sequence on the lab PC), which a service must
-not spend on a typo or a fuzzer. The bound is computed from the document alone,
+waits of an hour; compiling such a document costs CPU and memory in proportion to
+its segments (10^10 of them: hours and terabytes, even though the interlock scan
+itself is now closed-form per segment), which a service must not spend on a typo
+or a fuzzer. The bound is computed from the document alone,
 in one pass over its items.
 """
 

@@ -107,7 +107,13 @@ BAD_BODIES: list[tuple[str, bytes, int, str]] = [
     ),
     ("unknown field", json.dumps({"sequence": {**step_sequence(1), "colour": "red"}}).encode(), 422, "colour"),
     # not JSON at all: the strict reader refuses them before any schema (400)
-    ("NaN", b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}}', 400, "NaN is not"),
+    (
+        "NaN",
+        b'{"sequence": {"items": [{"type": "pulse", "coils": ["A1.x"], "current_a": NaN}]}}',
+        400,
+        '"loc": "sequence.items[0].current_a"',
+    ),
+    ("a duplicate key 500 deep", b"[" * 500 + b'{"a": 1, "a": 2}' + b"]" * 500, 400, "too deeply"),
     ("Infinity", b'{"sequence": {"items": [{"type": "wait", "ms": Infinity}]}}', 400, "Infinity is not"),
     (
         "over the model's limit",

@@ -57,6 +57,31 @@ def test_what_json_does_not_allow_is_refused(text: str | bytes, needle: str) -> 
     assert needle in e.value.lines()[0]
 
 
+@pytest.mark.parametrize(
+    ("text", "loc", "where"),
+    [
+        ('{"sequence": {"items": [{"current_a": NaN}]}}', "sequence.items[0].current_a", "line 1, column 39"),
+        ('{"s": "NaN", "x":\n  [1, -Infinity]}', "x[1]", "line 2, column 7"),
+        ("[[Infinity]]", "[0][0]", "line 1, column 3"),
+        ("NaN", "", "line 1, column 1"),
+    ],
+)
+def test_a_number_json_does_not_allow_is_located(text: str, loc: str, where: str) -> None:
+    with pytest.raises(JsonInputError) as e:
+        loads_strict(text)
+    assert e.value.problems[0].loc == loc
+    assert where in e.value.problems[0].message
+
+
+@pytest.mark.parametrize(("inner", "code"), [('{"a": 1, "a": 2}', "input.duplicate_key"), ("NaN", "input.json")])
+def test_a_document_too_deep_to_locate_in_is_refused_all_the_same(inner: str, code: str) -> None:
+    # Deep enough for the locating (pure-Python) parser to run out of stack, not the C one.
+    with pytest.raises(JsonInputError) as e:
+        loads_strict("[" * 500 + inner + "]" * 500, "request body")
+    assert e.value.code == code
+    assert "nests too deeply to say where" in e.value.problems[0].message
+
+
 _json = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=5), inner, max_size=4),
