@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
-from fastapi import Body, Depends, Header, Request
+from fastapi import Depends, Header, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, ValidationError
+from starlette.concurrency import run_in_threadpool
 
 from api.container import Container
 from api.metrics import Metrics
@@ -19,6 +20,8 @@ from daqctl.service.events import EventBus, parse_last_event_id
 from daqctl.service.models import EStopRequest, JobRequest, PlanRequest, PositionRequest, SubmitRequest
 from daqctl.service.scheduler import Scheduler
 from daqctl.service.trajectories import TrajectoryService
+
+_Body = TypeVar("_Body", bound=BaseModel)
 
 bearer = HTTPBearer(auto_error=False, description="a viewer or operator token")
 
@@ -128,7 +131,7 @@ def json_body(model: type[BaseModel], *, required: bool = True) -> dict[str, Any
 
 
 #: The models of the bodies documented with :func:`json_body` (their schemas join the document's components).
-BODY_MODELS: tuple[type[BaseModel], ...] = (JobRequest, SubmitRequest, EStopRequest)
+BODY_MODELS: tuple[type[BaseModel], ...] = (JobRequest, SubmitRequest, EStopRequest, PlanRequest, PositionRequest)
 
 
 def get_trajectories(container: ContainerDep) -> TrajectoryService:
@@ -139,27 +142,31 @@ def get_trajectories(container: ContainerDep) -> TrajectoryService:
 TrajectoriesDep = Annotated[TrajectoryService, Depends(get_trajectories)]
 
 
-async def get_plan_request(request: Request, body: Annotated[PlanRequest, Body()]) -> PlanRequest:
-    """The trajectory document, read by the strict JSON reader, then validated in strict mode on the raw JSON."""
-    raw = await request.body()
-    loads_strict(raw, "request body")  # duplicate keys, NaN/Infinity: refused, located
+def _strict_model(model: type[_Body], raw: bytes) -> _Body:
+    # The strict JSON reader (duplicate keys, NaN/Infinity: refused, located), then the model
+    # in strict mode on the raw JSON: one reading of the body, the one the model sees.
+    loads_strict(raw, "request body")
     try:
-        return PlanRequest.model_validate_json(raw, strict=True)
+        return model.model_validate_json(raw, strict=True)
     except ValidationError as e:
         raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+
+
+async def get_plan_request(raw: JsonBodyDep) -> PlanRequest:
+    """``POST /trajectories/plan``: the trajectory document, read once, strictly, on a worker thread.
+
+    Why a thread: a body of thousands of obstacles takes tens of ms to read, which the event loop
+    (and the streams it serves) should not wait for; the reader's hooks let other threads run.
+    """
+    return await run_in_threadpool(_strict_model, PlanRequest, raw)
 
 
 PlanRequestDep = Annotated[PlanRequest, Depends(get_plan_request)]
 
 
-async def get_position_request(request: Request, body: Annotated[PositionRequest, Body()]) -> PositionRequest:
-    """``POST /positions``: ``{"position_um": [x, y]}``, strictly."""
-    raw = await request.body()
-    loads_strict(raw, "request body")
-    try:
-        return PositionRequest.model_validate_json(raw, strict=True)
-    except ValidationError as e:
-        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
+async def get_position_request(raw: JsonBodyDep) -> PositionRequest:
+    """``POST /positions``: ``{"position_um": [x, y]}``, strictly (small: read on the loop)."""
+    return _strict_model(PositionRequest, raw)
 
 
 PositionRequestDep = Annotated[PositionRequest, Depends(get_position_request)]

@@ -6,10 +6,10 @@ import time
 
 from fastapi import APIRouter
 
-from api.dependencies import CameraDep, PositionRequestDep, TrajectoriesDep, ViewerDep
+from api.dependencies import CameraDep, PositionRequestDep, TrajectoriesDep, ViewerDep, json_body
 from api.errors import ERROR_RESPONSES
 from daqctl.execution.positions import PositionReading
-from daqctl.service.models import PositionReport
+from daqctl.service.models import PositionReport, PositionRequest
 from daqctl.service.trajectories import TrajectoryService
 
 router = APIRouter(prefix="/positions", tags=["trajectories"], responses=ERROR_RESPONSES)
@@ -24,7 +24,11 @@ def _report(trajectories: TrajectoryService, r: PositionReading | None) -> Posit
     )
 
 
-@router.post("", summary="Post the object's measured position (a camera process: camera or operator role)")
+@router.post(
+    "",
+    summary="Post the object's measured position (a camera process: camera or operator role)",
+    openapi_extra=json_body(PositionRequest),
+)
 async def post_position(
     principal: CameraDep, body: PositionRequestDep, trajectories: TrajectoriesDep
 ) -> PositionReport:

@@ -5,11 +5,11 @@ from __future__ import annotations
 from fastapi import APIRouter
 from starlette.concurrency import run_in_threadpool
 
-from api.dependencies import PlanRequestDep, SchedulerDep, TrajectoriesDep, ViewerDep
+from api.dependencies import PlanRequestDep, SchedulerDep, TrajectoriesDep, ViewerDep, json_body
 from api.errors import ERROR_RESPONSES
 from daqctl.errors import PlanningError
 from daqctl.planner.models import Plan
-from daqctl.service.models import ErrorBody
+from daqctl.service.models import ErrorBody, PlanRequest
 
 router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERROR_RESPONSES)
 
@@ -17,6 +17,7 @@ router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERRO
 @router.post(
     "/plan",
     summary="Plan a trajectory: grid A* over the step table, correction steps, the sequence it compiles to",
+    openapi_extra=json_body(PlanRequest),
     responses={
         422: {
             "model": ErrorBody,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 from tests.integration.conftest import LiveServer
@@ -61,6 +62,31 @@ def test_plan_route_refuses_bad_documents_and_no_token(server: LiveServer) -> No
     assert r.status_code == 422
     assert [p["loc"] for p in r.json()["error"]["problems"]] == ["trajectory.holding_a"]
     assert _plan(server, RECT, role=None).status_code == 401
+
+
+def test_plan_and_position_bodies_are_read_one_way_only(server: LiveServer) -> None:
+    # Read once, by the strict reader: a second "holding_a" is a 400 naming it, not the last one
+    # silently; NaN is located; anything but application/json is a 415. The same for /positions.
+    twice = b'{"trajectory": {"targets_um": [[5200, 4950]], "holding_a": 1.0, "holding_a": 9.0}}'
+    nan = b'{"trajectory": {"targets_um": [[5200, NaN]]}}'
+    with server.http("operator") as h:
+        for path, body, status, located in [
+            ("/api/v1/trajectories/plan", twice, 400, '"loc": "trajectory.holding_a"'),
+            ("/api/v1/trajectories/plan", nan, 400, '"loc": "trajectory.targets_um[0][1]"'),
+            ("/api/v1/positions", b'{"position_um": [1, 2], "position_um": [3, 4]}', 400, '"loc": "position_um"'),
+            ("/api/v1/positions", b'{"position_um": [1, Infinity]}', 400, '"loc": "position_um[1]"'),
+        ]:
+            r = h.post(path, content=body, headers={"Content-Type": "application/json"})
+            assert r.status_code == status, (path, r.text)
+            assert located in json.dumps(r.json()), (path, r.text)
+            r = h.post(path, content=body, headers={"Content-Type": "text/plain"})
+            assert r.status_code == 415, (path, r.text)
+        assert h.get("/api/v1/positions").json()["by"] != "operator"  # nothing was recorded
+        doc = h.get("/openapi.json").json()
+    for path, model in [("/api/v1/trajectories/plan", "PlanRequest"), ("/api/v1/positions", "PositionRequest")]:
+        schema = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["schema"]
+        assert schema == {"$ref": f"#/components/schemas/{model}"}, (path, schema)
+        assert model in doc["components"]["schemas"]
 
 
 def test_trajectory_job_reports_positions_step_by_step(server: LiveServer) -> None:
