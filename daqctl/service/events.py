@@ -150,6 +150,11 @@ class EventBus:
         self._subs.clear()
 
     @property
+    def last_id(self) -> int:
+        """The id of the last event published (one less than the first if none yet)."""
+        return self._next_id - 1
+
+    @property
     def subscribers(self) -> int:
         """How many streams are open."""
         return len(self._subs)
