@@ -23,28 +23,18 @@ import json
 import os
 import re
 import shutil
-import signal
-import socket
 import statistics
 import subprocess
 import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
 
 import httpx
+from served import ServerDidNotStart, served
 
-ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "bench-operator-token-0123456789"
 HEADERS = {"Authorization": f"Bearer {TOKEN}"}
 INSTALL = "apt-get update && apt-get install -y wrk"
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _estops(h: httpx.Client, url: str, n: int, gap_s: float = 0.05) -> list[float]:
@@ -162,35 +152,13 @@ def main() -> int:
     if shutil.which("wrk") is None:
         print(f"wrk (the external load generator) is not installed: {INSTALL}", file=sys.stderr)
         return 2
-    port = _port()
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
-        env.update(DAQCTL_API_TOKEN=TOKEN, DAQCTL_LOG_LEVEL="warning", DAQCTL_ESTOP_PORT="0")
-        log = open(Path(tmp) / "server.log", "w")  # noqa: SIM115 - closed in finally, after the process
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state", "--sim-speed", "5"],
-            cwd=ROOT,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            url = f"http://127.0.0.1:{port}"
-            for _ in range(600):
-                try:
-                    if httpx.get(f"{url}/api/v1/health", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    time.sleep(0.1)
-            else:
-                print("server did not start", file=sys.stderr)
-                return 1
+    try:
+        with served({"DAQCTL_API_TOKEN": TOKEN, "DAQCTL_ESTOP_PORT": "0"}) as url:
             print(json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], "wrk_threads": args.threads}))
             bench(url, args.samples, args.connections, args.threads)
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(30)
-            log.close()
+    except ServerDidNotStart as e:
+        print(e, file=sys.stderr)
+        return 1
     return 0
 
 

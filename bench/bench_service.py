@@ -20,18 +20,13 @@ import argparse
 import asyncio
 import json
 import os
-import signal
-import socket
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import httpx
+from served import ServerDidNotStart, served
 
-ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "bench-operator-token-0123456789"
 STEP = {
     "pulse_ms": 20,
@@ -39,12 +34,6 @@ STEP = {
         {"type": "step", "axis": "x", "direction": "+", "driving_a": 3, "holding_a": 1, "return_a": 7, "repeat": 1}
     ],
 }
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -171,40 +160,15 @@ def main() -> int:
     p.add_argument("--concurrency", type=int, default=50)
     p.add_argument("--estops", type=int, default=20)
     args = p.parse_args()
-    port = _port()
-    with tempfile.TemporaryDirectory() as tmp:
-        env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
-        clients = [
-            {"name": f"client-{k}", "role": "operator", "token": _client_token(k)} for k in range(args.concurrency)
-        ]
-        env.update(DAQCTL_API_TOKEN=TOKEN, DAQCTL_LOG_LEVEL="warning", DAQCTL_TOKENS=json.dumps(clients))
-        log = open(Path(tmp) / "server.log", "w")  # noqa: SIM115 - closed in finally, after the process
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state", "--sim-speed", "5"],
-            cwd=ROOT,
-            env=env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        try:
-            url = f"http://127.0.0.1:{port}"
-            for _ in range(600):
-                try:
-                    if httpx.get(f"{url}/api/v1/health", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    time.sleep(0.1)
-            else:
-                print("server did not start", file=sys.stderr)
-                return 1
-            print(
-                json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], "backend": "sim", "sim_speed": 5})
-            )
+    clients = [{"name": f"client-{k}", "role": "operator", "token": _client_token(k)} for k in range(args.concurrency)]
+    try:
+        with served({"DAQCTL_API_TOKEN": TOKEN, "DAQCTL_TOKENS": json.dumps(clients)}) as url:
+            meta = {"cpus": os.cpu_count(), "python": sys.version.split()[0], "backend": "sim", "sim_speed": 5}
+            print(json.dumps(meta))
             asyncio.run(bench(url, args.requests, args.concurrency, args.estops))
-        finally:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(30)
-            log.close()
+    except ServerDidNotStart as e:
+        print(e, file=sys.stderr)
+        return 1
     return 0
 
 

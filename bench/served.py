@@ -1,0 +1,76 @@
+"""The real service in a subprocess, for the benches that measure it over HTTP.
+
+Why a subprocess and not an in-process app: the numbers must include what a lab script sees —
+uvicorn, the sockets, the service's own threads and check workers — with the bench's own load
+generator out of the service's process (and its GIL).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class ServerDidNotStart(RuntimeError):
+    """The service did not answer ``/health`` in time; the message ends with its log."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextmanager
+def served(env: dict[str, str], *, sim_speed: float = 5.0, start_s: float = 60.0) -> Iterator[str]:
+    """``python -m api`` on the simulator with a journal in a temporary folder; yields its URL.
+
+    Args:
+        env: ``DAQCTL_*`` settings for this run (tokens, ports); the caller's own are dropped.
+        sim_speed: The simulator's speed (real time × this).
+        start_s: How long it may take to answer ``/health``.
+
+    Raises:
+        ServerDidNotStart: no answer within ``start_s``.
+    """
+    port = free_port()
+    with tempfile.TemporaryDirectory() as tmp:
+        child_env = {k: v for k, v in os.environ.items() if not k.startswith("DAQCTL_")}
+        child_env.update({"DAQCTL_LOG_LEVEL": "warning", **env})
+        log_path = Path(tmp) / "server.log"
+        with open(log_path, "w") as log:
+            cmd = [sys.executable, "-m", "api", "--port", str(port), "--state-dir", f"{tmp}/state"]
+            proc = subprocess.Popen(
+                [*cmd, "--sim-speed", str(sim_speed)], cwd=ROOT, env=child_env, stdout=log, stderr=subprocess.STDOUT
+            )
+            try:
+                url = f"http://127.0.0.1:{port}"
+                deadline = time.monotonic() + start_s
+                while not _healthy(url):
+                    if time.monotonic() > deadline or proc.poll() is not None:
+                        raise ServerDidNotStart(f"the service did not start: {log_path.read_text()[-2000:]}")
+                    time.sleep(0.1)
+                yield url
+            finally:
+                proc.send_signal(signal.SIGTERM)  # terminate() on Windows
+                proc.wait(30)
+
+
+def _healthy(url: str) -> bool:
+    try:
+        return httpx.get(f"{url}/api/v1/health", timeout=1).status_code == 200
+    except httpx.TransportError:
+        return False
