@@ -140,9 +140,17 @@ def test_a_device_lost_or_converter_fault_latches_the_estop(inprocess_server: St
 
     srv = inprocess_server(sim_speed=5.0)
     srv.card.inject_fault(Fault(fault), at_sample=20_000, channel="ao2")
+    # The first job's start waits in the card until the next job is queued: the fault (4 ms of
+    # wall time into the generation) must not latch before it, or the next job is held, not failed.
+    release = threading.Event()
+    srv.card.hold_next_start(release)
     with srv.http() as h, srv.client() as c:
-        first = h.post("/api/v1/jobs", json={"sequence": step_sequence(10)}).json()["id"]
-        nxt = h.post("/api/v1/jobs", json={"sequence": step_sequence(1)}).json()["id"]
+        try:
+            first = h.post("/api/v1/jobs", json={"sequence": step_sequence(10)}).json()["id"]
+            assert srv.card.start_entered.wait(30), "the first job never started"
+            nxt = h.post("/api/v1/jobs", json={"sequence": step_sequence(1)}).json()["id"]
+        finally:
+            release.set()
         job = c.wait(first, timeout=30)
         assert job.state == "failed" and job.error is not None
         assert job.error.code == f"daq.{fault}"
