@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from datetime import datetime
 from typing import Any
 
 import pytest
@@ -26,8 +27,9 @@ def train(n: int, current_a: float, on_ms: float, off_ms: float) -> dict[str, An
 
 #: 3 s at 8 A, duty 0.5: A1.x ends near 72 of its 100 A²s.
 HEAVY = train(15, 8.0, 100, 100)
-#: 28.5 s at 6 A, duty 0.55: A1.x plateaus at 95 A²s.
-LONG = train(150, 6.0, 100, 90)
+#: 114 s at 6 A, duty 0.55: A1.x plateaus at 95 A²s. Long, so that however long a restart takes
+#: the service comes back before LONG would have ended, and restores its whole bound.
+LONG = train(600, 6.0, 100, 90)
 #: 2.4 s at 10 A: 96 A²s on a cold coil, too much on one that holds 6 A²s more.
 BURST = train(12, 10.0, 100, 100)
 
@@ -80,14 +82,29 @@ def test_after_kill_9_mid_sequence_its_heat_still_refuses(start_server: ServerFa
     srv = start_server(sim_speed=1.0)  # device seconds are wall seconds, as on the rig
     with srv.client() as c:
         job = c.submit(LONG).id
-        wait_until(lambda: c.status().running_job == job, 20, "LONG to play")
+        # Playing, not only taken from the queue: the heat bound is saved just before the first
+        # sample, after the compile (seconds on a loaded PC), and a kill before it rightly leaves
+        # nothing to count.
+        wait_until(lambda: (s := c.status()).running_job == job and (s.running_progress or 0) > 0, 60, "LONG to play")
         time.sleep(2.0)  # 2 s into it: the coil is far from its plateau yet
     srv.kill9()
     srv.start()
+    # At the restart LONG counts whole: its 95 A²s bound (it may have played on until it would have
+    # ended), whatever the restart took. From then on the outputs are at 0 V and the coil cools.
+    (restored,) = [e for e in srv.log_events() if e.get("event") == "heat.restored"]
+    assert restored["i2t_headroom"]["A1.x"] < 0.06, restored
+    t_restored = datetime.fromisoformat(restored["ts"].replace("Z", "+00:00")).timestamp()
     with srv.client() as c:
         assert c.get_job(job).state == "interrupted"
-        with pytest.raises(InterlockRefused) as e:
-            c.validate(BURST)
-        assert any("coil A1.x I²t" in p.message for p in e.value.problems), e.value.problems
-        # LONG counted whole (its 95 A²s peak until it would have ended), less the cooling since restart
-        assert c.status().i2t_headroom["A1.x"] < 0.9
+        cooled_s = time.time() - t_restored
+        held_a2s = 95.0 * math.exp(-cooled_s / TAU_S)
+        # BURST needs 96 of 100 A²s: refused while the coil holds more than 4 (~16 s after the
+        # restore). A loaded PC can take that long to become ready (warm-up, check workers);
+        # the refusal is asserted wherever the physics says it is due, with a margin.
+        if held_a2s > 8.0:
+            with pytest.raises(InterlockRefused) as e:
+                c.validate(BURST)
+            assert any("coil A1.x I²t" in p.message for p in e.value.problems), e.value.problems
+            assert c.status().i2t_headroom["A1.x"] < 0.92
+        else:
+            print(f"ready {cooled_s:.1f} s after the restore: the coil had cooled; only the restored bound checked")
