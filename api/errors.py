@@ -83,6 +83,12 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+#: The extra answer of a route that reads its JSON body itself (:func:`api.dependencies.get_json_body`).
+JSON_BODY_RESPONSES: dict[int | str, dict[str, Any]] = {
+    415: {"model": ErrorBody, "description": "the body is not application/json"},
+}
+
+
 def status_for(err: DaqctlError) -> int:
     """HTTP status of a domain error."""
     for cls, status in STATUS_BY_ERROR:

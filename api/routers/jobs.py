@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Path, Query, Response
 
 from api.dependencies import JsonBodyDep, OperatorDep, SchedulerDep, ViewerDep, json_body
-from api.errors import ERROR_RESPONSES
+from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
 from daqctl.service.models import ErrorBody, Job, JobAccepted, JobList, JobState, SubmitRequest
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=ERROR_RESPONSES)
@@ -31,7 +31,7 @@ IdempotencyKey = Annotated[
     summary="Queue a sequence or a trajectory (committed to the journal before the 202)",
     responses={
         409: {"model": ErrorBody, "description": "Idempotency-Key reused with another body"},
-        415: {"model": ErrorBody, "description": "the body is not application/json"},
+        **JSON_BODY_RESPONSES,
         429: {"model": ErrorBody, "description": "queue full, or too many submissions in flight for this token"},
     },
     openapi_extra=json_body(SubmitRequest),

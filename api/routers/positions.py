@@ -7,7 +7,7 @@ import time
 from fastapi import APIRouter
 
 from api.dependencies import CameraDep, PositionRequestDep, TrajectoriesDep, ViewerDep, json_body
-from api.errors import ERROR_RESPONSES
+from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
 from daqctl.execution.positions import PositionReading
 from daqctl.service.models import PositionReport, PositionRequest
 from daqctl.service.trajectories import TrajectoryService
@@ -27,6 +27,7 @@ def _report(trajectories: TrajectoryService, r: PositionReading | None) -> Posit
 @router.post(
     "",
     summary="Post the object's measured position (a camera process: camera or operator role)",
+    responses=JSON_BODY_RESPONSES,
     openapi_extra=json_body(PositionRequest),
 )
 async def post_position(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from api.dependencies import JsonBodyDep, PrincipalDep, SchedulerDep, json_body
-from api.errors import ERROR_RESPONSES
+from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
 from daqctl.models import SequenceSummary
 from daqctl.service.models import ErrorBody, JobRequest
 
@@ -17,7 +17,7 @@ router = APIRouter(prefix="/sequences", tags=["sequences"], responses=ERROR_RESP
     summary="Compile + interlocks; the summary, or 422 with every problem located",
     responses={
         409: {"model": ErrorBody, "description": "the e-stop is latched"},
-        415: {"model": ErrorBody, "description": "the body is not application/json"},
+        **JSON_BODY_RESPONSES,
         429: {"model": ErrorBody, "description": "too many validations or submissions in flight for this token"},
     },
     openapi_extra=json_body(JobRequest),

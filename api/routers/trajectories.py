@@ -6,7 +6,7 @@ from fastapi import APIRouter
 from starlette.concurrency import run_in_threadpool
 
 from api.dependencies import PlanRequestDep, SchedulerDep, TrajectoriesDep, ViewerDep, json_body
-from api.errors import ERROR_RESPONSES
+from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
 from daqctl.errors import PlanningError
 from daqctl.planner.models import Plan
 from daqctl.service.models import ErrorBody, PlanRequest
@@ -19,11 +19,12 @@ router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERRO
     summary="Plan a trajectory: grid A* over the step table, correction steps, the sequence it compiles to",
     openapi_extra=json_body(PlanRequest),
     responses={
+        **JSON_BODY_RESPONSES,
         422: {
             "model": ErrorBody,
             "description": "invalid trajectory, an unreachable target (the problem names it and what blocks it), "
             "no step table, or the interlocks refuse the planned sequence",
-        }
+        },
     },
 )
 async def plan_trajectory(

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from api.dependencies import JsonBodyDep, PrincipalDep, SchedulerDep, json_body
-from api.errors import ERROR_RESPONSES
+from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
 from daqctl.service.models import ErrorBody, JobRequest
 from daqctl.waveform import Waveform
 
@@ -16,7 +16,7 @@ router = APIRouter(prefix="/sequences", tags=["sequences"], responses=ERROR_RESP
     "/waveform",
     summary="Each coil's current over time (compiled, not checked against the interlocks)",
     responses={
-        415: {"model": ErrorBody, "description": "the body is not application/json"},
+        **JSON_BODY_RESPONSES,
         429: {"model": ErrorBody, "description": "too many validations or submissions in flight for this token"},
     },
     openapi_extra=json_body(JobRequest),

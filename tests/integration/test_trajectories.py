@@ -87,6 +87,7 @@ def test_plan_and_position_bodies_are_read_one_way_only(server: LiveServer) -> N
         schema = doc["paths"][path]["post"]["requestBody"]["content"]["application/json"]["schema"]
         assert schema == {"$ref": f"#/components/schemas/{model}"}, (path, schema)
         assert model in doc["components"]["schemas"]
+        assert "415" in doc["paths"][path]["post"]["responses"], path  # the 415 it answers is documented
 
 
 def test_trajectory_job_reports_positions_step_by_step(server: LiveServer) -> None:
