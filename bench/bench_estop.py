@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import shutil
 import statistics
@@ -30,7 +29,7 @@ import threading
 import time
 
 import httpx
-from served import ServerDidNotStart, served
+from served import run_served
 
 TOKEN = "bench-operator-token-0123456789"
 HEADERS = {"Authorization": f"Bearer {TOKEN}"}
@@ -152,14 +151,10 @@ def main() -> int:
     if shutil.which("wrk") is None:
         print(f"wrk (the external load generator) is not installed: {INSTALL}", file=sys.stderr)
         return 2
-    try:
-        with served({"DAQCTL_API_TOKEN": TOKEN, "DAQCTL_ESTOP_PORT": "0"}) as url:
-            print(json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], "wrk_threads": args.threads}))
-            bench(url, args.samples, args.connections, args.threads)
-    except ServerDidNotStart as e:
-        print(e, file=sys.stderr)
-        return 1
-    return 0
+    env = {"DAQCTL_API_TOKEN": TOKEN, "DAQCTL_ESTOP_PORT": "0"}
+    return run_served(
+        env, lambda url: bench(url, args.samples, args.connections, args.threads), wrk_threads=args.threads
+    )
 
 
 if __name__ == "__main__":

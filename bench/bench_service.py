@@ -19,13 +19,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import statistics
 import sys
 import time
 
 import httpx
-from served import ServerDidNotStart, served
+from served import run_served
 
 TOKEN = "bench-operator-token-0123456789"
 STEP = {
@@ -161,15 +160,12 @@ def main() -> int:
     p.add_argument("--estops", type=int, default=20)
     args = p.parse_args()
     clients = [{"name": f"client-{k}", "role": "operator", "token": _client_token(k)} for k in range(args.concurrency)]
-    try:
-        with served({"DAQCTL_API_TOKEN": TOKEN, "DAQCTL_TOKENS": json.dumps(clients)}) as url:
-            meta = {"cpus": os.cpu_count(), "python": sys.version.split()[0], "backend": "sim", "sim_speed": 5}
-            print(json.dumps(meta))
-            asyncio.run(bench(url, args.requests, args.concurrency, args.estops))
-    except ServerDidNotStart as e:
-        print(e, file=sys.stderr)
-        return 1
-    return 0
+    env = {"DAQCTL_API_TOKEN": TOKEN, "DAQCTL_TOKENS": json.dumps(clients)}
+
+    def run(url: str) -> None:
+        asyncio.run(bench(url, args.requests, args.concurrency, args.estops))
+
+    return run_served(env, run, backend="sim", sim_speed=5)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ generator out of the service's process (and its GIL).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -14,7 +15,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -67,6 +68,19 @@ def served(env: dict[str, str], *, sim_speed: float = 5.0, start_s: float = 60.0
             finally:
                 proc.send_signal(signal.SIGTERM)  # terminate() on Windows
                 proc.wait(30)
+
+
+def run_served(env: dict[str, str], run: Callable[[str], None], **machine: object) -> int:
+    """A bench's ``main``: the service started (:func:`served`), one JSON line saying on what it
+    runs, then ``run(url)``; the exit status (1: the service did not start, its log on stderr)."""
+    try:
+        with served(env) as url:
+            print(json.dumps({"cpus": os.cpu_count(), "python": sys.version.split()[0], **machine}))
+            run(url)
+    except ServerDidNotStart as e:
+        print(e, file=sys.stderr)
+        return 1
+    return 0
 
 
 def _healthy(url: str) -> bool:
