@@ -26,7 +26,7 @@ from pydantic.json_schema import models_json_schema
 
 from api.dependencies import BusDep, LastEventIdDep, SchedulerDep, SettingsDep, ViewerDep
 from api.errors import ERROR_RESPONSES
-from daqctl.service.events import EventBus, Subscription
+from daqctl.service.events import Subscription
 from daqctl.service.models import (
     EStopEvent,
     EStopResetEvent,
@@ -98,42 +98,16 @@ def document_event_stream(openapi: dict[str, Any], path: str) -> None:
         schemas.setdefault(name, schema)
 
 
-#: How long one status snapshot serves every stream that asks for one (s).
+#: How long one status snapshot serves every stream that asks for one (s): see :meth:`Scheduler.shared_status`.
 STATUS_SHARE_S = 0.05
 
 
-class _SharedStatus:
-    """One status snapshot shared by the streams that ask within ``STATUS_SHARE_S`` of each other.
-
-    Why: each page open on the rig asks for a snapshot up to 4×/s, and computing one reads the
-    controller, the journal and (simulator) the plant; ten tabs should cost what one does. A
-    snapshot is never reused across an event (the event's effect must show at once): it is
-    keyed by the id of the last event published when it was taken.
-    """
-
-    def __init__(self) -> None:
-        self._taken: tuple[int, int, float, dict[str, Any]] | None = None  # (scheduler, last id, t, data)
-
-    def get(self, scheduler: Scheduler, last_event_id: int) -> dict[str, Any]:
-        now = time.monotonic()
-        t = self._taken
-        if t is not None and t[0] == id(scheduler) and t[1] == last_event_id and now - t[2] < STATUS_SHARE_S:
-            return t[3]
-        data = scheduler.status().model_dump(mode="json", exclude_none=True)
-        self._taken = (id(scheduler), last_event_id, now, data)
-        return data
-
-
-_shared_status = _SharedStatus()
-
-
-def _status_event(scheduler: Scheduler, last_event_id: int) -> ServerSentEvent:
-    return ServerSentEvent(event="status", data=_shared_status.get(scheduler, last_event_id))
+def _status_event(scheduler: Scheduler) -> ServerSentEvent:
+    return ServerSentEvent(event="status", data=scheduler.shared_status(STATUS_SHARE_S))
 
 
 async def _stream(
     sub: Subscription,
-    bus: EventBus,
     scheduler: Scheduler,
     *,
     keepalive_s: float,
@@ -160,7 +134,7 @@ async def _stream(
             now = time.monotonic()
             if status_s is not None and now >= next_status and backlog == 0:
                 next_status = now + status_s
-                ev = _status_event(scheduler, bus.last_id)
+                ev = _status_event(scheduler)
                 if ev.data != last_status:
                     last_status = ev.data
                     next_keepalive = now + keepalive_s
@@ -217,7 +191,6 @@ async def events(
     sub = bus.subscribe(last_event_id)
     async for ev in _stream(
         sub,
-        bus,
         scheduler,
         keepalive_s=settings.sse_keepalive_s,
         max_stream_s=settings.sse_max_stream_s,

@@ -137,6 +137,7 @@ class Scheduler:
         self._aborters: set[asyncio.Task[None]] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._announced_outputs: Outputs | None = None
+        self._shared_status: tuple[int, float, dict[str, Any]] | None = None  # (last event id, t, JSON)
 
     # ---- lifecycle --------------------------------------------------------------------
 
@@ -397,6 +398,22 @@ class Scheduler:
     def list_jobs(self, *, state: JobState | None, limit: int, offset: int) -> tuple[list[Job], int]:
         """Jobs newest first."""
         return self.journal.list_jobs(state=state, limit=limit, offset=offset)
+
+    def shared_status(self, max_age_s: float) -> dict[str, Any]:
+        """:meth:`status` as JSON, one snapshot for every caller within ``max_age_s`` of it.
+
+        Why: each page open on the rig asks for a snapshot up to 4×/s (``GET /events?status_ms``),
+        and taking one reads the controller, the journal and (simulator) the plant; ten pages
+        should cost what one does. Never shared across an event: an event's effect must show at
+        once, so a snapshot is good only while no event was published after it.
+        """
+        now = time.monotonic()
+        shared = self._shared_status
+        if shared is not None and shared[0] == self.bus.last_id and now - shared[1] < max_age_s:
+            return shared[2]
+        data = self.status().model_dump(mode="json", exclude_none=True)
+        self._shared_status = (self.bus.last_id, now, data)
+        return data
 
     def status(self) -> ServiceStatus:
         """Backend, rig, e-stop, running job, queue, I²t headroom, corners and (simulator) plate and outputs."""
