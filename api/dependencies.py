@@ -2,26 +2,23 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 from fastapi import Depends, Header, Request
-from fastapi.exceptions import RequestValidationError
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 from starlette.concurrency import run_in_threadpool
 
 from api.container import Container
 from api.metrics import Metrics
 from api.settings import ServiceSettings
-from daqctl.jsonio import loads_strict
 from daqctl.service.auth import Principal
+from daqctl.service.checks import read_body
 from daqctl.service.errors import NotReady, UnsupportedMediaType
 from daqctl.service.events import EventBus, parse_last_event_id
 from daqctl.service.models import EStopRequest, JobRequest, PlanRequest, PositionRequest, SubmitRequest
 from daqctl.service.scheduler import Scheduler
 from daqctl.service.trajectories import TrajectoryService
-
-_Body = TypeVar("_Body", bound=BaseModel)
 
 bearer = HTTPBearer(auto_error=False, description="a viewer or operator token")
 
@@ -142,23 +139,14 @@ def get_trajectories(container: ContainerDep) -> TrajectoryService:
 TrajectoriesDep = Annotated[TrajectoryService, Depends(get_trajectories)]
 
 
-def _strict_model(model: type[_Body], raw: bytes) -> _Body:
-    # The strict JSON reader (duplicate keys, NaN/Infinity: refused, located), then the model
-    # in strict mode on the raw JSON: one reading of the body, the one the model sees.
-    loads_strict(raw, "request body")
-    try:
-        return model.model_validate_json(raw, strict=True)
-    except ValidationError as e:
-        raise RequestValidationError([{**err, "loc": ("body", *err["loc"])} for err in e.errors()]) from None
-
-
 async def get_plan_request(raw: JsonBodyDep) -> PlanRequest:
-    """``POST /trajectories/plan``: the trajectory document, read once, strictly, on a worker thread.
+    """``POST /trajectories/plan``: the trajectory document, read once, strictly (as the check
+    workers read the other bodies: :func:`~daqctl.service.checks.read_body`), on a worker thread.
 
     Why a thread: a body of thousands of obstacles takes tens of ms to read, which the event loop
     (and the streams it serves) should not wait for; the reader's hooks let other threads run.
     """
-    return await run_in_threadpool(_strict_model, PlanRequest, raw)
+    return await run_in_threadpool(read_body, raw, PlanRequest)
 
 
 PlanRequestDep = Annotated[PlanRequest, Depends(get_plan_request)]
@@ -166,7 +154,7 @@ PlanRequestDep = Annotated[PlanRequest, Depends(get_plan_request)]
 
 async def get_position_request(raw: JsonBodyDep) -> PositionRequest:
     """``POST /positions``: ``{"position_um": [x, y]}``, strictly (small: read on the loop)."""
-    return _strict_model(PositionRequest, raw)
+    return read_body(raw, PositionRequest)
 
 
 PositionRequestDep = Annotated[PositionRequest, Depends(get_position_request)]

@@ -171,7 +171,7 @@ def _scalar(value: object) -> Any:
 _M = TypeVar("_M", bound=BaseModel)
 
 
-def _read(body: bytes, model: type[_M]) -> _M:
+def read_body(body: bytes, model: type[_M]) -> _M:
     """``body`` read one way only, then validated strictly as ``model``.
 
     Raises:
@@ -192,13 +192,13 @@ def _read(body: bytes, model: type[_M]) -> _M:
 
 
 def read_job_body(body: bytes) -> Sequence:
-    """The sequence of a ``{"sequence": {...}}`` body (validate, waveform); see :func:`_read`."""
-    return _read(body, JobRequest).sequence
+    """The sequence of a ``{"sequence": {...}}`` body (validate, waveform); see :func:`read_body`."""
+    return read_body(body, JobRequest).sequence
 
 
 def read_submit_body(body: bytes) -> Sequence | Trajectory:
-    """The sequence or the trajectory of a ``POST /jobs`` body; see :func:`_read`."""
-    req = _read(body, SubmitRequest)
+    """The sequence or the trajectory of a ``POST /jobs`` body; see :func:`read_body`."""
+    req = read_body(body, SubmitRequest)
     document = req.sequence if req.sequence is not None else req.trajectory
     assert document is not None  # SubmitRequest holds exactly one
     return document
