@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-from starlette.concurrency import run_in_threadpool
 
-from api.dependencies import PlanRequestDep, SchedulerDep, TrajectoriesDep, ViewerDep, json_body
+from api.dependencies import PlanRequestDep, SchedulerDep, ViewerDep, json_body
 from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
-from daqctl.errors import PlanningError
 from daqctl.planner.models import Plan
 from daqctl.service.models import ErrorBody, PlanRequest
 
@@ -27,15 +25,10 @@ router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERRO
         },
     },
 )
-async def plan_trajectory(
-    principal: ViewerDep, body: PlanRequestDep, trajectories: TrajectoriesDep, scheduler: SchedulerDep
-) -> Plan:
+async def plan_trajectory(principal: ViewerDep, body: PlanRequestDep, scheduler: SchedulerDep) -> Plan:
     """A viewer may plan: nothing reaches the hardware. The planned sequence is checked by the interlocks
     from the present thermal state, as ``/sequences/validate`` would."""
-    try:
-        plan = await run_in_threadpool(trajectories.plan, body.trajectory)
-    except PlanningError as e:
-        raise e.within("trajectory") from None
+    plan = await scheduler.plan(body.trajectory)
     if plan.sequence is not None:
         await scheduler.validate_document(plan.sequence, principal=principal)
     return plan

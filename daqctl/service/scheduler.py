@@ -45,6 +45,8 @@ from daqctl.controller import EStopOutcome, RigController
 from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, PlanningError, SequenceError
 from daqctl.execution.executor import StepEvent
 from daqctl.models import SequenceSummary
+from daqctl.planner.models import Plan
+from daqctl.planner.trajectory import Trajectory
 from daqctl.player import Outputs
 from daqctl.sequence import Sequence, parse_sequence
 from daqctl.service.auth import Principal
@@ -369,18 +371,31 @@ class Scheduler:
             self._announce(job, by=principal.name)
         return job, created
 
-    async def _planned(self, doc: dict[str, Any]) -> dict[str, Any] | None:
-        """The sequence document a trajectory plans to now (``None``: no step needed), on the planning thread."""
+    async def plan(self, traj: Trajectory) -> Plan:
+        """``traj`` planned from now (the live position and corners), on the planning thread.
+
+        Raises:
+            PlanningError: this service plans no trajectories, or a target is unreachable
+                (located under ``trajectory``).
+        """
         trajectories = self.trajectories
         if trajectories is None:
             raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
         loop = asyncio.get_running_loop()
         try:
-            traj = trajectories.parse(doc, "trajectory")
-            plan = await loop.run_in_executor(self._plan, trajectories.plan, traj)
+            return await loop.run_in_executor(self._plan, trajectories.plan, traj)
         except PlanningError as e:
             raise e.within("trajectory") from None
-        return plan.sequence
+
+    async def _planned(self, doc: dict[str, Any]) -> dict[str, Any] | None:
+        """The sequence document a trajectory plans to now (``None``: no step needed)."""
+        if self.trajectories is None:
+            raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
+        try:
+            traj = self.trajectories.parse(doc, "trajectory")
+        except PlanningError as e:
+            raise e.within("trajectory") from None
+        return (await self.plan(traj)).sequence
 
     # ---- queries ------------------------------------------------------------------------
 
