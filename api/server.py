@@ -45,8 +45,8 @@ from api.routers import (
     waveform,
 )
 from api.settings import ServiceSettings
-from daqctl.config import load_rig
 from daqctl.errors import DaqctlError
+from daqctl.rig.config import load_rig
 from daqctl.service.logs import configure_logging
 
 log = logging.getLogger("daqctl.api")

@@ -19,10 +19,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from daqctl.config import load_rig
 from daqctl.drivers.card_state import CardState
-from daqctl.heat import CardHeatStore, encode
-from daqctl.interlocks import Interlocks
+from daqctl.rig.config import load_rig
+from daqctl.safety.heat import CardHeatStore, encode
+from daqctl.safety.interlocks import Interlocks
 from daqctl.service.journal import Journal, JournalHeatStore
 
 ROOT = Path(__file__).resolve().parents[1]

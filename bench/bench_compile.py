@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from daqctl.compiler import compile_sequence
-from daqctl.config import load_rig
-from daqctl.interlocks import Interlocks
-from daqctl.sequence import parse_sequence, parse_sequence_json
+from daqctl.rig.config import load_rig
+from daqctl.safety.interlocks import Interlocks
+from daqctl.sequences.compiler import compile_sequence
+from daqctl.sequences.document import parse_sequence, parse_sequence_json
 
 ROOT = Path(__file__).resolve().parents[1]
 

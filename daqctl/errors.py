@@ -21,7 +21,7 @@ class Problem:
     limit: Any = None
     #: What was judged (``"i2t"``, ``"duty"``, ``"width"``, ``"current"``, ``"range"``, ``"corners"``;
     #: ``None``: the item alone): which problems stay true when other items are left out (the
-    #: controller's :meth:`~daqctl.controller.RigController.every_problem`). Not part of the answer.
+    #: controller's :meth:`~daqctl.control.controller.RigController.every_problem`). Not part of the answer.
     kind: str | None = field(default=None, compare=False)
 
     def __str__(self) -> str:

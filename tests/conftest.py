@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from daqctl.backends import build_simulator
-from daqctl.config import Rig, load_rig, load_rig_text
-from daqctl.controller import RigController
+from daqctl.control.controller import RigController
+from daqctl.rig.config import Rig, load_rig, load_rig_text
 
 ROOT = Path(__file__).resolve().parents[1]
 RIGS = ROOT / "deploy" / "rigs"
@@ -90,7 +90,7 @@ def compiled_once(private_lock_dir: None) -> None:
     """
     from daqctl.planner import Planner, Trajectory, plate_start_um
     from daqctl.planner.table import resolve_step_table
-    from daqctl.sequence import parse_sequence
+    from daqctl.sequences.document import parse_sequence
 
     warm_up = parse_sequence({"name": "warm-up", "items": [{"type": "wait", "ms": 10}]})
     for name in ("daa-2x2", "conveyor-8"):

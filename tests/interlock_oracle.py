@@ -1,6 +1,6 @@
 """An independent per-sample oracle of the interlocks, for tests: plain numpy over the samples played.
 
-It shares nothing with :mod:`daqctl.interlocks` or :mod:`daqctl.config`'s derived values
+It shares nothing with :mod:`daqctl.safety.interlocks` or :mod:`daqctl.rig.config`'s derived values
 but the rig's declared data (converters, coils, limits as written): the flow threshold is
 the documented definition (a coil carries current above 10 mA), the lag tail and the
 minimum off-time are derived here from each converter's first-order lag, the current is
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from daqctl.config import Rig
+from daqctl.rig.config import Rig
 
 #: A coil carries current when |I| is above this, A (docs/safety.md's definition: 10 mA).
 FLOW_A = 0.010

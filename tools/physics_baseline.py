@@ -11,7 +11,7 @@ them or compares them with the record:
     python tools/physics_baseline.py --only conveyor_long_range
 
 The record was written by the kernel as of commit 8d559f9 (before the rewrite into named steps). Not a test
-(about a minute on one core); ``tests/unit/test_physics_equivalence.py`` checks the new
+(about a minute on one core); ``tests/unit/sim_backend/physics/test_physics_equivalence.py`` checks the new
 kernel against the frozen reference in the same process.
 """
 
@@ -32,10 +32,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from daqctl.compiler import compile_sequence  # noqa: E402
-from daqctl.config import Rig, load_rig  # noqa: E402
 from daqctl.drivers.base import Timing  # noqa: E402
-from daqctl.sequence import parse_sequence  # noqa: E402
+from daqctl.rig.config import Rig, load_rig  # noqa: E402
+from daqctl.sequences.compiler import compile_sequence  # noqa: E402
+from daqctl.sequences.document import parse_sequence  # noqa: E402
 from daqctl.sim_backend.physics import ArrayPlant, attach_plant, plate_motion  # noqa: E402
 from daqctl.sim_backend.physics.kernel import solve_support  # noqa: E402
 from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402

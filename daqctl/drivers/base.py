@@ -29,8 +29,8 @@ from typing import Protocol, TypeVar, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.config import PCI6733_TIMEBASE_HZ
 from daqctl.errors import DaqctlError, DaqError
+from daqctl.rig.config import PCI6733_TIMEBASE_HZ
 
 log = logging.getLogger(__name__)
 

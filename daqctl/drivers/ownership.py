@@ -10,7 +10,7 @@ The evidence, strongest first:
   through ``kill -9``. Beside it the owner writes who it is; whoever gets the lock
   next reads that and knows that owner is gone.
 * **Across machines, NI's reservation and the session names**
-  (:mod:`daqctl.drivers.nidaqmx_ownership`):
+  (:mod:`daqctl.drivers.nidaqmx.ownership`):
   ``SessionUtilities.Reserve("daqctl <device>", <owner id>)`` on the device
   server, sessions named after the owner, and an owner record (the
   :class:`Owner` as JSON) in a well-known session, so a refused client can say who

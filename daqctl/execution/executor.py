@@ -21,8 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqctl.config import Rig, known_corner
-from daqctl.controller import RigController
+from daqctl.control.controller import RigController
 from daqctl.errors import PlanningError, Problem
 from daqctl.execution.cooling import run_cooled
 from daqctl.execution.motion import weak_move_warning
@@ -32,7 +31,8 @@ from daqctl.planner.geometry import plate_start_um, workspace_for
 from daqctl.planner.models import Plan, PlannedStep
 from daqctl.planner.plan import Planner, compile_steps
 from daqctl.planner.trajectory import Trajectory
-from daqctl.sequence import parse_sequence
+from daqctl.rig.config import Rig, known_corner
+from daqctl.sequences.document import parse_sequence
 
 Point = tuple[float, float]
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from daqctl.config import Rig
 from daqctl.planner.trajectory import Obstacle
+from daqctl.rig.config import Rig
 
 F64 = npt.NDArray[np.float64]
 Pt = tuple[float, float]

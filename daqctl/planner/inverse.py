@@ -23,10 +23,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from daqctl.config import Rig
 from daqctl.errors import PlanningError, Problem
 from daqctl.planner.table import MOTION_UM, StepRow, StepTable
-from daqctl.rig_planner import PlannerConfig
+from daqctl.rig.config import Rig
+from daqctl.rig.planner import PlannerConfig
 
 DIRS: tuple[tuple[str, str], ...] = (("x", "+"), ("x", "-"), ("y", "+"), ("y", "-"))
 SIDES: tuple[str, str] = ("-", "+")

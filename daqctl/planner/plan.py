@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daqctl.config import Rig
 from daqctl.errors import PlanningError, Problem
 from daqctl.planner.astar import astar_grid
 from daqctl.planner.geometry import Inflated, Workspace, inflate, rig_object_um, workspace_for
@@ -41,8 +40,9 @@ from daqctl.planner.models import (
 )
 from daqctl.planner.table import StepTable
 from daqctl.planner.trajectory import Trajectory
-from daqctl.rig_planner import PlannerConfig
-from daqctl.sequence import parse_sequence
+from daqctl.rig.config import Rig
+from daqctl.rig.planner import PlannerConfig
+from daqctl.sequences.document import parse_sequence
 
 Point = tuple[float, float]
 #: Where a plan brings the MPMs when their corners are unknown: where a + step starts on both axes.

@@ -37,8 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from daqctl.config import Rig
 from daqctl.errors import PlanningError, Problem
+from daqctl.rig.config import Rig
 
 Direction = Literal["+", "-"]
 Axis = Literal["x", "y"]

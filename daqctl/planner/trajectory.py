@@ -20,9 +20,9 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from daqctl.config import validation_problems
 from daqctl.errors import PlanningError, Problem
 from daqctl.jsonio import loads_strict
+from daqctl.rig.config import validation_problems
 
 #: Largest coordinate accepted, µm (10 m): a typo in units is caught here.
 MAX_UM = 1e7

@@ -10,9 +10,9 @@ in one pass over its items.
 
 from __future__ import annotations
 
-from daqctl.config import Rig
 from daqctl.errors import Problem
-from daqctl.sequence import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
+from daqctl.rig.config import Rig
+from daqctl.sequences.document import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
 from daqctl.service.errors import SequenceTooLarge
 
 

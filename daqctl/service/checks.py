@@ -43,8 +43,7 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from daqctl.config import Rig, format_loc
-from daqctl.controller import RigController
+from daqctl.control.controller import RigController
 from daqctl.errors import (
     DaqctlError,
     EStopLatched,
@@ -55,7 +54,8 @@ from daqctl.errors import (
 )
 from daqctl.jsonio import loads_strict
 from daqctl.planner.trajectory import Trajectory
-from daqctl.sequence import Sequence, readable_items
+from daqctl.rig.config import Rig, format_loc
+from daqctl.sequences.document import Sequence, readable_items
 from daqctl.service.budget import check_budget
 from daqctl.service.errors import NotReady, RequestInvalid, SequenceTooLarge, TooManyChecks
 from daqctl.service.models import JobRequest, SubmitRequest
@@ -396,7 +396,7 @@ def work(kind: Kind, body: bytes, snap: Snapshot | None, limits: Limits) -> Outc
         if kind == "validate":
             return Outcome(answer_json=c.validate(sequence).model_dump_json(), doc_text=None, digest=digest, name=name)
         if kind == "waveform":
-            from daqctl.waveform import waveform
+            from daqctl.sequences.waveform import waveform
 
             return Outcome(answer_json=waveform(c.compile(sequence)).model_dump_json(), digest=digest, name=name)
         # Every limit is checked even while the e-stop is latched (the job is then held until reset).

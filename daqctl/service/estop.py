@@ -5,7 +5,7 @@ Why it is built this way:
 * The latch that matters first is the one in memory: from the moment
   :meth:`EStopLatch.press` sets it, the interlocks refuse every start and the start gate of
   the sequence being prepared is closed. The hardware is then aborted and zeroed on the
-  controller's e-stop thread (:meth:`daqctl.controller.RigController.request_zero`).
+  controller's e-stop thread (:meth:`daqctl.control.controller.RigController.request_zero`).
 * The latch is made durable *beside* the zero, never before it: a disk that another
   process holds (a ``sqlite3`` shell, a backup, the CLI on the same state directory) must
   not keep the coils energised. Each store (the service's journal and, on a real card, the
@@ -37,7 +37,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from daqctl.controller import EStopOutcome, RigController
+from daqctl.control.controller import EStopOutcome, RigController
 from daqctl.drivers.card_state import CardState
 from daqctl.service.journal import Journal
 from daqctl.service.models import ErrorInfo, EStopResult, Job

@@ -523,7 +523,7 @@ def _row_job(row: tuple[Any, ...], *, with_sequence: bool) -> Job:
 
 
 class JournalHeatStore:
-    """The coils' heat (:class:`daqctl.heat.HeatStore`) in the journal's kv table, committed like every fact.
+    """The coils' heat (:class:`daqctl.safety.heat.HeatStore`) in the journal's kv table, committed like every fact.
 
     The service and the CLI's ``--state-dir`` share it through the same SQLite file.
     """

@@ -20,15 +20,16 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from daqctl.controller import RigController
+from daqctl.control.controller import RigController
+from daqctl.control.player import Outputs
 from daqctl.drivers.card_state import CardState
 from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped, PlanningError, SequenceError
 from daqctl.execution.executor import StepEvent
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.trajectory import Trajectory
-from daqctl.player import Outputs
-from daqctl.sequence import Sequence, parse_sequence
+from daqctl.sequences.document import Sequence, parse_sequence
+from daqctl.sequences.waveform import Waveform
 from daqctl.service.auth import Principal
 from daqctl.service.checks import CheckLanes, Kind, Lane, Limits, Outcome, outcome_error, snapshot
 from daqctl.service.errors import JobNotCancellable, JobNotFound, NotReady, QueueFull, ServiceError
@@ -37,7 +38,6 @@ from daqctl.service.events import EventBus
 from daqctl.service.journal import Journal, JournalHeatStore, Recovery
 from daqctl.service.models import TERMINAL_STATES, ErrorInfo, EStopResult, Job, JobState, ServiceStatus
 from daqctl.service.trajectories import TrajectoryService, off_target_message
-from daqctl.waveform import Waveform
 
 log = logging.getLogger("daqctl.service")
 

@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqctl.config import coerced_rate_hz
 from daqctl.drivers.base import (
     AnalogOutputBase,
     Capabilities,
@@ -47,6 +46,7 @@ from daqctl.drivers.base import (
 )
 from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
+from daqctl.rig.config import coerced_rate_hz
 
 __all__ = ["Fault", "PlayedBlock", "SimDaq", "pci6733_capabilities"]
 

@@ -1,6 +1,6 @@
 """Abort a dead owner's generation and write 0 V through the link it used, from another process.
 
-Two links, as the driver has (:mod:`daqctl.drivers.nidaqmx_driver`):
+Two links, as the driver has (:mod:`daqctl.drivers.nidaqmx.driver`):
 
 * **gRPC** (NI gRPC Device Server): NI's server keeps a dead client's sessions, so the owner's
   own sessions are still there by name (``daqctl Dev1 <owner> ao`` and ``... zero``). They are
@@ -27,8 +27,8 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from daqctl.drivers.grpc_link import GrpcLink, GrpcTls
-from daqctl.drivers.nidaqmx_driver import session_names
+from daqctl.drivers.nidaqmx.driver import session_names
+from daqctl.drivers.nidaqmx.grpc_link import GrpcLink, GrpcTls
 from daqctl.drivers.ownership import DeviceLock
 from daqctl.errors import DaqError
 from daqctl.watchdog.protocol import Arm

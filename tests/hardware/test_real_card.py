@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daqctl.config import DaqConfig, load_rig
-from daqctl.doctor import run_doctor
+from daqctl.cli.doctor import run_doctor
 from daqctl.drivers.base import GenerationAborted, GenerationState, Timing
-from daqctl.drivers.nidaqmx_driver import NidaqmxDriver
+from daqctl.drivers.nidaqmx.driver import NidaqmxDriver
+from daqctl.rig.config import DaqConfig, load_rig
 
 pytestmark = [
     pytest.mark.hardware,

@@ -341,7 +341,7 @@ def card_only_rig(directory: Path) -> Path:
 
 def daqctl_cli(*args: str) -> list[str]:
     """The command line of ``daqctl ARGS`` with this interpreter."""
-    return [sys.executable, "-m", "daqctl.cli", *args]
+    return [sys.executable, "-m", "daqctl.cli.main", *args]
 
 
 @dataclass

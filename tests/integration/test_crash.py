@@ -86,8 +86,8 @@ HOME_THEN_STEP = {
 def _fresh_step_from_x_plus() -> float:
     """The −x plate step of a fresh simulated 2×2 array whose MPMs were switched to x+ (in this process)."""
     from daqctl.backends import build_simulator
-    from daqctl.config import load_rig
-    from daqctl.sequence import parse_sequence
+    from daqctl.rig.config import load_rig
+    from daqctl.sequences.document import parse_sequence
 
     c = build_simulator(load_rig(ROOT / "deploy/rigs/daa-2x2.toml"))
     with c:

@@ -10,11 +10,11 @@ from typing import Any
 import pytest
 
 from daqctl.client import InterlockRefused
-from daqctl.compiler import compile_sequence
-from daqctl.config import load_rig
 from daqctl.errors import InterlockTripped
-from daqctl.interlocks import Interlocks
-from daqctl.sequence import parse_sequence
+from daqctl.rig.config import load_rig
+from daqctl.safety.interlocks import Interlocks
+from daqctl.sequences.compiler import compile_sequence
+from daqctl.sequences.document import parse_sequence
 from tests.integration.conftest import ROOT, ServerFactory, wait_until
 
 TAU_S = 5.0  # daa-2x2's cooling time constant

@@ -204,8 +204,8 @@ def test_a_server_that_stops_answering_the_estop_returns_and_reports_the_outputs
 
 @pytest.mark.timeout(240)
 def test_the_estop_latch_travels_with_the_card(service: Service, rig_file: Path, device_server: DeviceServer) -> None:
-    from daqctl.config import load_rig
     from daqctl.drivers.card_state import CardState, card_key
+    from daqctl.rig.config import load_rig
 
     card = CardState(card_key(load_rig(rig_file).daq.device, device_server.address), directory=service.lock_dir)
     # This test's lock directory is new to the device server, which may still hold an earlier

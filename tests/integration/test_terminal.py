@@ -125,7 +125,7 @@ def _run_on_card(tmp_path: Path, rig: Path, address: str, *extra: str) -> list[s
     seq = tmp_path / "ten-seconds.json"
     seq.write_text(json.dumps(TEN_SECONDS), encoding="utf-8")
     rig_args = ["--rig", str(rig), "--backend", "nidaqmx", "--grpc", address]
-    return [sys.executable, "-m", "daqctl.cli", "run", str(seq), *rig_args, *extra]
+    return [sys.executable, "-m", "daqctl.cli.main", "run", str(seq), *rig_args, *extra]
 
 
 @posix_only

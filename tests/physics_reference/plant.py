@@ -18,9 +18,9 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.compiler import CompiledSequence
-from daqctl.config import Rig
-from daqctl.rig_physics import PhysicsConfig
+from daqctl.rig.config import Rig
+from daqctl.rig.physics import PhysicsConfig
+from daqctl.sequences.compiler import CompiledSequence
 from daqctl.sim_backend.physics.forcemap import ForceMaps, fpm_yaw_stiffness, load_maps
 from daqctl.sim_backend.simdaq import SimDaq
 from tests.physics_reference import kernel

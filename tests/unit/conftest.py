@@ -10,7 +10,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from daqctl.config import Rig
+from daqctl.rig.config import Rig
 from daqctl.sim_backend.grpc_server import SimGrpcServer, start_server
 
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from daqctl.errors import JsonInputError, SequenceError
 from daqctl.jsonio import loads_strict
-from daqctl.sequence import parse_sequence_json
+from daqctl.sequences.document import parse_sequence_json
 
 
 def test_a_duplicate_current_is_refused_naming_the_key_and_where() -> None:

@@ -4,7 +4,7 @@ CI machines have no card and no NI driver, and a mocked ``nidaqmx`` would test
 nothing. This server speaks NI's own protocols (``nidaqmx_grpc.NiDAQmx`` and
 ``nidevice_grpc.SessionUtilities``, from the stubs that ship with nidaqmx[grpc]),
 so the real ``nidaqmx`` client and
-:class:`~daqctl.drivers.nidaqmx_driver.NidaqmxDriver` run unchanged against it
+:class:`~daqctl.drivers.nidaqmx.driver.NidaqmxDriver` run unchanged against it
 over a real gRPC channel, and every sample they write is played by a simulated
 card (and so reaches the physics attached to it).
 

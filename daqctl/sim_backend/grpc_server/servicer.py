@@ -37,8 +37,8 @@ from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import unflatten_channel_string
 from session_pb2 import Session
 
-from daqctl.config import coerced_rate_hz
 from daqctl.drivers.base import Volts
+from daqctl.rig.config import coerced_rate_hz
 from daqctl.sim_backend.grpc_server.card import SimCard
 from daqctl.sim_backend.grpc_server.errors import NiError, ServerError, error_text
 from daqctl.sim_backend.grpc_server.faults import FaultInjector

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from daqctl.compiler import CompiledSequence, compile_sequence
-from daqctl.config import Rig
 from daqctl.drivers.base import Timing
-from daqctl.sequence import parse_sequence
+from daqctl.rig.config import Rig
+from daqctl.sequences.compiler import CompiledSequence, compile_sequence
+from daqctl.sequences.document import parse_sequence
 from daqctl.sim_backend.physics.plant import ArrayPlant, attach_plant, plate_motion
 from daqctl.sim_backend.simdaq import SimDaq
 

@@ -1,0 +1,401 @@
+"""The kernel's named steps, one by one, on the records a daa-2x2 plant builds.
+
+Each step of :mod:`daqctl.sim_backend.physics.kernel` is called on its own with a hand-set
+state and checked against the law it implements (the paper's equation in its docstring).
+The plant tests check what the steps do together.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from daqctl.rig.config import Rig, load_rig
+from daqctl.sim_backend.physics import kernel, records
+from daqctl.sim_backend.physics.plant import ArrayPlant, KernelRecords
+
+ROOT = Path(__file__).resolve().parents[4]
+RIGS = ROOT / "deploy" / "rigs"
+
+pytestmark = pytest.mark.usefixtures("empty_forcemap_cache")
+
+
+@pytest.fixture(scope="module")
+def daa() -> Rig:
+    return load_rig(RIGS / "daa-2x2.toml")
+
+
+def _records(rig: Rig) -> KernelRecords:
+    """The records a plant builds for the rig's channels at its sample rate (nothing played yet)."""
+    plant = ArrayPlant(rig)
+    ch = tuple(rig.daq.channels)
+    plant.on_played(0.0, rig.daq.sample_rate_hz, ch, np.zeros((len(ch), 0)))
+    return plant.records
+
+
+@pytest.fixture
+def rec(daa: Rig) -> KernelRecords:
+    return _records(daa)
+
+
+def _model(rec: KernelRecords, **update: Any) -> np.void:
+    md = rec.model.copy()
+    for k, v in update.items():
+        md[0][k] = v
+    return md[0]
+
+
+# ---- converters and coils ---------------------------------------------------------------------
+
+
+def test_converter_lag_is_a_first_order_lag_that_saturates_and_settles(rec: KernelRecords) -> None:
+    ch, cs, ps = rec.channels, rec.channel_state, rec.plate_state[0]
+    alpha = float(ch[0]["alpha"])
+    assert 0.0 < alpha < 0.1  # 10 µs steps through a 0.5 ms lag
+    cs["held"][0] = 3.0  # V on ao0: 3 A at 1 A/V
+    cs["held"][1] = 25.0  # beyond the converter's 10 A
+    drift, moved = kernel.converter_lag(ch, cs, ps)
+    assert moved
+    assert cs["current"][0] == pytest.approx(alpha * 3.0, rel=1e-12)
+    assert cs["current"][1] == pytest.approx(alpha * 10.0, rel=1e-12)
+    assert drift == pytest.approx(alpha * 10.0, rel=1e-12)  # the largest move from the rest's currents
+    assert ps["settled"] == 0
+    for n in range(2, 2000):
+        kernel.converter_lag(ch, cs, ps)
+        if n == 50:  # one time constant: 1 − 1/e of the way
+            assert cs["current"][0] == pytest.approx(3.0 * (1 - (1 - alpha) ** 50), rel=1e-9)
+    assert cs["current"][0] == 3.0 and cs["current"][1] == 10.0  # snapped to the target
+    assert ps["settled"] == 1
+    assert kernel.converter_lag(ch, cs, ps) == (10.0, False)  # on target: nothing moves (drift from rest 0 A)
+
+
+def test_coil_currents_follow_the_wiring(rec: KernelRecords) -> None:
+    cs, mpms, ms = rec.channel_state, rec.mpms.copy(), rec.mpm_state
+    cs["current"] = np.arange(1.0, 1.0 + cs.shape[0])
+    mpms[1]["coil_sign"][0] = -1
+    mpms[2]["coil_channel"][1] = -1  # not wired
+    kernel.coil_currents(mpms, cs, ms)
+    for i in range(ms.shape[0]):
+        for ax in range(2):
+            c = mpms[i]["coil_channel"][ax]
+            want = 0.0 if c < 0 else cs["current"][c] * mpms[i]["coil_sign"][ax]
+            assert ms[i]["coil_current"][ax] == want
+    assert ms[1]["coil_current"][0] < 0.0 and ms[2]["coil_current"][1] == 0.0
+
+
+# ---- forces ----------------------------------------------------------------------------------------
+
+
+def test_map_forces_is_bilinear_clamps_at_the_stroke_and_scales_with_the_currents(rec: KernelRecords) -> None:
+    md = rec.model[0]
+    n = rec.table.shape[0]
+    axis = md["map_x0"] + md["map_dx"] * np.arange(n)
+    gx, gy = np.meshgrid(axis, axis, indexing="ij")
+    table = np.empty((n, n, 9))
+    for k in range(9):  # affine in x and y: bilinear interpolation is exact
+        table[:, :, k] = (k + 1) * 1e-3 + (k - 4) * gx + (2 * k - 3) * gy
+    out = np.zeros(3)
+    x, y, ix, iy = 0.3 * axis[-1], -0.7 * axis[-1], 2.0, -1.5
+    kernel.map_forces(table, md, x, y, ix, iy, out)
+    for c in range(3):
+        want = sum(s * ((k + 1) * 1e-3 + (k - 4) * x + (2 * k - 3) * y) for k, s in ((c, 1), (c + 3, ix), (c + 6, iy)))
+        assert out[c] == pytest.approx(want, rel=1e-12, abs=1e-15)
+    inside = np.zeros(3)
+    kernel.map_forces(table, md, axis[-1], y, 0.0, 0.0, inside)
+    kernel.map_forces(table, md, 2 * axis[-1], y, 0.0, 0.0, out)  # past the wall: the wall's value
+    np.testing.assert_array_equal(out, inside)
+
+
+def test_normal_forces_lift_the_mpm_off_the_glass_when_the_z_force_beats_weight_and_load(rec: KernelRecords) -> None:
+    md, m, w = rec.model[0], rec.mpm_state[0], rec.mpm_work[0]
+    weight = md["mpm_mass"] * md["gravity"]
+    m["support"] = 1e-3
+    kernel.normal_forces(md, m, w, -2e-4)  # pulled down: N_b = m g + S − F_z
+    assert w["n_glass"] == pytest.approx(weight + 1e-3 + 2e-4) and w["n_plate"] == 1e-3
+    kernel.normal_forces(md, m, w, weight + 3e-3)  # lifted: presses the plate with what is left
+    assert w["n_glass"] == 0.0 and w["n_plate"] == pytest.approx(3e-3)
+    kernel.normal_forces(md, m, w, 0.0)
+    assert m["normal_glass"] == pytest.approx(weight + 1e-3)
+    assert m["normal_glass_min"] == 0.0  # the jump stays visible until the history row
+
+
+def test_an_mpm_hitting_a_wall_rebounds_with_the_coefficient_of_restitution(rec: KernelRecords) -> None:
+    md, m, w = rec.model[0], rec.mpm_state[0], rec.mpm_work[0]
+    half = md["half_stroke"]
+    m["pos"] = (half, 0.0)
+    m["vel"] = (0.2, 0.0)
+    w["dv"] = (0.0, 0.0)
+    kernel.wall_contacts(md, m, w)
+    assert w["side"][0] == 1 and w["side"][1] == 0  # the +x wall is a contact, the y walls are far
+    cr = min(md["restitution"], md["weir_tallon_c"] * 0.2**-0.25) if md["collision_model"] == 1 else md["restitution"]
+    assert m["vel"][0] == pytest.approx(-cr * 0.2)  # [DAA2x2] Eq. 4 with a static wall
+    m["vel"] = (-0.2, 0.0)  # leaving the wall: no impact
+    kernel.wall_contacts(md, m, w)
+    assert m["vel"][0] == -0.2
+
+
+def test_friction_discs_use_mu_s_while_stuck_and_the_stribeck_curve_while_slipping(rec: KernelRecords) -> None:
+    md, m, w, ps = rec.model[0], rec.mpm_state[0], rec.mpm_work[0], rec.plate_state[0]
+    mpm = rec.mpms.copy()[0]
+    mpm["mu_s"] = (0.3, 0.8, 0.6)
+    mpm["mu_k"] = (0.1, 0.5, 0.4)
+    w["n_glass"], w["n_plate"] = 1e-3, 2e-3
+    m["stuck"] = 1
+    kernel.friction_discs(md, mpm, m, w, ps)
+    assert w["r_glass"] == pytest.approx(0.3 * 1e-3 * md["dt"]) and w["r_plate"] == pytest.approx(0.8 * 2e-3 * md["dt"])
+    assert w["mu_wall"] == 0.6
+    m["stuck"] = 0
+    m["vel"] = (0.05, 0.0)  # 50 mm/s, far above v0
+    kernel.friction_discs(md, mpm, m, w, ps)
+    v0, zeta = md["stribeck_v0"], md["stribeck_zeta"]
+    mu_glass = 0.1 + 0.2 * math.exp(-zeta * (0.05 - v0))  # [DAA2x2] Eq. 3
+    assert md["friction_model"] == kernel.MODEL_STRIBECK
+    assert w["r_glass"] == pytest.approx(mu_glass * 1e-3 * md["dt"], rel=1e-12)
+    coulomb = _model(rec, friction_model=kernel.MODEL_COULOMB)
+    kernel.friction_discs(coulomb, mpm, m, w, ps)
+    assert w["r_glass"] == pytest.approx(0.1 * 1e-3 * md["dt"])  # [Conveyor8] Eq. 8
+
+
+def test_warm_start_clips_last_steps_impulses_to_this_steps_discs(rec: KernelRecords) -> None:
+    md, m, w = rec.model[0], rec.mpm_state[0], rec.mpm_work[0]
+    m["p_glass"] = (3e-9, 4e-9)  # |P| = 5e-9 against a disc of 1e-9
+    m["p_plate"] = (1e-10, 0.0)
+    m["p_spin"] = 1e-8  # more than what sliding leaves of the plate's disc
+    w["r_glass"], w["r_plate"] = 1e-9, 5e-10
+    w["u"] = (0.0, 0.0)
+    w["side"] = (0, 0)
+    dvx, dvy, dw = kernel.warm_start(md, m, w)
+    assert w["p_glass"][0] == pytest.approx(0.6e-9) and w["p_glass"][1] == pytest.approx(0.8e-9)
+    assert w["p_plate"][0] == 1e-10
+    assert w["p_spin"] == pytest.approx(math.sqrt(5e-10**2 - 1e-10**2))  # the limit surface |P|² + (T/r̄)² ≤ (μN)²
+    assert w["u"][0] == pytest.approx((0.6e-9 + 1e-10) * md["inv_mpm_mass"])
+    assert dvx == pytest.approx(-1e-10 * md["inv_plate_mass"]) and dvy == 0.0
+    assert dw != 0.0  # the spin impulse turns the plate back
+
+
+# ---- the contact solve ----------------------------------------------------------------------------
+
+
+def test_glass_sweep_stops_a_slow_mpm_and_only_brakes_a_fast_one(rec: KernelRecords) -> None:
+    md, w = rec.model[0], rec.mpm_work[0]
+    m_kg = md["mpm_mass"]
+    w["p_glass"] = (0.0, 0.0)
+    w["r_glass"] = 1.0  # anything
+    ux, uy, change = kernel.sweep_glass(w, 1e-4, -2e-4, m_kg, md["inv_mpm_mass"], 0.0)
+    assert abs(ux) < 1e-18 and abs(uy) < 1e-18  # stuck
+    assert change == pytest.approx(m_kg * 3e-4)
+    w["p_glass"] = (0.0, 0.0)
+    w["r_glass"] = 1e-9  # μ N dt
+    ux, _, _ = kernel.sweep_glass(w, 0.1, 0.0, m_kg, md["inv_mpm_mass"], 0.0)
+    assert ux == pytest.approx(0.1 - 1e-9 / m_kg)  # slides, braked by μ N dt / m
+    assert w["p_glass"][0] == pytest.approx(-1e-9)
+
+
+def test_wall_sweep_stops_motion_into_the_wall_and_lets_the_mpm_leave(rec: KernelRecords) -> None:
+    md, w = rec.model[0], rec.mpm_work[0]
+    m_kg = md["mpm_mass"]
+    w["side"] = (1, 0)
+    w["gap_rate"] = (0.0, 0.0)
+    w["p_wall_n"] = (0.0, 0.0)
+    w["p_wall_t"] = (0.0, 0.0)
+    w["mu_wall"] = 0.5
+    ux, uy, _ = kernel.sweep_walls(w, 0.01, 0.001, m_kg, md["inv_mpm_mass"], 0.0)
+    assert abs(ux) < 1e-15  # the wall stopped it
+    assert w["p_wall_n"][0] == pytest.approx(m_kg * 0.01)
+    assert abs(uy) < 1e-15  # and its friction (F_f3) the sliding along it (0.5 × N is enough)
+    w["p_wall_n"] = (0.0, 0.0)
+    w["p_wall_t"] = (0.0, 0.0)
+    assert kernel.sweep_walls(w, -0.01, 0.0, m_kg, md["inv_mpm_mass"], 0.0) == (-0.01, 0.0, 0.0)  # no pull
+
+
+def test_plate_sweep_conserves_momentum_and_sticks_mpm_to_plate(rec: KernelRecords) -> None:
+    md = _model(rec, inv_plate_inertia=0.0)  # translating plate: the pair's effective mass
+    w = rec.mpm_work[0]
+    m_kg, mp = md["mpm_mass"], md["plate_mass"]
+    w["p_plate"] = (0.0, 0.0)
+    w["r_plate"] = 1.0
+    ux, _, vx, vy, wpl, _ = kernel.sweep_plate(md, w, 0.02, 0.0, -0.001, 0.0, 0.0, 0.0)
+    assert ux == pytest.approx(vx, abs=1e-15)  # one velocity: stuck
+    assert m_kg * ux + mp * vx == pytest.approx(m_kg * 0.02 + mp * -0.001, rel=1e-12)
+    assert vy == 0.0 and wpl == 0.0
+
+
+def test_solve_contacts_holds_an_mpm_within_static_friction_and_lets_it_slide_beyond(rec: KernelRecords) -> None:
+    md = _model(rec, inv_plate_inertia=0.0)
+    mw, pw, ps = rec.mpm_work, rec.plate_work[0], rec.plate_state[0]
+    mw[:] = np.zeros(1, dtype=mw.dtype)  # no contact but one MPM's glass
+    dt, m_kg = md["dt"], md["mpm_mass"]
+    r = 0.02 * 5e-4 * dt  # μ N dt
+    for push, slides in ((0.9, False), (1.5, True)):  # applied force over μ N
+        mw[0]["r_glass"] = r
+        mw[0]["p_glass"] = (0.0, 0.0)
+        mw[0]["u"] = (push * r / m_kg, 0.0)  # the free velocity: applied impulse / m
+        pw["v"] = (0.0, 0.0)
+        kernel.solve_contacts(md, mw, pw, ps)
+        if slides:
+            assert mw[0]["u"][0] == pytest.approx((push - 1.0) * r / m_kg)
+        else:
+            assert abs(mw[0]["u"][0]) < 1e-18
+
+
+def test_stick_states_count_an_impulse_strictly_inside_its_disc_as_stuck(rec: KernelRecords) -> None:
+    md, ms, mw, ps, pw = rec.model[0], rec.mpm_state, rec.mpm_work, rec.plate_state[0], rec.plate_work[0]
+    mw[:] = np.zeros(1, dtype=mw.dtype)
+    pw["r_struct"] = 0.0
+    for w in mw:
+        w["r_glass"] = w["r_plate"] = 1e-9
+        w["n_glass"] = w["n_plate"] = 1e-3
+    mw[0]["p_glass"] = (0.5e-9, 0.0)
+    assert kernel.stick_states(md, ms, mw, ps, pw)
+    mw[1]["p_glass"] = (0.6e-9, 0.8e-9)  # on the edge of its disc: slipping
+    assert not kernel.stick_states(md, ms, mw, ps, pw)
+    assert ms[1]["stuck"][kernel.C_GLASS] == 0 and ms[0]["stuck"][kernel.C_GLASS] == 1
+
+
+# ---- motion, rest, input, history ---------------------------------------------------------------
+
+
+def test_integrate_motion_keeps_each_mpm_in_its_cavity_and_turns_the_plate(rec: KernelRecords) -> None:
+    md, mpms, ms, mw = rec.model[0], rec.mpms, rec.mpm_state, rec.mpm_work
+    ps, pw = rec.plate_state[0], rec.plate_work[0]
+    half, dt = md["half_stroke"], md["dt"]
+    mw["u"] = 0.0
+    ms["pos"] = 0.0
+    mw[0]["u"] = (1.0, 0.0)  # 10 µm in one step from a 100 µm wall: fine; 2 m/s would cross it
+    mw[1]["u"] = (2.0 * half / dt, 0.0)
+    pw["v"] = (1e-3, 0.0)
+    pw["w"] = 0.1
+    turn0, x0 = ps["turn"], ps["pos"][0]
+    assert kernel.integrate_motion(md, mpms, ms, mw, ps, pw)
+    assert ms[0]["pos"][0] == pytest.approx(dt) and ms[1]["pos"][0] == half
+    assert ps["pos"][0] == pytest.approx(x0 + 1e-3 * dt) and ps["turn"] == pytest.approx(turn0 + 0.1 * dt)
+    mw["u"] = 0.0
+    pw["v"] = (0.0, 0.0)
+    pw["w"] = 0.0
+    assert not kernel.integrate_motion(md, mpms, ms, mw, ps, pw)
+
+
+def test_rest_comes_after_quiet_steps_and_zeroes_every_velocity(rec: KernelRecords) -> None:
+    md, cs, ms, ps = rec.model[0], rec.channel_state, rec.mpm_state, rec.plate_state[0]
+    cs["current"] = 2.0
+    ms["vel"] = 1e-9
+    ps["quiet_steps"] = 0
+    for _ in range(kernel.QUIET_STEPS - 1):
+        kernel.rest_test(md, cs, ms, ps, False, False)
+        assert ps["rest"] == 0
+    kernel.rest_test(md, cs, ms, ps, False, False)
+    assert ps["rest"] == 1 and np.all(ms["vel"] == 0.0) and np.all(cs["rest_current"] == 2.0)
+    kernel.rest_test(md, cs, ms, ps, True, True)  # moving again
+    assert ps["rest"] == 0 and ps["quiet_steps"] == 0
+
+
+def test_take_sample_steps_on_the_group_mean_and_skips_a_held_group(rec: KernelRecords) -> None:
+    md = _model(rec, group=2)
+    cs, ps = rec.channel_state, rec.plate_state[0]
+    nch = cs.shape[0]
+    volts = np.zeros((nch, 4))
+    volts[0] = (1.0, 3.0, 3.0, 3.0)
+    assert not kernel.take_sample(md, volts, 0, cs, ps)
+    assert kernel.take_sample(md, volts, 1, cs, ps)
+    assert cs["held"][0] == 2.0  # the mean of the group
+    ps["rest"], ps["settled"] = 1, 1
+    assert not kernel.take_sample(md, volts, 2, cs, ps)
+    assert kernel.take_sample(md, volts, 3, cs, ps)  # 3 V is not the held 2 V: a step
+    assert cs["held"][0] == 3.0
+    assert not kernel.take_sample(md, volts, 2, cs, ps)
+    assert not kernel.take_sample(md, volts, 3, cs, ps)  # a whole group at the held input: skipped
+
+
+def test_record_history_keeps_the_smallest_glass_normal_force_since_the_last_row(rec: KernelRecords) -> None:
+    ms, ps = rec.mpm_state, rec.plate_state[0]
+    n = ms.shape[0]
+    hp, hm, hc, hn = np.zeros((2, 2)), np.zeros((2, n, 2)), np.zeros((2, n, 2)), np.zeros((2, n))
+    ms["normal_glass"] = 1e-3
+    ms[0]["normal_glass_min"] = 0.0  # a jump since the last row
+    kernel.record_history(ms, ps, 0, hp, hm, hc, hn)
+    kernel.record_history(ms, ps, 1, hp, hm, hc, hn)
+    assert hn[0, 0] == 0.0 and hn[0, 1] == 1e-3 and hn[1, 0] == 1e-3  # then the last step's again
+    np.testing.assert_array_equal(hp[0], ps["pos"])
+    np.testing.assert_array_equal(hm[1], ms["pos"])
+
+
+def test_a_centred_plate_weighs_equally_on_four_identical_mpms(daa: Rig) -> None:
+    """[Conveyor8] Eqs. 9–13: a plate over the centroid of four MPMs loads each with a quarter of its weight."""
+    assert daa.physics is not None
+    centred = daa.model_copy(
+        update={
+            "physics": daa.physics.model_copy(
+                update={"plate": daa.physics.plate.model_copy(update={"start_center_mm": (4.85, 4.85)})}
+            )
+        }
+    )
+    r = _records(centred)
+    md, ps = r.model[0], r.plate_state[0]
+    kernel.refresh_support(md, r.mpms, r.mpm_state, ps, r.mpm_work, r.plate_work[0], r.support_points)
+    weight = md["plate_mass"] * md["gravity"]
+    np.testing.assert_allclose(r.mpm_state["support"], weight / 4, rtol=1e-9)
+    assert ps["support_solves"] == 1 and np.all(ps["struct_force"] == 0.0)
+    kernel.refresh_support(md, r.mpms, r.mpm_state, ps, r.mpm_work, r.plate_work[0], r.support_points)
+    assert ps["support_solves"] == 1  # nothing moved: not solved again
+
+
+def test_a_square_mpm_in_its_corner_touches_the_two_walls_of_that_corner(daa: Rig) -> None:
+    assert daa.physics is not None
+    yaw = daa.physics.yaw.model_copy(update={"enabled": True, "face_error_mrad": 0.0})
+    plate = daa.physics.plate.model_copy(update={"rotation": False})
+    r = _records(daa.model_copy(update={"physics": daa.physics.model_copy(update={"yaw": yaw, "plate": plate})}))
+    md, mpm, m, w = r.model[0], r.mpms[0], r.mpm_state[0], r.mpm_work[0]
+    assert md["yaw"] and tuple(m["pos"]) == (-md["half_stroke"], -md["half_stroke"])  # x−y−
+    kernel.corner_contacts(md, mpm, m, w)
+    walls = {(int(w["c_axis"][j]), float(w["c_side"][j])) for j in range(w["n_corner"])}
+    assert w["n_corner"] == 4 and walls == {(0, -1.0), (1, -1.0)}  # two corners on each of x− and y−
+
+
+# ---- shortcuts that must not change a bit ---------------------------------------------------------
+
+
+def test_the_friction_disc_projection_skips_the_root_only_where_the_answer_cannot_change() -> None:
+    """_clip_disc skips sqrt well inside the disc; near the rim and outside it must equal the plain formula."""
+    rng = np.random.default_rng(13)
+    r = 10.0 ** rng.uniform(-12, -6, 4000)
+    scale = np.concatenate([1 + rng.uniform(-1e-9, 1e-9, 2000), rng.uniform(0, 2, 2000)])  # at the rim, anywhere
+    ang = rng.uniform(0, 2 * np.pi, 4000)
+    px, py = r * scale * np.cos(ang), r * scale * np.sin(ang)
+    for x, y, rr in zip(px, py, r, strict=True):
+        m = math.sqrt(x * x + y * y)
+        want = ((x * (rr / m), y * (rr / m), True) if m > 0 else (0.0, 0.0, True)) if m > rr else (x, y, False)
+        assert kernel._clip_disc(x, y, rr) == want
+    assert kernel._clip_disc(0.0, 0.0, 0.0) == (0.0, 0.0, False)
+
+
+def test_an_idle_coil_adds_nothing_to_the_map_force(rec: KernelRecords) -> None:
+    md, table = rec.model[0], rec.table
+    out0, out1 = np.zeros(3), np.zeros(3)
+    kernel.map_forces(table, md, 3e-5, -7e-5, 2.5, 0.0, out0)
+    kernel.map_forces(table, md, 3e-5, -7e-5, 2.5, 1e-300, out1)  # the same sum with the term computed
+    np.testing.assert_array_equal(out0, out1)
+
+
+def test_records_are_built_by_field_name_and_refuse_a_missing_or_unknown_one() -> None:
+    ok = {"gain": 1.0, "offset": 0.0, "i_max": 10.0, "alpha": 0.5}
+    rec = records.build(records.CHANNEL, [ok])
+    assert rec[0]["i_max"] == 10.0 and rec[0]["alpha"] == 0.5
+    with pytest.raises(KeyError, match="alpha"):
+        records.build(records.CHANNEL, [{k: v for k, v in ok.items() if k != "alpha"}])
+    with pytest.raises(KeyError, match="gian"):
+        records.build(records.CHANNEL, [{**ok, "gian": 1.0}])
+
+
+# ---- the shape of the kernel ----------------------------------------------------------------------
+
+
+def test_no_kernel_function_is_longer_than_120_lines() -> None:
+    tree = ast.parse((ROOT / "daqctl" / "sim_backend" / "physics" / "kernel.py").read_text(encoding="utf-8"))
+    lengths = {f.name: f.end_lineno - f.lineno + 1 for f in ast.walk(tree) if isinstance(f, ast.FunctionDef)}
+    assert lengths and max(lengths.values()) <= 120, sorted(lengths.items(), key=lambda kv: -kv[1])[:3]
+    assert lengths["advance"] <= 60
