@@ -1,23 +1,9 @@
 """Reading and checking request bodies off the event loop: worker processes in lanes, a limit per principal.
 
-Why worker processes, not threads: reading a large body (the strict JSON reader, then pydantic's
-validation of the document) and the compile + interlock scan hold the interpreter lock for long
-stretches — pydantic's validation of a 1.7 MB body holds it for ≈ 0.3 s in one call, where no
-other thread runs. In the service's own process that would stall the e-stop listener's thread
-and the event loop alike. A worker process has an interpreter of its own; the service's process
-only moves the body's bytes to it and a small answer back.
-
-Why lanes: validations (anyone's, ``/sequences/validate`` and the waveform) and submissions
-(operators', ``/jobs``) have a worker each, so a viewer's long validations cannot delay an
-operator's submission; and no principal may have more than ``per_principal`` of them in flight
-(429 beyond), so one caller cannot fill a lane for everyone else.
-
-What a check reads of the live rig (the interlocks' thermal state and duty history, the tracked
-corners, the e-stop latch, the device clock) is sent along with each body as a
-:class:`Snapshot`: the controller's data, pickled without its hardware (driver, plant, start gate,
-threads, callbacks), restored into a controller whose only "driver" is that clock. The worker
-runs the very same :meth:`RigController.check`/:meth:`~RigController.validate` code on it; a job
-is checked again against the live state, in the service's process, right before it plays.
+A worker process holds the interpreter lock for a large body's read and check, never the
+service's (the e-stop listener and the event loop keep answering); validations and submissions
+have a lane each, with at most ``per_principal`` checks in flight per caller. A check runs on a
+:class:`Snapshot` of the live controller. Why: docs/internals/service.md (The check lanes).
 """
 
 from __future__ import annotations

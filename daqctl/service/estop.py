@@ -1,28 +1,10 @@
 """The e-stop latch: in memory at once, the outputs zeroed on a thread of their own, made durable beside them.
 
-Why it is built this way:
-
-* The latch that matters first is the one in memory: from the moment
-  :meth:`EStopLatch.press` sets it, the interlocks refuse every start and the start gate of
-  the sequence being prepared is closed. The hardware is then aborted and zeroed on the
-  controller's e-stop thread (:meth:`daqctl.control.controller.RigController.request_zero`).
-* The latch is made durable *beside* the zero, never before it: a disk that another
-  process holds (a ``sqlite3`` shell, a backup, the CLI on the same state directory) must
-  not keep the coils energised. Each store (the service's journal and, on a real card, the
-  card's own state file, :class:`daqctl.drivers.card_state.CardState`) has a committer
-  thread of its own that tries with a short bound (:data:`TRY_TIMEOUT_S`) and tries again
-  in the background until the latch commits. The answer waits for the journal at most
-  :data:`COMMIT_WAIT_S` beyond the zero and says whether it committed (``journaled``).
-* A latch not yet committed still does what a committed one does: the jobs queued before
-  it are failed by the worker before it would play them (the queue's cut-off,
-  :attr:`EStopLatch.fail_up_to_seq`, is kept in memory), and the service's stop is not
-  marked clean until the journal holds the latch, so a restart comes up latched.
-* Nothing here waits on the disk, on the main event loop or on a lock that is held across
-  I/O: what belongs to the main loop (holding the queue, the event bus) is handed to it.
-  The only locks taken on the e-stop's path guard a few integers (:class:`Committer`'s
-  bookkeeping) and the interlocks' latch.
-* Every latch is counted once, when it is set (a user's e-stop whose job returns before
-  its zero wait ends is still one e-stop, never a second one "by fault").
+The latch in memory refuses every start from the moment it is set; the zero runs on the
+controller's e-stop thread; the journal and (a real card) the card's state file commit it on
+committer threads of their own, with bounded tries retried in the background, never before the
+zero. Nothing here waits on the disk, the main loop or a lock held across I/O. Why it is built
+this way: docs/internals/service.md (The e-stop latch).
 """
 
 from __future__ import annotations

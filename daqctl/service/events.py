@@ -1,16 +1,9 @@
 """Live events for ``GET /events``: a fan-out of numbered events to every subscriber, on the event loop.
 
-Why bounded queues and a replay ring: a browser tab left open on a slow link
-must not make the service grow without bound (a subscriber that falls
-``max_pending`` events behind is dropped and reconnects with ``Last-Event-ID``),
-and a client that reconnects gets what it missed from the last ``history``
-events instead of a gap.
-
-Why ids reserved in blocks: a client's ``Last-Event-ID`` from before a restart must
-still mean "everything after it", so ids never repeat across restarts or crashes.
-Before an id beyond the reserved block is used, the next block's end is made
-durable (``reserve``, the journal); a restart starts after the reserved end,
-skipping what the last run had reserved but not used.
+Bounded: a subscriber ``max_pending`` events behind is dropped (it reconnects with
+``Last-Event-ID``), and a reconnecting client is replayed the last ``history`` events. Ids are
+reserved in durable blocks, so they never repeat across restarts. Why:
+docs/internals/service.md (Live events).
 """
 
 from __future__ import annotations

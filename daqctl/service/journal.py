@@ -1,19 +1,9 @@
 """The job journal: SQLite in WAL mode with ``synchronous=FULL``, in the service's state directory.
 
-Why these settings: a job is acknowledged (202) only after its row is committed,
-and every state change is committed before it is announced, so a power cut or a
-``kill -9`` loses nothing that anyone was told about. WAL keeps readers (``GET
-/jobs``) off the writer's lock; FULL makes each commit durable (fsync of the
-WAL) rather than merely atomic.
-
-The journal also keeps the small facts that must outlive the process: whether
-the last shutdown was clean, the e-stop latch and the MPMs' tracked corners.
-Access goes through one connection under one lock, from the event loop; the
-e-stop's own writes (the latch, failing the queue) have a second connection and
-lock of their own, used only by the e-stop's committer thread
-(:mod:`daqctl.service.estop`) with a short busy timeout per try, so an e-stop
-never waits behind the loop's use of the first, nor for another process that
-holds the file's write lock (SQLite's WAL orders the writers).
+Every state change is committed before it is announced; the journal also keeps the facts that
+must outlive the process (a clean shutdown, the e-stop latch, the corners). The e-stop's writes
+have a connection and lock of their own (:mod:`daqctl.service.estop`). Why these settings:
+docs/internals/service.md (The journal).
 """
 
 from __future__ import annotations

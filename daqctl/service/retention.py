@@ -1,26 +1,9 @@
 """Journal retention: finished jobs dropped by age and by count, their pages handed back, in short transactions.
 
-Why: every job leaves a row in the journal (its document, its summary with the plate's
-steps, its error), 4.2 kB for an 8-step job (``bench/bench_soak.py``), so a service playing
-a job every few seconds adds 70 MB a day or more and never stops growing. A lab keeps what an audit
-needs (the finished jobs of the last ``keep_days`` days, at most ``keep_jobs`` of them) and
-the service drops the rest on a schedule (:class:`RetentionTask`), or a person does it by hand
-(``daqctl journal prune``).
-
-What it never touches: a ``queued`` or ``running`` job (only terminal states are deleted, and
-the state is checked inside each transaction), and the ``kv`` facts (the e-stop latch, the
-coils' heat, the MPMs' corners, the event ids, the card's owner id).
-
-Why short transactions on a connection of its own: the e-stop's latch and the scheduler's
-commits share SQLite's one writer lock with it. Each batch deletes at most ``batch_rows``
-rows and commits, so a write waits at most one batch; readers are never
-blocked (WAL). It runs on a thread of its own, never the event loop or the DAQ thread.
-
-Freed pages: SQLite reuses them for new rows, so once retention keeps pace the file stops
-growing. Journals created by this version use ``auto_vacuum=INCREMENTAL`` and hand the freed
-pages back to the file system after each prune, ``vacuum_pages`` at a time; an older journal
-is converted once by ``daqctl journal prune --vacuum`` with the service stopped (a full
-``VACUUM`` rewrites the file and holds the writer lock throughout).
+Only terminal jobs are deleted (the state checked inside each transaction), never the ``kv`` facts
+(latch, heat, corners, event ids). Each batch commits on a connection of its own, so the e-stop's
+latch and the scheduler's commits wait at most one batch for SQLite's writer lock. Why, and the
+steps of a prune: docs/internals/service.md (Journal retention).
 """
 
 from __future__ import annotations
@@ -34,7 +17,7 @@ import sqlite3
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -96,6 +79,22 @@ def _file_bytes(path: Path) -> int:
     return sum(p.stat().st_size for p in (path, Path(f"{path}-wal")) if p.exists())
 
 
+class _Transactions:
+    """How many transactions a prune took and how long the longest held the writer lock."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.longest_s = 0.0
+
+    @contextlib.contextmanager
+    def timed(self) -> Iterator[None]:
+        """Count one transaction and time it."""
+        t0 = time.perf_counter()
+        yield
+        self.count += 1
+        self.longest_s = max(self.longest_s, time.perf_counter() - t0)
+
+
 def prune(
     path: Path,
     policy: RetentionPolicy,
@@ -117,19 +116,59 @@ def prune(
     now = now or datetime.now(UTC)
     cutoff = _iso(now - timedelta(days=policy.keep_days)) if policy.keep_days is not None else ""
     stop = should_stop or (lambda: False)
+    tx = _Transactions()
+    freed = 0
     db = connect(path)
-    deleted = transactions = freed = 0
-    longest = 0.0
     try:
-        count_cut = 0  # finished jobs with a seq below it are beyond keep_jobs
-        if policy.keep_jobs is not None:
-            row = db.execute(
-                f"SELECT seq FROM jobs WHERE {_IN_TERMINAL} ORDER BY seq DESC LIMIT 1 OFFSET ?",
-                (*_TERMINAL, policy.keep_jobs - 1),
-            ).fetchone()
-            count_cut = int(row[0]) if row is not None else 0
-        while not stop():
-            t0 = time.perf_counter()
+        deleted = _delete_finished(db, policy, cutoff, _count_cut(db, policy.keep_jobs), stop, tx)
+        if vacuum and int(db.execute("PRAGMA auto_vacuum").fetchone()[0]) == 2:
+            freed = _hand_back_pages(db, policy.vacuum_pages, stop, tx)
+        db.execute("PRAGMA wal_checkpoint(PASSIVE)")  # never waits for a reader or a writer
+        kept = int(db.execute("SELECT COUNT(*) FROM jobs").fetchone()[0])
+    finally:
+        db.close()
+    report = PruneReport(
+        deleted_jobs=deleted,
+        kept_jobs=kept,
+        freed_pages=freed,
+        transactions=tx.count,
+        longest_transaction_s=round(tx.longest_s, 6),
+        file_bytes=_file_bytes(path),
+        duration_s=round(time.perf_counter() - t_start, 6),
+    )
+    if deleted or freed:
+        log.info(
+            "journal pruned: %d finished job(s) deleted, %d page(s) freed",
+            deleted,
+            freed,
+            extra={"event": "journal.pruned", **asdict(report)},
+        )
+    return report
+
+
+def _count_cut(db: sqlite3.Connection, keep_jobs: int | None) -> int:
+    """The ``seq`` below which finished jobs are beyond the newest ``keep_jobs`` (0: none are)."""
+    if keep_jobs is None:
+        return 0
+    row = db.execute(
+        f"SELECT seq FROM jobs WHERE {_IN_TERMINAL} ORDER BY seq DESC LIMIT 1 OFFSET ?",
+        (*_TERMINAL, keep_jobs - 1),
+    ).fetchone()
+    return int(row[0]) if row is not None else 0
+
+
+def _delete_finished(
+    db: sqlite3.Connection,
+    policy: RetentionPolicy,
+    cutoff: str,
+    count_cut: int,
+    stop: Callable[[], bool],
+    tx: _Transactions,
+) -> int:
+    """Delete finished jobs older than ``cutoff`` or below ``count_cut``, ``batch_rows`` per transaction."""
+    deleted = 0
+    while not stop():
+        with tx.timed():
             db.execute("BEGIN IMMEDIATE")
             try:
                 # The state is checked in the same transaction as the delete: a job that is
@@ -143,46 +182,27 @@ def prune(
                 db.execute("ROLLBACK")
                 raise
             db.execute("COMMIT")
-            transactions += 1
-            longest = max(longest, time.perf_counter() - t0)
-            deleted += cur.rowcount
-            if cur.rowcount < policy.batch_rows:
-                break
-        if vacuum and int(db.execute("PRAGMA auto_vacuum").fetchone()[0]) == 2:
-            free = int(db.execute("PRAGMA freelist_count").fetchone()[0])
-            # Bounded: each round hands back up to vacuum_pages of what was free at the start.
-            for _ in range(free // policy.vacuum_pages + 1):
-                if free == 0 or stop():
-                    break
-                t0 = time.perf_counter()
-                # executescript steps the pragma to its end (execute would free one page).
-                db.executescript(f"PRAGMA incremental_vacuum({int(policy.vacuum_pages)})")
-                transactions += 1
-                longest = max(longest, time.perf_counter() - t0)
-                left = int(db.execute("PRAGMA freelist_count").fetchone()[0])
-                freed += free - left
-                free = left
-        db.execute("PRAGMA wal_checkpoint(PASSIVE)")  # never waits for a reader or a writer
-        kept = int(db.execute("SELECT COUNT(*) FROM jobs").fetchone()[0])
-    finally:
-        db.close()
-    report = PruneReport(
-        deleted_jobs=deleted,
-        kept_jobs=kept,
-        freed_pages=freed,
-        transactions=transactions,
-        longest_transaction_s=round(longest, 6),
-        file_bytes=_file_bytes(path),
-        duration_s=round(time.perf_counter() - t_start, 6),
-    )
-    if deleted or freed:
-        log.info(
-            "journal pruned: %d finished job(s) deleted, %d page(s) freed",
-            deleted,
-            freed,
-            extra={"event": "journal.pruned", **asdict(report)},
-        )
-    return report
+        deleted += cur.rowcount
+        if cur.rowcount < policy.batch_rows:
+            break
+    return deleted
+
+
+def _hand_back_pages(db: sqlite3.Connection, vacuum_pages: int, stop: Callable[[], bool], tx: _Transactions) -> int:
+    """Hand the free pages back to the file system, ``vacuum_pages`` per transaction; how many went."""
+    freed = 0
+    free = int(db.execute("PRAGMA freelist_count").fetchone()[0])
+    # Bounded: each round hands back up to vacuum_pages of what was free at the start.
+    for _ in range(free // vacuum_pages + 1):
+        if free == 0 or stop():
+            break
+        with tx.timed():
+            # executescript steps the pragma to its end (execute would free one page).
+            db.executescript(f"PRAGMA incremental_vacuum({int(vacuum_pages)})")
+        left = int(db.execute("PRAGMA freelist_count").fetchone()[0])
+        freed += free - left
+        free = left
+    return freed
 
 
 def vacuum_full(path: Path) -> int:
