@@ -181,7 +181,9 @@ async def test_cancel_drops_a_queued_job_and_aborts_the_running_one_to_zero(tmp_
         assert (await settled(scheduler, after)).state == "succeeded"
 
 
-async def test_a_cancel_while_the_job_compiles_stops_it_before_a_sample_is_played(tmp_path: Path, rig_2x2: Rig) -> None:
+async def test_a_cancel_of_a_job_taken_but_not_yet_generating_stops_it_before_a_sample_is_played(
+    tmp_path: Path, rig_2x2: Rig
+) -> None:
     async with service(tmp_path, rig_2x2) as scheduler:
         card = card_of(scheduler)
         # Long enough that reading and compiling it on the DAQ thread takes a moment; 15 min if it played.
@@ -189,9 +191,10 @@ async def test_a_cancel_while_the_job_compiles_stops_it_before_a_sample_is_playe
         doc["items"].append({"type": "wait", "ms": 600_000})
         job = await submit(scheduler, doc)
         await until(lambda: scheduler.get(job).state == "running", 30, "the job to be taken")
+        # Read at the press: the compile may end while the cancel is on its way.
         generating_at_press = scheduler.controller.running
         ended = await scheduler.cancel(job, principal=OPERATOR)
-        assert ended.state == "cancelled", ended
+        assert ended.state == "cancelled", ended  # not still playing its 15 minutes
         assert card.all_zero()
         if generating_at_press is None:  # pressed before the generation existed: nothing may have played
             assert card.recorded()[1].shape[1] == 0
