@@ -311,6 +311,21 @@ def _lower_priority(lane: Lane) -> None:
         log.warning("the %s check worker keeps the normal priority: %s", lane, e)
 
 
+def _worker_context() -> multiprocessing.context.BaseContext:
+    """How a check worker is started: forked from a server that has the checks imported, else spawned.
+
+    Why: a worker spawned afresh imports the package (numba, pydantic, numpy: seconds of CPU),
+    and a service has two, paid again at every start. ``forkserver`` starts one clean process
+    (no threads of the service's are copied into it, unlike a plain fork) that imports this
+    module once; each worker is a fork of it. Windows has no fork: there, spawned.
+    """
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([__name__])
+    return ctx
+
+
 def _init_worker(rig_bytes: bytes, lane: Lane) -> None:
     """Worker start: a lower priority, the rig, and the imports a check needs, before the first request.
 
@@ -452,7 +467,7 @@ class CheckLanes:
         if pool is None:
             pool = ProcessPoolExecutor(
                 max_workers=1,
-                mp_context=multiprocessing.get_context("spawn"),  # portable (Windows), safe beside threads
+                mp_context=_worker_context(),
                 initializer=_init_worker,
                 initargs=(self._rig_bytes, lane),
             )
