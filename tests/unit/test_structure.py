@@ -85,8 +85,7 @@ def test_the_size_check_sees_a_long_class_a_long_method_and_a_long_kernel() -> N
         "import numba\n"
         f"def long_function():\n{body}\n"
         f"@numba.njit(cache=True)\ndef kernel():\n{body}\n"
-        "class Big:\n"
-        + "".join(f"    def m{j}(self):\n{method_body}\n" for j in range(5))
+        "class Big:\n" + "".join(f"    def m{j}(self):\n{method_body}\n" for j in range(5))
     )
     found = {o.where.split(":", 1)[1]: o for o in oversized(source, "x.py")}
     assert set(found) == {"long_function", "Big", "Big.m0", "Big.m1", "Big.m2", "Big.m3", "Big.m4"}
