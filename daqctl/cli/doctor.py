@@ -8,11 +8,14 @@ so the first ``FAIL`` is the one to fix.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from typing import TextIO
 
 from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
 from daqctl.errors import DaqctlError
-from daqctl.rig.config import Rig
+from daqctl.rig.config import DaqConfig, Rig
+
+_Say = Callable[[bool, str, str], None]
 
 
 def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *, link: GrpcLink | None = None) -> int:
@@ -27,14 +30,12 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *,
     Returns:
         0 when every check passed, 1 otherwise.
     """
-    daq = rig.daq
-    out = out if out is not None else sys.stdout
+    report = out if out is not None else sys.stdout
 
     def say(ok: bool, what: str, detail: str) -> None:
-        print(f"{'ok  ' if ok else 'FAIL'}  {what:<18} {detail}", file=out)
+        print(f"{'ok  ' if ok else 'FAIL'}  {what:<18} {detail}", file=report)
 
     try:
-        from daqctl.drivers.nidaqmx import driver as nd
         from daqctl.drivers.nidaqmx import probe as probing
 
         version = probing.nidaqmx_version()
@@ -45,6 +46,15 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *,
 
     if link is None and grpc_address is not None:
         link = GrpcLink(grpc_address)
+    if not _card_answers(rig.daq, link, say):
+        return 1
+    return _self_test(rig, link, say)
+
+
+def _card_answers(daq: DaqConfig, link: GrpcLink | None, say: _Say) -> bool:
+    """The driver (C library or gRPC server) answers, the device is there and is the model the rig says."""
+    from daqctl.drivers.nidaqmx import probe as probing
+
     grpc_address = link.address if link is not None else None
     tls = " (TLS)" if link is not None and link.secure else ""
     where = f"NI gRPC Device Server at {grpc_address}{tls}" if grpc_address else "local NI-DAQmx C library"
@@ -59,31 +69,36 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *,
                 else "install the NI-DAQmx driver (python -m nidaqmx installdriver) on this PC"
             )
             say(False, "driver", f"{where} not reachable: {e.message}; {hint}")
-            return 1
+            return False
         say(True, "driver", f"{where} answers, NI-DAQmx {system.driver_version}")
 
         if daq.device not in system.devices:
             found = ", ".join(system.devices) or "no devices"
             say(False, "device", f"{daq.device} not found ({found}); set [daq].device in the rig or check NI MAX")
-            return 1
+            return False
         say(True, "device", f"{daq.device} present")
 
         try:
             dev = probe.device(daq.device)
         except DaqctlError as e:
             say(False, "product type", f"could not read it: {e.message}")
-            return 1
+            return False
         simulated = " (a simulated device)" if dev.is_simulated else ""
         if dev.product_type != daq.model:
             say(False, "product type", f"{daq.device} is a {dev.product_type}{simulated}, the rig says {daq.model}")
-            return 1
+            return False
         say(True, "product type", f"{dev.product_type}{simulated}, as the rig says")
+        return True
     finally:
         probe.close()
 
+
+def _self_test(rig: Rig, link: GrpcLink | None, say: _Say) -> int:
+    """Open the card (0 V on every channel), check the task reports done, and reach it from the watchdog."""
+    from daqctl.drivers.nidaqmx import driver as nd
     from daqctl.watchdog.guard import check as check_watchdog
 
-    driver = nd.NidaqmxDriver(daq, link=link, program="daqctl doctor", rig_name=rig.name, exit_handlers=False)
+    driver = nd.NidaqmxDriver(rig.daq, link=link, program="daqctl doctor", rig_name=rig.name, exit_handlers=False)
     watchdog: tuple[bool, str] = (False, "not tried")
     try:
         driver.open()  # writes 0 V to every channel

@@ -1,6 +1,6 @@
 """``daqctl step-table`` and ``daqctl plan``: make a step table; plan (and play) a trajectory.
 
-Kept beside :mod:`daqctl.cli.main` (which registers them) so the trajectory commands live in one place.
+The planner's commands in one place; :mod:`daqctl.cli.main` registers them with the others.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from daqctl.cli._common import ColdClock, add_command, backend_args, backend_kwargs, complete, read_document, rig_arg
 from daqctl.errors import PlanningError
 from daqctl.models import SequenceSummary
 from daqctl.planner.geometry import plate_start_um
@@ -28,7 +29,6 @@ PAPER_RECTANGLE_RMSE_UM = 19.8
 def cmd_step_table(args: argparse.Namespace) -> int:
     """Measure a step table on the rig (the simulator: every step's displacement is known) and write the CSV."""
     from daqctl.backends import build_controller
-    from daqctl.cli.main import backend_kwargs
     from daqctl.execution.step_tables import ScanPlan, measure_step_table
     from daqctl.terminal import cli_display
 
@@ -62,8 +62,6 @@ def cmd_step_table(args: argparse.Namespace) -> int:
 
 def _load(args: argparse.Namespace) -> tuple[Rig, Trajectory, Planner]:
     rig = load_rig(args.rig)
-    from daqctl.cli.main import read_document
-
     path = Path(args.trajectory)
     traj = parse_trajectory_json(read_document(path, "trajectory"), str(path))
     return rig, traj, Planner(resolve_step_table(rig, args.rig, args.step_table), rig)
@@ -129,11 +127,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
             )
         plan = planner.plan(traj)
         if plan.sequence is not None:
-            from daqctl.cli.main import _ColdClock
             from daqctl.sequences.document import parse_sequence
 
             # the interlocks' verdict on the plan, from a cold start; nothing is played
-            cold = RigController(rig, _ColdClock())  # type: ignore[arg-type]  # only clock_s() is used
+            cold = RigController(rig, ColdClock())  # type: ignore[arg-type]  # only clock_s() is used
             cold.validate(parse_sequence(plan.sequence, "the planned sequence"))
     else:
         summary, plan = _run(args, rig, traj, planner)
@@ -159,7 +156,6 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace, rig: Rig, traj: Trajectory, planner: Planner) -> tuple[SequenceSummary, Plan]:
     from daqctl.backends import build_controller
-    from daqctl.cli.main import backend_kwargs
     from daqctl.execution.executor import TrajectoryExecutor, sim_camera, sim_rig_starting_at
     from daqctl.terminal import TrajectoryWatch, cli_display
 
@@ -187,12 +183,12 @@ def _run(args: argparse.Namespace, rig: Rig, traj: Trajectory, planner: Planner)
     return summary, plan
 
 
-def add_parsers(sub: Any, command: Any, rig_arg: Any, backend_args: Any, file_arg: Any) -> None:
-    """Register ``step-table`` and ``plan`` on the CLI's subparsers (``command`` adds one with its examples)."""
-    st = command(sub, "step-table", "measure a step table (driving current → step) on the simulator")
+def add_parsers(sub: Any) -> None:
+    """Register ``step-table`` and ``plan`` on the CLI's subparsers."""
+    st = add_command(sub, "step-table", "measure a step table (driving current → step) on the simulator")
     rig_arg(st)
     backend_args(st)
-    file_arg(st.add_argument("-o", "--output", required=True, help="CSV file to write"))
+    complete(st.add_argument("-o", "--output", required=True, help="CSV file to write"))
     st.add_argument("--holding", type=float, nargs="+", default=[0.0, 1.0], help="holding currents, A (0 1)")
     st.add_argument("--from-a", type=float, default=1.0, dest="from_a", help="lowest driving current (1 A)")
     st.add_argument("--to-a", type=float, default=10.0, dest="to_a", help="highest driving current (10 A)")
@@ -202,10 +198,10 @@ def add_parsers(sub: Any, command: Any, rig_arg: Any, backend_args: Any, file_ar
     st.add_argument("--progress", action="store_true", help="show progress even when stderr is not a terminal")
     st.set_defaults(func=cmd_step_table)
 
-    pl = command(sub, "plan", "plan a trajectory (A* over the step grid); --run plays it")
-    file_arg(pl.add_argument("trajectory", help="trajectory JSON file"))
+    pl = add_command(sub, "plan", "plan a trajectory (A* over the step grid); --run plays it")
+    complete(pl.add_argument("trajectory", help="trajectory JSON file"))
     rig_arg(pl)
-    file_arg(
+    complete(
         pl.add_argument(
             "--step-table", dest="step_table", help="step table CSV (default: the rig's [planner] step_table)"
         )
@@ -213,6 +209,6 @@ def add_parsers(sub: Any, command: Any, rig_arg: Any, backend_args: Any, file_ar
     pl.add_argument("--run", action="store_true", help="play the plan (on --backend)")
     backend_args(pl)
     pl.add_argument("--json", action="store_true", help="print the plan (and the run) as JSON (no progress)")
-    file_arg(pl.add_argument("--plot", metavar="PNG", help="draw the array, obstacles, targets and paths"))
+    complete(pl.add_argument("--plot", metavar="PNG", help="draw the array, obstacles, targets and paths"))
     pl.add_argument("--progress", action="store_true", help="--run: show progress even when stderr is not a terminal")
     pl.set_defaults(func=cmd_plan)

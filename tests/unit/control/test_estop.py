@@ -14,8 +14,8 @@ from typing import Any
 
 import pytest
 
-from daqctl.cli import main as cli
 from daqctl.backends import build_simulator
+from daqctl.cli import main as cli
 from daqctl.control.controller import RigController
 from daqctl.errors import DaqError, DaqTimeout, OutputsUnknown
 from daqctl.rig.config import Rig
@@ -136,7 +136,8 @@ def test_ctrl_c_says_outputs_zeroed_only_when_they_were(
             raise KeyboardInterrupt
 
     card(c).add_listener(ctrl_c_mid_sequence)
-    monkeypatch.setattr(cli, "_build", lambda args, rig, realtime: c)  # the CLI plays on this simulated card
+    # the CLI plays on this simulated card
+    monkeypatch.setattr("daqctl.cli.sequences._build", lambda args, rig, realtime: c)
     code = cli.main(["run", str(ROOT / "examples/sequences/steps-2x2.json"), "--rig", str(RIGS / "daa-2x2.toml")])
     err = capsys.readouterr().err
     if zeros_fail:
