@@ -97,6 +97,7 @@ class Scheduler:
             on_loop=self._announcer.on_loop,
             publish=self.bus.publish,
             announce_job=lambda job, by: self._announcer.job(job, by=by),
+            # The runner needs the latch, so it is built after it: these look it up when called.
             hold_queue=lambda: self._runner.hold(),
             release_queue=lambda: self._runner.release(),
         )
