@@ -1,7 +1,8 @@
 """One coil's limits from the rig, and the scan of a compiled sequence's plan against them.
 
-Turns the rig's coil, converter and limits into the kernel's arguments in samples and
-amps (:func:`~daqctl.safety._scan.scan_coil`), and its answer into a named result.
+Turns the rig's coil, converter and limits into the kernel's records in amps and samples
+(:class:`~daqctl.safety._scan.CoilDrive`, :class:`~daqctl.safety._scan.CoilBounds`), runs
+:func:`~daqctl.safety._scan.scan_coil`, and names its answer.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import numpy as np
 
 from daqctl.rig.config import FLOW_THRESHOLD_A, CoilLimits, Rig
 from daqctl.safety._checked import ScanStart
-from daqctl.safety._scan import scan_coil
+from daqctl.safety._scan import CoilBounds, CoilDrive, scan_coil
 from daqctl.sequences.compiler import CompiledSequence
 
 
@@ -45,11 +46,8 @@ def scan(rig: Rig, compiled: CompiledSequence, name: str, start: ScanStart, unti
     assert coil.channel is not None
     conv = rig.converter_by_channel[coil.channel]
     row = rig.channel_index[coil.channel]
-    lim: CoilLimits = rig.coil_limits(name)
     plan = compiled.plan
-    q = compiled.quantiser
-    rate = compiled.sample_rate_hz
-    window = max(1, round(lim.duty_window_s * rate))
+    bounds = coil_bounds(rig, name, compiled)
     level_a = coil.sign * (conv.gain_a_per_v * plan.levels[:, row] + conv.offset_a)
     return CoilScan(
         *scan_coil(
@@ -63,31 +61,54 @@ def scan(rig: Rig, compiled: CompiledSequence, name: str, start: ScanStart, unti
             plan.blk_count,
             plan.blk_repeat,
             until,
-            conv.gain_a_per_v,
-            conv.offset_a,
-            float(coil.sign),
-            q.lsb,
-            float(q.min_code),
-            float(q.max_code),
-            1.0 / rate,
-            lim.cooling_tau_s,
+            coil_drive(rig, name, compiled),
+            bounds,
             start.i2t,
-            # The DAC rounds to the nearest code: a commanded value exactly at the limit may come
-            # out half a code above it.
-            lim.max_current_a + abs(conv.gain_a_per_v) * q.lsb * 0.5 + 1e-9,
-            lim.i2t_budget_a2s,
-            lim.max_pulse_ms * 1e-3 * rate + 0.5,
-            rig.min_off_ms(name) * 1e-3 * rate,
-            window,
-            lim.max_duty,
-            FLOW_THRESHOLD_A,
-            conv.lag_ms * 1e-3 * rate,
-            coil.sign * conv.offset_a,
             start.hist_s,
             start.hist_e,
             start.hist_end,
-            _capacity(compiled, window, start),
+            _capacity(compiled, bounds.window, start),
         )
+    )
+
+
+def coil_drive(rig: Rig, name: str, compiled: CompiledSequence) -> CoilDrive:
+    """How the card's codes become coil ``name``'s current (its converter, its direction, the DAC)."""
+    coil = rig.coil_by_name[name]
+    assert coil.channel is not None
+    conv = rig.converter_by_channel[coil.channel]
+    q = compiled.quantiser
+    return CoilDrive(
+        gain=float(conv.gain_a_per_v),
+        offset=float(conv.offset_a),
+        sign=float(coil.sign),
+        lsb=float(q.lsb),
+        min_code=float(q.min_code),
+        max_code=float(q.max_code),
+        flow_a=float(FLOW_THRESHOLD_A),
+        lag_n=float(conv.lag_ms * 1e-3 * compiled.sample_rate_hz),
+        idle_a=float(coil.sign * conv.offset_a),
+    )
+
+
+def coil_bounds(rig: Rig, name: str, compiled: CompiledSequence) -> CoilBounds:
+    """Coil ``name``'s limits from the rig, in amps and samples of ``compiled``."""
+    coil = rig.coil_by_name[name]
+    assert coil.channel is not None
+    conv = rig.converter_by_channel[coil.channel]
+    lim: CoilLimits = rig.coil_limits(name)
+    rate = compiled.sample_rate_hz
+    return CoilBounds(
+        dt=1.0 / rate,
+        tau_s=float(lim.cooling_tau_s),
+        # The DAC rounds to the nearest code: a commanded value exactly at the limit may come
+        # out half a code above it.
+        max_a=float(lim.max_current_a + abs(conv.gain_a_per_v) * compiled.quantiser.lsb * 0.5 + 1e-9),
+        budget=float(lim.i2t_budget_a2s),
+        max_width=float(lim.max_pulse_ms * 1e-3 * rate + 0.5),
+        min_off=float(rig.min_off_ms(name) * 1e-3 * rate),
+        window=max(1, round(lim.duty_window_s * rate)),
+        max_duty=float(lim.max_duty),
     )
 
 

@@ -2,32 +2,17 @@
 # (numba's @njit is untyped: "untyped-decorator" and "misc" are the only codes relaxed here.)
 """The interlocks' scan of one coil over a compiled plan: one numba-compiled loop over its records.
 
-Why compiled, and why over records: the cost of checking must grow with the number
-of segments, not with the duration. A constant level (a pulse, a wait, the idle
-0 V) is judged in closed form however long it lasts; only a ramp is walked sample
-by sample, on the very codes the card will play (:func:`daqctl.sequences.compiler.ramp_volts`
-and :class:`~daqctl.sequences.compiler.Quantiser`, computed here with the same expressions).
-A block repeated 35 000 times is 35 000 passes over its few records, a few ns each.
-
-What one scan judges, on the coil current ``I = sign·(gain·V + offset)``:
-
-* ``|I|`` against the coil's limit (plus half a DAC code of rounding);
-* the leaky I²t accumulator ``dH/dt = I² − H/τ``, exact per sample:
-  ``H[k] = a·H[k−1] + I[k]²·Δt``, ``a = exp(−Δt/τ)``; over ``n`` samples of a constant
-  ``I``: ``H ← aⁿ·H + I²·Δt·(1 − aⁿ)/(1 − a)``, monotone, so its peak is at an end;
-* pulses: runs where ``|I|`` exceeds the flow threshold, each lasting until the
-  converter's first-order lag has brought its current back under it (its *lag tail*:
-  from ``I`` towards the idle current ``I₀``, ``i(t) − I₀ = (I − I₀)·e^(−t/τ)``, so
-  ``τ·ln(|I − I₀| / threshold)`` after the card leaves ``I``); a gap shorter than the
-  coil's minimum off-time, or one the tail spans, does not end a run, so the width of a
-  pulse spans such gaps and ends with the last tail;
-* duty: the on-time of the pulses (tails included) in the window ending at each pulse's
-  end (the worst window of any history ends at the end of a pulse), against ``max_duty``.
+Compiled, and over records, so that checking costs what the sequence has segments, not
+what it lasts: a constant level is judged in closed form, only a ramp sample by sample
+(:func:`_ramp`) on the very codes the card will play; pulses go through a tracker
+(:func:`_flowing`, :func:`_close`). What each limit judges, with its equations:
+``docs/internals/safety.md``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -59,6 +44,33 @@ TRIP_AT = 5
 NO_TRIP = -2
 #: Item of a pulse carried over from an earlier sequence (accepted then; judged again only if extended).
 CARRIED = -1
+
+
+class CoilDrive(NamedTuple):
+    """How the card's codes become one coil's current, and when that current counts as flowing."""
+
+    gain: float  # the converter's gain, A/V
+    offset: float  # its current with 0 V in, A
+    sign: float  # the coil's direction on its channel (±1)
+    lsb: float  # one DAC code, V
+    min_code: float
+    max_code: float
+    flow_a: float  # |I| above which the coil carries current
+    lag_n: float  # the converter's lag time constant, samples (0: the current follows the card)
+    idle_a: float  # the coil's current with 0 V in (the offset, signed as the coil), A
+
+
+class CoilBounds(NamedTuple):
+    """One coil's limits in amps and samples, and the accumulator's time step."""
+
+    dt: float  # one sample, s
+    tau_s: float  # the I²t accumulator's cooling time constant
+    max_a: float  # |I| limit (half a DAC code of rounding included), A
+    budget: float  # I²t budget, A²·s
+    max_width: float  # longest pulse, samples
+    min_off: float  # shortest gap that ends a pulse, samples
+    window: int  # duty window, samples
+    max_duty: float  # largest fraction of a window carrying current
 
 
 @njit(cache=True, error_model="numpy")
@@ -185,6 +197,111 @@ def _flowing(
 
 
 @njit(cache=True, error_model="numpy")
+def _ramp(
+    v0: float,
+    v1: float,
+    full: int,
+    n: int,
+    pos: int,
+    item: int,
+    h: float,
+    peak: float,
+    drive: CoilDrive,
+    bounds: CoilBounds,
+    st: np.ndarray,
+    buf_s: np.ndarray,
+    buf_e: np.ndarray,
+    trip_item: np.ndarray,
+    trip_value: np.ndarray,
+    duty_peak: np.ndarray,
+) -> tuple[float, float]:
+    """The first ``n`` samples of a ``full``-sample ramp from ``v0`` to ``v1`` V, sample by sample, from ``pos``.
+
+    Returns:
+        The accumulator after them and its peak so far.
+    """
+    gain, offset, sign, lsb, min_code, max_code, flow_a, lag_n, idle_a = drive
+    dt, tau_s, max_a, budget, max_width, min_off, window, max_duty = bounds
+    a = math.exp(-(dt / tau_s))
+    den = max(full - 1, 1)
+    on_from = -1
+    flows_to = 0  # where the lag tails of the samples so far end (each sample's own)
+    for k in range(n):
+        # The renderer's sample k (compiler.ramp_volts, Quantiser.array), bit for bit.
+        v = v0 + (v1 - v0) * (k / den)
+        code = min(max(np.rint(v / lsb), min_code), max_code)
+        cur = sign * (gain * (code * lsb + 0.0) + offset)
+        mag = abs(cur)
+        if mag > max_a:
+            if trip_item[TRIP_CURRENT] == NO_TRIP:
+                trip_item[TRIP_CURRENT] = item
+                trip_value[TRIP_AT + TRIP_CURRENT] = pos + k
+            trip_value[TRIP_CURRENT] = max(trip_value[TRIP_CURRENT], mag)
+        h = a * h + cur * cur * dt
+        if h > peak:
+            peak = h
+        if h > budget and trip_item[TRIP_I2T] == NO_TRIP:
+            trip_item[TRIP_I2T] = item
+            trip_value[TRIP_I2T] = h
+            trip_value[TRIP_AT + TRIP_I2T] = pos + k
+        if mag > flow_a:
+            if on_from < 0:
+                on_from = pos + k
+            # A steep ramp down is no faster than the lag: each sample's own tail counts.
+            flows_to = max(flows_to, pos + k + 1 + _tail(cur, idle_a, flow_a, lag_n))
+        elif on_from >= 0:
+            _flowing(
+                st, buf_s, buf_e, on_from, pos + k, item, flows_to - (pos + k),
+                min_off, window, max_width, max_duty, trip_item, trip_value, duty_peak,
+            )  # fmt: skip
+            on_from = -1
+    if on_from >= 0:
+        _flowing(
+            st, buf_s, buf_e, on_from, pos + n, item, flows_to - (pos + n),
+            min_off, window, max_width, max_duty, trip_item, trip_value, duty_peak,
+        )  # fmt: skip
+    return h, peak
+
+
+@njit(cache=True, error_model="numpy")
+def _resume(
+    capacity: int, hist_s: np.ndarray, hist_e: np.ndarray, hist_end: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pulse tracker (state, ring of pulse starts and ends) holding earlier sequences' pulses.
+
+    Their last pulse is left open: this sequence may continue it (a gap is measured from ``hist_end``).
+    """
+    st = np.zeros(_STATE, np.int64)
+    buf_s = np.empty(capacity, np.int64)
+    buf_e = np.empty(capacity, np.int64)
+    nh = hist_s.shape[0]
+    for k in range(nh - 1):
+        _push(st, buf_s, buf_e, hist_s[k], hist_e[k])
+    if nh > 0:
+        st[RUN_OPEN] = 1
+        st[RUN_START] = hist_s[nh - 1]
+        st[RUN_END] = min(hist_end, hist_e[nh - 1])
+        st[RUN_FLOWS] = hist_e[nh - 1]
+        st[LAST_END] = st[RUN_END]
+        st[RUN_ITEM] = CARRIED
+        st[RUN_GAPS] = 0
+    return st, buf_s, buf_e
+
+
+@njit(cache=True, error_model="numpy")
+def _window_pulses(st: np.ndarray, buf_s: np.ndarray, buf_e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pulses the ring holds (starts, ends), oldest first: what is carried to the next sequence."""
+    count = st[COUNT]
+    out_s = np.empty(count, np.int64)
+    out_e = np.empty(count, np.int64)
+    cap = buf_s.shape[0]
+    for k in range(count):
+        out_s[k] = buf_s[(st[HEAD] + k) % cap]
+        out_e[k] = buf_e[(st[HEAD] + k) % cap]
+    return out_s, out_e
+
+
+@njit(cache=True, error_model="numpy")
 def scan_coil(
     level_a: np.ndarray,
     ramp_v0: np.ndarray,
@@ -196,36 +313,21 @@ def scan_coil(
     blk_count: np.ndarray,
     blk_repeat: np.ndarray,
     until: int,
-    gain: float,
-    offset: float,
-    sign: float,
-    lsb: float,
-    min_code: float,
-    max_code: float,
-    dt: float,
-    tau_s: float,
+    drive: CoilDrive,
+    bounds: CoilBounds,
     i2t0: float,
-    max_a: float,
-    budget: float,
-    max_width: float,
-    min_off: float,
-    window: int,
-    max_duty: float,
-    flow_a: float,
-    lag_n: float,
-    idle_a: float,
     hist_s: np.ndarray,
     hist_e: np.ndarray,
     hist_end: int,
     capacity: int,
 ) -> tuple[float, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Judge one coil over the first ``until`` samples of a plan (see :class:`daqctl.sequences.compiler.Plan`).
+    """Judge one coil over the first ``until`` samples of a plan (see :class:`daqctl.sequences.compiler.SegmentPlan`).
 
     Args:
         level_a: The coil's current at each constant level of the plan, A.
         ramp_v0, ramp_v1: Its channel's volts at each ramp's first and last sample.
-        lag_n: The converter's lag time constant, samples (0: the current follows the card).
-        idle_a: The coil's current with 0 V in (its converter's offset, signed as the coil).
+        drive, bounds: How its channel's volts become its current; its limits.
+        i2t0: The accumulator at the start, A²·s.
         hist_s, hist_e: Pulses of earlier sequences (ends: where their tails end), in samples
             before this one's start (``≤ 0``), in time order; the last may be continued.
         hist_end: The commanded end of the last of them (``≤`` its ``hist_e``): a gap is
@@ -240,25 +342,13 @@ def scan_coil(
         pulses to carry forward (start, end samples; the last one is the last pulse), and the
         commanded end of the last pulse.
     """
-    st = np.zeros(_STATE, np.int64)
-    buf_s = np.empty(capacity, np.int64)
-    buf_e = np.empty(capacity, np.int64)
+    gain, offset, sign, lsb, min_code, max_code, flow_a, lag_n, idle_a = drive
+    dt, tau_s, max_a, budget, max_width, min_off, window, max_duty = bounds
+    st, buf_s, buf_e = _resume(capacity, hist_s, hist_e, hist_end)
     trip_item = np.full(4, NO_TRIP, np.int64)
     trip_value = np.zeros(TRIP_AT + 4)
     duty_peak = np.zeros(1)
-    nh = hist_s.shape[0]
-    for k in range(nh - 1):
-        _push(st, buf_s, buf_e, hist_s[k], hist_e[k])
-    if nh > 0:
-        st[RUN_OPEN] = 1
-        st[RUN_START] = hist_s[nh - 1]
-        st[RUN_END] = min(hist_end, hist_e[nh - 1])
-        st[RUN_FLOWS] = hist_e[nh - 1]
-        st[LAST_END] = st[RUN_END]
-        st[RUN_ITEM] = CARRIED
-        st[RUN_GAPS] = 0
     x = dt / tau_s
-    a = math.exp(-x)
     one_minus_a = -math.expm1(-x)
     h = i2t0
     peak = i2t0
@@ -272,90 +362,44 @@ def scan_coil(
             for j in range(blk_first[b], blk_first[b] + blk_count[b]):
                 if pos >= until:
                     break
-                full = rec_n[j]
-                n = min(full, until - pos)
+                n = min(rec_n[j], until - pos)
                 ref = rec_ref[j]
                 item = rec_item[j]
-                constant = ref >= 0
-                v0 = 0.0
-                v1 = 0.0
-                if constant:
+                if ref < 0 and ramp_v0[-1 - ref] != ramp_v1[-1 - ref]:
+                    h, peak = _ramp(
+                        ramp_v0[-1 - ref], ramp_v1[-1 - ref], rec_n[j], n, pos, item, h, peak,
+                        drive, bounds, st, buf_s, buf_e, trip_item, trip_value, duty_peak,
+                    )  # fmt: skip
+                    pos += n
+                    continue
+                # A constant level (or this coil's channel holding still while others ramp), in closed form.
+                if ref >= 0:
                     cur = level_a[ref]
                 else:
-                    r = -1 - ref
-                    v0 = ramp_v0[r]
-                    v1 = ramp_v1[r]
-                    if v0 == v1:  # this coil's channel holds still while others ramp
-                        constant = True
-                        code = min(max(np.rint(v0 / lsb), min_code), max_code)
-                        cur = sign * (gain * (code * lsb + 0.0) + offset)
-                if constant:
-                    mag = abs(cur)
-                    if mag > max_a:
-                        if trip_item[TRIP_CURRENT] == NO_TRIP:
-                            trip_item[TRIP_CURRENT] = item
-                            trip_value[TRIP_AT + TRIP_CURRENT] = pos
-                        trip_value[TRIP_CURRENT] = max(trip_value[TRIP_CURRENT], mag)
-                    h_before = h
-                    h = math.exp(-n * x) * h + cur * cur * dt * (-math.expm1(-n * x)) / one_minus_a
-                    if h > peak:
-                        peak = h
-                    if h > budget and trip_item[TRIP_I2T] == NO_TRIP:
-                        trip_item[TRIP_I2T] = item
-                        trip_value[TRIP_I2T] = h
-                        h_inf = cur * cur * dt / one_minus_a
-                        trip_value[TRIP_AT + TRIP_I2T] = pos + _samples_to(h_before, h_inf, budget, x, n)
-                    if mag > flow_a:
-                        _flowing(
-                            st, buf_s, buf_e, pos, pos + n, item, _tail(cur, idle_a, flow_a, lag_n),
-                            min_off, window, max_width, max_duty, trip_item, trip_value, duty_peak,
-                        )  # fmt: skip
-                else:
-                    den = max(full - 1, 1)
-                    on_from = -1
-                    flows_to = 0  # where the lag tails of the samples so far end (each sample's own)
-                    for k in range(n):
-                        # The renderer's sample k (compiler.ramp_volts, Quantiser.array), bit for bit.
-                        v = v0 + (v1 - v0) * (k / den)
-                        code = min(max(np.rint(v / lsb), min_code), max_code)
-                        cur = sign * (gain * (code * lsb + 0.0) + offset)
-                        mag = abs(cur)
-                        if mag > max_a:
-                            if trip_item[TRIP_CURRENT] == NO_TRIP:
-                                trip_item[TRIP_CURRENT] = item
-                                trip_value[TRIP_AT + TRIP_CURRENT] = pos + k
-                            trip_value[TRIP_CURRENT] = max(trip_value[TRIP_CURRENT], mag)
-                        h = a * h + cur * cur * dt
-                        if h > peak:
-                            peak = h
-                        if h > budget and trip_item[TRIP_I2T] == NO_TRIP:
-                            trip_item[TRIP_I2T] = item
-                            trip_value[TRIP_I2T] = h
-                            trip_value[TRIP_AT + TRIP_I2T] = pos + k
-                        if mag > flow_a:
-                            if on_from < 0:
-                                on_from = pos + k
-                            # A steep ramp down is no faster than the lag: each sample's own tail counts.
-                            flows_to = max(flows_to, pos + k + 1 + _tail(cur, idle_a, flow_a, lag_n))
-                        elif on_from >= 0:
-                            _flowing(
-                                st, buf_s, buf_e, on_from, pos + k, item, flows_to - (pos + k),
-                                min_off, window, max_width, max_duty, trip_item, trip_value, duty_peak,
-                            )  # fmt: skip
-                            on_from = -1
-                    if on_from >= 0:
-                        _flowing(
-                            st, buf_s, buf_e, on_from, pos + n, item, flows_to - (pos + n),
-                            min_off, window, max_width, max_duty, trip_item, trip_value, duty_peak,
-                        )  # fmt: skip
+                    code = min(max(np.rint(ramp_v0[-1 - ref] / lsb), min_code), max_code)
+                    cur = sign * (gain * (code * lsb + 0.0) + offset)
+                mag = abs(cur)
+                if mag > max_a:
+                    if trip_item[TRIP_CURRENT] == NO_TRIP:
+                        trip_item[TRIP_CURRENT] = item
+                        trip_value[TRIP_AT + TRIP_CURRENT] = pos
+                    trip_value[TRIP_CURRENT] = max(trip_value[TRIP_CURRENT], mag)
+                h_before = h
+                h = math.exp(-n * x) * h + cur * cur * dt * (-math.expm1(-n * x)) / one_minus_a
+                if h > peak:
+                    peak = h
+                if h > budget and trip_item[TRIP_I2T] == NO_TRIP:
+                    trip_item[TRIP_I2T] = item
+                    trip_value[TRIP_I2T] = h
+                    h_inf = cur * cur * dt / one_minus_a
+                    trip_value[TRIP_AT + TRIP_I2T] = pos + _samples_to(h_before, h_inf, budget, x, n)
+                if mag > flow_a:
+                    _flowing(
+                        st, buf_s, buf_e, pos, pos + n, item, _tail(cur, idle_a, flow_a, lag_n),
+                        min_off, window, max_width, max_duty, trip_item, trip_value, duty_peak,
+                    )  # fmt: skip
                 pos += n
     if st[RUN_OPEN] == 1:
         _close(st, buf_s, buf_e, window, max_width, max_duty, trip_item, trip_value, duty_peak)
-    count = st[COUNT]
-    out_s = np.empty(count, np.int64)
-    out_e = np.empty(count, np.int64)
-    cap = buf_s.shape[0]
-    for k in range(count):
-        out_s[k] = buf_s[(st[HEAD] + k) % cap]
-        out_e[k] = buf_e[(st[HEAD] + k) % cap]
+    out_s, out_e = _window_pulses(st, buf_s, buf_e)
     return h, peak, duty_peak[0], trip_item, trip_value, out_s, out_e, st[LAST_END]
