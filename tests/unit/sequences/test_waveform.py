@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from daqctl.sequences import waveform as wf
 from daqctl.rig.config import Rig
+from daqctl.sequences import waveform as wf
 from daqctl.sequences.compiler import compile_sequence
 from daqctl.sequences.document import parse_sequence
 
