@@ -146,6 +146,81 @@ def _blocked(i: int, j: int, d: int, nx: int, ny: int, block_h: U8, block_v: U8)
     return j - 1 < 0 or block_v[j - 1, i] != 0
 
 
+@njit(cache=True, inline="always")
+def _sides_of_move(side: int, d: int) -> tuple[int, int, int, int]:
+    """For a move in direction ``d`` from side state ``side``: the side the move starts from, the
+    side its axis rests on now, the wall (the other axis's side) and the side state after it."""
+    want = 0 if d % 2 == 0 else 1  # a + step starts from the - side and ends there again
+    if d < 2:
+        cur = side // 2
+        wall = side % 2
+        nside = want * 2 + wall
+    else:
+        cur = side % 2
+        wall = side // 2
+        nside = wall * 2 + want
+    return want, cur, wall, nside
+
+
+@njit(cache=True)
+def _dominance_slack(cost: I64, reposition: I64, terminal: I64) -> int:
+    """How much dearer than another state of its node a state may be and still lie on a cheapest
+    path; -1: no pruning.
+
+    When a move costs the same on both walls, two states of one node differ in what follows by at
+    most one repositioning per axis and the spread of a goal's terminal costs, so a state dearer
+    than another of its node by more than that is never on a cheaper path. Without that equality,
+    or with a goal that some side states may not end at, nothing is pruned.
+    """
+    prune = True
+    for d in range(4):
+        prune = prune and cost[d, 0] == cost[d, 1]
+    spread = 0
+    for k in range(terminal.shape[0]):
+        lo = terminal[k, 0]
+        hi = terminal[k, 0]
+        for s in range(4):
+            lo = min(lo, terminal[k, s])
+            hi = max(hi, terminal[k, s])
+        if lo < 0 <= hi:
+            prune = False
+        spread = max(spread, hi - lo)
+    return max(reposition[0], reposition[1]) + max(reposition[2], reposition[3]) + spread if prune else -1
+
+
+@njit(cache=True)
+def _goal_minima(terminal: I64) -> I64:
+    """Each goal's cheapest terminal cost over the side states it may end in (0 if none)."""
+    goal_min = np.empty(terminal.shape[0], dtype=np.int64)
+    for k in range(terminal.shape[0]):
+        m = -1
+        for s in range(4):
+            t = terminal[k, s]
+            if t >= 0 and (m < 0 or t < m):
+                m = t
+        goal_min[k] = m if m >= 0 else 0
+    return goal_min
+
+
+@njit(cache=True)
+def _walk_back(rec: I64, found: int, s0: int) -> I64:
+    """The moves from state ``s0`` to the goal state ``found``, by the parent links in ``rec``."""
+    n = 0
+    s = found
+    while s != s0:
+        n += 1
+        s = int((rec[s // 4, 4 + s % 4] & ~CLOSED) // 4)
+    moves = np.empty(n, dtype=np.int64)
+    s = found
+    idx = n - 1
+    while s != s0:
+        link = rec[s // 4, 4 + s % 4] & ~CLOSED
+        moves[idx] = link % 4
+        s = int(link // 4)
+        idx -= 1
+    return moves
+
+
 @njit(cache=True)
 def astar_grid(
     nx: int,
@@ -184,35 +259,11 @@ def astar_grid(
     # One 64-byte row per node, so a neighbour costs one cache miss: the g of each side state
     # (-1: not reached) and the parent link of each (parent*4 + move, CLOSED or-ed in once expanded).
     rec = np.full((nx * ny, 8), -1, dtype=np.int64)
-    goal_min = np.empty(goals.shape[0], dtype=np.int64)
     cmin = np.empty(4, dtype=np.int64)
     for d in range(4):
         cmin[d] = min(cost[d, 0], cost[d, 1])
-    # Dominance: when a move costs the same on both walls, two states of one node differ in what
-    # follows by at most one repositioning per axis and the spread of a goal's terminal costs, so a
-    # state dearer than another of its node by more than that is never on a cheaper path. Without
-    # that equality, or with a goal that some side states may not end at, nothing is pruned.
-    prune = True
-    for d in range(4):
-        prune = prune and cost[d, 0] == cost[d, 1]
-    spread = 0
-    for k in range(goals.shape[0]):
-        lo = terminal[k, 0]
-        hi = terminal[k, 0]
-        for s in range(4):
-            lo = min(lo, terminal[k, s])
-            hi = max(hi, terminal[k, s])
-        if lo < 0 <= hi:
-            prune = False
-        spread = max(spread, hi - lo)
-    slack = max(reposition[0], reposition[1]) + max(reposition[2], reposition[3]) + spread if prune else -1
-    for k in range(goals.shape[0]):
-        m = -1
-        for s in range(4):
-            t = terminal[k, s]
-            if t >= 0 and (m < 0 or t < m):
-                m = t
-        goal_min[k] = m if m >= 0 else 0
+    slack = _dominance_slack(cost, reposition, terminal)
+    goal_min = _goal_minima(terminal)
     heap = np.empty((1 << 16, 3), dtype=np.int64)
     node0 = start_j * nx + start_i
     s0 = node0 * 4 + start_side
@@ -247,15 +298,7 @@ def astar_grid(
                 continue
             ni = i + DI[d]
             nj = j + DJ[d]
-            want = 0 if d % 2 == 0 else 1  # a + step starts from the - side and ends there again
-            if d < 2:
-                cur = side // 2
-                wall = side % 2
-                nside = want * 2 + wall
-            else:
-                cur = side % 2
-                wall = side // 2
-                nside = wall * 2 + want
+            want, cur, wall, nside = _sides_of_move(side, d)
             nn = nj * nx + ni
             if rec[nn, 4 + nside] >= CLOSED:
                 continue
@@ -270,19 +313,6 @@ def astar_grid(
                 size = _push(heap, size, ng + h, h, nn * 4 + nside)
     if found < 0:
         return np.zeros(0, dtype=np.int64), -1, expanded
-    # walk back from the goal state
-    n = 0
-    s = found
-    while s != s0:
-        n += 1
-        s = int((rec[s // 4, 4 + s % 4] & ~CLOSED) // 4)
-    moves = np.empty(n, dtype=np.int64)
-    s = found
-    idx = n - 1
-    while s != s0:
-        link = rec[s // 4, 4 + s % 4] & ~CLOSED
-        moves[idx] = link % 4
-        s = int(link // 4)
-        idx -= 1
+    moves = _walk_back(rec, found, s0)
     fnode = found // 4
     return moves, _goal_at(fnode % nx, fnode // nx, goals), expanded
