@@ -233,111 +233,152 @@ def parse_step_table(text: str, source: str = "<step table>") -> StepTable:
     """
     problems: list[Problem] = []
     meta, body = _split_meta(text.splitlines(keepends=True), source, problems)
-    reader = csv.reader(io.StringIO("".join(body)))
-    header: list[str] | None = None
-    header_line = 0
-    rows: list[StepRow] = []
-    seen: dict[tuple[str, str, str, float, float], int] = {}
-    for fields in reader:
-        lineno = reader.line_num
-        if not any(f.strip() for f in fields):
-            continue
-        if header is None:
-            header = [f.strip() for f in fields]
-            header_line = lineno
-            for i, name in enumerate(header):
-                if name not in COLUMNS:
-                    problems.append(
-                        Problem(
-                            loc=f"{source}:{lineno}",
-                            message=f"unknown column {name!r} (columns: {', '.join(COLUMNS)})",
-                            value=name,
-                        )
-                    )
-                elif header.index(name) != i:
-                    problems.append(Problem(loc=f"{source}:{lineno}", message=f"column {name!r} twice", value=name))
-            for name in REQUIRED_COLUMNS:
-                if name not in header:
-                    problems.append(Problem(loc=f"{source}:{lineno}", message=f"missing column {name!r}"))
-            if problems:
-                break
-            continue
-        where = f"{source}:{lineno}"
-        if len(fields) != len(header):
-            problems.append(Problem(loc=where, message=f"{len(fields)} fields, the header has {len(header)}"))
-            continue
-        cell = {name: f.strip() for name, f in zip(header, fields, strict=True)}
-        axis, direction, side = cell["axis"], cell["direction"], cell.get("side", "")
-        if axis not in ("x", "y"):
-            problems.append(Problem(loc=where, message=f"axis: {axis!r} is not x or y", value=axis))
-        if direction not in ("+", "-"):
-            problems.append(Problem(loc=where, message=f"direction: {direction!r} is not + or -", value=direction))
-        if side not in ("", "+", "-"):
-            problems.append(Problem(loc=where, message=f"side: {side!r} is not +, - or empty", value=side))
-        holding = _number(cell["holding_a"], where, "holding_a", problems, minimum=0.0)
-        driving = _number(cell["driving_a"], where, "driving_a", problems, minimum=0.0)
-        step = _number(cell["step_um"], where, "step_um", problems, minimum=0.0)
-
-        spread, cross, cross_spread = (
-            _optional(cell, name, where, problems) for name in ("spread_um", "cross_um", "cross_spread_um")
-        )
-        n_text = cell.get("n", "")
-        n: int | None = None
-        if n_text:
-            if not n_text.isdigit() or int(n_text) < 1:
-                problems.append(Problem(loc=where, message=f"n: {n_text!r} is not a count ≥ 1", value=n_text))
-            else:
-                n = int(n_text)
-        if problems:
-            continue
-        k = (axis, direction, side, holding, driving)
-        if k in seen:
-            on = f" on the {side} side" if side else ""
-            problems.append(
-                Problem(
-                    loc=where,
-                    message=f"a second row for {axis}{direction}{on}, holding {holding:g} A, driving {driving:g} A "
-                    f"(first on line {seen[k]})",
-                )
-            )
-            continue
-        seen[k] = lineno
-        rows.append(
-            StepRow(
-                axis=axis,  # type: ignore[arg-type]  # checked above
-                direction=direction,  # type: ignore[arg-type]  # checked above
-                holding_a=holding,
-                driving_a=driving,
-                step_um=step,
-                spread_um=spread,
-                cross_um=0.0 if cross is None else cross,
-                cross_spread_um=cross_spread,
-                n=n,
-                side=side or None,  # type: ignore[arg-type]  # checked above
-            )
-        )
-    if header is None and not problems:
-        problems.append(Problem(loc=source, message="no header line (axis,direction,holding_a,driving_a,step_um,...)"))
-    elif not rows and not problems:
-        problems.append(Problem(loc=f"{source}:{header_line}", message="no rows after the header"))
-    settings: dict[str, float] = {}
-    for key, default, minimum in (("return_a", 7.0, 0.0), ("pulse_ms", 20.0, 0.0), ("settle_ms", 0.0, 0.0)):
-        settings[key] = default
-        if key in meta:
-            v = _number(meta[key], f"{source}: # {key}", key, problems, minimum=minimum)
-            settings[key] = v
+    reader = _RowReader(source, problems)
+    reader.read("".join(body))
+    reader.check_not_empty()
+    settings = _settings(meta, source, problems)
     if problems:
         raise PlanningError(
             f"{source}: invalid step table ({len(problems)} problem(s))", problems, code="step_table.invalid"
         )
     return StepTable(
-        rows=tuple(rows),
+        rows=tuple(reader.rows),
         meta=meta,
         return_a=settings["return_a"],
         pulse_ms=settings["pulse_ms"],
         settle_ms=settings["settle_ms"],
         digest=hashlib.sha256(text.encode("utf-8")).hexdigest(),
     )
+
+
+class _RowReader:
+    """Reads the CSV body after the provenance lines: the header, then one :class:`StepRow` a line.
+
+    Every fault is appended to ``problems``, located ``FILE:LINE``; once any is found (the
+    provenance's included) the rows are still checked, but no longer kept or compared.
+    """
+
+    def __init__(self, source: str, problems: list[Problem]) -> None:
+        self.source = source
+        self.problems = problems
+        self.header: list[str] | None = None
+        self.header_line = 0
+        self.rows: list[StepRow] = []
+        #: Where each (axis, direction, side, holding, driving) was first given.
+        self._first_line: dict[tuple[str, str, str, float, float], int] = {}
+
+    def read(self, body: str) -> None:
+        """Read every line of ``body`` (blank ones kept, so that line numbers are the file's)."""
+        reader = csv.reader(io.StringIO(body))
+        for fields in reader:
+            lineno = reader.line_num
+            if not any(f.strip() for f in fields):
+                continue
+            if self.header is None:
+                self._read_header(fields, lineno)
+                if self.problems:
+                    break
+                continue
+            self._read_row(fields, lineno)
+
+    def check_not_empty(self) -> None:
+        """A table with no header, or no row after it, is refused (unless it was already)."""
+        if self.header is None and not self.problems:
+            self.problems.append(
+                Problem(loc=self.source, message="no header line (axis,direction,holding_a,driving_a,step_um,...)")
+            )
+        elif not self.rows and not self.problems:
+            self.problems.append(Problem(loc=f"{self.source}:{self.header_line}", message="no rows after the header"))
+
+    def _read_header(self, fields: list[str], lineno: int) -> None:
+        header = [f.strip() for f in fields]
+        self.header = header
+        self.header_line = lineno
+        where = f"{self.source}:{lineno}"
+        for i, name in enumerate(header):
+            if name not in COLUMNS:
+                self.problems.append(
+                    Problem(loc=where, message=f"unknown column {name!r} (columns: {', '.join(COLUMNS)})", value=name)
+                )
+            elif header.index(name) != i:
+                self.problems.append(Problem(loc=where, message=f"column {name!r} twice", value=name))
+        for name in REQUIRED_COLUMNS:
+            if name not in header:
+                self.problems.append(Problem(loc=where, message=f"missing column {name!r}"))
+
+    def _read_row(self, fields: list[str], lineno: int) -> None:
+        assert self.header is not None
+        where = f"{self.source}:{lineno}"
+        if len(fields) != len(self.header):
+            self.problems.append(Problem(loc=where, message=f"{len(fields)} fields, the header has {len(self.header)}"))
+            return
+        cell = {name: f.strip() for name, f in zip(self.header, fields, strict=True)}
+        row = _row_of(cell, where, self.problems)
+        if self.problems:
+            return
+        side = row.side or ""
+        k = (row.axis, row.direction, side, row.holding_a, row.driving_a)
+        if k in self._first_line:
+            on = f" on the {side} side" if side else ""
+            self.problems.append(
+                Problem(
+                    loc=where,
+                    message=f"a second row for {row.axis}{row.direction}{on}, holding {row.holding_a:g} A, "
+                    f"driving {row.driving_a:g} A (first on line {self._first_line[k]})",
+                )
+            )
+            return
+        self._first_line[k] = lineno
+        self.rows.append(row)
+
+
+def _row_of(cell: dict[str, str], where: str, problems: list[Problem]) -> StepRow:
+    """The row its cells say, each fault appended to ``problems`` (the row is then not to be kept)."""
+    axis, direction, side = cell["axis"], cell["direction"], cell.get("side", "")
+    if axis not in ("x", "y"):
+        problems.append(Problem(loc=where, message=f"axis: {axis!r} is not x or y", value=axis))
+    if direction not in ("+", "-"):
+        problems.append(Problem(loc=where, message=f"direction: {direction!r} is not + or -", value=direction))
+    if side not in ("", "+", "-"):
+        problems.append(Problem(loc=where, message=f"side: {side!r} is not +, - or empty", value=side))
+    holding = _number(cell["holding_a"], where, "holding_a", problems, minimum=0.0)
+    driving = _number(cell["driving_a"], where, "driving_a", problems, minimum=0.0)
+    step = _number(cell["step_um"], where, "step_um", problems, minimum=0.0)
+    spread, cross, cross_spread = (
+        _optional(cell, name, where, problems) for name in ("spread_um", "cross_um", "cross_spread_um")
+    )
+    return StepRow(
+        axis=axis,  # type: ignore[arg-type]  # checked above: kept only without a problem
+        direction=direction,  # type: ignore[arg-type]  # likewise
+        holding_a=holding,
+        driving_a=driving,
+        step_um=step,
+        spread_um=spread,
+        cross_um=0.0 if cross is None else cross,
+        cross_spread_um=cross_spread,
+        n=_count(cell.get("n", ""), where, problems),
+        side=side or None,  # type: ignore[arg-type]  # likewise
+    )
+
+
+def _count(text: str, where: str, problems: list[Problem]) -> int | None:
+    """The repetitions ``n`` (``None`` when not given)."""
+    if not text:
+        return None
+    if not text.isdigit() or int(text) < 1:
+        problems.append(Problem(loc=where, message=f"n: {text!r} is not a count ≥ 1", value=text))
+        return None
+    return int(text)
+
+
+def _settings(meta: dict[str, str], source: str, problems: list[Problem]) -> dict[str, float]:
+    """How the steps were made: ``return_a``, ``pulse_ms``, ``settle_ms`` from the provenance, else the defaults."""
+    settings: dict[str, float] = {}
+    for key, default, minimum in (("return_a", 7.0, 0.0), ("pulse_ms", 20.0, 0.0), ("settle_ms", 0.0, 0.0)):
+        settings[key] = default
+        if key in meta:
+            settings[key] = _number(meta[key], f"{source}: # {key}", key, problems, minimum=minimum)
+    return settings
 
 
 def load_step_table(path: str | Path) -> StepTable:
