@@ -1,24 +1,9 @@
 """Grid A* over displacement steps ([DAA2x2] §4.2), compiled by numba.
 
-The search runs on states ``(node, side_x, side_y)``: besides where the object is, it
-tracks which side of its stroke the MPMs rest on along each axis, because a step against
-that side first repositions every MPM (one return-current pulse each, [DAA2x2] Fig. 7): a
-reversal costs nearly a whole step more, and the search must see it to minimise energy.
-
-* Moves: the four axial steps only (±x, ±y), one grid spacing each.
-* Costs: integers (exact ties): ``primary · M + secondary`` per move, e.g. energy in
-  10 µA²·s then step count, per direction and per side the MPMs rest on along the other
-  axis (a step's current depends on that wall, see :mod:`daqctl.planner.inverse`); a
-  repositioning adds its own cost.
-* Several goals (the grid nodes around an off-grid target), each with a terminal cost per
-  side state (its correction steps): a goal state's total goes on the heap as a "sink"
-  entry, and the search ends when the cheapest entry is a sink.
-* Heuristic: per goal, the exact obstacle-free cost of its Δi, Δj moves plus its cheapest
-  terminal cost; the minimum over goals. Admissible and consistent, so no state is expanded
-  twice. Ties in f go to the smaller h (the deeper state), so on open ground the search runs
-  straight to the goal instead of flooding the rectangle of equal-cost paths.
-* Blocking is given per *edge* (the move between two nodes), computed against the inflated
-  obstacles along the whole move, not only at the landing node.
+States ``(node, side_x, side_y)``: where the object is and which side of its stroke the MPMs
+rest on per axis (a reversal repositions them, and costs). Integer costs, several goals with
+terminal costs, a consistent heuristic, blocking per move; the design is described in
+docs/internals/planner.md.
 """
 
 from __future__ import annotations

@@ -1,28 +1,8 @@
 """Step tables: what one displacement step does, per axis, direction, holding and driving current.
 
-The table is what the planner trusts: it never calls the physics. A table comes from
-``daqctl step-table`` (many sequences on the simulator) or from a lab's measured runs, and
-is read from CSV exactly as given — no fit, no smoothing; between two rows of the same
-axis, direction and holding the step is interpolated linearly.
-
-CSV format (one header line, then one row per measured point)::
-
-    # source: measured on rig daa-2x2, camera 0.694 um/px, 20 repetitions a point
-    # return_a: 7
-    # pulse_ms: 20
-    axis,direction,side,holding_a,driving_a,step_um,spread_um,cross_um,cross_spread_um,n
-    x,+,-,1,3.0,65.5,0.1,-1.1,0.3,4
-
-``step_um`` is the step's length along ``axis`` in ``direction`` (≥ 0; 0 = the plate did not
-move), ``cross_um`` the signed displacement along the other axis (the straightness error,
-[DAA2x2] Fig. 10), ``spread_um`` / ``cross_spread_um`` their standard deviations, ``n`` the
-repetitions. ``side`` is the side of the *other* axis the MPMs rest on during the step (the
-wall the holding current presses them to): ``-``, ``+``, or empty for "either" — the steps
-of one direction need not be alike on both walls (the simulator's differ by a few %), and
-a row for a side wins over a row for either. Required: axis, direction, holding_a,
-driving_a, step_um. Leading ``# key: value``
-lines are the table's provenance; ``return_a`` and ``pulse_ms`` (defaults 7 A, 20 ms: seed
-001 §4.1, §5.2) say how the steps were made, and the planner makes its steps the same way.
+The table is what the planner trusts: it never calls the physics. Read from CSV exactly as
+given (no fit, no smoothing), one header line then one row per measured point, after
+``# key: value`` provenance lines; the format is described in docs/internals/planner.md.
 """
 
 from __future__ import annotations
