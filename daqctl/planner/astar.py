@@ -131,22 +131,6 @@ def _blocked(i: int, j: int, d: int, nx: int, ny: int, block_h: U8, block_v: U8)
     return j - 1 < 0 or block_v[j - 1, i] != 0
 
 
-@njit(cache=True, inline="always")
-def _sides_of_move(side: int, d: int) -> tuple[int, int, int, int]:
-    """For a move in direction ``d`` from side state ``side``: the side the move starts from, the
-    side its axis rests on now, the wall (the other axis's side) and the side state after it."""
-    want = 0 if d % 2 == 0 else 1  # a + step starts from the - side and ends there again
-    if d < 2:
-        cur = side // 2
-        wall = side % 2
-        nside = want * 2 + wall
-    else:
-        cur = side % 2
-        wall = side // 2
-        nside = wall * 2 + want
-    return want, cur, wall, nside
-
-
 @njit(cache=True)
 def _dominance_slack(cost: I64, reposition: I64, terminal: I64) -> int:
     """How much dearer than another state of its node a state may be and still lie on a cheapest
@@ -283,7 +267,15 @@ def astar_grid(
                 continue
             ni = i + DI[d]
             nj = j + DJ[d]
-            want, cur, wall, nside = _sides_of_move(side, d)
+            want = 0 if d % 2 == 0 else 1  # a + step starts from the - side and ends there again
+            if d < 2:
+                cur = side // 2
+                wall = side % 2
+                nside = want * 2 + wall
+            else:
+                cur = side % 2
+                wall = side // 2
+                nside = wall * 2 + want
             nn = nj * nx + ni
             if rec[nn, 4 + nside] >= CLOSED:
                 continue
