@@ -192,7 +192,7 @@ def _split_meta(lines: Iterable[str], source: str, problems: list[Problem]) -> t
                     problems.append(Problem(loc=f"{source}:{lineno}", message=f"{key!r} is given twice", value=key))
                 else:
                     meta[key] = value
-            body.append("")  # keep line numbers
+            body.append("\n")  # keep line numbers: an empty line where the provenance line was
             continue
         if line.strip():
             header_seen = True

@@ -22,11 +22,6 @@ def test_lines_are_the_files_blank_lines_counted() -> None:
     assert _problems(text) == [("t.csv:5", "step_um: -70 is below 0")]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known fault, kept while the reader is restructured: each provenance line is dropped, not kept as an "
-    "empty line, so a row's or the header's location is early by the number of provenance lines above it",
-)
 def test_lines_are_the_files_provenance_lines_counted() -> None:
     text = f"# source: lab\n# pulse_ms: 20\n{HEADER}\nx,+,,1,3,100,0.5,4\nx,+,,1,3.5,-70,0,4\n"
     assert _problems(text) == [("t.csv:5", "step_um: -70 is below 0")]
