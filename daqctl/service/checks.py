@@ -73,13 +73,12 @@ _NOT_STATE = frozenset(
         "driver",
         "plant",
         "plate_reporter",
-        "_gate",
-        "_running",
+        "_stage",
         "_outputs",
         "_zeroing",
-        "_heat_store",
         "_heat_writer",
-        "watchdog",
+        "_dead_man",
+        "_ownership",
     }
 )
 
