@@ -12,7 +12,7 @@ import re
 from collections.abc import Callable
 
 from daqctl.errors import DaqctlError, InterlockTripped, Problem, SequenceError
-from daqctl.safety.interlocks import Interlocks
+from daqctl.safety.interlocks import CheckedSequence, Interlocks
 from daqctl.sequences.compiler import compile_sequence
 from daqctl.sequences.document import AnyItem, Sequence, WaitItem
 
@@ -32,6 +32,32 @@ def item_of(p: Problem) -> int | None:
 def items_of(problems: list[Problem]) -> set[int]:
     """The item indices the problems name."""
     return {i for p in problems if (i := item_of(p)) is not None}
+
+
+def check_sequence(
+    sequence: Sequence,
+    *,
+    interlocks: Interlocks,
+    corners: dict[str, str],
+    clock_s: Callable[[], float],
+    validation_only: bool,
+) -> CheckedSequence:
+    """Compile against ``corners`` and check every interlock; a compile refusal names every problem at once.
+
+    Raises:
+        SequenceError: the compiler refused (with the problems of the items that compile, when
+            some do); InterlockTripped, EStopLatched: the interlocks refused.
+    """
+    try:
+        compiled = compile_sequence(interlocks.rig, sequence, corners)
+    except SequenceError as e:
+        # the items that compile are judged too, so the answer lists every problem at once
+        bad = items_of(e.problems)
+        if not bad or len(bad) == len(sequence.items):
+            raise
+        items: list[AnyItem | None] = [None if i in bad else it for i, it in enumerate(sequence.items)]
+        raise every_problem(e, sequence, items, interlocks=interlocks, corners=corners, clock_s=clock_s) from None
+    return interlocks.check(compiled, clock_s(), validation_only=validation_only)
 
 
 def every_problem(

@@ -19,16 +19,16 @@ from typing import Any
 from daqctl.control._card_keeper import CARD_WRITE_TIMEOUT_S, CardKeeper
 from daqctl.control._corners import CornerBook
 from daqctl.control._dead_man import DeadMan, DeadManGuard
+from daqctl.control._estop import EStop, EStopOutcome
 from daqctl.control._heat_book import HEAT_DRAIN_S, Clocks, HeatWriter, restore_heat
 from daqctl.control._ownership import CardOwnership
-from daqctl.control._problems import every_problem, items_of
+from daqctl.control._problems import check_sequence, every_problem
 from daqctl.control._report import Plant, status_of, summary_of
 from daqctl.control._sequence_run import START_SLACK_S, SequenceRun, Stage
-from daqctl.control._zeroing import EStopOutcome, Zeroing
 from daqctl.control.player import Outputs, OutputState
 from daqctl.drivers.base import AnalogOutput
 from daqctl.drivers.card_state import CardState
-from daqctl.errors import ConverterFault, DaqctlError, DeviceLost, OutputsUnknown, SequenceError
+from daqctl.errors import DaqctlError
 from daqctl.models import SequenceSummary
 from daqctl.rig.config import Rig
 from daqctl.safety.heat import HeatStore
@@ -95,7 +95,7 @@ class RigController:
         self._play_lock = threading.Lock()
         self._stage = Stage()
         self._outputs = OutputState()
-        self._zeroing = Zeroing(driver, self._outputs, lambda: self._stage.gate)
+        self._estop = EStop(driver, self._outputs, lambda: self._stage.gate)
         self._heat_writer = HeatWriter(rig)
         self._dead_man = DeadManGuard(driver, lambda: self._stage.gate)
         self._ownership = CardOwnership(driver, self._outputs, self._dead_man, self._heat_writer, self._stage)
@@ -242,16 +242,13 @@ class RigController:
 
         ``validation_only``: check even while the e-stop is latched; the result cannot be played.
         """
-        try:
-            compiled = self.compile(sequence)
-        except SequenceError as e:
-            # the items that compile are judged too, so the answer lists every problem at once
-            bad = items_of(e.problems)
-            if not bad or len(bad) == len(sequence.items):
-                raise
-            items: list[AnyItem | None] = [None if i in bad else it for i, it in enumerate(sequence.items)]
-            raise self.every_problem(e, sequence, items) from None
-        return self.interlocks.check(compiled, self.driver.clock_s(), validation_only=validation_only)
+        return check_sequence(
+            sequence,
+            interlocks=self.interlocks,
+            corners=self.corners,
+            clock_s=self.driver.clock_s,
+            validation_only=validation_only,
+        )
 
     def every_problem(self, error: DaqctlError, top: Sequence, items: list[AnyItem | None]) -> DaqctlError:
         """``error`` with every problem the rig's checks find in the items that read and compile.
@@ -309,7 +306,9 @@ class RigController:
                 self.speed,
             )
             checked = run.ready(sequence, self.check)
-            result = run.play(checked, on_start, self._latch_on_fault)
+            result = run.play(
+                checked, on_start, lambda e: self._estop.latch_on_fault(e, self.interlocks, self._card_keeper)
+            )
             run.account(checked, result)
             plate = None
             if self.plate_reporter is not None:
@@ -318,11 +317,7 @@ class RigController:
 
     def cancel(self) -> bool:
         """Abort the running sequence, if any (0 V on every channel). Returns whether one ran."""
-        gate = self._stage.gate
-        if gate is None:
-            return False
-        gate.abort(self.driver)
-        return True
+        return self._estop.cancel()
 
     # ---- e-stop -------------------------------------------------------------------------
 
@@ -332,14 +327,11 @@ class RigController:
         From here on no sequence can start (the interlocks refuse it and the start gate of the
         one being prepared is closed); the outputs still need :meth:`request_zero`.
         """
-        self.interlocks.latch_estop(reason)
-        gate = self._stage.gate
-        if gate is not None:
-            gate.stop()
+        self._estop.latch(reason, self.interlocks)
 
     def request_zero(self) -> Future[bool]:
-        """Abort and write 0 V on a thread of its own (:meth:`Zeroing.request`); whether the 0 V write succeeded."""
-        return self._zeroing.request()
+        """Abort and write 0 V on a thread of its own (:meth:`EStop.request`); whether the 0 V write succeeded."""
+        return self._estop.request()
 
     def estop(self, reason: str = "e-stop", *, wait_s: float = 0.5) -> EStopOutcome:
         """Latch the emergency stop, then abort and zero, waiting at most ``wait_s`` for the hardware.
@@ -354,19 +346,16 @@ class RigController:
 
     def await_zero(self, fut: Future[bool], t0: float, *, wait_s: float) -> EStopOutcome:
         """Wait at most ``wait_s`` for a zero started at ``t0`` (perf_counter) and say what it achieved."""
-        return self._zeroing.wait(fut, t0, wait_s=wait_s, reason=self._estop_reason)
+        return self._estop.wait(fut, t0, wait_s=wait_s, interlocks=self.interlocks)
 
     def zero_outcome(self, fut: Future[bool], t0: float, *, wait_s: float) -> EStopOutcome:
         """What a zero started at ``t0`` (perf_counter) achieved, done or not after ``wait_s``."""
-        return self._zeroing.outcome(fut, t0, wait_s=wait_s, reason=self._estop_reason)
-
-    def _estop_reason(self) -> str | None:
-        return self.interlocks.estop_reason
+        return self._estop.outcome(fut, t0, wait_s=wait_s, interlocks=self.interlocks)
 
     @property
     def last_estop_to_zero_s(self) -> float | None:
         """Seconds from the last e-stop confirmed at 0 V to that 0 V (``None`` before one)."""
-        return self._zeroing.last_estop_to_zero_s
+        return self._estop.last_estop_to_zero_s
 
     def reset_estop(self) -> None:
         """Clear the latched emergency stop, only once the outputs are confirmed at 0 V.
@@ -377,28 +366,7 @@ class RigController:
             OutputsUnknown: the last zero failed or never came; the e-stop stays latched.
             DaqctlError: the card's state file cannot be written (``card.state``); it stays latched.
         """
-        if self.outputs != "zero":
-            raise OutputsUnknown(
-                "the outputs are not confirmed at 0 V (the last zero failed or is still running); "
-                "the e-stop stays latched until a zero succeeds",
-                code="estop.outputs_unknown",
-            )
-        self._card_keeper.clear_latch()  # the card's first: a reset that cannot reach it leaves both latched
-        self.interlocks.reset_estop()
-
-    def _latch_on_fault(self, error: BaseException) -> None:
-        """A device lost, a converter fault or outputs left unknown latch the e-stop (in memory, then the card's)."""
-        if isinstance(error, DeviceLost):
-            reason = f"device lost: {error.message}"
-        elif isinstance(error, ConverterFault):
-            reason = f"converter fault: {error.message}"
-        elif self.outputs != "zero":
-            reason = f"outputs not confirmed at 0 V after: {error}"
-        else:
-            return
-        log.error("e-stop latched by a fault: %s", reason)
-        self.interlocks.latch_estop(reason)
-        self._card_keeper.latch(self.interlocks.estop_reason or reason)  # the card's next owner starts latched
+        self._estop.reset(self.interlocks, self._card_keeper)
 
     # ---- state --------------------------------------------------------------------------
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -88,6 +88,29 @@ def plate_now_um(controller: RigController) -> Point | None:
     x, y, _turn = controller.plant.plate_pose()
     ox, oy = plate_start_um(controller.rig)
     return (ox + x, oy + y)
+
+
+@dataclass
+class _Progress:
+    """What a trajectory's run has played and seen so far (its result is built from it)."""
+
+    targets: list[Point]
+    start: Point
+    #: The plan's predicted position after each played step (the start first).
+    predicted: list[list[float]]
+    #: The simulated plate after each played step (the start first; ``None`` where not known).
+    measured: list[list[float] | None]
+    played: list[PlannedStep] = field(default_factory=list)
+    camera: list[CameraReading] = field(default_factory=list)
+    summaries: list[SequenceSummary] = field(default_factory=list)
+    replans: int = 0
+    cooling_s: float = 0.0
+
+    @classmethod
+    def starting(cls, traj: Trajectory, start: Point, plate_now: Point | None) -> _Progress:
+        """Nothing played yet, from ``start`` (the simulated plate at ``plate_now``, if known)."""
+        targets = [(float(t[0]), float(t[1])) for t in traj.targets_um]
+        return cls(targets, start, [list(start)], [list(plate_now) if plate_now is not None else None])
 
 
 class TrajectoryExecutor:
@@ -178,80 +201,148 @@ class TrajectoryExecutor:
             )
         start = self.start_of(traj)
         plan = self.planner.plan(traj, start_um=start, corners=dict(self.controller.corners))
-        targets = [(float(t[0]), float(t[1])) for t in traj.targets_um]
+        progress = _Progress.starting(traj, start, plate_now_um(self.controller))
         chunk = traj.replan_every_steps or chunk_steps or max(1, plan.step_count)
-        played: list[PlannedStep] = []
-        predicted: list[list[float]] = [list(start)]
-        now = plate_now_um(self.controller)
-        measured: list[list[float] | None] = [list(now) if now is not None else None]
-        camera: list[CameraReading] = []
-        summaries: list[SequenceSummary] = []
-        replans = 0
-        cooling = 0.0
-        rounds: dict[int, int] = {}
+        outcome = self._play(traj, plan, progress, chunk=chunk, closed=closed, on_step=on_step, should_stop=should_stop)
+        return self._outcome(traj, progress, outcome)
+
+    def _play(
+        self,
+        traj: Trajectory,
+        plan: Plan,
+        progress: _Progress,
+        *,
+        chunk: int,
+        closed: bool,
+        on_step: Callable[[StepEvent], None] | None,
+        should_stop: Callable[[], bool] | None,
+    ) -> str:
+        """Play the plan's steps chunk by chunk; closed loop, correct after each chunk. Returns the outcome.
+
+        ``completed`` when every step played (or no target is left to correct toward), else the
+        played chunk's outcome, or ``aborted`` when ``should_stop`` said so before a chunk.
+        """
         remaining = list(plan.steps)
         plan_pred = plan.predicted_um
-        idx = 0
-        outcome = "completed"
+        idx = 0  # the first remaining step's index in the plan
+        rounds: dict[int, int] = {}  # measure-and-correct rounds per target
         while remaining:
             if should_stop is not None and should_stop():
-                outcome = "aborted"
-                break
+                return "aborted"
             part = remaining[:chunk]
-            home = plan.home_corner if not played else None  # corners unknown (a crash): home first
-            doc = compile_steps(part, self.planner.table, name=traj.name, home=home)
-            assert doc is not None
-            summary, waited = run_cooled(
-                self.controller, parse_sequence(doc, "the planned sequence"), max_wait_s=self.max_cooling_s
-            )
-            t_after = time.monotonic()
-            summaries.append(summary)
-            cooling += waited
-            ends = _step_ends(summary, self.controller)
-            n_played = len(part) if summary.outcome == "completed" else min(len(part), len(ends or []))
-            for i in range(n_played):
-                played.append(part[i])
-                predicted.append(list(plan_pred[idx + i + 1]))
-                measured.append(list(ends[i]) if ends is not None and i < len(ends) else None)
-                if on_step is not None:
-                    on_step(
-                        StepEvent(
-                            step=len(played),
-                            steps_total=len(played) + len(remaining) - i - 1,
-                            target=part[i].target,
-                            predicted_um=predicted[-1],
-                            measured_um=measured[-1],
-                            targets_total=len(targets),
-                        )
-                    )
+            home = plan.home_corner if not progress.played else None  # corners unknown (a crash): home first
+            summary, t_after = self._play_chunk(traj, part, home, progress)
+            self._follow_steps(summary, part, plan_pred, idx, len(remaining), progress, on_step)
             if summary.outcome != "completed":
-                outcome = summary.outcome or "aborted"
-                break
+                return summary.outcome or "aborted"
             remaining = remaining[len(part) :]
             idx += len(part)
             if not closed:
                 continue
-            assert self.source is not None
-            reading = self.source.read(after_s=t_after, timeout_s=self.position_timeout_s)
-            camera.append(CameraReading(after_step=len(played), position_um=list(reading.position_um), by=reading.by))
-            k = part[-1].target
-            if not remaining or remaining[0].target != k:  # leg k is done: count a measure-and-correct round
-                rounds[k] = rounds.get(k, 0) + 1
-            first = k + 1 if rounds.get(k, 0) > self.max_rounds else k
-            if first >= len(targets):
+            replanned = self._correct(traj, part, remaining, rounds, t_after, progress)
+            if replanned is None:
                 break
-            plan = self.planner.plan(
-                traj,
-                start_um=reading.position_um,
-                corners=dict(self.controller.corners),
-                first_target=first,
-                measured_start=True,
-            )
-            replans += 1
+            plan = replanned
             remaining = list(plan.steps)
             plan_pred = plan.predicted_um
             idx = 0
-        final = self._final_position(measured, camera)
+        return "completed"
+
+    def _play_chunk(
+        self, traj: Trajectory, part: list[PlannedStep], home: str | None, progress: _Progress
+    ) -> tuple[SequenceSummary, float]:
+        """Compile ``part`` to a core sequence and play it (after the coils cooled, if need be).
+
+        Returns:
+            Its summary, and when it ended (``time.monotonic()``: a position after it is fresh).
+        """
+        doc = compile_steps(part, self.planner.table, name=traj.name, home=home)
+        assert doc is not None
+        summary, waited = run_cooled(
+            self.controller, parse_sequence(doc, "the planned sequence"), max_wait_s=self.max_cooling_s
+        )
+        t_after = time.monotonic()
+        progress.summaries.append(summary)
+        progress.cooling_s += waited
+        return summary, t_after
+
+    def _follow_steps(
+        self,
+        summary: SequenceSummary,
+        part: list[PlannedStep],
+        plan_pred: list[list[float]],
+        idx: int,
+        n_remaining: int,
+        progress: _Progress,
+        on_step: Callable[[StepEvent], None] | None,
+    ) -> None:
+        """Record the steps of a played chunk (all, or those a stopped one played) and report each.
+
+        ``plan_pred``: the plan's predicted positions, the chunk's first step at ``idx``.
+        """
+        ends = _step_ends(summary, self.controller)
+        n_played = len(part) if summary.outcome == "completed" else min(len(part), len(ends or []))
+        for i in range(n_played):
+            progress.played.append(part[i])
+            progress.predicted.append(list(plan_pred[idx + i + 1]))
+            progress.measured.append(list(ends[i]) if ends is not None and i < len(ends) else None)
+            if on_step is not None:
+                on_step(
+                    StepEvent(
+                        step=len(progress.played),
+                        steps_total=len(progress.played) + n_remaining - i - 1,
+                        target=part[i].target,
+                        predicted_um=progress.predicted[-1],
+                        measured_um=progress.measured[-1],
+                        targets_total=len(progress.targets),
+                    )
+                )
+
+    def _correct(
+        self,
+        traj: Trajectory,
+        part: list[PlannedStep],
+        remaining: list[PlannedStep],
+        rounds: dict[int, int],
+        t_after: float,
+        progress: _Progress,
+    ) -> Plan | None:
+        """Closed loop: measure after the chunk and plan the rest from there; ``None``: no target left.
+
+        A target whose leg is done counts a measure-and-correct round; after ``max_rounds`` of
+        them the plan moves on to the next target.
+
+        Raises:
+            PositionTimeout: no fresh position in time.
+        """
+        assert self.source is not None
+        reading = self.source.read(after_s=t_after, timeout_s=self.position_timeout_s)
+        progress.camera.append(
+            CameraReading(after_step=len(progress.played), position_um=list(reading.position_um), by=reading.by)
+        )
+        k = part[-1].target
+        if not remaining or remaining[0].target != k:  # leg k is done: count a measure-and-correct round
+            rounds[k] = rounds.get(k, 0) + 1
+        first = k + 1 if rounds.get(k, 0) > self.max_rounds else k
+        if first >= len(progress.targets):
+            return None
+        plan = self.planner.plan(
+            traj,
+            start_um=reading.position_um,
+            corners=dict(self.controller.corners),
+            first_target=first,
+            measured_start=True,
+        )
+        progress.replans += 1
+        return plan
+
+    def _outcome(self, traj: Trajectory, progress: _Progress, outcome: str) -> SequenceSummary:
+        """The run's summary: every chunk merged, where it ended against the last target, a weak move warned of.
+
+        A run that played whole but did not reach the last target within tolerance is ``off_target``.
+        """
+        targets, start, played = progress.targets, progress.start, progress.played
+        final = self._final_position(progress.measured, progress.camera)
         error = [targets[-1][0] - final[0], targets[-1][1] - final[1]] if final is not None else None
         reached = None if error is None else bool(max(abs(error[0]), abs(error[1])) <= traj.tolerance_um)
         if outcome == "completed" and reached is False:
@@ -259,25 +350,25 @@ class TrajectoryExecutor:
         result = TrajectoryResult(
             targets_um=[list(t) for t in targets],
             start_um=list(start),
-            predicted_um=predicted,
-            measured_um=measured,
-            camera_um=camera,
+            predicted_um=progress.predicted,
+            measured_um=progress.measured,
+            camera_um=progress.camera,
             final_position_um=list(final) if final is not None else None,
             final_error_um=error,
-            step_end_rmse_um=_rmse(predicted, measured),
+            step_end_rmse_um=_rmse(progress.predicted, progress.measured),
             steps=len(played),
             tolerance_um=traj.tolerance_um,
             reached=reached,
-            replans=replans,
+            replans=progress.replans,
             replan_every_steps=traj.replan_every_steps,
             energy_a2s=sum(s.energy_a2s for s in played),
-            cooling_wait_s=cooling,
+            cooling_wait_s=progress.cooling_s,
         )
-        merged = _merge(summaries, self.controller, outcome, result)
+        merged = _merge(progress.summaries, self.controller, outcome, result)
         if final is not None and played:
             expected = (sum(st.expected_um[0] for st in played), sum(st.expected_um[1] for st in played))
             moved = (final[0] - start[0], final[1] - start[1])
-            by = "simulated plate" if measured[-1] is not None else "measured position"
+            by = "simulated plate" if progress.measured[-1] is not None else "measured position"
             workspace = workspace_for(self.controller.rig, self.planner.object_um(traj))
             warning = weak_move_warning(expected, moved, len(played), measured_by=by, workspace=workspace)
             if warning is not None:

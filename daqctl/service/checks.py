@@ -75,7 +75,7 @@ _NOT_STATE = frozenset(
         "plate_reporter",
         "_stage",
         "_outputs",
-        "_zeroing",
+        "_estop",
         "_heat_writer",
         "_dead_man",
         "_ownership",

@@ -1,8 +1,8 @@
-"""The e-stop's zero: abort and 0 V on a thread of its own, and what it achieved.
+"""The e-stop: latched in memory, then abort and 0 V on a thread of its own; reset only once at 0 V.
 
-Lock-free for the caller and free of I/O: the only lock guards the bookkeeping of the zero under
-way (never a hardware call), so an e-stop never waits for the DAQ thread, a lock it holds or a
-hardware call that hangs. See docs/internals/control.md.
+The latch and the zero's request take no lock that a hardware call holds and do no I/O: the only
+lock guards the bookkeeping of the zero under way, so an e-stop never waits for the DAQ thread, a
+lock it holds or a hardware call that hangs. See docs/internals/control.md.
 """
 
 from __future__ import annotations
@@ -14,8 +14,11 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 
+from daqctl.control._card_keeper import CardKeeper
 from daqctl.control.player import Outputs, OutputState, StartGate, zero_outputs
 from daqctl.drivers.base import AnalogOutput
+from daqctl.errors import ConverterFault, DeviceLost, OutputsUnknown
+from daqctl.safety.interlocks import Interlocks
 
 log = logging.getLogger(__name__)
 
@@ -36,8 +39,11 @@ class EStopOutcome:
     zero_error: str | None = None
 
 
-class Zeroing:
-    """Aborts and writes 0 V on a daemon thread per request, sharing the zero already under way.
+class EStop:
+    """Latches, then aborts and writes 0 V on a daemon thread per request, sharing the zero under way.
+
+    The interlocks (where the latch is) and the card's file are handed in per call: they are
+    the controller's data, this holds only what touches the card.
 
     Args:
         driver: The card.
@@ -56,6 +62,21 @@ class Zeroing:
         self._zeroing: Future[bool] | None = None
         #: Seconds from the last e-stop confirmed at 0 V to that 0 V (``None`` before one).
         self.last_estop_to_zero_s: float | None = None
+
+    def latch(self, reason: str, interlocks: Interlocks) -> None:
+        """Latch the e-stop and forbid the running sequence to start; no hardware call, never waits."""
+        interlocks.latch_estop(reason)
+        gate = self._current_gate()
+        if gate is not None:
+            gate.stop()
+
+    def cancel(self) -> bool:
+        """Abort the running sequence, if any (0 V on every channel). Returns whether one ran."""
+        gate = self._current_gate()
+        if gate is None:
+            return False
+        gate.abort(self._driver)
+        return True
 
     def request(self) -> Future[bool]:
         """Abort and write 0 V on a thread of its own; the future says whether the 0 V write succeeded.
@@ -85,7 +106,7 @@ class Zeroing:
             return
         fut.set_result(ok)
 
-    def wait(self, fut: Future[bool], t0: float, *, wait_s: float, reason: Callable[[], str | None]) -> EStopOutcome:
+    def wait(self, fut: Future[bool], t0: float, *, wait_s: float, interlocks: Interlocks) -> EStopOutcome:
         """Wait at most ``wait_s`` for a zero started at ``t0`` (perf_counter) and say what it achieved."""
         try:
             fut.result(timeout=wait_s)
@@ -93,12 +114,12 @@ class Zeroing:
             pass
         except Exception:  # reported by outcome
             log.debug("zero raised", exc_info=True)
-        return self.outcome(fut, t0, wait_s=wait_s, reason=reason)
+        return self.outcome(fut, t0, wait_s=wait_s, interlocks=interlocks)
 
-    def outcome(self, fut: Future[bool], t0: float, *, wait_s: float, reason: Callable[[], str | None]) -> EStopOutcome:
+    def outcome(self, fut: Future[bool], t0: float, *, wait_s: float, interlocks: Interlocks) -> EStopOutcome:
         """What a zero started at ``t0`` (perf_counter) achieved, done or not after ``wait_s``.
 
-        ``reason``: the e-stop's latched reason, read for the log line only.
+        ``interlocks``: where the latch's reason is read, for the log line only.
         """
         if not fut.done():
             log.error("e-stop: the zero did not return within %.3f s: outputs unknown", wait_s)
@@ -111,12 +132,42 @@ class Zeroing:
         if wrote and state == "zero":
             dt = time.perf_counter() - t0
             self.last_estop_to_zero_s = dt
-            log.warning("e-stop latched (%s): outputs zeroed in %.6f s", reason(), dt)
+            log.warning("e-stop latched (%s): outputs zeroed in %.6f s", interlocks.estop_reason, dt)
             return EStopOutcome("zero", dt)
         why = (
             "0 V was written, but a start was still in flight (it is aborted when it returns)"
             if wrote
             else "the 0 V write failed"
         )
-        log.error("e-stop latched (%s): outputs %s (%s)", reason(), state, why)
+        log.error("e-stop latched (%s): outputs %s (%s)", interlocks.estop_reason, state, why)
         return EStopOutcome("unknown", None, why)
+
+    def reset(self, interlocks: Interlocks, card: CardKeeper) -> None:
+        """Clear the latch, the card's first, only once the outputs are confirmed at 0 V.
+
+        Raises:
+            OutputsUnknown: the last zero failed or never came; the e-stop stays latched.
+            DaqctlError: the card's state file cannot be written (``card.state``); it stays latched.
+        """
+        if self._outputs.state != "zero":
+            raise OutputsUnknown(
+                "the outputs are not confirmed at 0 V (the last zero failed or is still running); "
+                "the e-stop stays latched until a zero succeeds",
+                code="estop.outputs_unknown",
+            )
+        card.clear_latch()  # the card's first: a reset that cannot reach it leaves both latched
+        interlocks.reset_estop()
+
+    def latch_on_fault(self, error: BaseException, interlocks: Interlocks, card: CardKeeper) -> None:
+        """A device lost, a converter fault or outputs left unknown latch the e-stop (in memory, then the card's)."""
+        if isinstance(error, DeviceLost):
+            reason = f"device lost: {error.message}"
+        elif isinstance(error, ConverterFault):
+            reason = f"converter fault: {error.message}"
+        elif self._outputs.state != "zero":
+            reason = f"outputs not confirmed at 0 V after: {error}"
+        else:
+            return
+        log.error("e-stop latched by a fault: %s", reason)
+        interlocks.latch_estop(reason)
+        card.latch(interlocks.estop_reason or reason)  # the card's next owner starts latched too
