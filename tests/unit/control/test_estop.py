@@ -14,8 +14,8 @@ from typing import Any
 
 import pytest
 
-from daqctl.cli import main as cli
 from daqctl.backends import build_simulator
+from daqctl.cli import main as cli
 from daqctl.control.controller import RigController
 from daqctl.errors import DaqError, DaqTimeout, OutputsUnknown
 from daqctl.rig.config import Rig
