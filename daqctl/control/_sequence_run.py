@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from daqctl.control._card_keeper import CardKeeper
 from daqctl.control._corners import CornerBook
 from daqctl.control._dead_man import DeadManGuard
+from daqctl.control._heat_book import Clocks, HeatWriter
 from daqctl.control.player import OutputState, PlayResult, StartGate, play
 from daqctl.drivers.base import AnalogOutput
 from daqctl.safety.interlocks import CheckedSequence, HeatState, Interlocks
@@ -54,7 +55,8 @@ class SequenceRun:
         card: The card's state file (the corners unknown while it plays).
         dead_man: The watchdog's side (asked before, told after).
         stage: Where the gate and the sequence are published for every stop.
-        save_heat: Stores the coils' heat (``required``: here and now, a failure refuses the play).
+        heat_writer: Stores the coils' heat (``required``: here and now, a failure refuses the play).
+        clocks: The device, wall and monotonic clocks now (where the stored heat is placed).
         speed: Device seconds per wall second of the backend.
     """
 
@@ -65,8 +67,13 @@ class SequenceRun:
     card: CardKeeper
     dead_man: DeadManGuard
     stage: Stage
-    save_heat: Callable[[HeatState, bool], None]
+    heat_writer: HeatWriter
+    clocks: Callable[[], Clocks]
     speed: float
+
+    def save_heat(self, heat: HeatState, required: bool) -> None:
+        """Store ``heat`` now (:meth:`HeatWriter.save`)."""
+        self.heat_writer.save(heat, self.clocks(), required=required)
 
     def ready(self, sequence: Sequence, check: Callable[[Sequence], CheckedSequence]) -> CheckedSequence:
         """Publish the gate, check, and store what a crash while it plays must not forget.

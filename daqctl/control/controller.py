@@ -32,7 +32,7 @@ from daqctl.errors import DaqctlError
 from daqctl.models import SequenceSummary
 from daqctl.rig.config import Rig
 from daqctl.safety.heat import HeatStore
-from daqctl.safety.interlocks import CheckedSequence, HeatState, Interlocks
+from daqctl.safety.interlocks import CheckedSequence, Interlocks
 from daqctl.sequences.compiler import CompiledSequence, compile_sequence
 from daqctl.sequences.document import AnyItem, Sequence
 
@@ -157,14 +157,9 @@ class RigController:
     def _clocks(self) -> Clocks:
         return Clocks(self.driver.clock_s(), time.time(), _monotonic())
 
-    def _save_heat(self, heat: HeatState, required: bool) -> None:
-        self._heat_writer.save(heat, self._clocks(), required=required)
-
     def attach_card(self) -> None:
-        """Start from the card's own state: its coils' heat, its e-stop latch, its MPMs' corners.
-
-        Called by :meth:`open` once the card is open (this process owns it, and the open wrote
-        0 V); see :meth:`CardKeeper.attach`.
+        """Start from the card's own state (:meth:`CardKeeper.attach`): its coils' heat, its e-stop latch, its
+        MPMs' corners. Called by :meth:`open` once the card is open (owned, and at 0 V).
 
         Raises:
             DaqctlError: the card's state file cannot be read (``card.state``); nothing was played.
@@ -193,10 +188,8 @@ class RigController:
         return self._dead_man.watchdog
 
     def attach_watchdog(self, watchdog: DeadMan) -> None:
-        """Guard the card with ``watchdog``: armed on open, disarmed on a clean close, asked before every play.
-
-        If it dies while a sequence plays, that sequence is aborted (0 V) and fails with
-        ``watchdog.down``: nothing plays that a death of this process would leave on.
+        """Guard the card with ``watchdog``: armed on open, disarmed on a clean close, asked before every play;
+        if it dies while a sequence plays, that sequence is aborted (0 V) and fails (``watchdog.down``).
         """
         self._dead_man.attach(watchdog)
 
@@ -205,13 +198,11 @@ class RigController:
         return self._dead_man.status()
 
     def open(self) -> None:
-        """Open the driver (it writes 0 V to every channel first); on a real card, start from its state,
-        then arm the watchdog.
+        """Open the driver (0 V on every channel first); on a real card, start from its state; arm the watchdog.
 
-        Every owner of a real card (the service, each CLI run, a scan) starts from the card's
-        own heat, e-stop latch and corners (:meth:`attach_card`), with no flag to forget. A
-        watchdog that cannot be armed does not fail the open (the e-stop must work either way);
-        every play is refused until one is (:meth:`run`).
+        Every owner of a real card (the service, each CLI run, a scan) starts from the card's own
+        heat, e-stop latch and corners (:meth:`attach_card`), with no flag to forget. A watchdog
+        that cannot be armed does not fail the open; every play is refused until one is.
         """
         attach = self.attach_card if self.card is not None and self._card_keeper.card is None else None
         self._ownership.open(attach)
@@ -302,7 +293,8 @@ class RigController:
                 self._card_keeper,
                 self._dead_man,
                 self._stage,
-                self._save_heat,
+                self._heat_writer,
+                self._clocks,
                 self.speed,
             )
             checked = run.ready(sequence, self.check)
@@ -322,10 +314,8 @@ class RigController:
     # ---- e-stop -------------------------------------------------------------------------
 
     def latch_estop(self, reason: str) -> None:
-        """Latch the e-stop and forbid the running sequence to start; no hardware call, never waits.
-
-        From here on no sequence can start (the interlocks refuse it and the start gate of the
-        one being prepared is closed); the outputs still need :meth:`request_zero`.
+        """Latch the e-stop: no sequence can start from here on (the interlocks refuse it, the start gate of
+        the one being prepared is closed); no hardware call, never waits. The outputs need :meth:`request_zero`.
         """
         self._estop.latch(reason, self.interlocks)
 
