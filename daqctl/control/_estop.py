@@ -40,7 +40,9 @@ class EStopOutcome:
 
 
 class EStop:
-    """Latches, then aborts and writes 0 V on a daemon thread per request, sharing the zero under way.
+    """Every stop from any thread: a cancel, the e-stop's latch and its zero; the reset once at 0 V.
+
+    Each zero requested runs on a daemon thread of its own, sharing the zero already under way.
 
     The interlocks (where the latch is) and the card's file are handed in per call: they are
     the controller's data, this holds only what touches the card.

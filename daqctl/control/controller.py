@@ -1,10 +1,10 @@
 """The rig controller: the one owner of a driver, its interlocks and the MPM corner state.
 
 The CLI plays through it, and the service's scheduler calls it from its single hardware
-thread; cancel and e-stop may come from any thread. It composes what it owns: the corners
-(:mod:`._corners`), the coils' heat that outlives the process (:mod:`._heat_book`), the card's
-own state file (:mod:`._card_keeper`), the e-stop's zero (:mod:`._zeroing`) and the report of
-every problem of a refused sequence (:mod:`._problems`). The design: docs/internals/control.md.
+thread; cancel and e-stop may come from any thread. It is a facade over collaborators with one
+job each: the corners, the card's state file, the coils' heat, the e-stop, the watchdog, the
+card's ownership, one sequence's run, the report of every problem (the private modules beside
+it). The design: docs/internals/control.md.
 """
 
 from __future__ import annotations
@@ -42,7 +42,6 @@ __all__ = [
     "START_SLACK_S",
     "DeadMan",
     "EStopOutcome",
-    "HeatWriter",
     "Plant",
     "PlateReporter",
     "RigController",

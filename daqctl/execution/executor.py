@@ -1,15 +1,8 @@
 """Run a trajectory on a rig: plan, compile to core sequences, play them, measure, re-plan.
 
-Open loop ([DAA2x2] §5.4): the plan's steps are played as planned, in chunks (one chunk,
-or a few steps each for live progress), each chunk a core sequence document compiled and
-checked by the interlocks like any other (:meth:`RigController.run`).
-
-Closed loop (``replan_every_steps: N``, the paper's future work): after every N steps the
-executor takes a fresh position from its :class:`~daqctl.execution.positions.PositionSource`
-and plans the rest from there. At each target it measures once more and corrects again
-(``max_rounds`` times at most) until what is left is below what a correction step can do.
-
-The executor never bypasses anything: every sample it causes goes through the controller.
+Open loop, the plan's steps are played as planned, in chunks; closed loop, the rest is planned
+again from a fresh position every N steps, and each target is measured and corrected a few
+times. Every sample goes through the controller. The design: docs/internals/control.md.
 """
 
 from __future__ import annotations
