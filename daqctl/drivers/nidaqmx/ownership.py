@@ -1,23 +1,9 @@
-"""One owner of a PCI-6733 through ``nidaqmx``, whatever the link: the lock, NI's reservation, the owner record.
+"""One owner of a PCI-6733 through ``nidaqmx``: the lock, NI's reservation, the owner record.
 
-Kept out of :class:`~daqctl.drivers.nidaqmx.driver.NidaqmxDriver` (which generates) so that
-who may touch the card is decided in one place (:mod:`daqctl.drivers.ownership` for the
-protocol-free parts). The steps, in order, before a single sample is written:
-
-1. **The OS lock of the card on this machine** (:class:`~daqctl.drivers.ownership.DeviceLock`),
-   named by :func:`~daqctl.drivers.card_state.card_key`: the machine the card is in and its
-   device, so ``local Dev1`` and ``grpc 127.0.0.1:31763 Dev1`` are one lock, one owner.
-2. **Through a gRPC device server**: NI's reservation (``SessionUtilities.Reserve("daqctl
-   <device>", <owner id>)``), the sessions named after the owner, and an owner record (the
-   :class:`~daqctl.drivers.ownership.Owner` as JSON, in the channel description of the
-   well-known session ``daqctl <device> owner``). Sessions of an owner that is provably gone
-   (the lock was free and named it, or the service's journal does) are reclaimed: its task is
-   cleared, 0 V written through its zero session, its record and reservation dropped.
-3. **With the local library**: NI-DAQmx's own reservation of the channels. A task of another
-   program on this PC (a MAX test panel, a LabVIEW VI) that holds them makes the reserve of
-   daqctl's zero task fail (DAQmx -50103); the card is then in use, and nothing is written.
-   (The local library has no reservation by client name, nor sessions another process can
-   see: the lock file's owner record is the only record of who holds it.)
+Who may touch the card is decided here, before a single sample is written: the OS lock
+of the card on this machine, then through a device server NI's reservation and the owner
+record (reclaiming provably gone owners), or with the local library NI-DAQmx's own
+reservation of the channels. The steps and why: docs/internals/drivers.md, "Ownership".
 """
 
 from __future__ import annotations
@@ -25,22 +11,19 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
-from typing import TYPE_CHECKING, Any
+from contextlib import AbstractContextManager
+from pathlib import Path
+from typing import Any, Protocol
 
-import numpy as np
+from daqctl.drivers.base import Capabilities
+from daqctl.drivers.nidaqmx._errors import RESOURCE_RESERVED
+from daqctl.drivers.nidaqmx._zero import ZERO_WRITE_TIMEOUT_S, ZeroOutput
+from daqctl.drivers.ownership import CardInUse, DeviceLock, Owner, OwnerJournal
 
-from daqctl.drivers.ownership import CardInUse, DeviceLock, Owner
-
-if TYPE_CHECKING:
-    from daqctl.drivers.nidaqmx.driver import NidaqmxDriver
-
-log = logging.getLogger("daqctl.drivers.nidaqmx.driver")
+log = logging.getLogger("daqctl.drivers.nidaqmx.driver")  # the driver's records, whoever writes them
 
 #: How long ``Reserve`` may wait for a reservation someone else holds before the card counts as in use, s.
 RESERVE_WAIT_S = 1.0
-#: Extra time allowed for the reclaim's 0 V write, s.
-ZERO_WRITE_TIMEOUT_S = 3.0
-_RESOURCE_RESERVED = -50103
 
 
 def session_names(device: str, owner_id: str) -> tuple[str, str]:
@@ -58,15 +41,72 @@ def reservation_id(device: str) -> str:
     return f"daqctl {device}"
 
 
+class ServerSessions(Protocol):
+    """What claiming a card on a device server asks of the link to it."""
+
+    #: The imported ``nidaqmx`` package.
+    nidaqmx: Any
+    #: ``host:port`` of the device server.
+    address: str | None
+
+    def calls(self, what: str) -> AbstractContextManager[None]:
+        """Translate what ``nidaqmx``/``grpc`` raise inside the block."""
+        ...
+
+    def attach(self, name: str) -> Any:
+        """The existing session ``name``, or ``None``."""
+        ...
+
+    def new_session(self, name: str) -> Any:
+        """A new, empty session ``name``."""
+        ...
+
+    def session_utilities(self) -> Any:
+        """NI's ``SessionUtilities`` stub (reservations)."""
+        ...
+
+    def is_lost(self, e: Exception) -> bool:
+        """Whether ``e`` says the link is gone."""
+        ...
+
+
 class NidaqmxOwnership:
-    """The ownership steps of one :class:`NidaqmxDriver` (its ``owner``, lock and reservation stay on it).
+    """The ownership of one card by one driver: its lock here, and on a device server its claim there.
 
     Args:
-        driver: The driver whose link, sessions and error translation these steps use.
+        device: The DAQmx device name (``Dev1``).
+        device_key: The card's key whatever the link (:func:`~daqctl.drivers.card_state.card_key`).
+        capabilities: The card's channels and range (the owner record takes its first channel).
+        program: Who opens the card, for the owner record.
+        rig_name: The rig's name, for the owner record.
+        take_over: Reclaim the card from an owner that cannot be proven gone (logged).
+        owner_journal: Where a long-lived owner keeps its owner id across crashes.
+        lock_directory: The per-card lock files (default :func:`daqctl.drivers.ownership.lock_dir`).
     """
 
-    def __init__(self, driver: NidaqmxDriver) -> None:
-        self._d = driver
+    def __init__(
+        self,
+        device: str,
+        device_key: str,
+        capabilities: Capabilities,
+        *,
+        program: str,
+        rig_name: str,
+        take_over: bool,
+        owner_journal: OwnerJournal | None,
+        lock_directory: Path | None,
+    ) -> None:
+        self.device = device
+        self.device_key = device_key
+        self._caps = capabilities
+        self.program = program
+        self.rig_name = rig_name
+        self.take_over = take_over
+        self.owner_journal = owner_journal
+        self.lock_directory = lock_directory
+        #: NI's reservation is held on the server for the current owner.
+        self.reserved = False
+        self._record_task: Any = None
 
     # ---- this machine ----------------------------------------------------------------------
 
@@ -77,16 +117,15 @@ class NidaqmxOwnership:
             CardInUse: another live process on this machine holds the card, by whatever link.
             DaqError: the lock directory cannot be used (``daq.lock``).
         """
-        d = self._d
-        owner = Owner.new(program=d.program, rig=d.rig_name)
-        lock = DeviceLock(d.device_key, d.lock_directory)
+        owner = Owner.new(program=self.program, rig=self.rig_name)
+        lock = DeviceLock(self.device_key, self.lock_directory)
         try:
             lock.acquire(owner)
         except CardInUse as e:
-            raise CardInUse(f"card {d.daq.device} is {e.message}", code=e.code) from None
+            raise CardInUse(f"card {self.device} is {e.message}", code=e.code) from None
         return owner, lock
 
-    def check_local_reservation(self) -> None:
+    def check_local_reservation(self, zero: ZeroOutput, nidaqmx: Any) -> None:
         """Local library: refuse the card when another program's NI-DAQmx task holds its channels.
 
         Reserving the zero task (every AO channel of the card), then writing 0 V through it,
@@ -97,41 +136,33 @@ class NidaqmxOwnership:
         Raises:
             CardInUse: DAQmx -50103, the channels are reserved by another task; nothing was written.
         """
-        d = self._d
-        task = d._zero_task
-        nidaqmx = d._nidaqmx
         try:
-            task.control(nidaqmx.constants.TaskMode.TASK_RESERVE)
-            d._zero_writer.write_one_sample(np.zeros(len(d._caps.channels)), timeout=ZERO_WRITE_TIMEOUT_S)
+            zero.task.control(nidaqmx.constants.TaskMode.TASK_RESERVE)
+            zero.write(ZERO_WRITE_TIMEOUT_S)
         except nidaqmx.errors.DaqError as e:
-            if int(e.error_code) != _RESOURCE_RESERVED:
+            if int(e.error_code) != RESOURCE_RESERVED:
                 raise
             raise CardInUse(
-                f"card {d.daq.device} is in use by another NI-DAQmx task on this PC (another program, or a "
-                f"test panel in NI MAX) holding its channels (DAQmx error {_RESOURCE_RESERVED}); stop it first. "
+                f"card {self.device} is in use by another NI-DAQmx task on this PC (another program, or a "
+                f"test panel in NI MAX) holding its channels (DAQmx error {RESOURCE_RESERVED}); stop it first. "
                 "Nothing was written",
                 code="daq.in_use",
-                daqmx_code=_RESOURCE_RESERVED,
+                daqmx_code=RESOURCE_RESERVED,
             ) from None
-        task.control(nidaqmx.constants.TaskMode.TASK_UNRESERVE)
+        zero.task.control(nidaqmx.constants.TaskMode.TASK_UNRESERVE)
 
     # ---- the device server ------------------------------------------------------------------
 
-    def _session_utilities(self) -> Any:
-        stubs = importlib.import_module("session_pb2_grpc")
-        return stubs.SessionUtilitiesStub(self._d._grpc_channel)
-
-    def read_record(self) -> tuple[Any, Owner | None]:
+    def read_record(self, link: ServerSessions) -> tuple[Any, Owner | None]:
         """The owner record session (attached, not ours) and the owner it names."""
-        d = self._d
-        task = d._attach(record_session(d.daq.device))
+        task = link.attach(record_session(self.device))
         if task is None:
             return None, None
         names = task.ao_channels.channel_names
         text = task.ao_channels[names[0]].description if names else ""
         return task, Owner.from_json(text)
 
-    def claim_on_server(self, owner: Owner, lock: DeviceLock) -> None:
+    def claim_on_server(self, link: ServerSessions, owner: Owner, lock: DeviceLock) -> None:
         """Reserve the card on the device server for ``owner`` and write its record.
 
         Provably gone owners, whose sessions are reclaimed first: the one the lock file named
@@ -141,55 +172,57 @@ class NidaqmxOwnership:
         Raises:
             CardInUse: a live (or not provably gone) owner holds it and ``take_over`` is off.
         """
-        d = self._d
         gone = [o.id for o in (lock.previous,) if o is not None]
-        if d.owner_journal is not None:
-            # Under the card's key; and under the key of this link that daqctl used before keys were
-            # per card (``grpc HOST:PORT Dev1``), so a service upgraded after a crash still knows its own.
-            legacy = f"grpc {d.grpc_address} {d.daq.device}"
-            for key in (d.device_key, legacy):
-                journal = d.owner_journal.nidaqmx_owner(key)
-                if journal is not None:
-                    gone.append(journal)
-        with d._daqmx("claiming the card"):
-            self._claim_card(owner, gone)
-        if d.owner_journal is not None:
-            d.owner_journal.set_nidaqmx_owner(d.device_key, owner.id)
-            if d.owner_journal.nidaqmx_owner(legacy) is not None:
-                d.owner_journal.set_nidaqmx_owner(legacy, None)  # reclaimed: the card's key speaks for it now
-        with d._daqmx("writing the owner record"):
-            self._write_record(owner)
+        journal = self.owner_journal
+        # Under the card's key; and under the key of this link that daqctl used before keys were
+        # per card (``grpc HOST:PORT Dev1``), so a service upgraded after a crash still knows its own.
+        legacy = f"grpc {link.address} {self.device}"
+        if journal is not None:
+            for key in (self.device_key, legacy):
+                known = journal.nidaqmx_owner(key)
+                if known is not None:
+                    gone.append(known)
+        with link.calls("claiming the card"):
+            self._claim_card(link, owner, gone)
+        if journal is not None:
+            journal.set_nidaqmx_owner(self.device_key, owner.id)
+            if journal.nidaqmx_owner(legacy) is not None:
+                journal.set_nidaqmx_owner(legacy, None)  # reclaimed: the card's key speaks for it now
+        with link.calls("writing the owner record"):
+            self._write_record(link, owner)
 
-    def _claim_card(self, owner: Owner, gone: list[str]) -> None:
-        d = self._d
-        pb = importlib.import_module("session_pb2")
-        utilities = self._session_utilities()
-        rid = reservation_id(d.daq.device)
+    def _claim_card(self, link: ServerSessions, owner: Owner, gone: list[str]) -> None:
         for old in dict.fromkeys(gone):
             if old != owner.id:
-                self._reclaim(old, why="its owner is gone")
-        record_task, holder = self.read_record()
+                self._reclaim(link, old, why="its owner is gone")
+        record_task, holder = self.read_record(link)
         if holder is not None and holder.id != owner.id:
-            if not d.take_over:
+            if not self.take_over:
                 raise CardInUse(
-                    f"card {d.daq.device} is in use by {holder.describe()} (owner {holder.id!r} on "
-                    f"{d.grpc_address}); stop it, or pass --take-over if it is gone",
+                    f"card {self.device} is in use by {holder.describe()} (owner {holder.id!r} on "
+                    f"{link.address}); stop it, or pass --take-over if it is gone",
                     code="daq.in_use",
                 )
             log.warning(
                 "taking over card %s on %s from %s (--take-over): its generation is aborted and its sessions cleared",
-                d.daq.device,
-                d.grpc_address,
+                self.device,
+                link.address,
                 holder.describe(),
                 extra={"event": "daq.take_over", "previous_owner": holder.id},
             )
-            self._reclaim(holder.id, why="--take-over")
+            self._reclaim(link, holder.id, why="--take-over")
         elif record_task is not None and holder is None:
-            log.warning("clearing an unreadable owner record of %s", d.daq.device)
+            log.warning("clearing an unreadable owner record of %s", self.device)
             with contextlib.suppress(Exception):
                 record_task.close()
+        self.reserved = self._reserve(link, owner)
+
+    def _reserve(self, link: ServerSessions, owner: Owner) -> bool:
+        """NI's reservation for ``owner``: ``True`` when held, ``False`` on a server that has none."""
+        pb = importlib.import_module("session_pb2")
+        rid = reservation_id(self.device)
         try:
-            utilities.Reserve(
+            link.session_utilities().Reserve(
                 pb.ReserveRequest(reservation_id=rid, client_id=owner.id),
                 timeout=RESERVE_WAIT_S,
             )
@@ -199,32 +232,29 @@ class NidaqmxOwnership:
             if code == grpc.StatusCode.UNIMPLEMENTED:
                 log.warning(
                     "%s has no SessionUtilities reservations: ownership rests on the session names alone",
-                    d.grpc_address,
+                    link.address,
                 )
-                return
+                return False
             if code == grpc.StatusCode.DEADLINE_EXCEEDED:
                 raise CardInUse(
-                    f"card {d.daq.device} is in use by another client: it holds NI reservation {rid!r} on "
-                    f"{d.grpc_address} and left no daqctl owner record",
+                    f"card {self.device} is in use by another client: it holds NI reservation {rid!r} on "
+                    f"{link.address} and left no daqctl owner record",
                     code="daq.in_use",
                 ) from None
             raise
-        d._reserved = True
+        return True
 
-    def _reclaim(self, old: str, *, why: str) -> None:
+    def _reclaim(self, link: ServerSessions, old: str, *, why: str) -> None:
         """Clear ``old``'s sessions (its task first, then 0 V through its zero session) and its reservation."""
-        d = self._d
         pb = importlib.import_module("session_pb2")
-        ao_name, zero_name = session_names(d.daq.device, old)
-        ao = d._attach(ao_name)
-        zero = d._attach(zero_name)
-        if ao is None and zero is None:
-            found = False
-        else:
-            found = True
+        ao_name, zero_name = session_names(self.device, old)
+        ao = link.attach(ao_name)
+        zero = link.attach(zero_name)
+        found = ao is not None or zero is not None
+        if found:
             log.warning(
                 "reclaiming card %s from %s (%s): clearing its task, writing 0 V through its zero session",
-                d.daq.device,
+                self.device,
                 old,
                 why,
                 extra={"event": "daq.reclaim", "previous_owner": old},
@@ -232,58 +262,70 @@ class NidaqmxOwnership:
         if ao is not None:
             ao.close()  # ClearTask: aborts it and releases the channels; the card holds its last value
         if zero is not None:
-            writer = d._nidaqmx.stream_writers.AnalogMultiChannelWriter(zero.out_stream, auto_start=True)
-            writer.verify_array_shape = False
-            n = len(zero.ao_channels.channel_names)
-            writer.write_one_sample(np.zeros(n), timeout=ZERO_WRITE_TIMEOUT_S)
+            ZeroOutput(zero, link.nidaqmx, len(zero.ao_channels.channel_names)).write(ZERO_WRITE_TIMEOUT_S)
             zero.close()
-        record_task, holder = self.read_record()
+        record_task, holder = self.read_record(link)
         if record_task is not None and holder is not None and holder.id == old:
             record_task.close()
-        released = self._session_utilities().Unreserve(
-            pb.UnreserveRequest(reservation_id=reservation_id(d.daq.device), client_id=old)
+        released = link.session_utilities().Unreserve(
+            pb.UnreserveRequest(reservation_id=reservation_id(self.device), client_id=old)
         )
         if found or released.is_unreserved:
-            log.info("card %s reclaimed from %s", d.daq.device, old)
+            log.info("card %s reclaimed from %s", self.device, old)
 
-    def _write_record(self, owner: Owner) -> None:
+    def _write_record(self, link: ServerSessions, owner: Owner) -> None:
         """The well-known session that tells other clients who owns the card."""
-        d = self._d
-        name = record_session(d.daq.device)
-        task = d._nidaqmx.Task(name, grpc_options=d._grpc_options(name, "INITIALIZE_SERVER_SESSION"))
-        d._record_task = task
+        task = link.new_session(record_session(self.device))
+        self._record_task = task
         chan = task.ao_channels.add_ao_voltage_chan(
-            f"{d.daq.device}/{d._caps.channels[0]}", min_val=d._caps.min_v, max_val=d._caps.max_v
+            f"{self.device}/{self._caps.channels[0]}", min_val=self._caps.min_v, max_val=self._caps.max_v
         )
         chan.description = owner.to_json()
 
-    def owns_card(self) -> bool:
-        """Whether the server still grants the driver the card's reservation (``True`` locally)."""
-        d = self._d
-        if d.link is None or not d._reserved or d.owner is None:
-            return d.link is None or d.owner is not None
+    def owns_card(self, link: ServerSessions, owner: Owner | None) -> bool:
+        """Whether the server still grants ``owner`` the card's reservation."""
+        if not self.reserved or owner is None:
+            return owner is not None
         pb = importlib.import_module("session_pb2")
-        with d._daqmx("asking whether the card is still reserved"):
-            answer = self._session_utilities().IsReservedByClient(
-                pb.IsReservedByClientRequest(reservation_id=reservation_id(d.daq.device), client_id=d.owner.id)
+        with link.calls("asking whether the card is still reserved"):
+            answer = link.session_utilities().IsReservedByClient(
+                pb.IsReservedByClientRequest(reservation_id=reservation_id(self.device), client_id=owner.id)
             )
         return bool(answer.is_reserved)
 
-    def unreserve(self, link_ok: bool) -> bool:
+    def give_back(self, link: ServerSessions, owner: Owner | None, link_ok: bool) -> bool:
+        """Clear the owner record and give back NI's reservation; ``True`` when nothing was left behind.
+
+        ``link_ok``: the link still answered the driver's last clean-up call (when it did not,
+        nothing is tried: each call would only wait out its deadline).
+        """
+        record, self._record_task = self._record_task, None
+        left_behind = False
+        if record is not None:
+            if not link_ok:
+                left_behind = True
+            else:
+                try:
+                    record.close()  # ClearTask
+                except Exception as e:
+                    left_behind = True
+                    link_ok = not link.is_lost(e)
+        return self._unreserve(link, owner, link_ok) and not left_behind
+
+    def _unreserve(self, link: ServerSessions, owner: Owner | None, link_ok: bool) -> bool:
         """Give back NI's reservation, and forget the journal's owner id; ``True`` when nothing was left behind."""
-        d = self._d
-        if not d._reserved or d.owner is None:
+        if not self.reserved or owner is None:
             return True
-        d._reserved = False
+        self.reserved = False
         try:
             if not link_ok:
                 raise ConnectionError("the link is down")
             pb = importlib.import_module("session_pb2")
-            self._session_utilities().Unreserve(
-                pb.UnreserveRequest(reservation_id=reservation_id(d.daq.device), client_id=d.owner.id)
+            link.session_utilities().Unreserve(
+                pb.UnreserveRequest(reservation_id=reservation_id(self.device), client_id=owner.id)
             )
-            if d.owner_journal is not None:
-                d.owner_journal.set_nidaqmx_owner(d.device_key, None)
+            if self.owner_journal is not None:
+                self.owner_journal.set_nidaqmx_owner(self.device_key, None)
         except Exception:
             log.debug("could not release the reservation", exc_info=True)
             return False

@@ -3,7 +3,7 @@
 Kept out of :class:`~daqctl.drivers.nidaqmx.driver.NidaqmxDriver` (which owns and drives a
 card): a probe owns nothing and writes nothing, so it may run while another owner holds the
 card. It reaches NI-DAQmx through the same link as the driver would (local C library, or a
-gRPC device server), with the driver's error translation: a never-opened driver is its helper.
+gRPC device server), chosen the same way, with the same error translation.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import importlib.metadata
 from dataclasses import dataclass
 from typing import Any
 
-from daqctl.drivers.nidaqmx.driver import NidaqmxDriver, _import_nidaqmx
+from daqctl.drivers.nidaqmx._links import choose_link, import_nidaqmx
 from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
 from daqctl.errors import DaqError
 from daqctl.rig.config import DaqConfig
@@ -41,7 +41,7 @@ def nidaqmx_version() -> str:
     Raises:
         DaqError: ``nidaqmx`` is not installed (``daq.no_nidaqmx``).
     """
-    _import_nidaqmx()
+    import_nidaqmx()
     return importlib.metadata.version("nidaqmx")
 
 
@@ -57,36 +57,37 @@ class Probe:
     def __init__(
         self, grpc_address: str | None = None, *, link: GrpcLink | None = None, connect_timeout_s: float = 5.0
     ) -> None:
-        self._helper = NidaqmxDriver(
-            DaqConfig(), grpc_address=grpc_address, link=link, exit_handlers=False, connect_timeout_s=connect_timeout_s
-        )
-        self._helper._nidaqmx = _import_nidaqmx()
-        self.grpc_address = self._helper.grpc_address
+        if link is None and grpc_address is not None:
+            link = GrpcLink(grpc_address, connect_timeout_s=connect_timeout_s)
+        # Messages name the default device, as the driver's would before a rig names one.
+        self._link = choose_link(DaqConfig().device, link)
+        self._link.load()
+        self.grpc_address = self._link.address
         self._system: Any = None
 
     def connect(self) -> SystemProbe:
         """Reach the C library or the gRPC server and list the devices."""
-        h = self._helper
-        nidaqmx = h._nidaqmx
-        if h.link is not None and h._grpc_channel is None:
-            h._grpc_channel, _ = h.link.connect()
-        with h._daqmx("asking NI-DAQmx for its version"):
-            self._system = nidaqmx.system.System(grpc_options=h._grpc_options(""))
+        link = self._link
+        nidaqmx = link.nidaqmx
+        if link.grpc is not None and link.channel is None:
+            link.connect()
+        with link.calls("asking NI-DAQmx for its version"):
+            self._system = nidaqmx.system.System(grpc_options=link.options(""))
             v = self._system.driver_version
             version = f"{v.major_version}.{v.minor_version}.{v.update_version}"
-        with h._daqmx("listing the devices"):
+        with link.calls("listing the devices"):
             devices = tuple(self._system.devices.device_names)
         return SystemProbe(version, devices)
 
     def device(self, name: str) -> DeviceProbe:
         """Product type (and whether it is simulated) of device ``name``."""
-        h = self._helper
-        with h._daqmx(f"reading the product type of {name}"):
-            dev = h._nidaqmx.system.Device(name, grpc_options=h._grpc_options(""))
+        link = self._link
+        with link.calls(f"reading the product type of {name}"):
+            dev = link.nidaqmx.system.Device(name, grpc_options=link.options(""))
             product = str(dev.product_type)
         simulated: bool | None
         try:
-            with h._daqmx(f"asking whether {name} is simulated"):
+            with link.calls(f"asking whether {name} is simulated"):
                 simulated = bool(dev.is_simulated)
         except DaqError:
             simulated = None
@@ -94,6 +95,4 @@ class Probe:
 
     def close(self) -> None:
         """Close the gRPC channel, if any."""
-        channel, self._helper._grpc_channel = self._helper._grpc_channel, None
-        if channel is not None:
-            channel.close()
+        self._link.close()
