@@ -3,9 +3,10 @@
 One finite, hardware-timed AO task over the rig's channels (regeneration off; long sequences
 streamed in chunks), a second task over every AO channel that writes 0 V on every exit path,
 and the card's own count of samples generated as the only proof that a generation finished.
-Who may touch the card is :mod:`daqctl.drivers.nidaqmx.ownership`'s. Why each of these, and
-the card's quirks it works around (even sample totals, gRPC's 4 MiB messages, coerced rates):
-docs/ni-driver.md, "How a sequence is played".
+Who may touch the card is :mod:`daqctl.drivers.nidaqmx.ownership`'s; how the card is reached
+(local library or device server) is the link's, chosen once. Why each of these, and the card's
+quirks (even sample totals, gRPC's 4 MiB messages, coerced rates): docs/ni-driver.md, "How a
+sequence is played"; how the driver is made: docs/internals/drivers.md.
 """
 
 from __future__ import annotations
@@ -306,7 +307,8 @@ class NidaqmxDriver(AnalogOutputBase):
         if self._nidaqmx is None or self.owner is None:
             raise DaqError(f"{self.daq.device} is not open: nothing was written", code="daq.state")
         with self._daqmx("writing 0 V"), self._daqmx_link.short_calls():
-            zero = self._zero if self._zero is not None else self._open_zero_task()  # the same link, or none
+            # Reopened, if need be, through the same link: a closed one refuses.
+            zero = self._zero if self._zero is not None else self._open_zero_task()
             zero.write_over(self._timed.task, WRITE_MARGIN_S)  # releases the main task's channels if it holds them
 
 
