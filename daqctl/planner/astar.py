@@ -1,24 +1,9 @@
 """Grid A* over displacement steps ([DAA2x2] §4.2), compiled by numba.
 
-The search runs on states ``(node, side_x, side_y)``: besides where the object is, it
-tracks which side of its stroke the MPMs rest on along each axis, because a step against
-that side first repositions every MPM (one return-current pulse each, [DAA2x2] Fig. 7): a
-reversal costs nearly a whole step more, and the search must see it to minimise energy.
-
-* Moves: the four axial steps only (±x, ±y), one grid spacing each.
-* Costs: integers (exact ties): ``primary · M + secondary`` per move, e.g. energy in
-  10 µA²·s then step count, per direction and per side the MPMs rest on along the other
-  axis (a step's current depends on that wall, see :mod:`daqctl.planner.inverse`); a
-  repositioning adds its own cost.
-* Several goals (the grid nodes around an off-grid target), each with a terminal cost per
-  side state (its correction steps): a goal state's total goes on the heap as a "sink"
-  entry, and the search ends when the cheapest entry is a sink.
-* Heuristic: per goal, the exact obstacle-free cost of its Δi, Δj moves plus its cheapest
-  terminal cost; the minimum over goals. Admissible and consistent, so no state is expanded
-  twice. Ties in f go to the smaller h (the deeper state), so on open ground the search runs
-  straight to the goal instead of flooding the rectangle of equal-cost paths.
-* Blocking is given per *edge* (the move between two nodes), computed against the inflated
-  obstacles along the whole move, not only at the landing node.
+States ``(node, side_x, side_y)``: where the object is and which side of its stroke the MPMs
+rest on per axis (a reversal repositions them, and costs). Integer costs, several goals with
+terminal costs, a consistent heuristic, blocking per move; the design is described in
+docs/internals/planner.md.
 """
 
 from __future__ import annotations
@@ -147,6 +132,65 @@ def _blocked(i: int, j: int, d: int, nx: int, ny: int, block_h: U8, block_v: U8)
 
 
 @njit(cache=True)
+def _dominance_slack(cost: I64, reposition: I64, terminal: I64) -> int:
+    """How much dearer than another state of its node a state may be and still lie on a cheapest
+    path; -1: no pruning.
+
+    When a move costs the same on both walls, two states of one node differ in what follows by at
+    most one repositioning per axis and the spread of a goal's terminal costs, so a state dearer
+    than another of its node by more than that is never on a cheaper path. Without that equality,
+    or with a goal that some side states may not end at, nothing is pruned.
+    """
+    prune = True
+    for d in range(4):
+        prune = prune and cost[d, 0] == cost[d, 1]
+    spread = 0
+    for k in range(terminal.shape[0]):
+        lo = terminal[k, 0]
+        hi = terminal[k, 0]
+        for s in range(4):
+            lo = min(lo, terminal[k, s])
+            hi = max(hi, terminal[k, s])
+        if lo < 0 <= hi:
+            prune = False
+        spread = max(spread, hi - lo)
+    return max(reposition[0], reposition[1]) + max(reposition[2], reposition[3]) + spread if prune else -1
+
+
+@njit(cache=True)
+def _goal_minima(terminal: I64) -> I64:
+    """Each goal's cheapest terminal cost over the side states it may end in (0 if none)."""
+    goal_min = np.empty(terminal.shape[0], dtype=np.int64)
+    for k in range(terminal.shape[0]):
+        m = -1
+        for s in range(4):
+            t = terminal[k, s]
+            if t >= 0 and (m < 0 or t < m):
+                m = t
+        goal_min[k] = m if m >= 0 else 0
+    return goal_min
+
+
+@njit(cache=True)
+def _walk_back(rec: I64, found: int, s0: int) -> I64:
+    """The moves from state ``s0`` to the goal state ``found``, by the parent links in ``rec``."""
+    n = 0
+    s = found
+    while s != s0:
+        n += 1
+        s = int((rec[s // 4, 4 + s % 4] & ~CLOSED) // 4)
+    moves = np.empty(n, dtype=np.int64)
+    s = found
+    idx = n - 1
+    while s != s0:
+        link = rec[s // 4, 4 + s % 4] & ~CLOSED
+        moves[idx] = link % 4
+        s = int(link // 4)
+        idx -= 1
+    return moves
+
+
+@njit(cache=True)
 def astar_grid(
     nx: int,
     ny: int,
@@ -184,35 +228,11 @@ def astar_grid(
     # One 64-byte row per node, so a neighbour costs one cache miss: the g of each side state
     # (-1: not reached) and the parent link of each (parent*4 + move, CLOSED or-ed in once expanded).
     rec = np.full((nx * ny, 8), -1, dtype=np.int64)
-    goal_min = np.empty(goals.shape[0], dtype=np.int64)
     cmin = np.empty(4, dtype=np.int64)
     for d in range(4):
         cmin[d] = min(cost[d, 0], cost[d, 1])
-    # Dominance: when a move costs the same on both walls, two states of one node differ in what
-    # follows by at most one repositioning per axis and the spread of a goal's terminal costs, so a
-    # state dearer than another of its node by more than that is never on a cheaper path. Without
-    # that equality, or with a goal that some side states may not end at, nothing is pruned.
-    prune = True
-    for d in range(4):
-        prune = prune and cost[d, 0] == cost[d, 1]
-    spread = 0
-    for k in range(goals.shape[0]):
-        lo = terminal[k, 0]
-        hi = terminal[k, 0]
-        for s in range(4):
-            lo = min(lo, terminal[k, s])
-            hi = max(hi, terminal[k, s])
-        if lo < 0 <= hi:
-            prune = False
-        spread = max(spread, hi - lo)
-    slack = max(reposition[0], reposition[1]) + max(reposition[2], reposition[3]) + spread if prune else -1
-    for k in range(goals.shape[0]):
-        m = -1
-        for s in range(4):
-            t = terminal[k, s]
-            if t >= 0 and (m < 0 or t < m):
-                m = t
-        goal_min[k] = m if m >= 0 else 0
+    slack = _dominance_slack(cost, reposition, terminal)
+    goal_min = _goal_minima(terminal)
     heap = np.empty((1 << 16, 3), dtype=np.int64)
     node0 = start_j * nx + start_i
     s0 = node0 * 4 + start_side
@@ -270,19 +290,6 @@ def astar_grid(
                 size = _push(heap, size, ng + h, h, nn * 4 + nside)
     if found < 0:
         return np.zeros(0, dtype=np.int64), -1, expanded
-    # walk back from the goal state
-    n = 0
-    s = found
-    while s != s0:
-        n += 1
-        s = int((rec[s // 4, 4 + s % 4] & ~CLOSED) // 4)
-    moves = np.empty(n, dtype=np.int64)
-    s = found
-    idx = n - 1
-    while s != s0:
-        link = rec[s // 4, 4 + s % 4] & ~CLOSED
-        moves[idx] = link % 4
-        s = int(link // 4)
-        idx -= 1
+    moves = _walk_back(rec, found, s0)
     fnode = found // 4
     return moves, _goal_at(fnode % nx, fnode // nx, goals), expanded
