@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 from api.settings import ServiceSettings
 from daqctl.backends import build_controller
-from daqctl.rig.config import load_rig
-from daqctl.sequences.document import parse_sequence
+from daqctl.rig import load_rig
+from daqctl.sequences import parse_sequence
 from daqctl.service.auth import TokenAuth, load_or_create_token
 from daqctl.service.events import EventBus
 from daqctl.service.journal import JOURNAL_FILE as JOURNAL_FILE  # the CLI's --state-dir reads it from here

@@ -46,7 +46,7 @@ from api.routers import (
 )
 from api.settings import ServiceSettings
 from daqctl.errors import DaqctlError
-from daqctl.rig.config import load_rig
+from daqctl.rig import load_rig
 from daqctl.service.logs import configure_logging
 
 log = logging.getLogger("daqctl.api")

@@ -21,7 +21,7 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
-from daqctl.drivers.nidaqmx.grpc_link import GrpcLink, GrpcTls
+from daqctl.drivers.nidaqmx import GrpcLink, GrpcTls
 from daqctl.errors import ConfigError
 from daqctl.service.auth import MIN_TOKEN_LENGTH
 from daqctl.service.logs import LogFormat

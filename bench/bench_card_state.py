@@ -20,9 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from daqctl.drivers.card_state import CardState
-from daqctl.rig.config import load_rig
+from daqctl.rig import load_rig
+from daqctl.safety import Interlocks
 from daqctl.safety.heat import CardHeatStore, encode
-from daqctl.safety.interlocks import Interlocks
 from daqctl.service.journal import Journal, JournalHeatStore
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from daqctl.rig.config import load_rig
-from daqctl.safety.interlocks import Interlocks
-from daqctl.sequences.compiler import compile_sequence
-from daqctl.sequences.document import parse_sequence, parse_sequence_json
+from daqctl.rig import load_rig
+from daqctl.safety import Interlocks
+from daqctl.sequences import compile_sequence, parse_sequence, parse_sequence_json
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -34,11 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from daqctl.drivers.base import Timing  # noqa: E402
-from daqctl.drivers.nidaqmx.driver import NidaqmxDriver  # noqa: E402
-from daqctl.drivers.nidaqmx.grpc_link import GrpcLink  # noqa: E402
+from daqctl.drivers.nidaqmx import GrpcLink, NidaqmxDriver  # noqa: E402
 from daqctl.drivers.ownership import CardInUse  # noqa: E402
 from daqctl.errors import DeviceLost  # noqa: E402
-from daqctl.rig.config import load_rig  # noqa: E402  -- after the path is set
+from daqctl.rig import load_rig  # noqa: E402  -- after the path is set
 from daqctl.sim_backend.grpc_server import start_server  # noqa: E402
 from tests.proxy import FreezingProxy  # noqa: E402
 

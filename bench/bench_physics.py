@@ -28,9 +28,12 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from daqctl.rig.config import Rig, load_rig  # noqa: E402
-from daqctl.sequences.compiler import CompiledSequence, compile_sequence  # noqa: E402
-from daqctl.sequences.document import parse_sequence  # noqa: E402
+from daqctl.rig import Rig, load_rig  # noqa: E402
+from daqctl.sequences import (  # noqa: E402
+    CompiledSequence,
+    compile_sequence,
+    parse_sequence,
+)
 from daqctl.sim_backend.physics import kernel  # noqa: E402
 from daqctl.sim_backend.physics.plant import ArrayPlant  # noqa: E402
 from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from daqctl.planner import Planner, Workspace, parse_step_table, parse_trajectory
 from daqctl.planner.astar import astar_grid
 from daqctl.planner.geometry import inflate
-from daqctl.rig.config import load_rig
+from daqctl.rig import load_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 STEP_UM = 120.0

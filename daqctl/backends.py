@@ -12,12 +12,12 @@ import math
 from collections.abc import Callable
 from typing import Any, Literal
 
-from daqctl.control.controller import PlateReporter, RigController
+from daqctl.control import PlateReporter, RigController
 from daqctl.drivers.card_state import CardState
-from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
+from daqctl.drivers.nidaqmx import GrpcLink
 from daqctl.drivers.ownership import OwnerJournal
 from daqctl.errors import ConfigError
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 
 Backend = Literal["sim", "nidaqmx"]
 
@@ -93,7 +93,7 @@ def build_nidaqmx(
             ``$DAQCTL_WATCHDOG``, else ``spawn``.
     """
     try:
-        from daqctl.drivers.nidaqmx.driver import NidaqmxDriver
+        from daqctl.drivers.nidaqmx import NidaqmxDriver
     except ImportError as e:
         raise ConfigError(f"the nidaqmx backend is not available: {e}", code="config.backend") from None
     if link is None and grpc is not None:

@@ -41,7 +41,7 @@ from daqctl.errors import (
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan
 from daqctl.planner.trajectory import Trajectory
-from daqctl.sequences.document import Sequence
+from daqctl.sequences import Sequence
 from daqctl.service.models import (
     TERMINAL_STATES,
     EStopResult,

@@ -30,8 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from daqctl.rig.config import Rig, load_rig  # noqa: E402
-from daqctl.rig.physics import ContactFriction, FrictionConfig, StribeckConfig  # noqa: E402
+from daqctl.rig import ContactFriction, FrictionConfig, Rig, StribeckConfig, load_rig  # noqa: E402  # noqa: E402
 from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402
 from daqctl.terminal import cli_display  # noqa: E402
 

@@ -33,9 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from daqctl.drivers.base import Timing  # noqa: E402
-from daqctl.rig.config import Rig, load_rig  # noqa: E402
-from daqctl.sequences.compiler import compile_sequence  # noqa: E402
-from daqctl.sequences.document import parse_sequence  # noqa: E402
+from daqctl.rig import Rig, load_rig  # noqa: E402
+from daqctl.sequences import compile_sequence, parse_sequence  # noqa: E402
 from daqctl.sim_backend.physics import ArrayPlant, attach_plant, plate_motion  # noqa: E402
 from daqctl.sim_backend.physics.kernel import solve_support  # noqa: E402
 from daqctl.sim_backend.physics.run import play_on_plant  # noqa: E402

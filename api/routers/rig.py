@@ -7,7 +7,7 @@ from fastapi import APIRouter
 from api.dependencies import SchedulerDep, ViewerDep
 from api.errors import ERROR_RESPONSES
 from daqctl.planner.geometry import rig_object_um, workspace_for
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.service.models import RigActuator, RigCoil, RigInfo
 
 router = APIRouter(tags=["rig"], responses=ERROR_RESPONSES)

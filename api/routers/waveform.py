@@ -6,7 +6,7 @@ from fastapi import APIRouter
 
 from api.dependencies import JsonBodyDep, PrincipalDep, SchedulerDep, json_body
 from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
-from daqctl.sequences.waveform import Waveform
+from daqctl.sequences import Waveform
 from daqctl.service.models import ErrorBody, JobRequest
 
 router = APIRouter(prefix="/sequences", tags=["sequences"], responses=ERROR_RESPONSES)

@@ -126,7 +126,7 @@ def read_document(path: Path, what: str) -> bytes:
 
 def grpc_link(args: argparse.Namespace) -> Any:
     """The ``--grpc`` link with its TLS files (``None`` for the local library)."""
-    from daqctl.drivers.nidaqmx.grpc_link import GrpcLink, GrpcTls
+    from daqctl.drivers.nidaqmx import GrpcLink, GrpcTls
 
     ca, cert, key = (getattr(args, k, None) for k in ("grpc_ca", "grpc_cert", "grpc_key"))
     if args.grpc is None:

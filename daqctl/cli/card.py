@@ -13,7 +13,7 @@ from typing import Any
 
 from daqctl.cli._common import add_command, backend_args, backend_kwargs, complete, grpc_link, rig_arg, tls_args
 from daqctl.errors import ConfigError
-from daqctl.rig.config import load_rig
+from daqctl.rig import load_rig
 
 
 def cmd_reset_estop(args: argparse.Namespace) -> int:

@@ -11,9 +11,9 @@ import sys
 from collections.abc import Callable
 from typing import TextIO
 
-from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
+from daqctl.drivers.nidaqmx import GrpcLink
 from daqctl.errors import DaqctlError
-from daqctl.rig.config import DaqConfig, Rig
+from daqctl.rig import DaqConfig, Rig
 
 _Say = Callable[[bool, str, str], None]
 

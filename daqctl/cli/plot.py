@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.sequences import CompiledSequence
 
 #: Above this many samples per channel the plot shows a min/max envelope per pixel column.
 MAX_POINTS = 20_000

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from daqctl.models import TrajectoryResult
 from daqctl.planner.models import Plan
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 
 
 def plot_plan(plan: Plan, rig: Rig, path: str | Path, *, result: TrajectoryResult | None = None) -> None:

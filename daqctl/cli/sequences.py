@@ -29,8 +29,8 @@ from daqctl.cli._common import (
 from daqctl.errors import ConfigError, DaqError, SequenceError
 from daqctl.jsonio import loads_strict
 from daqctl.models import SequenceSummary
-from daqctl.rig.config import Rig, load_rig
-from daqctl.sequences.document import Sequence, parse_sequence, parse_sequence_json, readable_items
+from daqctl.rig import Rig, load_rig
+from daqctl.sequences import Sequence, parse_sequence, parse_sequence_json, readable_items
 
 
 def _load_inputs(args: argparse.Namespace) -> tuple[Rig, Sequence]:
@@ -94,7 +94,7 @@ def _build(args: argparse.Namespace, rig: Rig, *, realtime: bool) -> Any:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Play a sequence and print its summary."""
-    from daqctl.control.controller import RigController
+    from daqctl.control import RigController
     from daqctl.terminal import SequenceWatch, cli_display
 
     rig = load_rig(args.rig)
@@ -134,7 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     """Compile and check a sequence without playing it."""
-    from daqctl.control.controller import RigController
+    from daqctl.control import RigController
 
     rig = load_rig(args.rig)
     # Validation needs no card: only the rig's limits and a clock starting cold.
@@ -153,7 +153,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     """Draw each coil's current waveform to a PNG."""
     from daqctl.cli.plot import plot_compiled
-    from daqctl.sequences.compiler import compile_sequence
+    from daqctl.sequences import compile_sequence
 
     rig, seq = _load_inputs(args)
     compiled = compile_sequence(rig, seq)

@@ -20,7 +20,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     from api.server import run
     from api.settings import ServiceSettings
-    from daqctl.rig.config import validation_problems
+    from daqctl.rig import validation_problems
 
     overrides: dict[str, Any] = {}
     keys = ("rig", "backend", "host", "port", "estop_port", "state_dir", "sim_speed", "grpc", "config", "log_format")

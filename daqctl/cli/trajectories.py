@@ -20,7 +20,7 @@ from daqctl.planner.models import Plan
 from daqctl.planner.plan import Planner
 from daqctl.planner.table import resolve_step_table
 from daqctl.planner.trajectory import Trajectory, parse_trajectory_json
-from daqctl.rig.config import Rig, load_rig
+from daqctl.rig import Rig, load_rig
 
 #: [DAA2x2] §5.4: RMSE of the rectangle's step types, 8 open-loop runs, 1 A holding.
 PAPER_RECTANGLE_RMSE_UM = 19.8
@@ -115,7 +115,7 @@ def _print_run(summary: SequenceSummary, out: Any) -> None:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """Plan a trajectory (print, --json, --plot); with --run, play it and report where the object went."""
-    from daqctl.control.controller import RigController
+    from daqctl.control import RigController
 
     rig, traj, planner = _load(args)
     summary: SequenceSummary | None = None
@@ -127,7 +127,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             )
         plan = planner.plan(traj)
         if plan.sequence is not None:
-            from daqctl.sequences.document import parse_sequence
+            from daqctl.sequences import parse_sequence
 
             # the interlocks' verdict on the plan, from a cold start; nothing is played
             cold = RigController(rig, ColdClock())  # type: ignore[arg-type]  # only clock_s() is used

@@ -15,8 +15,7 @@ from dataclasses import dataclass
 from daqctl.control._corners import CornerBook
 from daqctl.drivers.card_state import CardState
 from daqctl.errors import DaqctlError
-from daqctl.safety.heat import CardHeatStore, HeatStore
-from daqctl.safety.interlocks import Interlocks
+from daqctl.safety import CardHeatStore, HeatStore, Interlocks
 
 log = logging.getLogger(__name__)
 

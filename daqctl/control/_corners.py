@@ -9,8 +9,8 @@ from __future__ import annotations
 import logging
 
 from daqctl.drivers.base import AnalogOutput
-from daqctl.rig.config import TRACKED_CORNER_RE, UNKNOWN_SIDE, Rig, known_corner
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.rig import TRACKED_CORNER_RE, UNKNOWN_SIDE, Rig, known_corner
+from daqctl.sequences import CompiledSequence
 
 log = logging.getLogger(__name__)
 

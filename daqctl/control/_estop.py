@@ -18,7 +18,7 @@ from daqctl.control._card_keeper import CardKeeper
 from daqctl.control.player import Outputs, OutputState, StartGate, zero_outputs
 from daqctl.drivers.base import AnalogOutput
 from daqctl.errors import ConverterFault, DeviceLost, OutputsUnknown
-from daqctl.safety.interlocks import Interlocks
+from daqctl.safety import Interlocks
 
 log = logging.getLogger(__name__)
 

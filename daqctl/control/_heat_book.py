@@ -17,9 +17,9 @@ from typing import Any
 
 from daqctl.drivers.card_state import CardState
 from daqctl.errors import DaqctlError
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
+from daqctl.safety import HeatState, Interlocks
 from daqctl.safety.heat import HeatStore, at_budget, decode, device_shift, encode, stored_rig
-from daqctl.safety.interlocks import HeatState, Interlocks
 
 log = logging.getLogger(__name__)
 

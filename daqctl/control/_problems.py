@@ -12,9 +12,8 @@ import re
 from collections.abc import Callable
 
 from daqctl.errors import DaqctlError, InterlockTripped, Problem, SequenceError
-from daqctl.safety.interlocks import CheckedSequence, Interlocks
-from daqctl.sequences.compiler import compile_sequence
-from daqctl.sequences.document import AnyItem, Sequence, WaitItem
+from daqctl.safety import CheckedSequence, Interlocks
+from daqctl.sequences import AnyItem, Sequence, WaitItem, compile_sequence
 
 #: The time of a problem in the sequence, as the interlocks say it ("… 0.25 s into the sequence, in item 4").
 _SINCE_START = re.compile(r"\S+ s into the sequence, (in item \d+)")

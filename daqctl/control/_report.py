@@ -10,7 +10,7 @@ from typing import Any, Protocol
 
 from daqctl.control._corners import public
 from daqctl.models import PlateMotion, SequenceSummary
-from daqctl.safety.interlocks import CheckedSequence, Interlocks
+from daqctl.safety import CheckedSequence, Interlocks
 
 
 class Plant(Protocol):

@@ -17,9 +17,8 @@ from daqctl.control._dead_man import DeadManGuard
 from daqctl.control._heat_book import Clocks, HeatWriter
 from daqctl.control.player import OutputState, PlayResult, StartGate, play
 from daqctl.drivers.base import AnalogOutput
-from daqctl.safety.interlocks import CheckedSequence, HeatState, Interlocks
-from daqctl.sequences.compiler import CompiledSequence
-from daqctl.sequences.document import Sequence
+from daqctl.safety import CheckedSequence, HeatState, Interlocks
+from daqctl.sequences import CompiledSequence, Sequence
 
 #: Added to a sequence's duration for the heat bound saved before it plays: the longest the
 #: writes before its first sample may take (the bound is tightened once it starts), s.

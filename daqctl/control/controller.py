@@ -30,11 +30,9 @@ from daqctl.drivers.base import AnalogOutput
 from daqctl.drivers.card_state import CardState
 from daqctl.errors import DaqctlError
 from daqctl.models import SequenceSummary
-from daqctl.rig.config import Rig
-from daqctl.safety.heat import HeatStore
-from daqctl.safety.interlocks import CheckedSequence, Interlocks
-from daqctl.sequences.compiler import CompiledSequence, compile_sequence
-from daqctl.sequences.document import AnyItem, Sequence
+from daqctl.rig import Rig
+from daqctl.safety import CheckedSequence, HeatStore, Interlocks
+from daqctl.sequences import AnyItem, CompiledSequence, Sequence, compile_sequence
 
 __all__ = [
     "CARD_WRITE_TIMEOUT_S",

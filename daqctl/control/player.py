@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from daqctl.drivers.base import AnalogOutput, GenerationAborted, GenerationState, Timing
-from daqctl.safety.interlocks import CheckedSequence
+from daqctl.safety import CheckedSequence
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daqctl.errors import DaqctlError, DaqError
-from daqctl.rig.config import PCI6733_TIMEBASE_HZ
+from daqctl.rig import PCI6733_TIMEBASE_HZ
 
 log = logging.getLogger(__name__)
 

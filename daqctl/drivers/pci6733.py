@@ -8,7 +8,7 @@ count with an idle channel at 0 V (docs/ni-driver.md, "An even channel count").
 from __future__ import annotations
 
 from daqctl.drivers.base import Capabilities
-from daqctl.rig.config import DaqConfig
+from daqctl.rig import DaqConfig
 
 #: The card's analog outputs, in its own order.
 PCI6733_CHANNELS: tuple[str, ...] = tuple(f"ao{i}" for i in range(8))

@@ -9,10 +9,10 @@ is then accepted. The check is the interlocks' own, every time: this only waits.
 
 from __future__ import annotations
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import InterlockTripped
 from daqctl.models import SequenceSummary
-from daqctl.sequences.document import Sequence, parse_sequence
+from daqctl.sequences import Sequence, parse_sequence
 
 #: Interlock refusals that time at 0 V clears (I²t, duty); a current or pulse-width refusal never clears.
 THERMAL_CODE = "interlock.tripped"

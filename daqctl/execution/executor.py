@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import PlanningError, Problem
 from daqctl.execution.cooling import run_cooled
 from daqctl.execution.motion import weak_move_warning
@@ -24,8 +24,8 @@ from daqctl.planner.geometry import plate_start_um, workspace_for
 from daqctl.planner.models import Plan, PlannedStep
 from daqctl.planner.plan import Planner, compile_steps
 from daqctl.planner.trajectory import Trajectory
-from daqctl.rig.config import Rig, known_corner
-from daqctl.sequences.document import parse_sequence
+from daqctl.rig import Rig, known_corner
+from daqctl.sequences import parse_sequence
 
 Point = tuple[float, float]
 

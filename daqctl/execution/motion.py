@@ -14,7 +14,7 @@ import math
 
 from daqctl.planner.geometry import Workspace
 from daqctl.planner.table import StepTable
-from daqctl.sequences.document import Sequence, StepItem
+from daqctl.sequences import Sequence, StepItem
 
 #: Below this expected motion (µm) nothing is said: a step or two below the table's resolution.
 MIN_EXPECTED_UM = 20.0

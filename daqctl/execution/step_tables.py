@@ -18,11 +18,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import PlanningError
 from daqctl.execution.cooling import run_cooled
 from daqctl.planner.table import StepRow, StepTable, parse_step_table
-from daqctl.sequences.document import parse_sequence
+from daqctl.sequences import parse_sequence
 
 Progress = Callable[[int, int], None]
 

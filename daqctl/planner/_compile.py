@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from daqctl.planner.models import PlannedStep
 from daqctl.planner.table import StepTable
-from daqctl.sequences.document import parse_sequence
+from daqctl.sequences import parse_sequence
 
 #: The fields two steps share when they make one ``step`` item with a repeat.
 _SAME_STEP = ("axis", "direction", "driving_a", "holding_a")

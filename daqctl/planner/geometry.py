@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from daqctl.planner.trajectory import Obstacle
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 
 F64 = npt.NDArray[np.float64]
 Pt = tuple[float, float]

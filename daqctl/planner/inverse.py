@@ -25,8 +25,7 @@ from dataclasses import dataclass
 
 from daqctl.errors import PlanningError, Problem
 from daqctl.planner.table import MOTION_UM, StepRow, StepTable
-from daqctl.rig.config import Rig
-from daqctl.rig.planner import PlannerConfig
+from daqctl.rig import PlannerConfig, Rig
 
 DIRS: tuple[tuple[str, str], ...] = (("x", "+"), ("x", "-"), ("y", "+"), ("y", "-"))
 SIDES: tuple[str, str] = ("-", "+")

@@ -24,8 +24,7 @@ from daqctl.planner.inverse import StepModel, build_model
 from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.table import StepTable
 from daqctl.planner.trajectory import Trajectory
-from daqctl.rig.config import Rig
-from daqctl.rig.planner import PlannerConfig
+from daqctl.rig import PlannerConfig, Rig
 
 __all__ = ["HOME_CORNER", "Planner", "Sides", "compile_steps"]
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Literal
 
 from daqctl.errors import PlanningError, Problem
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 
 Direction = Literal["+", "-"]
 Axis = Literal["x", "y"]

@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from daqctl.errors import PlanningError, Problem
 from daqctl.jsonio import loads_strict
-from daqctl.rig.config import validation_problems
+from daqctl.rig import validation_problems
 
 #: Largest coordinate accepted, µm (10 m): a typo in units is caught here.
 MAX_UM = 1e7

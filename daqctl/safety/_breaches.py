@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from daqctl.errors import Problem
-from daqctl.rig.config import FLOW_THRESHOLD_A, Rig
+from daqctl.rig import FLOW_THRESHOLD_A, Rig
 from daqctl.safety._coil_scan import CoilScan
 from daqctl.safety._scan import NO_TRIP, TRIP_AT, TRIP_CURRENT, TRIP_DUTY, TRIP_I2T, TRIP_WIDTH, WIDTH_GAPS
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.sequences import CompiledSequence
 
 
 @dataclass(frozen=True)

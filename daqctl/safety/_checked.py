@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.sequences import CompiledSequence
 
 
 @dataclass(frozen=True)

@@ -11,10 +11,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from daqctl.rig.config import FLOW_THRESHOLD_A, CoilLimits, Rig
+from daqctl.rig import FLOW_THRESHOLD_A, CoilLimits, Rig
 from daqctl.safety._checked import ScanStart
 from daqctl.safety._scan import CoilBounds, CoilDrive, scan_coil
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.sequences import CompiledSequence
 
 
 class CoilScan(NamedTuple):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daqctl.rig.config import FLOW_THRESHOLD_A, Rig
+from daqctl.rig import FLOW_THRESHOLD_A, Rig
 from daqctl.safety._checked import CheckedSequence, ScanStart
 
 

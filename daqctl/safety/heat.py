@@ -27,7 +27,7 @@ from typing import Annotated, Any, Literal, Protocol
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from daqctl.drivers.card_state import CardState
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.safety.interlocks import CoilHeat, HeatState, PlayingHeat
 
 _Finite = Annotated[float, Field(allow_inf_nan=False)]

@@ -15,13 +15,13 @@ import math
 import threading
 
 from daqctl.errors import InterlockTripped, Problem
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.safety._breaches import commanded_currents, output_range, scan_breaches, unique
 from daqctl.safety._checked import CheckedSequence, ScanStart
 from daqctl.safety._coil_scan import scan
 from daqctl.safety._estop import EStopLatch
 from daqctl.safety._thermal import CoilHeat, HeatState, PlayingHeat, ThermalState, cool
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.sequences import CompiledSequence
 
 __all__ = ["CheckedSequence", "CoilHeat", "HeatState", "Interlocks", "PlayingHeat", "ScanStart", "cool"]
 

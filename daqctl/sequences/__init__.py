@@ -1,0 +1,70 @@
+"""Sequences: the JSON document of steps, pulses, ramps, waits and homing, and its compile to samples.
+
+The compile tracks the MPMs' corners, turns every item into segments of constant or linear
+current, and renders them as the card's 16-bit levels in bounded chunks; every buffer ends at
+0 V. How: docs/internals/sequences.md.
+
+The names load on first use (PEP 562): importing the package costs nothing until one is read.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from daqctl.sequences.compiler import CompiledSequence, compile_sequence
+    from daqctl.sequences.document import (
+        AnyItem,
+        HomeItem,
+        PulseItem,
+        RampItem,
+        Sequence,
+        StepItem,
+        WaitItem,
+        parse_sequence,
+        parse_sequence_json,
+        readable_items,
+    )
+    from daqctl.sequences.waveform import Waveform
+else:
+    import importlib
+    from typing import Any
+
+    _WHERE = {
+        "AnyItem": "document",
+        "HomeItem": "document",
+        "PulseItem": "document",
+        "RampItem": "document",
+        "Sequence": "document",
+        "StepItem": "document",
+        "WaitItem": "document",
+        "parse_sequence": "document",
+        "parse_sequence_json": "document",
+        "readable_items": "document",
+        "CompiledSequence": "compiler",
+        "compile_sequence": "compiler",
+        "Waveform": "waveform",
+    }
+
+    def __getattr__(name: str) -> Any:
+        module = _WHERE.get(name)
+        if module is None:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        return getattr(importlib.import_module(f"{__name__}.{module}"), name)
+
+
+__all__ = [
+    "AnyItem",
+    "CompiledSequence",
+    "HomeItem",
+    "PulseItem",
+    "RampItem",
+    "Sequence",
+    "StepItem",
+    "WaitItem",
+    "Waveform",
+    "compile_sequence",
+    "parse_sequence",
+    "parse_sequence_json",
+    "readable_items",
+]

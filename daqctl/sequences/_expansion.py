@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 from daqctl.errors import Problem
-from daqctl.rig.config import UNKNOWN_SIDE, Rig
+from daqctl.rig import UNKNOWN_SIDE, Rig
 from daqctl.sequences._segments import PULSE_KINDS, Block, Segment, SegmentKind, side
 from daqctl.sequences.document import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from daqctl.drivers.base import Volts
 from daqctl.errors import Problem
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.sequences._segments import Block, Segment
 from daqctl.sequences._wiring import channel_plan
 

@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal
 
-from daqctl.rig.config import UNKNOWN_SIDE
+from daqctl.rig import UNKNOWN_SIDE
 
 SegmentKind = Literal["driving", "return", "reposition", "home", "pulse", "ramp", "wait", "settle", "tail"]
 #: Kinds that count as one current pulse in the summary.

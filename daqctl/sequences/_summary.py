@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.sequences._plan import Quantiser, SegmentPlan
 from daqctl.sequences._segments import PULSE_KINDS, Block
 

@@ -7,7 +7,7 @@ converter's calibration turns the channel's current into volts (``V = (I - offse
 from __future__ import annotations
 
 from daqctl.errors import Problem
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.sequences._segments import Segment
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from daqctl.drivers.base import Volts
 from daqctl.errors import Problem, SequenceError
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.sequences._expansion import MAX_SEQUENCE_S, TAIL_SAMPLES, Expansion
 from daqctl.sequences._plan import PlanBuilder, Quantiser, SegmentPlan, ramp_volts
 from daqctl.sequences._render import Chunk, SampleRenderer

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 
 from daqctl.errors import SequenceError
 from daqctl.jsonio import loads_strict
-from daqctl.rig.config import Axis, Corner, validation_problems
+from daqctl.rig import Axis, Corner, validation_problems
 
 #: Longest wait or ramp one item may ask for (1 h): a typo like 6e6 ms is caught here.
 MAX_ITEM_MS = 3_600_000.0

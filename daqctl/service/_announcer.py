@@ -11,8 +11,7 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
-from daqctl.control.controller import RigController
-from daqctl.control.player import Outputs
+from daqctl.control import Outputs, RigController
 from daqctl.service.events import EventBus
 from daqctl.service.models import ErrorInfo, Job
 

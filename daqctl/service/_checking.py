@@ -10,10 +10,10 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import EStopLatched, InterlockTripped
 from daqctl.models import SequenceSummary
-from daqctl.sequences.waveform import Waveform
+from daqctl.sequences import Waveform
 from daqctl.service._announcer import Announcer
 from daqctl.service.checks import CheckLanes, Kind, Lane, Limits, Outcome, outcome_error, snapshot
 from daqctl.service.models import ErrorInfo

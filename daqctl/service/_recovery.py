@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.service.journal import Journal, Recovery
 
 log = logging.getLogger("daqctl.service")

@@ -16,10 +16,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import EStopLatched, InterlockTripped
 from daqctl.models import SequenceSummary
-from daqctl.sequences.document import parse_sequence
+from daqctl.sequences import parse_sequence
 from daqctl.service._announcer import Announcer
 from daqctl.service._limits import SchedulerLimits, SchedulerStats
 from daqctl.service._trajectory_jobs import TrajectoryJobs, is_trajectory_job

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.service.estop import EStopLatch
 from daqctl.service.events import EventBus
 from daqctl.service.journal import Journal

@@ -13,13 +13,13 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import PlanningError
 from daqctl.execution.executor import StepEvent
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.trajectory import Trajectory
-from daqctl.sequences.document import Sequence
+from daqctl.sequences import Sequence
 from daqctl.service._announcer import Announcer
 from daqctl.service.trajectories import TrajectoryService
 

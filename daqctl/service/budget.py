@@ -11,8 +11,8 @@ in one pass over its items.
 from __future__ import annotations
 
 from daqctl.errors import Problem
-from daqctl.rig.config import Rig
-from daqctl.sequences.document import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
+from daqctl.rig import Rig
+from daqctl.sequences import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
 from daqctl.service.errors import SequenceTooLarge
 
 

@@ -29,7 +29,7 @@ from typing import Any, Literal, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import (
     DaqctlError,
     EStopLatched,
@@ -40,8 +40,8 @@ from daqctl.errors import (
 )
 from daqctl.jsonio import loads_strict
 from daqctl.planner.trajectory import Trajectory
-from daqctl.rig.config import Rig, format_loc
-from daqctl.sequences.document import Sequence, readable_items
+from daqctl.rig import Rig, format_loc
+from daqctl.sequences import Sequence, readable_items
 from daqctl.service.budget import check_budget
 from daqctl.service.errors import NotReady, RequestInvalid, SequenceTooLarge, TooManyChecks
 from daqctl.service.models import JobRequest, SubmitRequest

@@ -19,7 +19,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from daqctl.control.controller import EStopOutcome, RigController
+from daqctl.control import EStopOutcome, RigController
 from daqctl.drivers.card_state import CardState
 from daqctl.service.journal import Journal
 from daqctl.service.models import ErrorInfo, EStopResult, Job

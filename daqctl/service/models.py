@@ -6,11 +6,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from daqctl.control.player import Outputs
+from daqctl.control import Outputs
 from daqctl.errors import DaqctlError
 from daqctl.models import Located, SequenceSummary
 from daqctl.planner.trajectory import Trajectory
-from daqctl.sequences.document import Sequence
+from daqctl.sequences import Sequence
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
 #: States a job never leaves.

@@ -14,14 +14,13 @@ import logging
 import time
 from typing import Any
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.drivers.card_state import CardState
 from daqctl.errors import DaqError
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.trajectory import Trajectory
-from daqctl.sequences.document import Sequence
-from daqctl.sequences.waveform import Waveform
+from daqctl.sequences import Sequence, Waveform
 from daqctl.service._announcer import Announcer
 from daqctl.service._cancel import JobCancel
 from daqctl.service._checking import BodyChecks

@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from daqctl.control.controller import RigController
+from daqctl.control import RigController
 from daqctl.errors import DaqctlError, PlanningError
 from daqctl.execution.executor import StepEvent, TrajectoryExecutor, known_position, sim_camera
 from daqctl.execution.motion import expected_motion_um, weak_move_warning
@@ -27,7 +27,7 @@ from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.plan import Planner
 from daqctl.planner.table import resolve_step_table
 from daqctl.planner.trajectory import Trajectory, parse_trajectory
-from daqctl.sequences.document import Sequence
+from daqctl.sequences import Sequence
 
 log = logging.getLogger("daqctl.service")
 

@@ -46,7 +46,7 @@ from daqctl.drivers.base import (
 )
 from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
-from daqctl.rig.config import coerced_rate_hz
+from daqctl.rig import coerced_rate_hz
 
 __all__ = ["Fault", "PlayedBlock", "SimDaq", "pci6733_capabilities"]
 

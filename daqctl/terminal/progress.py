@@ -19,11 +19,11 @@ from typing import TYPE_CHECKING, Protocol, Self
 
 from rich.progress import BarColumn, Progress, TaskID, TaskProgressColumn, TextColumn
 
-from daqctl.sequences.document import StepItem
+from daqctl.sequences import StepItem
 from daqctl.terminal.console import is_terminal, stderr_console
 
 if TYPE_CHECKING:
-    from daqctl.sequences.compiler import CompiledSequence
+    from daqctl.sequences import CompiledSequence
 
 log = logging.getLogger(__name__)
 

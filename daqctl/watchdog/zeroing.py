@@ -27,8 +27,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 
-from daqctl.drivers.nidaqmx.driver import session_names
-from daqctl.drivers.nidaqmx.grpc_link import GrpcLink, GrpcTls
+from daqctl.drivers.nidaqmx import GrpcLink, GrpcTls, session_names
 from daqctl.drivers.ownership import DeviceLock
 from daqctl.errors import DaqError
 from daqctl.watchdog.protocol import Arm

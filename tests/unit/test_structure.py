@@ -126,3 +126,25 @@ def test_every_package_is_placed_in_an_exhaustive_layers_contract(package: str, 
     assert isinstance(layers, list)
     placed = {name.strip() for layer in layers for name in str(layer).split("|")}
     assert placed == _children(package)
+
+
+def _faces() -> list[str]:
+    """Every package of daqctl whose ``__init__`` names a public face (``__all__``)."""
+    out = []
+    for init in sorted((ROOT / "daqctl").rglob("__init__.py")):
+        if "__all__" in init.read_text(encoding="utf-8"):
+            out.append(".".join(init.relative_to(ROOT).parent.parts))
+    return out
+
+
+@pytest.mark.parametrize("package", _faces())
+def test_every_name_of_a_package_face_resolves_and_none_is_a_submodule(package: str) -> None:
+    """A face loads its names on first use; a name that is also a submodule's would be the module
+    once that submodule is imported (the import system sets the attribute), not what the face named."""
+    import importlib
+
+    face = importlib.import_module(package)
+    submodules = {p.stem for p in (ROOT.joinpath(*package.split("."))).glob("*.py")}
+    for name in face.__all__:
+        assert name not in submodules, f"{package}.{name} is also a submodule"
+        assert getattr(face, name) is not None

@@ -14,7 +14,7 @@ import weakref
 from types import FrameType
 from typing import Any, Protocol
 
-from daqctl.rig.config import DaqConfig
+from daqctl.rig import DaqConfig
 
 log = logging.getLogger("daqctl.drivers.nidaqmx.driver")  # the driver's records, whoever writes them
 

@@ -29,7 +29,7 @@ from daqctl.drivers.nidaqmx.ownership import NidaqmxOwnership, record_session, r
 from daqctl.drivers.ownership import DeviceLock, Owner, OwnerJournal
 from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import DaqError
-from daqctl.rig.config import DaqConfig
+from daqctl.rig import DaqConfig
 
 log = logging.getLogger(__name__)
 

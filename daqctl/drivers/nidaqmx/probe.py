@@ -15,7 +15,7 @@ from typing import Any
 from daqctl.drivers.nidaqmx._links import choose_link, import_nidaqmx
 from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
 from daqctl.errors import DaqError
-from daqctl.rig.config import DaqConfig
+from daqctl.rig import DaqConfig
 
 
 @dataclass(frozen=True)

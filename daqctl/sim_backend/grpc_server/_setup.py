@@ -10,7 +10,7 @@ from __future__ import annotations
 from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import unflatten_channel_string
 
-from daqctl.rig.config import coerced_rate_hz
+from daqctl.rig import coerced_rate_hz
 from daqctl.sim_backend.grpc_server._device import SimDevice, unsimulated
 from daqctl.sim_backend.grpc_server.errors import NiError
 from daqctl.sim_backend.grpc_server.model import MODE_FINITE, SimTask

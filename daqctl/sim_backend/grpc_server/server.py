@@ -15,7 +15,7 @@ import session_pb2_grpc
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 
 from daqctl.errors import ConfigError, DaqError
-from daqctl.rig.config import Rig
+from daqctl.rig import Rig
 from daqctl.sim_backend.grpc_server.card import SimCard
 from daqctl.sim_backend.grpc_server.faults import FaultInjector
 from daqctl.sim_backend.grpc_server.model import SessionRepository

@@ -14,8 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.rig.config import Rig
-from daqctl.rig.physics import PhysicsConfig
+from daqctl.rig import PhysicsConfig, Rig
 from daqctl.sim_backend.physics import kernel, records
 from daqctl.sim_backend.physics._mpms import MpmArray
 from daqctl.sim_backend.physics._plate import Plate

@@ -9,8 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.rig.config import Rig
-from daqctl.rig.physics import PhysicsConfig
+from daqctl.rig import PhysicsConfig, Rig
 from daqctl.sim_backend.physics import kernel, records
 
 F64 = NDArray[np.float64]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.rig.physics import PhysicsConfig
+from daqctl.rig import PhysicsConfig
 from daqctl.sim_backend.physics import records
 
 F64 = NDArray[np.float64]

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.rig.physics import MagnetConfig, PhysicsConfig
+from daqctl.rig import MagnetConfig, PhysicsConfig
 
 #: Bumped whenever the way a map is computed changes (invalidates every cached map).
 MAP_VERSION = 1

@@ -14,9 +14,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.rig.config import Rig
-from daqctl.rig.physics import PhysicsConfig
-from daqctl.sequences.compiler import CompiledSequence
+from daqctl.rig import PhysicsConfig, Rig
+from daqctl.sequences import CompiledSequence
 from daqctl.sim_backend.physics._drive import HISTORY_HZ, CardDrive, KernelRecords
 from daqctl.sim_backend.physics._history import PlantHistory
 from daqctl.sim_backend.physics._history import Rows as _Rows  # noqa: F401  # the row store, as its tests name it

@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from daqctl.drivers.base import Timing
-from daqctl.rig.config import Rig
-from daqctl.sequences.compiler import CompiledSequence, compile_sequence
-from daqctl.sequences.document import parse_sequence
+from daqctl.rig import Rig
+from daqctl.sequences import CompiledSequence, compile_sequence, parse_sequence
 from daqctl.sim_backend.physics.plant import ArrayPlant, attach_plant, plate_motion
 from daqctl.sim_backend.simdaq import SimDaq
 
