@@ -114,6 +114,8 @@ async def bench(url: str, requests: int, concurrency: int, estops: int) -> None:
         long_job = {
             "pulse_ms": 20,
             "items": [
+                # an e-stop mid-step leaves the corners unknown: each run homes the MPMs first
+                {"type": "home", "corner": "x-y-"},
                 {
                     "type": "step",
                     "axis": "x",

@@ -11,7 +11,7 @@ them or compares them with the record:
     python tools/physics_baseline.py --only conveyor_long_range
 
 The record was written by the kernel as of commit 8d559f9 (before the rewrite into named steps). Not a test
-(about a minute on one core); ``tests/unit/sim_backend/physics/test_physics_equivalence.py`` checks the new
+(about a minute on one core); ``tests/unit/sim_backend/physics/test_equivalence.py`` checks the new
 kernel against the frozen reference in the same process.
 """
 

@@ -4,7 +4,7 @@ That rewrite turned :mod:`daqctl.sim_backend.physics.kernel` into named steps on
 made it faster. This copy of the old code path (one 693-line ``advance()`` on numbered
 parameter and state arrays, and the plant that packs them) is kept unchanged so that
 
-* ``tests/unit/sim_backend/physics/test_physics_equivalence.py`` can play the same sequences on both in one
+* ``tests/unit/sim_backend/physics/test_equivalence.py`` can play the same sequences on both in one
   process and show where the results are bit-identical and how far apart they are elsewhere;
 * ``bench/bench_physics.py`` can measure today's real-time factors against this baseline in
   the same process (the machine is shared, so only same-process ratios mean much).
