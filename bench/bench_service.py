@@ -124,7 +124,7 @@ async def bench(url: str, requests: int, concurrency: int, estops: int) -> None:
                     "holding_a": 1,
                     "return_a": 7,
                     "repeat": 100,
-                }
+                },
             ],
         }
         for _ in range(estops):
