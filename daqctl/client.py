@@ -1,18 +1,11 @@
 """Python client of the daqctl control service, for lab scripts (on httpx).
 
-::
+Usage (why its results, errors and e-stop are what they are: docs/rest.md, "Python client"; docs/internals/client.md)::
 
     from daqctl.client import Client
-
     with Client("http://127.0.0.1:8000", token) as c:
         c.validate(doc)                      # SequenceSummary, or raises SequenceError / InterlockTripped
-        job = c.wait(c.submit(doc).id, timeout=60)
-        print(job.state, job.summary.plate)
-
-Results are the server's own models, errors are :class:`daqctl.errors.DaqctlError` subclasses, and
-:meth:`Client.estop` goes to the e-stop listener with a fallback to the main port. Why each of
-these: docs/rest.md, "Python client".
-"""
+        print(c.wait(c.submit(doc).id, timeout=60).state)"""
 
 from __future__ import annotations
 

@@ -1,15 +1,8 @@
 """The one strict JSON reader: every JSON document entering daqctl is read here, one way only.
 
-Python's :func:`json.loads` resolves a duplicate key silently to its last value, so a
-body with ``"current_a": 11, "current_a": 2`` plays 2 A while anything that logs or
-reviews the raw text sees 11 A. It also accepts ``NaN`` and ``Infinity``, which JSON
-does not have. :func:`loads_strict` refuses both, and every syntax error, with a
-located :class:`~daqctl.errors.Problem` (the key path inside the document and the
-line and column in the text).
-
-The CLI reads sequence (and trajectory) files through it; the service reads request
-bodies through it (a refusal is a 400).
-"""
+:func:`loads_strict` refuses duplicate keys (``json.loads`` keeps the last one silently), ``NaN`` and
+``Infinity``, and every syntax error, with a located :class:`~daqctl.errors.Problem`.
+How: docs/internals/client.md."""
 
 from __future__ import annotations
 

@@ -1,16 +1,8 @@
 """``/events``: Server-Sent Events of job state changes, e-stops, interlock trips and (on request) status.
 
-Framing is FastAPI's own (:class:`fastapi.sse.EventSourceResponse`): the route yields
-:class:`fastapi.sse.ServerSentEvent` items and FastAPI writes the ``id:``/``event:``/``data:``
-lines. The documented schema (``itemSchema`` of ``text/event-stream``, OpenAPI 3.2 style) is built
-here from the same pydantic models as the payloads, one ``oneOf`` branch per kind of event, so a
-client (or schemathesis) can check every event it reads against it.
-
-Why an optional ``status`` event: the web page keeps a live view of the rig (corners, I²t
-headroom, outputs, plate pose, the running job's progress) without polling ``/status`` — several
-tabs then see the same state from the same stream. Status snapshots carry no ``id`` (they are not
-replayed: the next one supersedes them) and are sent only when something changed.
-"""
+The framing is FastAPI's own; the documented schema is built from the same pydantic models as the payloads, so a
+client can check every event it reads. The optional ``status`` event gives the web page a live view without
+polling. How: docs/internals/client.md."""
 
 from __future__ import annotations
 

@@ -1,20 +1,8 @@
 """The analog-output driver interface, and the base class that every backend shares.
 
-One Protocol for the hardware role (:class:`AnalogOutput`), separate
-implementations (the NI-DAQmx driver, the simulated DAQ): no ``if simulate:``
-inside a driver.
-
-:class:`AnalogOutputBase` holds what no backend may skip (safety lives in one place): the
-public methods check their arguments and the card's limits, then call a private
-hook that acts; every failure of a hook is followed by an attempt to write 0 V
-to every channel before the error propagates. A backend implements only the
-``_hooks``.
-
-The card keeps generating the last value it was given after a task stops, and
-a device reset does not change the AO channels of the 671x/673x series (NI,
-"Initialized States for Terminals and Output Channels"). Hence: opening writes
-0 V first; close, abort and every error path write 0 V.
-"""
+One Protocol for the hardware role (:class:`AnalogOutput`), separate implementations: no ``if simulate:`` inside a
+driver. :class:`AnalogOutputBase` holds what no backend may skip (checks first, and 0 V after every failure of a
+hook), because the card holds its last value. How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

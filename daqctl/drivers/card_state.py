@@ -1,16 +1,8 @@
 """What a card carries from one owner to the next: coils' heat, e-stop latch, MPM corners, last 0 V.
 
-Why: the PCI-6733 holds its outputs, and the coils wired to it hold their heat and their
-MPMs' corners, whichever process drives them. Kept per process (the service's journal), a
-CLI run right after a hot service job started from cold coils, ignored the latch and the
-unknown corners. So they live in one SQLite file per card beside its lock
-(:func:`daqctl.drivers.ownership.lock_dir`), named by :func:`card_key` (the machine the card
-is in and its device name, whatever link reaches it), and every owner reads them on open.
-
-Every call opens its own short connection with a bounded busy timeout: a caller on the
-e-stop path passes a small ``timeout_s`` and retries in the background, never waiting on a
-disk that another process holds.
-"""
+Why: the card and its coils hold their outputs, heat and corners whichever process drives them, so they live in
+one SQLite file per card beside its lock, read by every owner on open; no call waits long on a disk another
+process holds. How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

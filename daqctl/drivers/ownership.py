@@ -1,30 +1,9 @@
 """One owner of a card at a time, whichever link it uses: who owns it, and the local lock that proves it.
 
-The evidence, strongest first:
-
-* **On one machine, an OS lock on a file per card** (:class:`DeviceLock`, the
-  ``filelock`` package: ``fcntl.flock`` on POSIX, ``msvcrt.locking`` on Windows),
-  named by :func:`daqctl.drivers.card_state.card_key`: the machine the card is in
-  and its device, whatever link reaches it (the local library and a device server
-  on this machine are one card, one lock). The OS holds it for exactly as long as the owning process lives, even
-  through ``kill -9``. Beside it the owner writes who it is; whoever gets the lock
-  next reads that and knows that owner is gone.
-* **Across machines, NI's reservation and the session names**
-  (:mod:`daqctl.drivers.nidaqmx.ownership`):
-  ``SessionUtilities.Reserve("daqctl <device>", <owner id>)`` on the device
-  server, sessions named after the owner, and an owner record (the
-  :class:`Owner` as JSON) in a well-known session, so a refused client can say who
-  holds the card and a reclaim knows which sessions to clear.
-* **The service's journal** (:class:`OwnerJournal`): the owner id the service
-  used last, under the card's key, so a restarted service reclaims its own
-  sessions even from another lock directory.
-* **With the local library, NI-DAQmx's reservation of the channels**: another
-  program's task holding them refuses the card (DAQmx -50103).
-
-A session whose owner is provably gone (the lock was free and named it, or the
-journal does) is reclaimed; any other is refused, unless the user asks to take
-it over (``--take-over``), which is logged.
-"""
+The evidence, strongest first: the OS lock on a file per card (:class:`DeviceLock`), NI's reservation and the
+session names across machines, the service's journal (:class:`OwnerJournal`), and NI-DAQmx's reservation of the
+channels. A provably gone owner's sessions are reclaimed; any other is refused unless taken over.
+How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

@@ -1,23 +1,9 @@
 """The inverse model: for a wanted axial displacement, the least-energy driving current that gives it.
 
-[DAA2x2] §4.2 and §5.1: the step shrinks as the driving current grows (the MPM crosses its
-stroke faster and hands the plate less momentum through friction), so a long step is cheap
-and a short, precise one costs a high current. The planner's grid spacing is the largest
-*reliable* step of an axis (the same in both directions, so the grid is a lattice); a
-target off the grid is reached with a correction step whose current this model finds.
-
-Energy of one step, Σ I²·t over every pulse the compiler plays for it ([DAA2x2] Fig. 7)::
-
-    E = t·(n·I_d² + n·I_h² + n·I_r²)    [A²·s]
-
-n actuators: the driving pulse on every ``axis`` coil, the holding current on every
-orthogonal coil, one return pulse per MPM. A reversal of direction along an axis first
-repositions each MPM that rests on the wrong side: t·I_r² more per MPM.
-
-Curves are kept per side of the *other* axis the MPMs rest on (the wall the holding current
-presses them to), when the table distinguishes it: the step of one direction is not quite
-the same on both walls.
-"""
+[DAA2x2] §4.2 and §5.1: the step shrinks as the driving current grows, so a long step is cheap and a short,
+precise one costs a high current; a target off the planner's grid is reached with a correction step whose current
+this model finds. Energy of one step is Σ I²·t over every pulse played for it ([DAA2x2] Fig. 7).
+How: docs/internals/planner.md."""
 
 from __future__ import annotations
 

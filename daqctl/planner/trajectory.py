@@ -1,17 +1,8 @@
 """The trajectory document: where the object is, where it must go, what to avoid (JSON; CLI, REST, page).
 
-::
-
-    {"start_um": [4950, 4950], "targets_um": [[4950, 4691], [5246, 4691]],
-     "obstacles": [{"rect_um": [6000, 3000, 7000, 8000]}, {"circle_um": [3000, 3000, 500]}],
-     "safety_margin_um": 1000, "holding_a": 1.0, "object_um": [22000, 22000],
-     "replan_every_steps": null}
-
-Positions are the object's centre in µm in the array's frame (the frame of the rig's
-``array.actuators[*].position_mm``). Checked here: types, finiteness, ordering of the
-rectangles' corners, unknown fields; what depends on the rig and the step table (reachable
-area, holding currents the table has) is checked by the planner, which names the field.
-"""
+Positions are the object's centre in µm in the array's frame. Checked here: types, finiteness, the rectangles'
+corners, unknown fields; what depends on the rig and the step table is checked by the planner.
+How: docs/internals/planner.md."""
 
 from __future__ import annotations
 

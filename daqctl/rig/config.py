@@ -1,14 +1,8 @@
 """Rig configuration: the TOML file describing one setup, validated by pydantic.
 
-A rig says which analog-output channel of the card feeds which V→A converter,
-which coils of which actuators hang on that converter (several coils in series
-may share one), the actuator array, and the safety limits of every coil. It is
-written once per setup and read by the compiler, the interlocks, the drivers,
-the simulator and the service.
-
-Errors are reported as :class:`~daqctl.errors.ConfigError` with one problem per
-fault, each carrying the key path (``coils[3].channel``) and the reason.
-"""
+Channels, converters, the coils on them, the actuator array and every coil's safety limits, read by the compiler,
+the interlocks, the drivers, the simulator and the service. Errors name the key path of each fault.
+How: docs/internals/rig.md."""
 
 from __future__ import annotations
 

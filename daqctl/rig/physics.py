@@ -1,17 +1,7 @@
 """Physical description of a rig for the simulator (geometry, magnets, friction, plate).
 
-This module belongs to the configuration layer: it only *describes* the device.
-The simulator in :mod:`daqctl.sim_backend.physics` reads it; nothing here computes physics.
-
-Coordinates (every EDA alike): x, y in the plane of the array, z up; z = 0 is the top of
-the glass layer the MPM slides on ([DAA2x2] Fig. 1, [Conveyor8] Fig. 1b). An MPM position is
-its offset from the centre of its cavity; the stroke limits it to ``±stroke/2`` per axis.
-
-Geometry and magnet defaults are [DAA2x2]'s 2×2 DAA (the default rig); a rig file overrides
-what differs. Values printed in the papers are cited; the rest (the wire layout, the FPM
-height, restitution) are marked as chosen. The friction defaults are generic placeholders:
-each rig carries its own, fitted (``tools/calibrate.py`` for daa-2x2).
-"""
+It only *describes* the device: :mod:`daqctl.sim_backend.physics` reads it. Defaults are [DAA2x2]'s 2×2 DAA;
+coordinates follow [DAA2x2] Fig. 1 and [Conveyor8] Fig. 1b. How: docs/internals/rig.md."""
 
 from __future__ import annotations
 

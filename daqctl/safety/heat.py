@@ -1,21 +1,8 @@
 """The coils' heat outside the process: the store protocol and the stored document.
 
-Why: the I²t and duty interlocks protect the coils against what they carried in the
-last seconds to minutes; a restart that forgot it would allow a second dose right
-after heavy use. The state is stored in wall-clock terms (device clocks restart with
-the process) and restored cooled by the time that passed: on the machine's monotonic
-clock when the document was saved during this boot (a wall clock set forward must not
-credit cooling that never happened), else by the wall clock. On a real card it lives in
-the card's own state file (:class:`CardHeatStore`), read by every owner of the card: the
-service and every CLI run. On the simulator (whose card lives and dies with the process)
-the service keeps it in its journal, and the CLI in the same journal when given
-``--state-dir``.
-
-A crash must never under-count: before a sequence plays, the state is saved with the
-sequence's bounds (:class:`~daqctl.safety.interlocks.PlayingHeat`), and corrected once it ends.
-The heat is the coils' of one rig: a document another rig stored (another wiring, the
-same coil names on other coils, maybe) gives every coil the hottest coil it names.
-"""
+Why: a restart that forgot the coils' heat would allow a second dose right after heavy use. The heat is stored in
+wall-clock terms and restored cooled by the time that passed, and saved with the sequence's bounds before it
+plays, so a crash never under-counts. How: docs/internals/safety.md."""
 
 from __future__ import annotations
 

@@ -1,15 +1,7 @@
 """The sequence document: steps, pulses, ramps, waits and homing (JSON; the REST API's schema too).
 
-::
-
-    {"pulse_ms": 20, "settle_ms": 0, "initial_corners": {"A1": "x-y-"},
-     "items": [{"type": "step", "axis": "x", "direction": "+", "driving_a": 3,
-                "holding_a": 1, "return_a": 7, "repeat": 4}]}
-
-Every field is checked here (types, finiteness, signs, unknown fields); what
-depends on the rig (coil names, wiring, limits) is checked by the compiler and
-the interlocks, which name the item index.
-"""
+Every field is checked here (types, finiteness, signs, unknown fields); what depends on the rig is checked by the
+compiler and the interlocks. How: docs/internals/sequences.md."""
 
 from __future__ import annotations
 

@@ -1,17 +1,8 @@
 """The simulated plant, reachable beside the simulated NI-DAQmx gRPC device server.
 
-NI's gRPC protocol carries samples, not physics. So that ``daqctl run --backend
-nidaqmx --grpc HOST:PORT`` against ``daqctl sim-grpc-server`` reports the same
-plate motion as ``--backend sim``, the simulated server also answers a small
-service of its own, ``daqctl.sim.v1.Plant``, on the same port: JSON messages over
-gRPC generic handlers (no generated code). A real NI device server answers
-UNIMPLEMENTED, and the client then simply reports no plate.
-
-:class:`RemotePlant` has the read side of
-:class:`~daqctl.sim_backend.physics.ArrayPlant` that
-:func:`~daqctl.sim_backend.physics.plate_motion` uses, so the same function
-computes the report on either side.
-"""
+NI's gRPC protocol carries samples, not physics: so that a run over the simulated server reports the same plate
+motion as ``--backend sim``, the server also answers ``daqctl.sim.v1.Plant`` on the same port.
+How: docs/internals/simulator.md."""
 
 from __future__ import annotations
 

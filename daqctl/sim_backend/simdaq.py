@@ -1,29 +1,7 @@
 """A simulated PCI-6733 that behaves as the card does, on virtual or real time.
 
-What it keeps faithful to the card:
-
-* samples are played on a sample clock: each played sample has a time,
-  ``t0 + k / rate``, recorded with it;
-* after a generation ends or is aborted the outputs hold the last value played
-  (the real card does; that is why every buffer ends at 0 V);
-* a finite generation needs its samples written before start; a streamed one
-  accepts writes while it plays, and blocks a writer that runs ahead of the
-  buffer (real-time mode).
-
-It runs on virtual time by default (nothing sleeps: a 72 s sequence plays as
-fast as the listeners can follow), and in real time (optionally scaled by
-``speed``) on request, so a running job can be watched, cancelled and stopped.
-Faults can be injected on demand; after any of them the outputs are 0 V and the
-error names what failed, except a device lost for good (``persist=True``): it
-answers nothing, a 0 V write included, so the outputs hold their last value until
-:meth:`SimDaq.restore_device` (a replugged card, a restarted server), as the gRPC
-device server's lost device does. Two more are as unkind as the hardware gets: a
-card on which every 0 V write fails (the outputs then hold their last value, as
-the real card does) and a start that hangs (a slow RPC to NI's gRPC server).
-
-Listeners (the physics of the array and plate) are called with every played
-block, in order, as ``listener(t_start_s, sample_rate_hz, channels, block)``.
-"""
+Samples are played on a sample clock and recorded with their time, the outputs hold the last value played, faults
+are injected on demand, and listeners (the physics) get every played block. How: docs/internals/simulator.md."""
 
 from __future__ import annotations
 

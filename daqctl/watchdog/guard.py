@@ -1,16 +1,7 @@
 """The driving process's end of its dead-man watchdog: spawn it, arm it, disarm it, ask it.
 
-``daqctl serve`` and every CLI command that drives a real card build one through
-:func:`daqctl.backends.build_nidaqmx`; the controller arms it once the driver has opened (the
-owner's sessions exist then), disarms it after a clean close (0 V confirmed, the card given
-back), and asks it before every play: no live, armed watchdog, nothing is played. The e-stop
-never asks it anything.
-
-Spawned, the watchdog is a child with a pipe on its standard input and is started in a
-session (POSIX) or process group (Windows) of its own, so a Ctrl-C or a signal to the driving
-process's group does not take it along. Standalone (``--listen``), a TCP connection does the
-same job. Either end closes on any death of this process, which is the point.
-"""
+No live, armed watchdog, nothing is played; the e-stop never asks it anything. It runs in a session or process
+group of its own, so a Ctrl-C does not take it along. How: docs/internals/watchdog.md."""
 
 from __future__ import annotations
 

@@ -1,27 +1,8 @@
 """``daqctl watchdog``: wait for the end of the driving process, then zero the card it drove.
 
-Two ways to run, one session logic (:class:`Session`):
-
-* **spawned** (default): by ``daqctl serve`` and by every CLI command that drives a real card
-  (:class:`daqctl.watchdog.guard.Watchdog`). Commands arrive on standard input, answers leave on
-  standard output. The end of standard input is the death of the driving process, whatever
-  killed it (the OS closes a dead process's pipe ends; ``kill -9`` included, on Windows too).
-  It exits when its job is done: after the zero, or at once when it was disarmed. On Linux
-  it also watches its parent in ``/proc`` while armed (:func:`dying`): a pending SIGKILL is a
-  death already, hundreds of milliseconds before a loaded kernel has closed the pipe.
-* **standalone** (``--listen HOST:PORT``, under systemd or as a Windows service): the same
-  session on each TCP connection; a connection's end is the death of its driving process.
-  It keeps serving after a zero.
-
-After a death it aborts the owner's generation and writes 0 V through the owner's link
-(:mod:`daqctl.watchdog.zeroing`), then records when the outputs reached 0 V in the card's
-state file (``CardState.record_zeroed(at, by="watchdog")``). When the zero fails it latches the
-card's e-stop there instead, with why. The disk comes after the zero, never before.
-
-It ignores SIGINT (a Ctrl-C in the terminal reaches the whole foreground group, the driving
-process included: the watchdog must outlive it) and, while armed, SIGTERM (systemd stops a
-unit's processes together: the watchdog stays until its driver is gone, then acts).
-"""
+Spawned (a pipe on standard input) or standalone (``--listen``, a TCP connection), one session logic: the end of
+its input is the driving process's death. It then zeros the card through the owner's link and records it in the
+card's state file: the disk comes after the zero, never before. How: docs/internals/watchdog.md."""
 
 from __future__ import annotations
 

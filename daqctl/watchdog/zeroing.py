@@ -1,20 +1,7 @@
 """Abort a dead owner's generation and write 0 V through the link it used, from another process.
 
-Two links, as the driver has (:mod:`daqctl.drivers.nidaqmx.driver`):
-
-* **gRPC** (NI gRPC Device Server): NI's server keeps a dead client's sessions, so the owner's
-  own sessions are still there by name (``daqctl Dev1 <owner> ao`` and ``... zero``). They are
-  attached when the watchdog is armed (the RPCs a death would otherwise wait for are done
-  ahead), never cleared by it (``Task.close`` is ``ClearTask``; the next owner reclaims them);
-  on a death: ``TaskControl(Abort)`` on the ``ao`` session, then 0 V on every channel through
-  the ``zero`` session (unreserving the ``ao`` task first if it still holds the channels).
-* **local NI-DAQmx**: the library frees a dead process's tasks itself, so the watchdog takes
-  the card's OS lock (which proves that process gone and keeps a new owner out meanwhile),
-  then writes 0 V through a zero task of its own, retrying while the dead task still holds the
-  channels (``-50103``), then clears it and drops the lock (the dead owner's record stays).
-
-Every RPC has a short deadline: a watchdog that hangs on a dead link helps nobody.
-"""
+Through an NI gRPC Device Server, the owner's own sessions (attached when armed); with the local library, a zero
+task of its own under the card's lock. Every RPC has a short deadline. How: docs/internals/watchdog.md."""
 
 from __future__ import annotations
 

@@ -1,28 +1,8 @@
 """The link to an NI gRPC Device Server: TLS, keepalive, and a deadline on every RPC.
 
-``nidaqmx`` takes the channel it is given and passes no deadline to its RPCs,
-so on a half-open TCP connection (a server that accepts and then never
-answers, a cable pulled, a frozen VM) every call, the e-stop's abort included,
-would block forever. The channel built here closes that hole twice:
-
-* a client interceptor puts a deadline on every unary RPC: a call that carries
-  its own time (``WaitUntilTaskDone.time_to_wait``, ``WriteAnalogF64.timeout``)
-  gets that plus a margin, every other one ``rpc_timeout_s``; a thread can
-  shorten its own calls for a while (:meth:`GrpcLink.deadline`: the abort and
-  the zero after it, on the e-stop path);
-* HTTP/2 keepalive pings while calls are in flight, so a dead peer breaks the
-  connection within ``keepalive_s`` + ``keepalive_timeout_s``. Only while calls
-  are in flight, and at gRPC's default of at most two pings without data:
-  NI's server keeps gRPC's default enforcement (a ping more often than every
-  5 minutes without data is a strike, three strikes close the connection), and
-  the simulated server keeps it too, so these settings are tested against it.
-
-TLS is plain grpcio (``grpc.ssl_channel_credentials``, what ``nitlsconfig``
-builds too): the CA that signed the server's certificate (``--grpc-ca``), and
-for mutual TLS the client's certificate and key. ``nitlsconfig``'s own channel
-factory needs NI's ``nitlsconfig`` command-line tool (NI Hardware Manager),
-which a Linux service machine usually lacks, so daqctl takes the PEM files.
-"""
+``nidaqmx`` passes no deadline to its RPCs, so on a half-open connection every call, the e-stop's abort included,
+would block forever; the channel built here puts a deadline on every call and keepalive pings on the connection.
+TLS takes PEM files, without NI's ``nitlsconfig`` tool. How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

@@ -1,19 +1,8 @@
 """The simulated PCI-6733 behind the simulated device server: its outputs, its clock, what it played.
 
-Why a card of its own rather than a :class:`~daqctl.sim_backend.simdaq.SimDaq`:
-SimDaq is a *driver* (an :class:`~daqctl.drivers.base.AnalogOutputBase`), and
-the base class of every driver writes 0 V after each failure. Behind NI's
-server nobody does that for the client: the card keeps generating the last
-value it was given after a task stops, is aborted, runs dry or errors (NI,
-"Initialized States for Terminals and Output Channels"; the DAQmx task state
-model). So this card only ever changes its outputs when a generation plays a
-sample or a client writes on demand, and it never zeros on its own.
-
-It keeps a sample clock (virtual time by default, real time scaled by
-``speed`` on request), records what it played (tests), and hands every played
-block to its listeners (the physics of the array and plate), as
-``listener(t_start_s, sample_rate_hz, channels, block)``.
-"""
+A card of its own rather than a driver: behind NI's server nobody writes 0 V after a failure, so this card only
+changes its outputs when a generation plays or a client writes, and never zeros on its own.
+How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

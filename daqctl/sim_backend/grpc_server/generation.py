@@ -1,20 +1,8 @@
 """One started generation: a thread that plays the output buffer on the card's sample clock.
 
-Once started, the card plays on its own, whether or not any client is still
-there: in real time a block is played when the sample clock reaches it; in
-virtual time as soon as it is in the buffer. What ends a generation:
-
-* its last sample (it is done; the card holds that sample, 0 V for every buffer daqctl writes);
-* an underflow: a non-regenerating stream whose buffer runs dry stops with
-  -200290 and the card holds the last sample it played (mid-pulse, if that is
-  where the data stopped: a client that died while streaming leaves current
-  flowing, as on the real card);
-* an abort or stop from a client: the card holds the last sample played;
-* an injected fault (:mod:`.faults`): an underflow mid-pulse, a lost device, or
-  a sample clock that stalls (the generation never ends; waits time out).
-
-Nothing here writes 0 V.
-"""
+Once started the card plays on its own, client or not; its last sample, an underflow, an abort or stop, or an
+injected fault ends it, and the card holds the last sample played. Nothing here writes 0 V.
+How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

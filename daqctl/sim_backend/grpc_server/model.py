@@ -1,31 +1,7 @@
 """The DAQmx side of the simulated server: tasks, their buffers, the session repository, reservations.
 
-Behaves as NI's server does (ni/grpc-device ``source/server/session_repository.cpp``):
-
-* a session lives until a client clears it or the server is reset; nothing is
-  cleaned up when a client disconnects or dies (a gRPC server sees RPCs, not
-  clients), so a task left by a crashed client keeps its state and the card
-  keeps its last value;
-* ``CreateTask`` with ``INITIALIZE_NEW`` fails ``ALREADY_EXISTS`` ("Cannot
-  initialize '<name>' when a session already exists.") when a session of that
-  name exists; ``ATTACH_TO_EXISTING`` fails ``FAILED_PRECONDITION`` when none
-  does; unspecified attaches or creates;
-* ``SessionUtilities.Reserve(reservation_id, client_id)`` grants a free
-  reservation at once and otherwise blocks until its holder unreserves it; a
-  call whose client gave up meanwhile (cancelled, or its deadline passed) still
-  waits for that, holding a server thread, and only then answers ``CANCELLED``
-  and leaves the reservation to the next in line (``session_repository.cpp``:
-  the semaphore wait does not look at the call); the holder
-  asking again gets ``FAILED_PRECONDITION`` (already reserved by that client);
-  ``Unreserve`` only works for the holder; ``ResetServer`` clears every
-  session and reservation (waiting reservers get ``ABORTED``). Reservations,
-  like sessions, outlive a dead client.
-
-And as DAQmx does: a started task reserves its channels until it is stopped,
-aborted or cleared, finished or not (a finite task that played its last sample
-stays in the running state until stopped), so starting another task, or writing
-on demand, over one of them fails -50103.
-"""
+Behaves as NI's server does: sessions and reservations outlive a dead client, and as DAQmx does: a started task
+reserves its channels until stopped, aborted or cleared. How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 

@@ -1,23 +1,8 @@
 """Force maps of one EDA over its stroke, built with magpylib and cached on disk.
 
-Two kinds of force act on an MPM besides contacts:
-
-* the magnetic force of its four FPMs (Gilbert charge model with surface
-  discretisation: [Conveyor8] Eq. 7, [DAA2x2] Eq. 1): ``F = Σ_p σ_m(x_p) B_FPM(x_p) ΔA_p``.
-  magpylib's cuboid and cylinder fields are the same analytic charge-model
-  fields as [Conveyor8] Eqs. 4–6, and :func:`magpylib.getFT` sums the force on a
-  meshed target magnet;
-* the Lorentz force of each coil ([Conveyor8] Eq. 3, [DAA2x2] Eq. 2): the wires are
-  thin filaments under the cavity, ``F_wire = I ∫ dl × B_MPM``, and the MPM feels
-  the reaction ``−F_wire``. It is linear in the current, so the map holds the
-  force per ampere.
-
-Both are tabulated (x, y, z components) on a regular grid over the stroke so
-that the integrator interpolates instead of integrating. A map depends only on
-the magnets, the geometry and the grid; it is stored as ``.npz`` under the cache
-directory (``$DAQCTL_CACHE_DIR``, else ``~/.cache/daqctl``) keyed by a hash of
-exactly those parameters, so changing any of them builds a new one.
-"""
+The FPMs' magnetic force ([Conveyor8] Eq. 7, [DAA2x2] Eq. 1) and each coil's Lorentz force per ampere
+([Conveyor8] Eq. 3, [DAA2x2] Eq. 2), tabulated over the stroke so that the integrator interpolates, cached as
+``.npz`` keyed by a hash of exactly what they depend on. How: docs/internals/simulator.md."""
 
 from __future__ import annotations
 

@@ -1,15 +1,7 @@
 """The typed records the kernel reads and writes: parameters, state and per-step scratch, by name.
 
-Each is a numpy structured dtype. :class:`~daqctl.sim_backend.physics.plant.ArrayPlant` builds
-every one of them (``_model_record``, ``_channel_records``, ``_mpm_records``, ``_initial_state``, with
-:func:`build` checking the field names) and the numba kernel reads their fields
-by name (``model.dt``, ``ms[i].pos[0]``), so packing and unpacking cannot disagree: a field
-the kernel reads that the plant did not fill is a zero from ``np.zeros``, and a misspelt one
-is an error at build or compile time, never a neighbouring number.
-
-Units are SI (m, s, kg, N, A) unless the field name says otherwise. Axes: index 0 is x, 1 is y.
-Contacts of an MPM: index ``C_GLASS``, ``C_PLATE``, ``C_WALL`` (see :mod:`.kernel`).
-"""
+Each is a numpy structured dtype the plant fills and the kernel reads by field name, so packing and unpacking
+cannot disagree. Units are SI unless the field name says otherwise. How: docs/internals/simulator.md."""
 
 from __future__ import annotations
 
