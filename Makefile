@@ -34,12 +34,15 @@ check: $(STAMP)
 	$(MAKE) lint
 	$(BIN)/pytest -n 2 --dist loadfile tests/unit -m "not slow and not hardware and not serial"
 
-# Two test processes (pytest-xdist, a file's tests in one process: its module fixtures start once),
-# then, alone, the tests that compare a latency with a bound (marked serial): the other process's
-# load must not be what they measure.
+# Three test processes (pytest-xdist, a file's tests in one process: its module fixtures start
+# once), then, alone, the tests that compare a latency with a bound (marked serial): the other
+# processes' load must not be what they measure. Three on two cores: most tests wait on real time
+# (a sequence played at the card's pace, a restart, a kill), and with two processes the cores were
+# busy 45 % of the run.
+TEST_PROCESSES ?= 3
 test: $(STAMP) browser axe
 	$(MAKE) lint
-	$(BIN)/pytest -n 2 --dist loadfile -m "not serial"
+	$(BIN)/pytest -n $(TEST_PROCESSES) --dist loadfile -m "not serial"
 	$(BIN)/pytest -m serial
 
 # The browser tests drive Debian's chromium through Playwright (never a browser Playwright downloads).
