@@ -27,6 +27,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from daqctl.planner import Planner, Workspace, parse_step_table, parse_trajectory
+
+# the baselines run on the very grid the planner builds (a white-box bench: its private grid module)
+from daqctl.planner._grid import blocking, lattice, move_costs
 from daqctl.planner.astar import astar_grid
 from daqctl.planner.geometry import inflate
 from daqctl.rig import load_rig
@@ -101,10 +104,10 @@ def bench_leg(
     planner.plan(traj, workspace=ws)  # JIT and caches
     t_plan, plan = _timed(lambda: planner.plan(traj, workspace=ws), 5)
     # the same grid for the baselines
-    xs, ys, si, sj = planner._lattice(start, ws, model)
+    xs, ys, si, sj = lattice(start, ws, model)
     infl = inflate(list(traj.obstacles), (0.0, 0.0), margin)
-    bh, bv = planner._blocking(xs, ys, si, sj, ws, infl)
-    cost, rep = planner._costs(model, "energy")
+    bh, bv = blocking(xs, ys, si, sj, ws, infl)
+    cost, rep = move_costs(model, "energy")
     gi, gj = round((goal[0] - xs[0]) / STEP_UM), round((goal[1] - ys[0]) / STEP_UM)
     nodes = xs.size * ys.size
 

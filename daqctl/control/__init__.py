@@ -4,7 +4,8 @@
 before playing, plays, and commits; cancel and e-stop may come from any thread. How:
 docs/internals/control.md.
 
-The names load on first use (PEP 562): importing the package costs nothing until one is read.
+The names load on first use (:func:`daqctl.names_on_first_use`): importing the package costs
+nothing until one is read.
 """
 
 from __future__ import annotations
@@ -15,23 +16,18 @@ if TYPE_CHECKING:
     from daqctl.control.controller import EStopOutcome, PlateReporter, RigController
     from daqctl.control.player import Outputs, play
 else:
-    import importlib
-    from typing import Any
+    from daqctl import names_on_first_use
 
-    _WHERE = {
-        "EStopOutcome": "controller",
-        "PlateReporter": "controller",
-        "RigController": "controller",
-        "Outputs": "player",
-        "play": "player",
-    }
-
-    def __getattr__(name: str) -> Any:
-        module = _WHERE.get(name)
-        if module is None:
-            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-        return getattr(importlib.import_module(f"{__name__}.{module}"), name)
-
+    __getattr__ = names_on_first_use(
+        __name__,
+        {
+            "EStopOutcome": "controller",
+            "PlateReporter": "controller",
+            "RigController": "controller",
+            "Outputs": "player",
+            "play": "player",
+        },
+    )
 
 __all__ = [
     "EStopOutcome",

@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from daqctl.errors import PlanningError, Problem
 from daqctl.planner._assembly import assemble, inflated_models
 from daqctl.planner._compile import compile_steps
 from daqctl.planner._context import PlanContext, Point
-from daqctl.planner._grid import blocking, lattice, move_costs
 from daqctl.planner._search import LegSearch
 from daqctl.planner._sides import HOME_CORNER, Sides
 from daqctl.planner.geometry import Inflated, Workspace, inflate, rig_object_um, workspace_for
@@ -177,27 +174,6 @@ class Planner:
                     ],
                     code="trajectory.unreachable",
                 )
-
-    # The grid of a leg, as the planner builds it (bench/bench_planner.py times its baselines on it).
-
-    def _lattice(self, pos: Point, ws: Workspace, model: StepModel) -> tuple[np.ndarray, np.ndarray, int, int]:
-        return lattice(pos, ws, model)
-
-    def _blocking(
-        self,
-        xs: np.ndarray,
-        ys: np.ndarray,
-        si: int,
-        sj: int,
-        ws: Workspace,
-        inflated: list[Inflated],
-        *,
-        boundary: bool = True,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        return blocking(xs, ys, si, sj, ws, inflated, boundary=boundary)
-
-    def _costs(self, model: StepModel, objective: str) -> tuple[np.ndarray, np.ndarray]:
-        return move_costs(model, objective)
 
 
 def _narrowed(inflated: list[Inflated], p: Point, margin_um: float, room_um: float) -> list[Inflated]:

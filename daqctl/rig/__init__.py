@@ -4,7 +4,8 @@ What is wired where (the card, the converters, each coil's channel, sign and lim
 array, and the sections other parts read: ``[physics]`` for the simulator, ``[planner]`` for the
 trajectory planner. See docs/rig.md.
 
-The names load on first use (PEP 562): importing the package costs nothing until one is read.
+The names load on first use (:func:`daqctl.names_on_first_use`): importing the package costs
+nothing until one is read.
 """
 
 from __future__ import annotations
@@ -39,40 +40,35 @@ if TYPE_CHECKING:
     )
     from daqctl.rig.planner import PlannerConfig
 else:
-    import importlib
-    from typing import Any
+    from daqctl import names_on_first_use
 
-    _WHERE = {
-        "Axis": "config",
-        "CoilLimits": "config",
-        "Corner": "config",
-        "DaqConfig": "config",
-        "FLOW_THRESHOLD_A": "config",
-        "PCI6733_TIMEBASE_HZ": "config",
-        "Rig": "config",
-        "TRACKED_CORNER_RE": "config",
-        "UNKNOWN_SIDE": "config",
-        "coerced_rate_hz": "config",
-        "format_loc": "config",
-        "known_corner": "config",
-        "load_rig": "config",
-        "load_rig_text": "config",
-        "validation_problems": "config",
-        "ContactFriction": "physics",
-        "ForceMapConfig": "physics",
-        "FrictionConfig": "physics",
-        "MagnetConfig": "physics",
-        "PhysicsConfig": "physics",
-        "StribeckConfig": "physics",
-        "PlannerConfig": "planner",
-    }
-
-    def __getattr__(name: str) -> Any:
-        module = _WHERE.get(name)
-        if module is None:
-            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-        return getattr(importlib.import_module(f"{__name__}.{module}"), name)
-
+    __getattr__ = names_on_first_use(
+        __name__,
+        {
+            "Axis": "config",
+            "CoilLimits": "config",
+            "Corner": "config",
+            "DaqConfig": "config",
+            "FLOW_THRESHOLD_A": "config",
+            "PCI6733_TIMEBASE_HZ": "config",
+            "Rig": "config",
+            "TRACKED_CORNER_RE": "config",
+            "UNKNOWN_SIDE": "config",
+            "coerced_rate_hz": "config",
+            "format_loc": "config",
+            "known_corner": "config",
+            "load_rig": "config",
+            "load_rig_text": "config",
+            "validation_problems": "config",
+            "ContactFriction": "physics",
+            "ForceMapConfig": "physics",
+            "FrictionConfig": "physics",
+            "MagnetConfig": "physics",
+            "PhysicsConfig": "physics",
+            "StribeckConfig": "physics",
+            "PlannerConfig": "planner",
+        },
+    )
 
 __all__ = [
     "FLOW_THRESHOLD_A",

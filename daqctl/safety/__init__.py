@@ -4,7 +4,8 @@ Current, pulse width, I²t and duty per coil, on the levels the card will play t
 coil current; the e-stop latch's in-memory flag; the coils' heat kept outside the process. A
 :class:`CheckedSequence` is the only thing the player accepts. How: docs/internals/safety.md.
 
-The names load on first use (PEP 562): importing the package costs nothing until one is read.
+The names load on first use (:func:`daqctl.names_on_first_use`): importing the package costs
+nothing until one is read.
 """
 
 from __future__ import annotations
@@ -15,23 +16,18 @@ if TYPE_CHECKING:
     from daqctl.safety.heat import CardHeatStore, HeatStore
     from daqctl.safety.interlocks import CheckedSequence, HeatState, Interlocks
 else:
-    import importlib
-    from typing import Any
+    from daqctl import names_on_first_use
 
-    _WHERE = {
-        "CheckedSequence": "interlocks",
-        "HeatState": "interlocks",
-        "Interlocks": "interlocks",
-        "CardHeatStore": "heat",
-        "HeatStore": "heat",
-    }
-
-    def __getattr__(name: str) -> Any:
-        module = _WHERE.get(name)
-        if module is None:
-            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-        return getattr(importlib.import_module(f"{__name__}.{module}"), name)
-
+    __getattr__ = names_on_first_use(
+        __name__,
+        {
+            "CheckedSequence": "interlocks",
+            "HeatState": "interlocks",
+            "Interlocks": "interlocks",
+            "CardHeatStore": "heat",
+            "HeatStore": "heat",
+        },
+    )
 
 __all__ = [
     "CardHeatStore",

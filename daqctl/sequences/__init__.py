@@ -4,7 +4,8 @@ The compile tracks the MPMs' corners, turns every item into segments of constant
 current, and renders them as the card's 16-bit levels in bounded chunks; every buffer ends at
 0 V. How: docs/internals/sequences.md.
 
-The names load on first use (PEP 562): importing the package costs nothing until one is read.
+The names load on first use (:func:`daqctl.names_on_first_use`): importing the package costs
+nothing until one is read.
 """
 
 from __future__ import annotations
@@ -27,31 +28,26 @@ if TYPE_CHECKING:
     )
     from daqctl.sequences.waveform import Waveform
 else:
-    import importlib
-    from typing import Any
+    from daqctl import names_on_first_use
 
-    _WHERE = {
-        "AnyItem": "document",
-        "HomeItem": "document",
-        "PulseItem": "document",
-        "RampItem": "document",
-        "Sequence": "document",
-        "StepItem": "document",
-        "WaitItem": "document",
-        "parse_sequence": "document",
-        "parse_sequence_json": "document",
-        "readable_items": "document",
-        "CompiledSequence": "compiler",
-        "compile_sequence": "compiler",
-        "Waveform": "waveform",
-    }
-
-    def __getattr__(name: str) -> Any:
-        module = _WHERE.get(name)
-        if module is None:
-            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-        return getattr(importlib.import_module(f"{__name__}.{module}"), name)
-
+    __getattr__ = names_on_first_use(
+        __name__,
+        {
+            "AnyItem": "document",
+            "HomeItem": "document",
+            "PulseItem": "document",
+            "RampItem": "document",
+            "Sequence": "document",
+            "StepItem": "document",
+            "WaitItem": "document",
+            "parse_sequence": "document",
+            "parse_sequence_json": "document",
+            "readable_items": "document",
+            "CompiledSequence": "compiler",
+            "compile_sequence": "compiler",
+            "Waveform": "waveform",
+        },
+    )
 
 __all__ = [
     "AnyItem",
