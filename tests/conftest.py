@@ -54,6 +54,16 @@ sign = -1
 """
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files with a slow test first (their tests kept together, in their order), the rest as collected.
+
+    Why: ``make test`` hands whole files to its test processes in collection order; a file of
+    minutes (the kill tests) handed out last runs alone while the other processes idle.
+    """
+    slow_files = {item.path for item in items if item.get_closest_marker("slow") is not None}
+    items.sort(key=lambda item: item.path not in slow_files)  # stable: each file's order kept
+
+
 @pytest.fixture(scope="session", autouse=True)
 def private_lock_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
     """Card lock files (daqctl.drivers.ownership) of this test run only, never the machine's own."""
