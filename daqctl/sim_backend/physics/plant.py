@@ -18,7 +18,6 @@ from daqctl.rig import PhysicsConfig, Rig
 from daqctl.sequences import CompiledSequence
 from daqctl.sim_backend.physics._drive import HISTORY_HZ, CardDrive, KernelRecords
 from daqctl.sim_backend.physics._history import PlantHistory
-from daqctl.sim_backend.physics._history import Rows as _Rows  # noqa: F401  # the row store, as its tests name it
 from daqctl.sim_backend.physics._mpms import MpmArray
 from daqctl.sim_backend.physics._plate import Plate
 from daqctl.sim_backend.physics.forcemap import ForceMaps, load_maps

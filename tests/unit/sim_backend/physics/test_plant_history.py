@@ -118,7 +118,7 @@ def test_forget_before_keeps_the_row_to_interpolate_from(rig_2x2: Rig) -> None:
 
 def test_the_row_store_keeps_exactly_the_window_through_moves_and_shrinks() -> None:
     """The store against a plain list: appends of every size, windows that drop part of a block, forgets."""
-    from daqctl.sim_backend.physics.plant import _Rows
+    from daqctl.sim_backend.physics._history import Rows as _Rows
 
     rng = np.random.default_rng(5)
     store = _Rows({"v": (2,)}, window_s=3.0)
