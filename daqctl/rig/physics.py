@@ -122,6 +122,8 @@ class CollisionConfig(_Frozen):
 class PlateConfig(_Frozen):
     """The conveyed glass plate ([DAA2x2] §4.1: 416 mg, 22 × 22 × 0.13 mm)."""
 
+    #: What reports call it (``plates_touched``, each plate's pose): unique among the rig's plates.
+    name: Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_-]{0,31}$")] = "plate"
     mass_mg: Pos = 416.0
     size_mm: tuple[Pos, Pos] = (22.0, 22.0)
     #: Initial centre of mass in array coordinates, mm; ``None``: centre of the actuators.
@@ -179,7 +181,11 @@ class PhysicsConfig(BaseModel):
     geometry: GeometryConfig = GeometryConfig()
     friction: FrictionConfig = FrictionConfig()
     collision: CollisionConfig = CollisionConfig()
+    #: The plate (one). With ``plates`` given it is their first, so that what reads one plate reads that one.
     plate: PlateConfig = PlateConfig()
+    #: Several plates on one array (``[[physics.plates]]``), each with its own size, mass, start and camera
+    #: reading; they are stopped at contact, never pass through. Empty: the one ``plate``.
+    plates: tuple[PlateConfig, ...] = ()
     camera: CameraConfig = CameraConfig()
     force_map: ForceMapConfig = ForceMapConfig()
     yaw: YawConfig = YawConfig()
@@ -189,6 +195,21 @@ class PhysicsConfig(BaseModel):
     integrator_dt_us: Annotated[float, Field(ge=0.5, le=200.0, allow_inf_nan=False)] = 10.0
     gravity_m_s2: Pos = 9.81
 
+    @model_validator(mode="before")
+    @classmethod
+    def _first_plate(cls, data: object) -> object:
+        """``[physics.plate]`` and ``[[physics.plates]]`` are two ways to say one thing: one of them only."""
+        if isinstance(data, dict) and data.get("plates"):
+            if "plate" in data:
+                raise ValueError("plate: give either [physics.plate] or [[physics.plates]], not both")
+            data = {**data, "plate": data["plates"][0]}
+        return data
+
+    @property
+    def all_plates(self) -> tuple[PlateConfig, ...]:
+        """Every plate on the array, in order (the one ``plate`` when no ``plates`` are given)."""
+        return self.plates or (self.plate,)
+
     @model_validator(mode="after")
     def _consistent(self) -> PhysicsConfig:
         g = self.geometry
@@ -196,8 +217,33 @@ class PhysicsConfig(BaseModel):
             raise ValueError("geometry.fpm_center_distance_mm: the FPMs would overlap the cavity")
         if not g.wire_offsets_mm:
             raise ValueError("geometry.wire_offsets_mm: at least one wire per coil")
-        if self.yaw.enabled and self.plate.rotation:
+        self._plates_consistent()
+        if self.yaw.enabled and any(p.rotation for p in self.all_plates):
             raise ValueError(
                 "yaw.enabled: the experimental MPM yaw assumes a plate that does not turn; set plate.rotation = false"
             )
         return self
+
+    def _plates_consistent(self) -> None:
+        """Several plates: distinct names, each start given, one array tilt, no two overlapping at the start."""
+        plates = self.all_plates
+        if len(plates) < 2:
+            return
+        names = [p.name for p in plates]
+        for i, name in enumerate(names):
+            if names.index(name) != i:
+                raise ValueError(f"plates[{i}].name: {name!r} is already the name of plates[{names.index(name)}]")
+        for i, p in enumerate(plates):
+            if p.start_center_mm is None:
+                raise ValueError(f"plates[{i}].start_center_mm: with several plates each plate's start must be given")
+            if p.tilt_mrad != plates[0].tilt_mrad:
+                raise ValueError(f"plates[{i}].tilt_mrad: the tilt is the array's; every plate must give the same")
+        for i, a in enumerate(plates):
+            for j in range(i):
+                b = plates[j]
+                assert a.start_center_mm is not None and b.start_center_mm is not None
+                gap = max(
+                    abs(a.start_center_mm[k] - b.start_center_mm[k]) - (a.size_mm[k] + b.size_mm[k]) / 2 for k in (0, 1)
+                )
+                if gap < 0:
+                    raise ValueError(f"plates[{i}].start_center_mm: it starts overlapping plates[{j}] ({b.name!r})")
