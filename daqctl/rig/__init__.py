@@ -36,6 +36,7 @@ if TYPE_CHECKING:
         FrictionConfig,
         MagnetConfig,
         PhysicsConfig,
+        PlateConfig,
         StribeckConfig,
     )
     from daqctl.rig.planner import PlannerConfig
@@ -65,6 +66,7 @@ else:
             "FrictionConfig": "physics",
             "MagnetConfig": "physics",
             "PhysicsConfig": "physics",
+            "PlateConfig": "physics",
             "StribeckConfig": "physics",
             "PlannerConfig": "planner",
         },
@@ -85,6 +87,7 @@ __all__ = [
     "MagnetConfig",
     "PhysicsConfig",
     "PlannerConfig",
+    "PlateConfig",
     "Rig",
     "StribeckConfig",
     "coerced_rate_hz",

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from daqctl.rig import PhysicsConfig, Rig
 from daqctl.sim_backend.physics import kernel, records
 from daqctl.sim_backend.physics._mpms import MpmArray
-from daqctl.sim_backend.physics._plate import Plate
+from daqctl.sim_backend.physics._plate import Plates
 from daqctl.sim_backend.physics.forcemap import ForceMaps, force_table, fpm_yaw_stiffness
 
 F64 = NDArray[np.float64]
@@ -43,10 +43,14 @@ class KernelRecords:
     table: F64  # (n, n, 9) force maps: FPM force, x coil and y coil force per ampere
     channel_state: NDArray[np.void]  # (channels,) records.CHANNEL_STATE
     mpm_state: NDArray[np.void]  # (actuators,) records.MPM_STATE
-    plate_state: NDArray[np.void]  # (1,) records.PLATE_STATE
+    plates: NDArray[np.void]  # (plates,) records.PLATE
+    plate_state: NDArray[np.void]  # (plates,) records.PLATE_STATE
+    integrator: NDArray[np.void]  # (1,) records.INTEGRATOR
     mpm_work: NDArray[np.void]  # (actuators,) records.MPM_WORK
-    plate_work: NDArray[np.void]  # (1,) records.PLATE_WORK
+    plate_work: NDArray[np.void]  # (plates,) records.PLATE_WORK
     support_points: NDArray[np.void]  # (actuators + 4,) records.SUPPORT_POINT
+    members: NDArray[np.int64]  # (plates, actuators): the MPMs under each plate
+    pairs: NDArray[np.void]  # (plate pairs,) records.PLATE_PAIR
 
     def args(self) -> tuple[np.ndarray[Any, Any], ...]:
         """The records as :func:`.kernel.advance` takes them (after the samples, before the history)."""
@@ -65,15 +69,20 @@ class CardDrive:
         physics: The rig's ``[physics]`` table.
         maps: The force maps the kernel interpolates.
         mpms: The MPMs whose state record the kernel moves.
-        plate: The plate whose state record the kernel moves.
+        plates: The plates whose state records the kernel moves.
     """
 
-    def __init__(self, rig: Rig, physics: PhysicsConfig, maps: ForceMaps, mpms: MpmArray, plate: Plate) -> None:
+    #: Plate touches one block can report (more are counted, not located).
+    MAX_TOUCHES = 64
+
+    def __init__(self, rig: Rig, physics: PhysicsConfig, maps: ForceMaps, mpms: MpmArray, plates: Plates) -> None:
         self._rig = rig
         self._physics = physics
         self._maps = maps
         self._mpms = mpms
-        self._plate = plate
+        self._plates = plates
+        #: The integrator's bookkeeping (pending input group, rest, history phase, work counters).
+        self.integrator = np.zeros(1, dtype=records.INTEGRATOR)
         # one contiguous (n, n, 9) table: FPM force, x coil and y coil force per ampere
         self._table = force_table(maps)
         self._yaw_k = fpm_yaw_stiffness(physics) if physics.yaw.enabled else 0.0
@@ -119,7 +128,7 @@ class CardDrive:
             substeps=substeps,
             rate=rate,
         )
-        ms, plate = self._mpms.state, self._plate.state
+        ms, ck = self._mpms.state, self.integrator
         cs = np.zeros(len(channels), dtype=records.CHANNEL_STATE)
         old_ch = self._channels or ()
         if self._rec is not None:
@@ -129,7 +138,7 @@ class CardDrive:
                     cs[c]["current"] = old_cs[old_ch.index(ch)]["current"]
             ms["normal_glass_min"] = np.inf
             for field in ("group_count", "rest", "hist_phase"):
-                plate[0][field] = 0
+                ck[0][field] = 0
         self._rec = KernelRecords(
             model,
             channel_records(self._rig, channels, dt),
@@ -137,10 +146,14 @@ class CardDrive:
             self._table,
             cs,
             ms,
-            plate,
+            self._plates.constants,
+            self._plates.state,
+            ck,
             self._mpms.work,
-            self._plate.work,
-            self._plate.support_points,
+            self._plates.work,
+            self._plates.support_points,
+            self._plates.members,
+            self._plates.pairs,
         )
         # the coils as wired on these channels (the kernel recomputes them only when an output moves)
         kernel.coil_currents(self._rec.mpms, cs, ms)
@@ -153,9 +166,11 @@ class CardDrive:
         """Integrate the plant over one block of samples at ``rate`` (after :meth:`play`); its history rows.
 
         Returns:
-            ``t_s`` (rows,) device time of each row; ``plate_m`` (rows, 2); ``mpm_m``, ``coil_a``
-            (rows, actuators, 2); ``normal_n`` (rows, actuators): one row every ``hist_every``
-            samples, the phase carried over from the previous block.
+            ``t_s`` (rows,) device time of each row; ``plate_m`` (rows, plates, 2); ``mpm_m``,
+            ``coil_a`` (rows, actuators, 2); ``normal_n`` (rows, actuators): one row every
+            ``hist_every`` samples, the phase carried over from the previous block; and
+            ``touches`` (touches, 5): device time, plate a, plate b, contact x, y (m) of each
+            first touch of two plates in the block.
         """
         rec = self._rec
         if rec is None:
@@ -163,16 +178,27 @@ class CardDrive:
         n = volts.shape[1]
         actuators = len(self._mpms.actuators)
         he = self._hist_every
-        c0 = int(self._plate.state[0]["hist_phase"])
+        c0 = int(self.integrator[0]["hist_phase"])
         k0 = (he - c0) % he
         rows_max = 0 if k0 >= n else (n - 1 - k0) // he + 1
-        hp = np.empty((rows_max, 2))
+        hp = np.empty((rows_max, len(self._plates.names), 2))
         hm = np.empty((rows_max, actuators, 2))
         hc = np.empty((rows_max, actuators, 2))
         hn = np.empty((rows_max, actuators))
-        rows = kernel.advance(volts, n, *rec.args(), hp, hm, hc, hn)
+        touches = np.zeros((self.MAX_TOUCHES, 5))
+        rows = kernel.advance(volts, n, *rec.args(), touches, hp, hm, hc, hn)
         t = t_start_s + (k0 + he * np.arange(rows)) / rate
-        return {"t_s": t, "plate_m": hp[:rows], "mpm_m": hm[:rows], "coil_a": hc[:rows], "normal_n": hn[:rows]}
+        found = min(int(self.integrator[0]["touches"]), self.MAX_TOUCHES)
+        touched = touches[:found].copy()
+        touched[:, 0] = t_start_s + touched[:, 0] / rate
+        return {
+            "t_s": t,
+            "plate_m": hp[:rows],
+            "mpm_m": hm[:rows],
+            "coil_a": hc[:rows],
+            "normal_n": hn[:rows],
+            "touches": touched,
+        }
 
 
 def model_record(
@@ -203,6 +229,7 @@ def model_record(
         "map_dx": float(maps.axis_m[1] - maps.axis_m[0]),
         "gravity": g,
         "half_stroke": half_stroke_m,
+        # the array's tilt (every plate gives the same: the rig's loader checks it)
         "tilt_accel": (g * ph.plate.tilt_mrad[0] * 1e-3, g * ph.plate.tilt_mrad[1] * 1e-3),
         "mpm_half": (a / 2 * MM, b / 2 * MM),
         # Hooke's law of [Conveyor8] Eq. 13: k = E A / H
@@ -228,38 +255,21 @@ def model_record(
 
 
 def _rigid_bodies(ph: PhysicsConfig) -> dict[str, Any]:
-    """The MPM's and the plate's masses, moments of inertia and levers, with the inverses the kernel multiplies by."""
+    """The MPM's mass, moment of inertia and friction lever, with the inverses the kernel multiplies by."""
     a, b, _ = ph.mpm.dimensions_mm
     m_kg = ph.mpm.mass_mg * 1e-6
-    mp_kg = ph.plate.mass_mg * 1e-6
     # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
     cuboid = ph.mpm.shape == "cuboid"
     inertia = m_kg * ((a * MM) ** 2 + (b * MM) ** 2) / 12 if cuboid else m_kg * (a * MM / 2) ** 2 / 2
     # lever of the friction torque of a face under uniform pressure: the mean distance of
     # its points from the centre, a (√2 + asinh 1) / 6 for a square of side a
     r_tor = (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
-    # plate moment of inertia about z: m (w² + h²) / 12 (0: the plate does not turn)
-    w_m, h_m = ph.plate.size_mm[0] * MM, ph.plate.size_mm[1] * MM
-    i_plate = ph.plate.mass_mg * 1e-6 * (w_m**2 + h_m**2) / 12 if ph.plate.rotation else 0.0
-    hw, hh = ph.plate.size_mm[0] / 2 * MM, ph.plate.size_mm[1] / 2 * MM
-    r_corner = math.sqrt(hw * hw + hh * hh)
-    inv_m, inv_mp = 1.0 / m_kg, 1.0 / mp_kg
-    inv_ip = 1.0 / i_plate if i_plate > 0.0 else 0.0
     return {
         "mpm_mass": m_kg,
-        "plate_mass": mp_kg,
-        "plate_half": (hw, hh),
         "mpm_inertia": inertia,
         "torsion_lever": r_tor,
-        "plate_inertia": i_plate,
-        "inv_mpm_mass": inv_m,
-        "inv_plate_mass": inv_mp,
-        "pair_mass": 1.0 / (inv_m + inv_mp),
+        "inv_mpm_mass": 1.0 / m_kg,
         "inv_mpm_inertia": 1.0 / inertia if ph.yaw.enabled else 0.0,
-        "inv_plate_inertia": inv_ip,
-        "spin_k": r_tor * r_tor * inv_ip,
-        "corner_lever": r_corner,
-        "corner_spin_k": r_corner * r_corner * inv_ip,
     }
 
 

@@ -1,4 +1,4 @@
-"""What the plant remembers of what it played: the full time series and the plate's trail.
+"""What the plant remembers of what it played: the full time series, the plates' trail, and their touches.
 
 Both are kept in :class:`Rows` stores bounded in device time; the trail drops the rows inside
 a stretch where the plate stood still, so a day-long run's report stays small.
@@ -101,23 +101,29 @@ class Rows:
 
 
 class PlantHistory:
-    """The full time series (MPMs, coil currents, normal forces, plate) and the plate's trail, each in its window.
+    """The full time series (MPMs, coil currents, normal forces, plates), the plates' trail and their touches.
 
     Args:
         actuators: How many MPMs each row of the full time series holds.
+        plates: How many plates each row holds.
         detail_s: Device seconds of the full time series kept.
-        trail_s: Device seconds of the plate's trail kept.
+        trail_s: Device seconds of the plates' trail (and of their touches) kept.
     """
 
-    def __init__(self, actuators: int, detail_s: float, trail_s: float) -> None:
+    def __init__(self, actuators: int, plates: int, detail_s: float, trail_s: float) -> None:
         n = actuators
-        self._detail = Rows({"plate_m": (2,), "mpm_m": (n, 2), "coil_a": (n, 2), "normal_n": (n,)}, detail_s)
-        self._trail = Rows({"plate_m": (2,)}, trail_s)
+        shapes = {"plate_m": (plates, 2), "mpm_m": (n, 2), "coil_a": (n, 2), "normal_n": (n,)}
+        self._detail = Rows(shapes, detail_s)
+        self._trail = Rows({"plate_m": (plates, 2)}, trail_s)
+        self._touches = Rows({"pair": (2,), "at_m": (2,)}, trail_s)
 
     def append(self, block: dict[str, F64]) -> None:
-        """Add one played block's history rows (``t_s``, ``plate_m``, ``mpm_m``, ``coil_a``, ``normal_n``)."""
-        self._detail.append(block)
+        """Add one played block's rows (``t_s``, ``plate_m``, ``mpm_m``, ``coil_a``, ``normal_n``, ``touches``)."""
+        self._detail.append({k: block[k] for k in ("t_s", "plate_m", "mpm_m", "coil_a", "normal_n")})
         self._append_trail(block["t_s"], block["plate_m"])
+        touched = block.get("touches")
+        if touched is not None and touched.shape[0] > 0:
+            self._touches.append({"t_s": touched[:, 0], "pair": touched[:, 1:3], "at_m": touched[:, 3:5]})
 
     def _append_trail(self, t: F64, plate: F64) -> None:
         """Add history rows to the plate's trail, without the rows inside a stretch where the plate stood still.
@@ -137,7 +143,7 @@ class PlantHistory:
         ):
             tr.drop_newest()  # the last block's end row is inside a still stretch after all
         same_prev = np.empty(n, dtype=bool)
-        same_prev[1:] = np.all(plate[1:] == plate[:-1], axis=1)
+        same_prev[1:] = np.all(plate[1:] == plate[:-1], axis=(1, 2))
         same_prev[0] = len(tr) > 0 and bool(np.array_equal(plate[0], tr.last("plate_m")))
         same_next = np.zeros(n, dtype=bool)
         same_next[:-1] = same_prev[1:]  # the newest row is kept: nothing follows it yet
@@ -148,6 +154,7 @@ class PlantHistory:
         """Drop the rows older than device time ``t_s`` (one row before it is kept, to interpolate from)."""
         self._detail.forget_before(t_s)
         self._trail.forget_before(t_s)
+        self._touches.forget_before(t_s, anchor=False)
 
     def rows(self) -> dict[str, int]:
         """Rows kept and rows allocated, of the full time series and of the plate's trail (what they cost)."""
@@ -158,19 +165,29 @@ class PlantHistory:
             "trail_capacity": self._trail.capacity,
         }
 
-    def trail_um(self, plate_start_m: F64) -> tuple[F64, F64, F64]:
-        """The plate's trail: ``(t_s, x_um, y_um)`` relative to ``plate_start_m``."""
+    def trail_um(self, plate_start_m: F64, plate: int = 0) -> tuple[F64, F64, F64]:
+        """One plate's trail: ``(t_s, x_um, y_um)`` relative to its start ``plate_start_m``."""
         tr = self._trail
         t = tr.column("t_s").copy()
-        p = (tr.column("plate_m") - plate_start_m) / UM
+        p = (tr.column("plate_m")[:, plate] - plate_start_m) / UM
         return t, p[:, 0].copy(), p[:, 1].copy()
 
+    def touches(self) -> tuple[F64, F64, F64]:
+        """Each first touch of two plates kept: ``(t_s, pairs (n, 2) plate indices, at_m (n, 2) contact point)``."""
+        tt = self._touches
+        return tt.column("t_s").copy(), tt.column("pair").copy(), tt.column("at_m").copy()
+
     def detail(self, plate_start_m: F64) -> dict[str, F64]:
-        """The full time series, the plate relative to ``plate_start_m`` (:meth:`.ArrayPlant.mpm_history`)."""
+        """The full time series, the plates relative to their starts ``plate_start_m`` (plates, 2).
+
+        ``plate_um`` is the first plate's (rows, 2), ``plates_um`` every plate's (rows, plates, 2).
+        """
         d = self._detail
+        plates = (d.column("plate_m") - plate_start_m) / UM
         return {
             "t_s": d.column("t_s").copy(),
-            "plate_um": (d.column("plate_m") - plate_start_m) / UM,
+            "plate_um": plates[:, 0].copy(),
+            "plates_um": plates,
             "mpm_um": d.column("mpm_m") / UM,
             "coil_a": d.column("coil_a").copy(),
             "glass_normal_n": d.column("normal_n").copy(),

@@ -1,16 +1,17 @@
-"""The conveyed plate: its state record, where it started, and what a lab camera sees of it.
+"""The conveyed plates: their constants and state records, where each started, what a lab camera sees of it.
 
-The plate's state record (:data:`.records.PLATE_STATE`) also carries the kernel's bookkeeping
-(the pending input group, the rest, the history phase, the work counters): it is the one
-record of which there is one per plant.
+One plate or several on one array (``[[physics.plates]]``); each has its own size, mass, start and
+camera reading, and each pair of plates its contact record (they are stopped at contact).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
-from daqctl.rig import PhysicsConfig
+from daqctl.rig import PhysicsConfig, PlateConfig
 from daqctl.sim_backend.physics import records
 
 F64 = NDArray[np.float64]
@@ -18,58 +19,106 @@ MM = 1e-3
 UM = 1e-6
 
 
-class Plate:
-    """The plate on the MPMs, its pose relative to its start, and the camera that measures it.
+def plate_record(plate: PlateConfig, physics: PhysicsConfig) -> dict[str, float | tuple[float, float]]:
+    """One plate's constants (:data:`.records.PLATE`): mass, half sizes, moment of inertia, with their inverses."""
+    m_mpm = physics.mpm.mass_mg * 1e-6
+    mp = plate.mass_mg * 1e-6
+    w_m, h_m = plate.size_mm[0] * MM, plate.size_mm[1] * MM
+    # moment of inertia about z: m (w² + h²) / 12 (0: the plate does not turn)
+    inertia = mp * (w_m**2 + h_m**2) / 12 if plate.rotation else 0.0
+    inv_i = 1.0 / inertia if inertia > 0.0 else 0.0
+    a, b, _ = physics.mpm.dimensions_mm
+    # lever of the friction torque of a pressed square face: a (√2 + asinh 1) / 6
+    r_tor = (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
+    r_corner = math.hypot(w_m / 2, h_m / 2)
+    return {
+        "mass": mp,
+        "inv_mass": 1.0 / mp,
+        "half": (w_m / 2, h_m / 2),
+        "inertia": inertia,
+        "inv_inertia": inv_i,
+        "pair_mass": 1.0 / (1.0 / m_mpm + 1.0 / mp),
+        "spin_k": r_tor * r_tor * inv_i,
+        "corner_lever": r_corner,
+        "corner_spin_k": r_corner * r_corner * inv_i,
+    }
+
+
+class Plates:
+    """The plates on the MPMs, their poses relative to their starts, and the camera that measures each.
 
     Args:
-        physics: The rig's ``[physics]`` table (the plate's start, the camera).
-        cavities_m: The MPMs' cavity centres, m: the plate starts over their mean unless the rig says where.
-        seed: Seeds the camera noise (stream ``[seed, 1]``, drawn on the first reading).
+        physics: The rig's ``[physics]`` table (the plates, their starts, the camera).
+        cavities_m: The MPMs' cavity centres, m: a plate whose start the rig does not give starts over their mean.
+        seed: Seeds the camera noise (the first plate's stream ``[seed, 1]``, the others' ``[seed, 1, p]``).
     """
 
     def __init__(self, physics: PhysicsConfig, cavities_m: F64, seed: int) -> None:
         self._physics = physics
         self._seed = seed
-        self._camera_stream: np.random.Generator | None = None
-        if physics.plate.start_center_mm is not None:
-            self.start_m = np.array(physics.plate.start_center_mm) * MM
-        else:
-            self.start_m = cavities_m.mean(axis=0)
+        self.configs = physics.all_plates
+        self.names = [p.name for p in self.configs]
+        n_plates = len(self.configs)
+        self._camera_streams: list[np.random.Generator | None] = [None] * n_plates
+        self.start_m = np.array(
+            [
+                np.array(p.start_center_mm) * MM if p.start_center_mm is not None else cavities_m.mean(axis=0)
+                for p in self.configs
+            ]
+        )
         n = cavities_m.shape[0]
+        self.constants = records.build(records.PLATE, [plate_record(p, physics) for p in self.configs])
         # at rest where it starts, its contact with the structure stuck
-        self.state = np.zeros(1, dtype=records.PLATE_STATE)
-        self.state[0]["pos"] = self.start_m
-        self.state[0]["struct_stuck"] = 1
-        self.work = np.zeros(1, dtype=records.PLATE_WORK)
-        #: The support solve's points: one per MPM and the plate's four corners on the structure.
+        self.state = np.zeros(n_plates, dtype=records.PLATE_STATE)
+        self.state["pos"] = self.start_m
+        self.state["struct_stuck"] = 1
+        self.state["still"] = 1
+        self.work = np.zeros(n_plates, dtype=records.PLATE_WORK)
+        #: The MPMs under each plate (row p: its first ``work[p].members`` entries).
+        self.members = np.zeros((n_plates, n), dtype=np.int64)
+        pairs = [(a, b) for a in range(n_plates) for b in range(a + 1, n_plates)]
+        self.pairs = np.zeros(len(pairs), dtype=records.PLATE_PAIR)
+        for q, (a, b) in enumerate(pairs):
+            self.pairs[q]["a"] = a
+            self.pairs[q]["b"] = b
+        #: The support solve's points: one per MPM and a plate's four corners on the structure.
         self.support_points = np.zeros(n + 4, dtype=records.SUPPORT_POINT)
 
-    def displacement_m(self) -> F64:
-        """True position (mass centre) relative to the start, m."""
-        return np.asarray(self.state[0]["pos"] - self.start_m, dtype=np.float64)
+    def index(self, name: str | None) -> int:
+        """Row of the plate called ``name`` (``None``: the first).
 
-    def position_um(self) -> tuple[float, float]:
+        Raises:
+            KeyError: no plate has that name.
+        """
+        if name is None:
+            return 0
+        if name not in self.names:
+            raise KeyError(f"no plate {name!r} on this rig (plates: {', '.join(self.names)})")
+        return self.names.index(name)
+
+    def displacement_m(self, p: int = 0) -> F64:
+        """True position (mass centre) of plate ``p`` relative to its start, m."""
+        return np.asarray(self.state[p]["pos"] - self.start_m[p], dtype=np.float64)
+
+    def position_um(self, p: int = 0) -> tuple[float, float]:
         """True position (mass centre), µm, relative to where it started."""
-        p = self.displacement_m() / UM
-        return float(p[0]), float(p[1])
+        d = self.displacement_m(p) / UM
+        return float(d[0]), float(d[1])
 
-    def rotation_mrad(self) -> float:
+    def rotation_mrad(self, p: int = 0) -> float:
         """Rotation about z since the start, mrad, counter-clockwise positive (0 with ``rotation = false``)."""
-        return float(self.state[0]["turn"] * 1e3)
+        return float(self.state[p]["turn"] * 1e3)
 
-    def camera_position_um(self) -> tuple[float, float]:
-        """What the camera measures: the true position plus seeded noise, quantised to its pixels."""
+    def camera_position_um(self, p: int = 0) -> tuple[float, float]:
+        """What the camera measures of plate ``p``: the true position plus seeded noise, quantised to its pixels."""
         cam = self._physics.camera
-        p = self.displacement_m() / UM
+        d = self.displacement_m(p) / UM
         if cam.noise_um > 0:
-            if self._camera_stream is None:
-                self._camera_stream = np.random.default_rng([self._seed, 1])
-            p = p + cam.noise_um * self._camera_stream.standard_normal(2)
+            stream = self._camera_streams[p]
+            if stream is None:
+                stream = np.random.default_rng([self._seed, 1] if p == 0 else [self._seed, 1, p])
+                self._camera_streams[p] = stream
+            d = d + cam.noise_um * stream.standard_normal(2)
         if cam.resolution_um > 0:
-            p = np.round(p / cam.resolution_um) * cam.resolution_um
-        return float(p[0]), float(p[1])
-
-    def counters(self) -> dict[str, int]:
-        """Integrator work so far: steps integrated (the others were skipped at rest), support solves, sweeps."""
-        p = self.state[0]
-        return {"steps": int(p["steps"]), "support_solves": int(p["support_solves"]), "pgs_sweeps": int(p["sweeps"])}
+            d = np.round(d / cam.resolution_um) * cam.resolution_um
+        return float(d[0]), float(d[1])

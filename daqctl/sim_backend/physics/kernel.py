@@ -53,6 +53,20 @@ REST_DRIFT_A = 1e-4
 PGS_TOL = 1e-11
 #: An impulse strictly inside its disc by this fraction counts as stuck.
 STICK_MARGIN = 1e-9
+#: An MPM this close (m) to a wall rests on it: a push into the wall moves it by at most this much.
+SEATED_M = 1e-9
+#: Plates this close (m) are checked for contact every step (a plate moves well under 10 µm a step).
+NEAR_PLATE_M = 5e-5
+#: Plates this close (m) touch (a touch is reported once) ...
+TOUCH_M = 1e-6
+#: ... until they are this far apart again.
+RELEASE_M = 1e-5
+
+# how a plate was solved this step (PLATE_WORK.mode)
+HELD_ASLEEP = 0  # still, every MPM under it quiet: nothing to solve
+HELD_BY_QUIET = 1  # still, held by its quiet MPMs while the others were solved alone against it
+SOLVED_WHOLE = 2  # Gauss–Seidel over the plate and every MPM under it
+SLID_ON_PINNED = 3  # Gauss–Seidel over the plate and its awake MPMs, its pinned ones fixed supports
 
 MODEL_COULOMB = 0
 MODEL_STRIBECK = 1
@@ -161,19 +175,19 @@ def _mu(md: Rec, stuck: int, mus: float, muk: float, v: float) -> float:
 
 
 @njit(**_INLINE)
-def converter_lag(chans: Recs, cs: Recs, ps: Rec) -> tuple[float, bool]:
+def converter_lag(chans: Recs, cs: Recs, ck: Rec) -> tuple[float, bool]:
     """Advance every converter by one step; the largest drift from the current rest (A), and whether any output moved.
 
     The V→A converter ([DAA2x2] §4.1: ±10 A current sources) outputs ``gain·V + offset``,
     saturated at its maximum (the input: the held group mean ``cs.held``), through a first-order
     lag ``I += α (I* − I)`` with ``α = 1 − e^{−dt/τ}`` (the exact discretisation of
     τ İ = I* − I for a held input). An output within ``SETTLED_A`` of its target snaps to it;
-    ``ps.settled`` says whether all did. An output on its target stays there (the update would
+    ``ck.settled`` says whether all did. An output on its target stays there (the update would
     add α × 0), so it is not computed.
     """
     drift = 0.0
     moved = False
-    ps.settled = 1
+    ck.settled = 1
     for c in range(cs.shape[0]):
         ch = chans[c]
         target = ch.gain * cs[c].held + ch.offset
@@ -187,7 +201,7 @@ def converter_lag(chans: Recs, cs: Recs, ps: Rec) -> tuple[float, bool]:
             if abs(target - cur) < SETTLED_A:
                 cur = target
             else:
-                ps.settled = 0
+                ck.settled = 0
             cs[c].current = cur
             moved = True
         d = abs(cur - cs[c].rest_current)
@@ -400,39 +414,42 @@ def _support_active_set(
 
 
 @njit(**_JIT)
-def _support_moved(md: Rec, ms: Recs, ps: Rec) -> bool:
-    """Whether the plate or an MPM moved (or the plate turned) ``SUPPORT_RESOLVE_M`` since the last solve."""
+def _support_moved(pls: Recs, ms: Recs, pst: Recs, ck: Rec) -> bool:
+    """Whether a plate or an MPM moved (or a plate turned) ``SUPPORT_RESOLVE_M`` since the last solve."""
     r = SUPPORT_RESOLVE_M
-    moved: bool = ps.support_valid == 0
-    if abs(ps.pos[0] - ps.support_pos[0]) > r or abs(ps.pos[1] - ps.support_pos[1]) > r:
-        moved = True
+    moved: bool = ck.support_valid == 0
+    for p in range(pst.shape[0]):
+        ps = pst[p]
+        if abs(ps.pos[0] - ps.support_pos[0]) > r or abs(ps.pos[1] - ps.support_pos[1]) > r:
+            moved = True
+        # a turn of SUPPORT_RESOLVE_M over the plate's half diagonal moves its corners as far
+        if pls[p].inv_inertia > 0.0 and abs(ps.turn - ps.support_turn) * pls[p].corner_lever > r:
+            moved = True
     for i in range(ms.shape[0]):
         if abs(ms[i].pos[0] - ms[i].support_pos[0]) > r or abs(ms[i].pos[1] - ms[i].support_pos[1]) > r:
             moved = True
-    # a turn of SUPPORT_RESOLVE_M over the plate's half diagonal moves its corners as far
-    if md.inv_plate_inertia > 0.0 and abs(ps.turn - ps.support_turn) * md.corner_lever > r:
-        moved = True
     return moved
 
 
 @njit(**_JIT)
 def _support_overlap(
-    md: Rec, cav: F64, pos: F64, px: float, py: float, ct: float, sn: float, th: float
-) -> tuple[float, float, bool]:
-    """Where the plate rests on one MPM: the centroid of its top's overlap with the plate, and whether any."""
+    md: Rec, cav: F64, pos: F64, px: float, py: float, phw: float, phh: float, th: float
+) -> tuple[float, float, float]:
+    """Where a plate rests on one MPM: the centroid of its top's overlap with the plate, and the overlap's area (m²)."""
     cxi = cav[0] + pos[0]
     cyi = cav[1] + pos[1]
     mhx = md.mpm_half[0]
     mhy = md.mpm_half[1]
-    phw = md.plate_half[0]
-    phh = md.plate_half[1]
     if th == 0.0:
         lo_x = max(cxi - mhx, px - phw)
         hi_x = min(cxi + mhx, px + phw)
         lo_y = max(cyi - mhy, py - phh)
         hi_y = min(cyi + mhy, py + phh)
-        return 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y), hi_x > lo_x and hi_y > lo_y
+        area = max(hi_x - lo_x, 0.0) * max(hi_y - lo_y, 0.0)
+        return 0.5 * (lo_x + hi_x), 0.5 * (lo_y + hi_y), area
     # in the plate's frame (the MPM's square taken as aligned with it: a few mrad), centroid back in the array's
+    ct = math.cos(th)
+    sn = math.sin(th)
     pu = ct * (cxi - px) + sn * (cyi - py)
     pv = -sn * (cxi - px) + ct * (cyi - py)
     lo_u = max(pu - mhx, -phw)
@@ -441,59 +458,98 @@ def _support_overlap(
     hi_v = min(pv + mhy, phh)
     uc = 0.5 * (lo_u + hi_u)
     vc = 0.5 * (lo_v + hi_v)
-    return px + ct * uc - sn * vc, py + sn * uc + ct * vc, hi_u > lo_u and hi_v > lo_v
+    area = max(hi_u - lo_u, 0.0) * max(hi_v - lo_v, 0.0)
+    return px + ct * uc - sn * vc, py + sn * uc + ct * vc, area
 
 
 @njit(**_JIT)
-def refresh_support(md: Rec, mpms: Recs, ms: Recs, ps: Rec, mw: Recs, pw: Rec, sp: Recs) -> None:
-    """The plate's weight on each MPM and on the structure ([Conveyor8] Eqs. 9–13), when anything moved.
+def _assign_plates(md: Rec, mpms: Recs, ms: Recs, pls: Recs, pst: Recs, mw: Recs, pw: Recs, members: I64) -> None:
+    """Which plate rests on each MPM, and each plate's members: the plate covering most of the MPM's top.
 
-    Each MPM carries the plate where its top overlaps the plate (the overlap's centroid);
-    the load is solved again once the plate or an MPM has moved ``SUPPORT_RESOLVE_M``.
-    Writes ``ms[i].support`` and ``ps.struct_force``.
+    Plates never overlap (they are stopped at contact), but a 2 × 2 mm top under the seam of two
+    touching plates can lie under both: it carries the one covering more of it.
     """
-    if not _support_moved(md, ms, ps):
-        return
-    px = ps.pos[0]
-    py = ps.pos[1]
-    th = ps.turn
-    ct = math.cos(th)
-    sn = math.sin(th)
+    for p in range(pst.shape[0]):
+        pw[p].members = 0
     for i in range(ms.shape[0]):
-        sx, sy, ok = _support_overlap(md, mpms[i].cavity, ms[i].pos, px, py, ct, sn, th)
-        mw[i].support_at[0] = sx
-        mw[i].support_at[1] = sy
-        mw[i].support_ok = ok
-    ps.support_solves += 1
-    _solve_support(
-        px,
-        py,
-        md.plate_half[0],
-        md.plate_half[1],
-        md.plate_mass * md.gravity,
-        mw["support_at"][:, 0],
-        mw["support_at"][:, 1],
-        mw["support_ok"],
-        md.support_stiffness,
-        md.protrusion,
-        mw["support_n"],
-        pw.struct_n,
-        ct,
-        sn,
-        sp,
-        pw.support_mat,
-        pw.support_rhs,
-    )
-    ps.support_turn = th
+        w = mw[i]
+        w.plate = -1
+        w.overlap = 0.0
+        for p in range(pst.shape[0]):
+            ps = pst[p]
+            sx, sy, area = _support_overlap(
+                md, mpms[i].cavity, ms[i].pos, ps.pos[0], ps.pos[1], pls[p].half[0], pls[p].half[1], ps.turn
+            )
+            if area > w.overlap:
+                w.plate = p
+                w.overlap = area
+                w.support_at[0] = sx
+                w.support_at[1] = sy
+        if w.plate >= 0:
+            p = w.plate
+            members[p, pw[p].members] = i
+            pw[p].members += 1
+
+
+@njit(**_JIT)
+def refresh_support(
+    md: Rec, mpms: Recs, ms: Recs, pls: Recs, pst: Recs, mw: Recs, pw: Recs, sp: Recs, members: I64, ck: Rec
+) -> bool:
+    """Each plate's weight on the MPMs under it and on the structure ([Conveyor8] Eqs. 9–13), when anything moved.
+
+    As a plate moves, MPMs come under its footprint and leave it: each MPM carries the plate
+    covering most of its top (at that overlap's centroid), an MPM under no plate carries
+    nothing, and each plate's load is solved over its own MPMs (3–9 under a 22 mm plate on the
+    9.9 mm pitch; fewer than three, or a mass centre outside them: the plate tips onto the
+    structure). Solved again once a plate or an MPM has moved ``SUPPORT_RESOLVE_M``. Writes
+    ``ms[i].support``, ``pst[p].struct_force``; returns whether it solved (the loads changed).
+    """
+    if not _support_moved(pls, ms, pst, ck):
+        return False
+    _assign_plates(md, mpms, ms, pls, pst, mw, pw, members)
     for i in range(ms.shape[0]):
-        ms[i].support = mw[i].support_n
+        mw[i].support_n = 0.0
+    for p in range(pst.shape[0]):
+        ps = pst[p]
+        for i in range(ms.shape[0]):
+            mw[i].support_ok = mw[i].plate == p
+        th = ps.turn
+        ck.support_solves += 1
+        _solve_support(
+            ps.pos[0],
+            ps.pos[1],
+            pls[p].half[0],
+            pls[p].half[1],
+            pls[p].mass * md.gravity,
+            mw["support_at"][:, 0],
+            mw["support_at"][:, 1],
+            mw["support_ok"],
+            md.support_stiffness,
+            md.protrusion,
+            mw["support_n"],
+            pw[p].struct_n,
+            math.cos(th),
+            math.sin(th),
+            sp,
+            pw[p].support_mat,
+            pw[p].support_rhs,
+        )
+        # _solve_support wrote 0 for the MPMs not under this plate: keep what their own plate put on them
+        for i in range(ms.shape[0]):
+            if mw[i].plate == p:
+                ms[i].support = mw[i].support_n
+        for j in range(4):
+            ps.struct_force[j] = pw[p].struct_n[j]
+        ps.support_pos[0] = ps.pos[0]
+        ps.support_pos[1] = ps.pos[1]
+        ps.support_turn = th
+    for i in range(ms.shape[0]):
+        if mw[i].plate < 0:
+            ms[i].support = 0.0
         ms[i].support_pos[0] = ms[i].pos[0]
         ms[i].support_pos[1] = ms[i].pos[1]
-    for j in range(4):
-        ps.struct_force[j] = pw.struct_n[j]
-    ps.support_pos[0] = px
-    ps.support_pos[1] = py
-    ps.support_valid = 1
+    ck.support_valid = 1
+    return True
 
 
 # ==== forces and free motion of each MPM ================================================================
@@ -541,13 +597,13 @@ def normal_forces(md: Rec, m: Rec, w: Rec, fz: float) -> None:
 
     Bottom ``N_b = m g + S − F_z`` with ``S`` the plate's weight on it; when the magnetic and
     Lorentz z force exceeds weight and load the MPM lifts off the glass (``N_b = 0``, the
-    "jump" of [DAA2x2] §5.2) and presses the plate with what is left.
+    "jump" of [DAA2x2] §5.2) and presses the plate with what is left (no plate over it: nothing).
     """
     s_i = m.support
     lift = fz - md.mpm_mass * md.gravity
     if lift > s_i:
         w.n_glass = 0.0
-        w.n_plate = lift
+        w.n_plate = lift if w.plate >= 0 else 0.0
     else:
         w.n_glass = s_i - lift
         w.n_plate = s_i
@@ -557,12 +613,12 @@ def normal_forces(md: Rec, m: Rec, w: Rec, fz: float) -> None:
 
 
 @njit(**_JIT)
-def lugre_forces(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, fx: float, fy: float) -> tuple[float, float]:
+def lugre_forces(md: Rec, mpm: Rec, m: Rec, w: Rec, pl: Rec, ps: Rec, fx: float, fy: float) -> tuple[float, float]:
     """LuGre friction ([PiezoStage]) of the glass and plate contacts, as forces; returns the net (fx, fy).
 
     ``F = N (σ0 z + σ1 ż + σ2 v)``, ``ż = v − σ0 |v| z / g(v)``, the bristles ``z`` updated
-    implicitly in ``|v|`` for stability, at the last step's velocities. The plate takes the
-    reaction of the plate contact at once (its velocity in ``ps``).
+    implicitly in ``|v|`` for stability, at the last step's velocities. The plate over it
+    (``pl``, ``ps``; none when ``w.plate < 0``) takes the reaction of the plate contact at once.
     """
     dt = md.dt
     sig0 = md.lugre_sigma0
@@ -575,6 +631,8 @@ def lugre_forces(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, fx: float, fy: floa
             vry = m.vel[1]
             nn = w.n_glass
         else:
+            if w.plate < 0:
+                break
             vrx = m.vel[0] - ps.vel[0]
             vry = m.vel[1] - ps.vel[1]
             nn = w.n_plate
@@ -592,8 +650,8 @@ def lugre_forces(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, fx: float, fy: floa
         fx -= ffx
         fy -= ffy
         if c == 1:
-            ps.vel[0] += dt * ffx * md.inv_plate_mass
-            ps.vel[1] += dt * ffy * md.inv_plate_mass
+            ps.vel[0] += dt * ffx * pl.inv_mass
+            ps.vel[1] += dt * ffy * pl.inv_mass
     return fx, fy
 
 
@@ -638,8 +696,8 @@ def friction_discs(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec) -> None:
 
     μ_s while the contact stuck last step, else the kinetic law at the last step's sliding
     speed: Coulomb ([Conveyor8] Eq. 8) or Stribeck ([DAA2x2] Eq. 3). The plate contact slides at
-    the MPM's velocity against the plate's at its top (``v + ω × r``) and spins with ``ω``.
-    LuGre rigs carry their friction in :func:`lugre_forces` (discs 0).
+    the MPM's velocity against the plate's at its top (``v + ω × r``, ``ps`` the plate over it)
+    and spins with ``ω``. LuGre rigs carry their friction in :func:`lugre_forces` (discs 0).
     """
     if md.friction_model == MODEL_LUGRE:
         w.r_glass = 0.0
@@ -652,20 +710,22 @@ def friction_discs(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec) -> None:
         vg = math.sqrt(m.vel[0] ** 2 + m.vel[1] ** 2)
     mu = _mu(md, m.stuck[C_GLASS], mpm.mu_s[C_GLASS], mpm.mu_k[C_GLASS], vg)
     w.r_glass = mu * w.n_glass * md.dt
-    vp = 0.0
-    if m.stuck[C_PLATE] != 1:
-        wp0 = ps.turn_rate
-        vpx = m.vel[0] - (ps.vel[0] - wp0 * w.arm[1])
-        vpy = m.vel[1] - (ps.vel[1] + wp0 * w.arm[0])
-        vpw = wp0 * md.torsion_lever
-        vp = math.sqrt(vpx * vpx + vpy * vpy + vpw * vpw)
-    mu = _mu(md, m.stuck[C_PLATE], mpm.mu_s[C_PLATE], mpm.mu_k[C_PLATE], vp)
-    w.r_plate = mu * w.n_plate * md.dt
+    w.r_plate = 0.0
+    if w.plate >= 0 and w.n_plate > 0.0:
+        vp = 0.0
+        if m.stuck[C_PLATE] != 1:
+            wp0 = ps.turn_rate
+            vpx = m.vel[0] - (ps.vel[0] - wp0 * w.arm[1])
+            vpy = m.vel[1] - (ps.vel[1] + wp0 * w.arm[0])
+            vpw = wp0 * md.torsion_lever
+            vp = math.sqrt(vpx * vpx + vpy * vpy + vpw * vpw)
+        mu = _mu(md, m.stuck[C_PLATE], mpm.mu_s[C_PLATE], mpm.mu_k[C_PLATE], vp)
+        w.r_plate = mu * w.n_plate * md.dt
     w.mu_wall = _mu(md, m.stuck[C_WALL], mpm.mu_s[C_WALL], mpm.mu_k[C_WALL], vg)
 
 
 @njit(**_INLINE)
-def warm_start(md: Rec, m: Rec, w: Rec) -> tuple[float, float, float]:
+def warm_start(md: Rec, m: Rec, w: Rec, pl: Rec) -> tuple[float, float, float]:
     """Start the impulses from last step's, clipped to this step's discs; return the plate's share.
 
     The plate contact is the MPM's 2 × 2 mm top face, not a point: with the plate turning its
@@ -674,10 +734,11 @@ def warm_start(md: Rec, m: Rec, w: Rec) -> tuple[float, float, float]:
     of a pressed patch (Goyal, Ruina & Papadopoulos 1991), sliding first.
 
     Returns:
-        The plate's velocity and turn-rate changes from this contact's warm-start impulse.
+        The velocity and turn-rate changes of the plate over it (``pl``) from this contact's
+        warm-start impulse (0 with no plate over it: its disc is 0).
     """
     inv_m = md.inv_mpm_mass
-    inv_ip = md.inv_plate_inertia
+    inv_ip = pl.inv_inertia
     gx, gy, _c = _clip_disc(m.p_glass[0], m.p_glass[1], w.r_glass)
     w.p_glass[0] = gx
     w.p_glass[1] = gy
@@ -686,11 +747,11 @@ def warm_start(md: Rec, m: Rec, w: Rec) -> tuple[float, float, float]:
     if inv_ip > 0.0:
         rq = math.sqrt(max(w.r_plate * w.r_plate - qx * qx - qy * qy, 0.0))
         qq = _clip(m.p_spin, rq)
-        # The sliding rows' inverse effective mass is a I + j jᵀ / I_plate, j = (−ry, rx);
-        # Gauss–Seidel uses its largest eigenvalue as one scalar, so that a clipped impulse
-        # stays opposite the sliding velocity (with the full 2×2 block the projection onto the
-        # disc would tilt it by ~2 % and give the plate a spurious torque).
-        w.m_slide = 1.0 / (inv_m + md.inv_plate_mass + (w.arm[0] * w.arm[0] + w.arm[1] * w.arm[1]) * inv_ip)
+    # The sliding rows' inverse effective mass is a I + j jᵀ / I_plate, j = (−ry, rx);
+    # Gauss–Seidel uses its largest eigenvalue as one scalar, so that a clipped impulse
+    # stays opposite the sliding velocity (with the full 2×2 block the projection onto the
+    # disc would tilt it by ~2 % and give the plate a spurious torque).
+    w.m_slide = 1.0 / (inv_m + pl.inv_mass + (w.arm[0] * w.arm[0] + w.arm[1] * w.arm[1]) * inv_ip)
     w.p_plate[0] = qx
     w.p_plate[1] = qy
     w.p_spin = qq
@@ -709,8 +770,8 @@ def warm_start(md: Rec, m: Rec, w: Rec) -> tuple[float, float, float]:
             w.p_wall_n[ax] = 0.0
             w.p_wall_t[ax] = 0.0
     return (
-        -qx * md.inv_plate_mass,
-        -qy * md.inv_plate_mass,
+        -qx * pl.inv_mass,
+        -qy * pl.inv_mass,
         -(w.arm[0] * qy - w.arm[1] * qx + md.torsion_lever * qq) * inv_ip,
     )
 
@@ -871,7 +932,9 @@ def yaw_project(m: Rec, face_error: F64, half: float, hx: float, hy: float) -> N
 
 
 @njit(**_JIT)
-def structure_contact(md: Rec, ps: Rec, pw: Rec, vx: float, vy: float, wpl: float) -> tuple[float, float, float]:
+def structure_contact(
+    md: Rec, pl: Rec, ps: Rec, pw: Rec, vx: float, vy: float, wpl: float
+) -> tuple[float, float, float]:
     """A plate tipped onto the structure: its friction there ([Conveyor8] Eq. 8 / [DAA2x2] Eq. 3), warm-started.
 
     The normal force is the support solve's corner forces; a turning plate's corners also
@@ -879,20 +942,20 @@ def structure_contact(md: Rec, ps: Rec, pw: Rec, vx: float, vy: float, wpl: floa
     turn rate with last step's structure impulse applied.
     """
     if md.friction_model != MODEL_LUGRE:
-        vpm = math.sqrt(ps.vel[0] ** 2 + ps.vel[1] ** 2 + (ps.turn_rate * md.corner_lever) ** 2)
+        vpm = math.sqrt(ps.vel[0] ** 2 + ps.vel[1] ** 2 + (ps.turn_rate * pl.corner_lever) ** 2)
         mu = _mu(md, ps.struct_stuck, md.mu_s_structure, md.mu_k_structure, vpm)
     else:
         mu = md.mu_k_structure
     r_struct = mu * pw.n_struct * md.dt
     pw.r_struct = r_struct
     ps_x, ps_y, _c = _clip_disc(ps.p_struct[0], ps.p_struct[1], r_struct)
-    vx += ps_x * md.inv_plate_mass
-    vy += ps_y * md.inv_plate_mass
+    vx += ps_x * pl.inv_mass
+    vy += ps_y * pl.inv_mass
     ps_q = 0.0
-    if md.inv_plate_inertia > 0.0:
+    if pl.inv_inertia > 0.0:
         rq = math.sqrt(max(r_struct * r_struct - ps_x * ps_x - ps_y * ps_y, 0.0))
         ps_q = _clip(ps.p_struct_spin, rq)
-        wpl += md.corner_lever * ps_q * md.inv_plate_inertia
+        wpl += pl.corner_lever * ps_q * pl.inv_inertia
     pw.p_struct[0] = ps_x
     pw.p_struct[1] = ps_y
     pw.p_struct_spin = ps_q
@@ -968,9 +1031,9 @@ def sweep_glass(w: Rec, ux: float, uy: float, m: float, inv_m: float, change: fl
 
 @njit(**_INLINE)
 def sweep_plate(
-    md: Rec, w: Rec, ux: float, uy: float, vx: float, vy: float, wpl: float, change: float
+    md: Rec, pl: Rec, w: Rec, ux: float, uy: float, vx: float, vy: float, wpl: float, change: float
 ) -> tuple[float, float, float, float, float, float]:
-    """One pass over the plate's contact with one MPM's top (the impulse on the MPM, the opposite on the plate).
+    """One pass over a plate's contact with one MPM's top (the impulse on the MPM, the opposite on the plate ``pl``).
 
     Without rotation the relative velocity is the MPM's minus the plate's, effective mass
     ``1/(1/m + 1/m_plate)``. With it, the plate moves at ``v + ω × r`` at the contact and
@@ -983,14 +1046,14 @@ def sweep_plate(
     if not w.r_plate > 0.0:
         return ux, uy, vx, vy, wpl, change
     inv_m = md.inv_mpm_mass
-    inv_mp = md.inv_plate_mass
-    inv_ip = md.inv_plate_inertia
+    inv_mp = pl.inv_mass
+    inv_ip = pl.inv_inertia
     ox = w.p_plate[0]
     oy = w.p_plate[1]
     if inv_ip == 0.0:
         rvx = ux - vx
         rvy = uy - vy
-        nx, ny, _c = _clip_disc(ox - md.pair_mass * rvx, oy - md.pair_mass * rvy, w.r_plate)
+        nx, ny, _c = _clip_disc(ox - pl.pair_mass * rvx, oy - pl.pair_mass * rvy, w.r_plate)
     else:
         rvx = ux - (vx - wpl * w.arm[1])
         rvy = uy - (vy + wpl * w.arm[0])
@@ -1000,7 +1063,7 @@ def sweep_plate(
         # spin row: stop the plate turning over this face, within what is left
         oq = w.p_spin
         rq = math.sqrt(max(w.r_plate * w.r_plate - nx * nx - ny * ny, 0.0))
-        nq = min(max(oq + wpl * md.torsion_lever / md.spin_k, -rq), rq)
+        nq = min(max(oq + wpl * md.torsion_lever / pl.spin_k, -rq), rq)
         wpl -= md.torsion_lever * (nq - oq) * inv_ip
         w.p_spin = nq
         change += abs(nq - oq)
@@ -1015,15 +1078,82 @@ def sweep_plate(
 
 
 @njit(**_INLINE)
+def sweep_held_plate(w: Rec, ux: float, uy: float, m: float, inv_m: float, change: float) -> tuple[float, float, float]:
+    """One pass over the plate contact of an MPM under a plate held still: the impulse that stops it against the plate.
+
+    The plate does not move (its quiet MPMs hold it, :func:`quiet_mpms_hold`), so the row is
+    the glass's, against the plate's disc; no spin row (the plate does not turn).
+    """
+    if not w.r_plate > 0.0:
+        return ux, uy, change
+    ox = w.p_plate[0]
+    oy = w.p_plate[1]
+    nx, ny, _c = _clip_disc(ox - m * ux, oy - m * uy, w.r_plate)
+    ux += (nx - ox) * inv_m
+    uy += (ny - oy) * inv_m
+    w.p_plate[0] = nx
+    w.p_plate[1] = ny
+    w.p_spin = 0.0
+    change += abs(nx - ox) + abs(ny - oy)
+    return ux, uy, change
+
+
+@njit(**_INLINE)
+def sweep_pinned(
+    md: Rec, pl: Rec, w: Rec, vx: float, vy: float, wpl: float, change: float
+) -> tuple[float, float, float, float]:
+    """One pass over the contact of a plate with a pinned MPM (a fixed support): the plate's rows alone.
+
+    The MPM does not move (its glass and walls hold it, checked after the solve by
+    :func:`pinned_mpms_hold`), so the row's effective mass is the plate's at the contact,
+    ``1/(1/m_plate + |r|²/I)``; then the spin row as in :func:`sweep_plate`.
+    """
+    if not w.r_plate > 0.0:
+        return vx, vy, wpl, change
+    inv_mp = pl.inv_mass
+    inv_ip = pl.inv_inertia
+    ox = w.p_plate[0]
+    oy = w.p_plate[1]
+    rvx = -(vx - wpl * w.arm[1])
+    rvy = -(vy + wpl * w.arm[0])
+    m_eff = 1.0 / (inv_mp + (w.arm[0] * w.arm[0] + w.arm[1] * w.arm[1]) * inv_ip)
+    nx, ny, _c = _clip_disc(ox - m_eff * rvx, oy - m_eff * rvy, w.r_plate)
+    vx -= (nx - ox) * inv_mp
+    vy -= (ny - oy) * inv_mp
+    change += abs(nx - ox) + abs(ny - oy)
+    w.p_plate[0] = nx
+    w.p_plate[1] = ny
+    if inv_ip > 0.0:
+        wpl -= (w.arm[0] * (ny - oy) - w.arm[1] * (nx - ox)) * inv_ip
+        oq = w.p_spin
+        rq = math.sqrt(max(w.r_plate * w.r_plate - nx * nx - ny * ny, 0.0))
+        nq = min(max(oq + wpl * md.torsion_lever / pl.spin_k, -rq), rq)
+        wpl -= md.torsion_lever * (nq - oq) * inv_ip
+        w.p_spin = nq
+        change += abs(nq - oq)
+    return vx, vy, wpl, change
+
+
+@njit(**_JIT)
+def pinned_mpms_hold(md: Rec, pw: Rec, mw: Recs, members: I64) -> bool:
+    """Whether every pinned MPM under a sliding plate takes the plate's impulse with its glass and walls still stuck."""
+    for k in range(pw.members):
+        w = mw[members[k]]
+        if w.pinned and not _mpm_can_take(md, w, w.p_plate[0], w.p_plate[1]):
+            return False
+    return True
+
+
+@njit(**_INLINE)
 def sweep_structure(
-    md: Rec, pw: Rec, vx: float, vy: float, wpl: float, change: float
+    pl: Rec, pw: Rec, vx: float, vy: float, wpl: float, change: float
 ) -> tuple[float, float, float, float]:
     """One pass over a tipped plate's structure contact: friction, then (turning plate) its spin row."""
     r_struct = pw.r_struct
     if not r_struct > 0.0:
         return vx, vy, wpl, change
-    mp = md.plate_mass
-    inv_mp = md.inv_plate_mass
+    mp = pl.mass
+    inv_mp = pl.inv_mass
     ps_x = pw.p_struct[0]
     ps_y = pw.p_struct[1]
     nx, ny, _c = _clip_disc(ps_x - mp * vx, ps_y - mp * vy, r_struct)
@@ -1032,25 +1162,26 @@ def sweep_structure(
     change += abs(nx - ps_x) + abs(ny - ps_y)
     pw.p_struct[0] = nx
     pw.p_struct[1] = ny
-    if md.inv_plate_inertia > 0.0:
+    if pl.inv_inertia > 0.0:
         ps_q = pw.p_struct_spin
         rq = math.sqrt(max(r_struct * r_struct - nx * nx - ny * ny, 0.0))
-        nq = min(max(ps_q - wpl * md.corner_lever / md.corner_spin_k, -rq), rq)
-        wpl += md.corner_lever * (nq - ps_q) * md.inv_plate_inertia
+        nq = min(max(ps_q - wpl * pl.corner_lever / pl.corner_spin_k, -rq), rq)
+        wpl += pl.corner_lever * (nq - ps_q) * pl.inv_inertia
         change += abs(nq - ps_q)
         pw.p_struct_spin = nq
     return vx, vy, wpl, change
 
 
 @njit(**_JIT)
-def solve_contacts(md: Rec, mw: Recs, pw: Rec, ps: Rec) -> None:
-    """Projected Gauss–Seidel over every contact impulse until a sweep changes them by less than ``PGS_TOL``.
+def solve_plate_island(md: Rec, pl: Rec, pw: Rec, mw: Recs, members: I64, ck: Rec) -> None:
+    """Projected Gauss–Seidel over one plate and the MPMs under it, until a sweep changes the impulses by < ``PGS_TOL``.
 
     Each impulse in turn is the one that makes its contact stick (or, for a wall, stop
     closing), projected onto its friction disc (Coulomb's law at impulse level, [Conveyor8]
     Eq. 8) or onto λ ≥ 0; the velocities follow (Newton, [Conveyor8] Eqs. 1–2). Order per sweep:
     each MPM's walls, corners (yaw), glass, plate; then the structure. An MPM's velocity is
     carried through its rows as numbers (registers), the plate's through the whole sweep.
+    Plates are coupled only through their contacts with each other (:func:`plate_contacts`).
     """
     m = md.mpm_mass
     inv_m = md.inv_mpm_mass
@@ -1062,8 +1193,11 @@ def solve_contacts(md: Rec, mw: Recs, pw: Rec, ps: Rec) -> None:
     for _it in range(PGS_ITERATIONS_YAW if md.yaw else PGS_ITERATIONS):
         sweeps += 1
         change = 0.0
-        for i in range(mw.shape[0]):
-            w = mw[i]
+        for k in range(pw.members):
+            w = mw[members[k]]
+            if w.pinned:
+                vx, vy, wpl, change = sweep_pinned(md, pl, w, vx, vy, wpl, change)
+                continue
             ux, uy, change = sweep_walls(w, w.u[0], w.u[1], m, inv_m, change)
             if md.yaw:
                 w.u[0] = ux
@@ -1072,41 +1206,317 @@ def solve_contacts(md: Rec, mw: Recs, pw: Rec, ps: Rec) -> None:
                 ux = w.u[0]
                 uy = w.u[1]
             ux, uy, change = sweep_glass(w, ux, uy, m, inv_m, change)
-            ux, uy, vx, vy, wpl, change = sweep_plate(md, w, ux, uy, vx, vy, wpl, change)
+            ux, uy, vx, vy, wpl, change = sweep_plate(md, pl, w, ux, uy, vx, vy, wpl, change)
             w.u[0] = ux
             w.u[1] = uy
-        vx, vy, wpl, change = sweep_structure(md, pw, vx, vy, wpl, change)
+        vx, vy, wpl, change = sweep_structure(pl, pw, vx, vy, wpl, change)
         if change < PGS_TOL:
             break
-    ps.sweeps += sweeps
+    ck.sweeps += sweeps
     pw.v[0] = vx
     pw.v[1] = vy
     pw.w = wpl
+
+
+@njit(**_JIT)
+def solve_mpm_alone(md: Rec, w: Rec, held: bool, ck: Rec) -> None:
+    """Projected Gauss–Seidel over one MPM's contacts: walls, corners (yaw), glass, and a held plate's (``held``).
+
+    An MPM under no plate, or under a plate its quiet MPMs hold still, is not coupled to any
+    other: its few rows converge in a few sweeps, alone.
+    """
+    m = md.mpm_mass
+    inv_m = md.inv_mpm_mass
+    inv_i = md.inv_mpm_inertia
+    ux = w.u[0]
+    uy = w.u[1]
+    sweeps = 0
+    for _it in range(PGS_ITERATIONS_YAW if md.yaw else PGS_ITERATIONS):
+        sweeps += 1
+        change = 0.0
+        ux, uy, change = sweep_walls(w, ux, uy, m, inv_m, change)
+        if md.yaw:
+            w.u[0] = ux
+            w.u[1] = uy
+            change += sweep_corners(w, inv_m, inv_i)
+            ux = w.u[0]
+            uy = w.u[1]
+        ux, uy, change = sweep_glass(w, ux, uy, m, inv_m, change)
+        if held:
+            ux, uy, change = sweep_held_plate(w, ux, uy, m, inv_m, change)
+        if change < PGS_TOL:
+            break
+    ck.sweeps += sweeps
+    w.u[0] = ux
+    w.u[1] = uy
+
+
+@njit(**_INLINE)
+def _mpm_can_take(md: Rec, w: Rec, ex: float, ey: float) -> bool:
+    """Whether a quiet MPM stays stuck with the impulse ``(ex, ey)`` added to its own (walls, then glass).
+
+    Its applied impulse over the step (``m dv``) plus ``e`` must be met by the walls it rests on
+    (a wall pushes it away from itself only: λ ≥ 0) and, for what they cannot take, its glass
+    contact within its disc (a wall counts when the MPM is within ``SEATED_M`` of it). The walls'
+    friction is left out: a hold found without it holds with it.
+    """
+    m = md.mpm_mass
+    gx = 0.0
+    gy = 0.0
+    for ax in range(2):
+        t = m * w.dv[ax] + (ex if ax == 0 else ey)
+        sd = w.side[ax]
+        g = -t
+        if sd != 0 and w.gap_rate[ax] * md.dt < SEATED_M:
+            g = sd * max(0.0, -sd * t)
+        if ax == 0:
+            gx = g
+        else:
+            gy = g
+    ok: bool = _inside(math.sqrt(gx * gx + gy * gy), w.r_glass)
+    return ok
+
+
+@njit(**_JIT)
+def quiet_mpms_hold(md: Rec, pl: Rec, ps: Rec, pw: Rec, ms: Recs, mw: Recs, members: I64) -> bool:
+    """Whether the quiet MPMs under a still plate hold it against what its active MPMs do to it this step.
+
+    The active MPMs have been solved against the plate held (:func:`solve_mpm_alone`); their
+    plate impulses (and the tilt's pull on the plate) must be met by the holders, every contact
+    still stuck: the quiet MPMs that carry the plate and, for a plate tipped onto the structure,
+    the structure (its friction resultant acts at the centre of its corner forces). A share is
+    tried, not optimised: the force split in proportion to each holder's friction disc, the
+    torque (a turning plate) spread as a rigid body's would be, ∝ disc × lever about their
+    centre; each share within the holder's disc and, for an MPM, what its walls and glass can
+    take (:func:`_mpm_can_take`). A hold found so is a hold (an equilibrium of the stuck
+    contacts exists); one not found sends the plate to the whole solve.
+    """
+    qx = pl.mass * md.tilt_accel[0] * md.dt
+    qy = pl.mass * md.tilt_accel[1] * md.dt
+    torque = 0.0
+    cap = 0.0
+    rx = 0.0
+    ry = 0.0
+    for k in range(pw.members):
+        w = mw[members[k]]
+        if w.awake:
+            px = w.p_plate[0]
+            py = w.p_plate[1]
+            qx -= px
+            qy -= py
+            torque -= w.arm[0] * py - w.arm[1] * px
+        elif w.r_plate > 0.0:
+            cap += w.r_plate
+            rx += w.r_plate * w.arm[0]
+            ry += w.r_plate * w.arm[1]
+    # the structure under a tipped plate: its stuck friction disc at the centre of its corner forces
+    r_s = md.mu_s_structure * pw.n_struct * md.dt if ps.struct_stuck == 1 else 0.0
+    sx = 0.0
+    sy = 0.0
+    if r_s > 0.0:
+        for j in range(4):
+            f = ps.struct_force[j] / pw.n_struct
+            sx += f * (-pl.half[0] if j == 0 or j == 3 else pl.half[0])
+            sy += f * (-pl.half[1] if j < 2 else pl.half[1])
+        c = math.cos(ps.turn)
+        sn = math.sin(ps.turn)
+        sx, sy = c * sx - sn * sy, sn * sx + c * sy
+        cap += r_s
+        rx += r_s * sx
+        ry += r_s * sy
+    if cap == 0.0:
+        return False
+    rx /= cap
+    ry /= cap
+    turning = pl.inv_inertia > 0.0
+    tau = 0.0
+    lever2 = 0.0
+    if turning:
+        # the torque left once the proportional split (acting at the holders' centre) is placed
+        tau = -torque + (rx * qy - ry * qx)
+        for k in range(pw.members):
+            w = mw[members[k]]
+            if not w.awake and w.r_plate > 0.0:
+                lever2 += w.r_plate * ((w.arm[0] - rx) ** 2 + (w.arm[1] - ry) ** 2)
+        lever2 += r_s * ((sx - rx) ** 2 + (sy - ry) ** 2)
+        if lever2 == 0.0 and abs(tau) > 0.0:
+            return False
+    if r_s > 0.0 and not _holds_share(qx, qy, tau, lever2, r_s, sx - rx, sy - ry, cap, turning):
+        return False
+    for k in range(pw.members):
+        w = mw[members[k]]
+        if w.awake or not w.r_plate > 0.0:
+            continue
+        fx, fy = _share(qx, qy, tau, lever2, w.r_plate, w.arm[0] - rx, w.arm[1] - ry, cap, turning)
+        if not _inside(math.sqrt(fx * fx + fy * fy), w.r_plate):
+            return False
+        if not _mpm_can_take(md, w, -fx, -fy):
+            return False
+    return True
+
+
+@njit(**_INLINE)
+def _share(
+    qx: float, qy: float, tau: float, lever2: float, c: float, dx: float, dy: float, cap: float, turning: bool
+) -> tuple[float, float]:
+    """One holder's impulse on the plate: ``c/C`` of the load's opposite, plus its part of the torque ``τ``.
+
+    ``(dx, dy)``: its lever about the holders' centre; ``lever2 = Σ c |d|²``. The parts sum to
+    the load's opposite and the torque parts to ``τ`` about the centre (and to 0 as a force).
+    """
+    fx = -qx * c / cap
+    fy = -qy * c / cap
+    if turning and lever2 > 0.0:
+        fx -= tau * c * dy / lever2
+        fy += tau * c * dx / lever2
+    return fx, fy
+
+
+@njit(**_INLINE)
+def _holds_share(
+    qx: float, qy: float, tau: float, lever2: float, c: float, dx: float, dy: float, cap: float, turning: bool
+) -> bool:
+    """Whether a holder with disc ``c`` takes its :func:`_share` inside that disc."""
+    fx, fy = _share(qx, qy, tau, lever2, c, dx, dy, cap, turning)
+    ok: bool = _inside(math.sqrt(fx * fx + fy * fy), c)
+    return ok
+
+
+@njit(**_JIT)
+def _plate_gap(pls: Recs, pst: Recs, a: int, b: int, pair: Rec) -> None:
+    """Separation of two plates (turned rectangles) along their separating axis, its normal and contact point.
+
+    Separating-axis test over the four edge normals: the axis of largest separation (least
+    overlap) is the contact normal, from ``a`` to ``b``; the contact point is midway between
+    the two faces, at the middle of their overlap along the face (plates side by side touch
+    along an edge, not at a corner). Writes ``pair.gap``, ``pair.normal``, ``pair.point``.
+    """
+    pa = pst[a]
+    pb = pst[b]
+    dx = pb.pos[0] - pa.pos[0]
+    dy = pb.pos[1] - pa.pos[1]
+    best = -np.inf
+    bnx = 1.0
+    bny = 0.0
+    for k in range(4):
+        th = pa.turn if k < 2 else pb.turn
+        c = math.cos(th)
+        s = math.sin(th)
+        nx = c if k % 2 == 0 else -s
+        ny = s if k % 2 == 0 else c
+        ra = _extent(pls[a], pa.turn, nx, ny)
+        rb = _extent(pls[b], pb.turn, nx, ny)
+        d = dx * nx + dy * ny
+        sep = abs(d) - ra - rb
+        if sep > best:
+            best = sep
+            sg = 1.0 if d >= 0.0 else -1.0
+            bnx = sg * nx
+            bny = sg * ny
+    pair.gap = best
+    pair.normal[0] = bnx
+    pair.normal[1] = bny
+    tx = -bny
+    ty = bnx
+    ta = pa.pos[0] * tx + pa.pos[1] * ty
+    tb = pb.pos[0] * tx + pb.pos[1] * ty
+    ea = _extent(pls[a], pa.turn, tx, ty)
+    eb = _extent(pls[b], pb.turn, tx, ty)
+    mid_t = 0.5 * (max(ta - ea, tb - eb) + min(ta + ea, tb + eb))
+    face_a = pa.pos[0] * bnx + pa.pos[1] * bny + _extent(pls[a], pa.turn, bnx, bny)
+    face_b = pb.pos[0] * bnx + pb.pos[1] * bny - _extent(pls[b], pb.turn, bnx, bny)
+    mid_n = 0.5 * (face_a + face_b)
+    pair.point[0] = mid_n * bnx + mid_t * tx
+    pair.point[1] = mid_n * bny + mid_t * ty
+
+
+@njit(**_INLINE)
+def _extent(pl: Rec, turn: float, nx: float, ny: float) -> float:
+    """Half the extent of a turned plate along the unit axis ``(nx, ny)``."""
+    c = math.cos(turn)
+    s = math.sin(turn)
+    e: float = pl.half[0] * abs(c * nx + s * ny) + pl.half[1] * abs(-s * nx + c * ny)
+    return e
+
+
+@njit(**_JIT)
+def plate_contacts(md: Rec, pls: Recs, pst: Recs, pw: Recs, pairs: Recs, touches: F64, ck: Rec) -> None:
+    """Plates that would touch are stopped at contact, never pass through; each first touch is written down.
+
+    Each pair near contact is a unilateral constraint on the normal velocity of the plates at
+    their contact point (``v + ω × r``), speculative like the cavity walls: the gap may close,
+    never be crossed. The impulse is inelastic (glass plates on a friction-dominated conveyor:
+    no rebound) and frictionless along the edge (the 0.13 mm edges are not modelled), with the
+    effective mass ``1/m_a + 1/m_b + (r_a × n)²/I_a + (r_b × n)²/I_b``. Applied after each
+    plate's own solve (a splitting: the MPMs see the stopped plate from the next step). A pair
+    touches from its first step within ``TOUCH_M`` until it is ``RELEASE_M`` apart; each touch
+    goes to ``touches`` (sample index in the block, plate a, plate b, contact x, y in m).
+    """
+    dt = md.dt
+    for q in range(pairs.shape[0]):
+        pr = pairs[q]
+        a = pr.a
+        b = pr.b
+        _plate_gap(pls, pst, a, b, pr)
+        if pr.gap > NEAR_PLATE_M:
+            pr.p_n = 0.0
+            if pr.gap > RELEASE_M:
+                pr.touching = 0
+            continue
+        nx = pr.normal[0]
+        ny = pr.normal[1]
+        rax = pr.point[0] - pst[a].pos[0]
+        ray = pr.point[1] - pst[a].pos[1]
+        rbx = pr.point[0] - pst[b].pos[0]
+        rby = pr.point[1] - pst[b].pos[1]
+        wa = pw[a].w
+        wb = pw[b].w
+        # normal velocity of b relative to a at the contact (positive: separating)
+        vn = (pw[b].v[0] - wb * rby - pw[a].v[0] + wa * ray) * nx + (pw[b].v[1] + wb * rbx - pw[a].v[1] - wa * rax) * ny
+        ca = rax * ny - ray * nx
+        cb = rbx * ny - rby * nx
+        k = pls[a].inv_mass + pls[b].inv_mass + ca * ca * pls[a].inv_inertia + cb * cb * pls[b].inv_inertia
+        lam = (-max(pr.gap, 0.0) / dt - vn) / k
+        pr.p_n = 0.0
+        if lam > 0.0:
+            pr.p_n = lam
+            pw[a].v[0] -= lam * nx * pls[a].inv_mass
+            pw[a].v[1] -= lam * ny * pls[a].inv_mass
+            pw[a].w -= lam * ca * pls[a].inv_inertia
+            pw[b].v[0] += lam * nx * pls[b].inv_mass
+            pw[b].v[1] += lam * ny * pls[b].inv_mass
+            pw[b].w += lam * cb * pls[b].inv_inertia
+            pw[a].mode = SOLVED_WHOLE
+            pw[b].mode = SOLVED_WHOLE
+        if pr.touching == 0 and pr.gap < TOUCH_M:
+            pr.touching = 1
+            t = ck.touches
+            if t < touches.shape[0]:
+                touches[t, 0] = ck.sample
+                touches[t, 1] = a
+                touches[t, 2] = b
+                touches[t, 3] = pr.point[0]
+                touches[t, 4] = pr.point[1]
+            ck.touches = t + 1
 
 
 # ==== after the solve ====================================================================================
 
 
 @njit(**_JIT)
-def store_impulses(md: Rec, ms: Recs, mw: Recs, ps: Rec, pw: Rec) -> None:
-    """Keep this step's impulses: the next step starts its Gauss–Seidel from them (warm start)."""
-    for i in range(ms.shape[0]):
-        m = ms[i]
-        w = mw[i]
-        for ax in range(2):
-            m.p_glass[ax] = w.p_glass[ax]
-            m.p_plate[ax] = w.p_plate[ax]
-            m.p_wall_n[ax] = w.p_wall_n[ax]
-            m.p_wall_t[ax] = w.p_wall_t[ax]
-        m.p_spin = w.p_spin
-        if md.yaw:
-            m.p_corner[:, :] = 0.0
-            for j in range(w.n_corner):
-                m.p_corner[w.c_slot[j], 0] = w.c_pn[j]
-                m.p_corner[w.c_slot[j], 1] = w.c_pt[j]
-    ps.p_struct[0] = pw.p_struct[0]
-    ps.p_struct[1] = pw.p_struct[1]
-    ps.p_struct_spin = pw.p_struct_spin
+def store_impulses(md: Rec, m: Rec, w: Rec) -> None:
+    """Keep one MPM's impulses of this step: its next step starts its Gauss–Seidel from them (warm start)."""
+    for ax in range(2):
+        m.p_glass[ax] = w.p_glass[ax]
+        m.p_plate[ax] = w.p_plate[ax]
+        m.p_wall_n[ax] = w.p_wall_n[ax]
+        m.p_wall_t[ax] = w.p_wall_t[ax]
+    m.p_spin = w.p_spin
+    if md.yaw:
+        m.p_corner[:, :] = 0.0
+        for j in range(w.n_corner):
+            m.p_corner[w.c_slot[j], 0] = w.c_pn[j]
+            m.p_corner[w.c_slot[j], 1] = w.c_pt[j]
 
 
 @njit(**_INLINE)
@@ -1116,143 +1526,173 @@ def _inside(p: float, r: float) -> bool:
 
 
 @njit(**_JIT)
-def stick_states(md: Rec, ms: Recs, mw: Recs, ps: Rec, pw: Rec) -> bool:
-    """Which contacts stuck this step (their impulse strictly inside the disc); whether every loaded one did.
+def stick_states(md: Rec, m: Rec, w: Rec) -> tuple[bool, bool]:
+    """Which of one MPM's contacts stuck this step (impulse strictly inside the disc).
+
+    Returns whether its loaded glass contact and its walls stuck, and whether its loaded plate contact did.
 
     A stuck contact uses μ_s next step, a slipping one the kinetic law (:func:`friction_discs`).
     LuGre rigs have no stick state (never all stuck).
     """
     if md.friction_model == MODEL_LUGRE:
-        return False
+        return False, False
     all_stuck = True
-    for i in range(ms.shape[0]):
-        m = ms[i]
-        w = mw[i]
-        mg = math.sqrt(w.p_glass[0] ** 2 + w.p_glass[1] ** 2)
-        stuck = 1 if (w.r_glass > 0.0 and _inside(mg, w.r_glass)) else 0
-        m.stuck[C_GLASS] = stuck
-        if stuck == 0 and w.n_glass > 0.0:
-            all_stuck = False
-        mg = math.sqrt(w.p_plate[0] ** 2 + w.p_plate[1] ** 2 + w.p_spin**2)
-        stuck = 1 if (w.r_plate > 0.0 and _inside(mg, w.r_plate)) else 0
-        m.stuck[C_PLATE] = stuck
-        if stuck == 0 and w.n_plate > 0.0:
-            all_stuck = False
-        wstuck = 1
-        for j in range(w.n_corner if md.yaw else 0):
-            if w.c_pn[j] > 0.0 and not _inside(abs(w.c_pt[j]), w.mu_wall * w.c_pn[j]):
-                wstuck = 0
-        for ax in range(2):
-            if w.side[ax] != 0 and not _inside(abs(w.p_wall_t[ax]), w.mu_wall * w.p_wall_n[ax]):
-                wstuck = 0
-        m.stuck[C_WALL] = wstuck
+    plate_stuck = True
+    mg = math.sqrt(w.p_glass[0] ** 2 + w.p_glass[1] ** 2)
+    stuck = 1 if (w.r_glass > 0.0 and _inside(mg, w.r_glass)) else 0
+    m.stuck[C_GLASS] = stuck
+    if stuck == 0 and w.n_glass > 0.0:
+        all_stuck = False
+    mg = math.sqrt(w.p_plate[0] ** 2 + w.p_plate[1] ** 2 + w.p_spin**2)
+    stuck = 1 if (w.r_plate > 0.0 and _inside(mg, w.r_plate)) else 0
+    m.stuck[C_PLATE] = stuck
+    if stuck == 0 and w.n_plate > 0.0:
+        plate_stuck = False
+    wstuck = 1
+    for j in range(w.n_corner if md.yaw else 0):
+        if w.c_pn[j] > 0.0 and not _inside(abs(w.c_pt[j]), w.mu_wall * w.c_pn[j]):
+            wstuck = 0
+    for ax in range(2):
+        if w.side[ax] != 0 and not _inside(abs(w.p_wall_t[ax]), w.mu_wall * w.p_wall_n[ax]):
+            wstuck = 0
+    m.stuck[C_WALL] = wstuck
+    return all_stuck and wstuck == 1, plate_stuck
+
+
+@njit(**_JIT)
+def structure_sticks(pw: Rec, ps: Rec) -> None:
+    """Whether a plate's contact with the structure stuck this step (a tipped plate), and keep its impulse."""
+    ps.p_struct[0] = pw.p_struct[0]
+    ps.p_struct[1] = pw.p_struct[1]
+    ps.p_struct_spin = pw.p_struct_spin
     px = pw.p_struct[0]
     py = pw.p_struct[1]
     pq = pw.p_struct_spin
     mg = math.sqrt(px * px + py * py + pq * pq)
     ps.struct_stuck = 1 if (pw.r_struct > 0.0 and _inside(mg, pw.r_struct)) else 0
-    return all_stuck
 
 
 @njit(**_JIT)
-def integrate_motion(md: Rec, mpms: Recs, ms: Recs, mw: Recs, ps: Rec, pw: Rec) -> bool:
-    """Positions from the solved velocities (symplectic Euler); whether anything moved faster than ``V_REST``.
+def move_mpm(md: Rec, mpm: Rec, m: Rec, w: Rec) -> bool:
+    """One MPM's position from its solved velocity (symplectic Euler); whether it moved faster than ``V_REST``.
 
-    The MPM centre stays within ±``half_stroke`` (the wall constraint forbids crossing; the clip
+    The centre stays within ±``half_stroke`` (the wall constraint forbids crossing; the clip
     is rounding only). With yaw on the corners set the limits instead (a face error lets the
-    centre pass ±half slightly): :func:`yaw_project`. The plate translates and, when it may, turns.
+    centre pass ±half slightly): :func:`yaw_project`.
     """
     dt = md.dt
     half = md.half_stroke
     fast = False
-    for i in range(ms.shape[0]):
-        for ax in range(2):
-            u = mw[i].u[ax]
-            p = ms[i].pos[ax] + dt * u
-            if (p > half or p < -half) and not md.yaw:
-                p = half if p > half else -half
-            ms[i].pos[ax] = p
-            ms[i].vel[ax] = u
-            if abs(u) > V_REST:
-                fast = True
+    for ax in range(2):
+        u = w.u[ax]
+        p = m.pos[ax] + dt * u
+        if (p > half or p < -half) and not md.yaw:
+            p = half if p > half else -half
+        m.pos[ax] = p
+        m.vel[ax] = u
+        if abs(u) > V_REST:
+            fast = True
     if md.yaw:
-        for i in range(ms.shape[0]):
-            w = mw[i].w
-            ms[i].yaw += dt * w
-            ms[i].yaw_rate = w
-            if abs(w) * md.mpm_half[0] > V_REST:
-                fast = True
-            yaw_project(ms[i], mpms[i].face_error, half, md.mpm_half[0], md.mpm_half[1])
+        om = w.w
+        m.yaw += dt * om
+        m.yaw_rate = om
+        if abs(om) * md.mpm_half[0] > V_REST:
+            fast = True
+        yaw_project(m, mpm.face_error, half, md.mpm_half[0], md.mpm_half[1])
+    return fast
+
+
+@njit(**_JIT)
+def move_plate(md: Rec, pl: Rec, ps: Rec, pw: Rec) -> bool:
+    """One plate's pose from its solved velocity and turn rate; whether it moved faster than ``V_REST``."""
+    dt = md.dt
     vx = pw.v[0]
     vy = pw.v[1]
     ps.vel[0] = vx
     ps.vel[1] = vy
     ps.pos[0] += dt * vx
     ps.pos[1] += dt * vy
-    if abs(vx) > V_REST or abs(vy) > V_REST:
-        fast = True
-    if md.inv_plate_inertia > 0.0:
+    fast: bool = abs(vx) > V_REST or abs(vy) > V_REST
+    if pl.inv_inertia > 0.0:
         ps.turn += dt * pw.w
         ps.turn_rate = pw.w
-        if abs(pw.w) * md.plate_half[0] > V_REST:
+        if abs(pw.w) * pl.half[0] > V_REST:
             fast = True
     return fast
 
 
 @njit(**_JIT)
-def rest_test(md: Rec, cs: Recs, ms: Recs, ps: Rec, fast: bool, all_stuck: bool) -> None:
-    """Whether the state is at rest: then steps are skipped until a converter output drifts ``REST_DRIFT_A``.
+def settle_mpm(m: Rec, fast: bool, pinned: bool, plate_stuck: bool, plate_still: bool) -> None:
+    """Whether an MPM is pinned, or quiet: not integrated again until its coil currents drift or its load changes.
 
-    Rest: nothing moves and every contact sticks, or nothing has moved for ``QUIET_STEPS`` steps
-    (Gauss–Seidel can leave a contact on the edge of its disc with a residual creep below
-    ``V_REST``, which would otherwise never count as rest). At rest the velocities are zeroed
-    and the converter outputs the rest holds for are kept.
+    Pinned: it moved slower than ``V_REST`` with its glass and wall contacts stuck (or for
+    ``QUIET_STEPS`` steps: Gauss–Seidel can leave a contact on the edge of its disc with a
+    residual creep); a plate may slide over it. Quiet: pinned, its plate contact stuck too and
+    the plate over it, if any, still. Its velocity is zeroed and its currents are kept.
     """
-    ps.quiet_steps = 0 if fast else ps.quiet_steps + 1
-    rest = (not fast) and (all_stuck or ps.quiet_steps >= QUIET_STEPS) and md.friction_model != MODEL_LUGRE
-    if rest:
-        for c in range(cs.shape[0]):
-            cs[c].rest_current = cs[c].current
-        for i in range(ms.shape[0]):
-            ms[i].vel[0] = 0.0
-            ms[i].vel[1] = 0.0
-            ms[i].yaw_rate = 0.0
-        ps.vel[0] = 0.0
-        ps.vel[1] = 0.0
-        ps.turn_rate = 0.0
-    ps.rest = 1 if rest else 0
+    m.quiet_steps = 0 if fast else m.quiet_steps + 1
+    m.pinned = 1 if (not fast) and (pinned or m.quiet_steps >= QUIET_STEPS) else 0
+    m.quiet = 1 if m.pinned == 1 and plate_still and (plate_stuck or m.quiet_steps >= QUIET_STEPS) else 0
+    if m.pinned == 1:
+        m.vel[0] = 0.0
+        m.vel[1] = 0.0
+        m.yaw_rate = 0.0
+        m.quiet_current[0] = m.coil_current[0]
+        m.quiet_current[1] = m.coil_current[1]
+
+
+@njit(**_INLINE)
+def currents_held(m: Rec) -> bool:
+    """Whether an MPM's coil currents have not drifted ``REST_DRIFT_A`` since it was pinned (or fell quiet)."""
+    quiet: bool = (
+        abs(m.coil_current[0] - m.quiet_current[0]) < REST_DRIFT_A
+        and abs(m.coil_current[1] - m.quiet_current[1]) < REST_DRIFT_A
+    )
+    return quiet
+
+
+@njit(**_INLINE)
+def stays_quiet(m: Rec) -> bool:
+    """A quiet MPM whose coil currents held: a step cannot move it."""
+    return m.quiet == 1 and currents_held(m)
 
 
 # ==== one integrator step, one played sample, one block ====================================================
 
 
 @njit(**_INLINE)
-def prepare_mpm(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, table: F64) -> tuple[float, float, float]:
+def prepare_mpm(md: Rec, mpm: Rec, m: Rec, w: Rec, pl: Rec, ps: Rec, table: F64) -> tuple[float, float, float]:
     """One MPM before the solve: forces, normal forces, free velocity, contacts and their warm start.
 
     Newton's second law over the step ([Conveyor8] Eq. 1): the free velocity is the last one plus
     ``dt (F_em + F_m + m g θ) / m``; the friction forces of Eq. 1 are the contact impulses the
-    solve adds. Returns the plate's free velocity and turn-rate change from this MPM's warm start.
+    solve adds. ``pl``, ``ps``: the plate over it (any plate's records when none is: its plate
+    contact is then unloaded). Returns that plate's velocity and turn-rate change from this
+    MPM's warm start.
     """
     x = m.pos[0]
     y = m.pos[1]
     # lever of the plate contact about the plate's mass centre (the MPM's top centre)
-    w.arm[0] = mpm.cavity[0] + x - ps.pos[0]
-    w.arm[1] = mpm.cavity[1] + y - ps.pos[1]
+    if w.plate >= 0:
+        w.arm[0] = mpm.cavity[0] + x - ps.pos[0]
+        w.arm[1] = mpm.cavity[1] + y - ps.pos[1]
+    else:
+        w.arm[0] = 0.0
+        w.arm[1] = 0.0
     frc = w.force
     map_forces(table, md, x, y, m.coil_current[0], m.coil_current[1], frc)
     normal_forces(md, m, w, frc[2])
     fx = frc[0] + md.mpm_mass * md.tilt_accel[0]
     fy = frc[1] + md.mpm_mass * md.tilt_accel[1]
     if md.friction_model == MODEL_LUGRE:
-        fx, fy = lugre_forces(md, mpm, m, w, ps, fx, fy)
+        fx, fy = lugre_forces(md, mpm, m, w, pl, ps, fx, fy)
     w.dv[0] = md.dt * fx * md.inv_mpm_mass
     w.dv[1] = md.dt * fy * md.inv_mpm_mass
     wall_contacts(md, m, w)
     w.u[0] = m.vel[0] + w.dv[0]
     w.u[1] = m.vel[1] + w.dv[1]
     friction_discs(md, mpm, m, w, ps)
-    dvx, dvy, dw = warm_start(md, m, w)
+    dvx, dvy, dw = warm_start(md, m, w, pl)
     if md.yaw:
         corner_contacts(md, mpm, m, w)
         yaw_warm_start(md, m, w)
@@ -1260,40 +1700,241 @@ def prepare_mpm(md: Rec, mpm: Rec, m: Rec, w: Rec, ps: Rec, table: F64) -> tuple
 
 
 @njit(**_JIT)
-def integrator_step(md: Rec, mpms: Recs, table: F64, cs: Recs, ms: Recs, ps: Rec, mw: Recs, pw: Rec, sp: Recs) -> None:
-    """One step of ``dt`` of the MPMs and the plate (after the converters), in the order of the table above."""
-    ps.steps += 1
-    refresh_support(md, mpms, ms, ps, mw, pw, sp)
-    pw.n_struct = ps.struct_force[0] + ps.struct_force[1] + ps.struct_force[2] + ps.struct_force[3]
+def solve_free_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, mw: Recs, ck: Rec) -> None:
+    """The awake MPMs under no plate: each prepared and solved alone (nothing couples them)."""
+    for i in range(ms.shape[0]):
+        w = mw[i]
+        if w.plate < 0 and w.awake:
+            prepare_mpm(md, mpms[i], ms[i], w, pls[0], pst[0], table)
+            solve_mpm_alone(md, w, False, ck)
+            ck.mpm_solves += 1
+
+
+@njit(**_JIT)
+def solve_plate(
+    md: Rec, p: int, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, mw: Recs, pw: Recs, members: I64, ck: Rec
+) -> None:
+    """One plate and the MPMs under it, the cheapest way that is exact ([Conveyor8] Eqs. 1–2, 8).
+
+    * Still plate, every MPM under it quiet: nothing can move (``HELD_ASLEEP``).
+    * Still plate, some MPMs awake (their currents moved) and some quiet: the awake ones are
+      solved alone against the plate held, and the quiet ones checked to hold it
+      (:func:`quiet_mpms_hold`): a return phase, one MPM sliding under a plate the others hold
+      (``HELD_BY_QUIET``). When they cannot, or the plate moves: the whole solve.
+    * The whole solve (``SOLVED_WHOLE``): every MPM under it prepared, warm-started, and
+      Gauss–Seidel over the plate and all of them (:func:`solve_plate_island`).
+    """
+    pl = pls[p]
+    ps = pst[p]
+    pwp = pw[p]
+    pwp.n_struct = ps.struct_force[0] + ps.struct_force[1] + ps.struct_force[2] + ps.struct_force[3]
+    awake = 0
+    fresh = 0
+    for k in range(pwp.members):
+        w = mw[members[p, k]]
+        if w.fresh and ps.still == 1 and not _mpm_can_take(md, w, 0.0, 0.0):
+            # a support that cannot take even its own forces alone: it may lean on the plate (solved alone)
+            w.awake = True
+            ms[members[p, k]].quiet = 0
+            ms[members[p, k]].pinned = 0
+        if w.awake:
+            awake += 1
+        if mw[members[p, k]].fresh:
+            fresh += 1
+    pinned = 0
+    for k in range(pwp.members):
+        if mw[members[p, k]].pinned:
+            pinned += 1
+    mode = SOLVED_WHOLE
+    row = members[p]
+    if pinned > 0:
+        if _solve_plate_over(md, pl, ps, pwp, mpms, table, ms, mw, row, ck) and pinned_mpms_hold(md, pwp, mw, row):
+            pwp.mode = SLID_ON_PINNED
+            ck.pinned_plate_steps += 1
+            return
+        ck.pinned_plate_misses += 1
+        for k in range(pwp.members):
+            mw[row[k]].pinned = False
+    elif ps.still == 1 and awake == 0 and fresh == 0:
+        mode = HELD_ASLEEP
+    elif ps.still == 1 and awake < pwp.members:
+        for k in range(pwp.members):
+            i = row[k]
+            if mw[i].awake:
+                prepare_mpm(md, mpms[i], ms[i], mw[i], pl, ps, table)
+                solve_mpm_alone(md, mw[i], True, ck)
+                ck.mpm_solves += 1
+        if quiet_mpms_hold(md, pl, ps, pwp, ms, mw, row):
+            mode = HELD_BY_QUIET
+            ck.held_plate_steps += 1
+        else:
+            ck.held_plate_misses += 1
+    pwp.mode = mode
+    pwp.v[0] = 0.0
+    pwp.v[1] = 0.0
+    pwp.w = 0.0
+    if mode != SOLVED_WHOLE:
+        return
+    for k in range(pwp.members):
+        mw[row[k]].awake = True
+    _solve_plate_over(md, pl, ps, pwp, mpms, table, ms, mw, row, ck)
+
+
+@njit(**_JIT)
+def _solve_plate_over(
+    md: Rec, pl: Rec, ps: Rec, pwp: Rec, mpms: Recs, table: F64, ms: Recs, mw: Recs, row: I64, ck: Rec
+) -> bool:
+    """Prepare every MPM under a plate, warm-start the plate, and Gauss–Seidel over them (pinned MPMs fixed)."""
     dvx = 0.0
     dvy = 0.0
     dw = 0.0
-    for i in range(ms.shape[0]):
-        ax, ay, aw = prepare_mpm(md, mpms[i], ms[i], mw[i], ps, table)
+    for k in range(pwp.members):
+        i = row[k]
+        ax, ay, aw = prepare_mpm(md, mpms[i], ms[i], mw[i], pl, ps, table)
+        if mw[i].awake:
+            ck.mpm_solves += 1
         dvx += ax
         dvy += ay
         dw += aw
     vx = ps.vel[0] + md.dt * md.tilt_accel[0] + dvx
     vy = ps.vel[1] + md.dt * md.tilt_accel[1] + dvy
-    vx, vy, wpl = structure_contact(md, ps, pw, vx, vy, ps.turn_rate + dw)
-    pw.v[0] = vx
-    pw.v[1] = vy
-    pw.w = wpl
-    solve_contacts(md, mw, pw, ps)
-    store_impulses(md, ms, mw, ps, pw)
-    all_stuck = stick_states(md, ms, mw, ps, pw)
-    fast = integrate_motion(md, mpms, ms, mw, ps, pw)
-    rest_test(md, cs, ms, ps, fast, all_stuck)
+    vx, vy, wpl = structure_contact(md, pl, ps, pwp, vx, vy, ps.turn_rate + dw)
+    pwp.v[0] = vx
+    pwp.v[1] = vy
+    pwp.w = wpl
+    solve_plate_island(md, pl, pwp, mw, row, ck)
+    return True
 
 
 @njit(**_JIT)
-def record_history(ms: Recs, ps: Rec, row: int, hist_plate: F64, hist_mpm: F64, hist_cur: F64, hist_nb: F64) -> None:
-    """One history row: the state as of the last step (plate, MPMs, coil currents, glass normal forces).
+def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, mw: Recs, reloaded: bool) -> None:
+    """Which MPMs are solved this step, and which stay put as supports that are only checked.
+
+    An MPM pinned last step (at rest on its glass and walls) is not solved: quiet under a still
+    plate with its currents and load unchanged, nothing about it changed; otherwise its forces
+    are brought up to date (:func:`prepare_mpm`, without moving it) and it stays a support: of
+    the still plate over it (checked by :func:`quiet_mpms_hold`), of the plate sliding over it
+    (``pinned``, checked by :func:`pinned_mpms_hold`), or, under no plate, if it can take its
+    own forces (:func:`_mpm_can_take`). Every other MPM is solved. LuGre rigs have no stick
+    state: every MPM is solved.
+    """
+    lugre = md.friction_model == MODEL_LUGRE
+    for i in range(ms.shape[0]):
+        w = mw[i]
+        m = ms[i]
+        p = w.plate
+        still = p < 0 or pst[p].still == 1
+        w.pinned = False
+        w.fresh = False
+        w.awake = lugre or m.pinned == 0
+        if w.awake:
+            m.quiet = 0
+            m.pinned = 0
+            continue
+        if p >= 0 and still and m.quiet == 1 and currents_held(m) and not reloaded:
+            continue  # quiet: nothing about it changed since it was last prepared
+        q = max(p, 0)
+        prepare_mpm(md, mpms[i], m, w, pls[q], pst[q], table)
+        w.fresh = True
+        m.quiet_current[0] = m.coil_current[0]
+        m.quiet_current[1] = m.coil_current[1]
+        if p < 0:
+            w.awake = not _mpm_can_take(md, w, 0.0, 0.0)
+        elif not still:
+            w.pinned = True
+        if w.awake:
+            m.quiet = 0
+            m.pinned = 0
+
+
+@njit(**_JIT)
+def finish_step(md: Rec, mpms: Recs, ms: Recs, pls: Recs, pst: Recs, mw: Recs, pw: Recs, cs: Recs, ck: Rec) -> None:
+    """After the solves: the plates' and awake MPMs' motion, stick states, who falls quiet, and whether all rest.
+
+    At rest (every MPM quiet, every plate still) whole steps are skipped until a converter
+    output drifts ``REST_DRIFT_A`` from what it was when the rest began.
+    """
+    lugre = md.friction_model == MODEL_LUGRE
+    rest = not lugre
+    for p in range(pst.shape[0]):
+        ps = pst[p]
+        if pw[p].mode == SOLVED_WHOLE or pw[p].mode == SLID_ON_PINNED:
+            structure_sticks(pw[p], ps)
+            fast = move_plate(md, pls[p], ps, pw[p])
+            ps.still = 0 if fast else 1
+            if not fast:
+                ps.vel[0] = 0.0
+                ps.vel[1] = 0.0
+                ps.turn_rate = 0.0
+        if ps.still == 0:
+            rest = False
+    for i in range(ms.shape[0]):
+        w = mw[i]
+        m = ms[i]
+        p = w.plate
+        if w.awake:
+            store_impulses(md, m, w)
+            pinned, plate_stuck = stick_states(md, m, w)
+            fast = move_mpm(md, mpms[i], m, w)
+            settle_mpm(m, fast, pinned, plate_stuck, p < 0 or pst[p].still == 1)
+        elif w.pinned:
+            # a fixed support of its sliding plate: only its plate contact changed
+            m.p_plate[0] = w.p_plate[0]
+            m.p_plate[1] = w.p_plate[1]
+            m.p_spin = w.p_spin
+            mg = math.sqrt(w.p_plate[0] ** 2 + w.p_plate[1] ** 2 + w.p_spin**2)
+            m.stuck[C_PLATE] = 1 if (w.r_plate > 0.0 and _inside(mg, w.r_plate)) else 0
+            m.quiet = 1 if pst[p].still == 1 and m.stuck[C_PLATE] == 1 else 0
+        else:
+            # a support that held (under no plate, or holding its still plate): still at rest
+            m.stuck[C_PLATE] = 1
+            m.quiet = 1 if p < 0 or pst[p].still == 1 else 0
+        if m.quiet == 0:
+            rest = False
+    ck.rest = 1 if rest else 0
+    if rest:
+        for c in range(cs.shape[0]):
+            cs[c].rest_current = cs[c].current
+
+
+@njit(**_JIT)
+def integrator_step(
+    md: Rec,
+    mpms: Recs,
+    table: F64,
+    cs: Recs,
+    ms: Recs,
+    pls: Recs,
+    pst: Recs,
+    mw: Recs,
+    pw: Recs,
+    sp: Recs,
+    members: I64,
+    pairs: Recs,
+    touches: F64,
+    ck: Rec,
+) -> None:
+    """One step of ``dt`` of the MPMs and the plates (after the converters), in the order of docs/physics.md."""
+    ck.steps += 1
+    reloaded = refresh_support(md, mpms, ms, pls, pst, mw, pw, sp, members, ck)
+    wake_mpms(md, mpms, table, ms, pls, pst, mw, reloaded)
+    solve_free_mpms(md, mpms, table, ms, pls, pst, mw, ck)
+    for p in range(pst.shape[0]):
+        solve_plate(md, p, mpms, table, ms, pls, pst, mw, pw, members, ck)
+    if pairs.shape[0] > 0:
+        plate_contacts(md, pls, pst, pw, pairs, touches, ck)
+    finish_step(md, mpms, ms, pls, pst, mw, pw, cs, ck)
+
+
+@njit(**_JIT)
+def record_history(ms: Recs, pst: Recs, row: int, hist_plate: F64, hist_mpm: F64, hist_cur: F64, hist_nb: F64) -> None:
+    """One history row: the state as of the last step (plates, MPMs, coil currents, glass normal forces).
 
     The glass normal force is the smallest since the last row, so that a sub-ms jump shows.
     """
-    hist_plate[row, 0] = ps.pos[0]
-    hist_plate[row, 1] = ps.pos[1]
+    for p in range(pst.shape[0]):
+        hist_plate[row, p, 0] = pst[p].pos[0]
+        hist_plate[row, p, 1] = pst[p].pos[1]
     for i in range(ms.shape[0]):
         m = ms[i]
         hist_mpm[row, i, 0] = m.pos[0]
@@ -1306,7 +1947,7 @@ def record_history(ms: Recs, ps: Rec, row: int, hist_plate: F64, hist_mpm: F64, 
 
 
 @njit(**_INLINE)
-def take_sample(md: Rec, volts: F64, k: int, cs: Recs, ps: Rec) -> bool:
+def take_sample(md: Rec, volts: F64, k: int, cs: Recs, ck: Rec) -> bool:
     """Add played sample ``k`` to the pending group; whether a group is complete and has input to step on.
 
     Integrator steps longer than the sample period average ``group`` samples (the
@@ -1314,28 +1955,28 @@ def take_sample(md: Rec, volts: F64, k: int, cs: Recs, ps: Rec) -> bool:
     only counted: a whole group of them cannot change anything and is skipped.
     """
     nch = cs.shape[0]
-    eq = ps.rest == 1 and ps.settled == 1
+    eq = ck.rest == 1 and ck.settled == 1
     if eq:
         for c in range(nch):
             if volts[c, k] != cs[c].held:
                 eq = False
                 break
     if eq:
-        ps.held_samples += 1
+        ck.held_samples += 1
     else:
         for c in range(nch):
             cs[c].acc += volts[c, k]
-    ps.group_count += 1
-    if ps.group_count < md.group:
+    ck.group_count += 1
+    if ck.group_count < md.group:
         return False
-    ps.group_count = 0
-    if ps.held_samples == md.group:
-        ps.held_samples = 0
+    ck.group_count = 0
+    if ck.held_samples == md.group:
+        ck.held_samples = 0
         return False  # the whole group repeats the held input: nothing can change
     for c in range(nch):
-        cs[c].held = (cs[c].acc + ps.held_samples * cs[c].held) / md.group
+        cs[c].held = (cs[c].acc + ck.held_samples * cs[c].held) / md.group
         cs[c].acc = 0.0
-    ps.held_samples = 0
+    ck.held_samples = 0
     return True
 
 
@@ -1349,39 +1990,59 @@ def advance(
     table: F64,
     cs: Recs,
     ms: Recs,
-    plate: Recs,
+    plates: Recs,
+    plate_state: Recs,
+    integrator: Recs,
     mw: Recs,
     plate_work: Recs,
     support_points: Recs,
+    members: I64,
+    pairs: Recs,
+    touches: F64,
     hist_plate: F64,
     hist_mpm: F64,
     hist_cur: F64,
     hist_nb: F64,
 ) -> int:
-    """Advance the plant over ``n_samples`` played samples (rows of ``volts`` are channels).
+    """Advance the plant over ``n_samples`` played samples (rows of ``volts``: channels); the history rows written.
 
-    ``model``, ``chans``, ``mpms`` are the constant records, ``cs``, ``ms``, ``plate`` the state
-    (all of :mod:`.records`; ``model`` and ``plate`` one record each), ``mw`` and
-    ``plate_work``, ``support_points`` per-step scratch. Returns the number of history rows written.
+    The records are :mod:`.records`' (constants, state, per-step scratch: ``_drive.KernelRecords``);
+    ``touches`` receives the plates' first touches (:func:`plate_contacts`).
     """
     md = model[0]
-    ps = plate[0]
-    pw = plate_work[0]
+    ck = integrator[0]
+    ck.touches = 0
     rows = 0
     for k in range(n_samples):
-        if ps.hist_phase == 0 and rows < hist_plate.shape[0]:
-            record_history(ms, ps, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
+        if ck.hist_phase == 0 and rows < hist_plate.shape[0]:
+            record_history(ms, plate_state, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
             rows += 1
-        ps.hist_phase += 1
-        if ps.hist_phase >= md.hist_every:
-            ps.hist_phase = 0
-        if not take_sample(md, volts, k, cs, ps):
+        ck.hist_phase += 1
+        if ck.hist_phase >= md.hist_every:
+            ck.hist_phase = 0
+        if not take_sample(md, volts, k, cs, ck):
             continue
+        ck.sample = k
         for _sub in range(md.substeps):
-            drift, moved = converter_lag(chans, cs, ps)
+            drift, moved = converter_lag(chans, cs, ck)
             if moved:
                 coil_currents(mpms, cs, ms)
-            if ps.rest == 1 and drift < REST_DRIFT_A:
+            if ck.rest == 1 and drift < REST_DRIFT_A:
                 continue  # at rest and the currents barely moved: the step would reproduce the state
-            integrator_step(md, mpms, table, cs, ms, ps, mw, pw, support_points)
+            integrator_step(
+                md,
+                mpms,
+                table,
+                cs,
+                ms,
+                plates,
+                plate_state,
+                mw,
+                plate_work,
+                support_points,
+                members,
+                pairs,
+                touches,
+                ck,
+            )
     return rows

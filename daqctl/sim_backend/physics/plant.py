@@ -19,7 +19,7 @@ from daqctl.sequences import CompiledSequence
 from daqctl.sim_backend.physics._drive import HISTORY_HZ, CardDrive, KernelRecords
 from daqctl.sim_backend.physics._history import PlantHistory
 from daqctl.sim_backend.physics._mpms import MpmArray
-from daqctl.sim_backend.physics._plate import Plate
+from daqctl.sim_backend.physics._plate import Plates
 from daqctl.sim_backend.physics.forcemap import ForceMaps, load_maps
 from daqctl.sim_backend.simdaq import SimDaq
 
@@ -79,9 +79,11 @@ class ArrayPlant:
         self.maps: ForceMaps = load_maps(self.physics)
         self.actuators = list(rig.actuator_ids)
         self._mpms = MpmArray(rig, self.physics, self.seed)
-        self._plate = Plate(self.physics, self._mpms.cavities_m, self.seed)
-        self._drive = CardDrive(rig, self.physics, self.maps, self._mpms, self._plate)
-        self._history = PlantHistory(len(self.actuators), detail_s, trail_s)
+        self._plates = Plates(self.physics, self._mpms.cavities_m, self.seed)
+        #: The plates' names, in the rig's order (the first is the one a single-plate read-out means).
+        self.plate_names = list(self._plates.names)
+        self._drive = CardDrive(rig, self.physics, self.maps, self._mpms, self._plates)
+        self._history = PlantHistory(len(self.actuators), len(self.plate_names), detail_s, trail_s)
         self._t0_s: float | None = None
         self._t_end_s: float | None = None
 
@@ -129,22 +131,47 @@ class ArrayPlant:
             raise RuntimeError("the plant has not been given any samples yet")
         return rec
 
-    def plate_position_um(self) -> tuple[float, float]:
-        """True plate position (mass centre), µm, relative to where it started."""
-        return self._plate.position_um()
+    def plate_position_um(self, plate: str | None = None) -> tuple[float, float]:
+        """True position (mass centre) of a plate (default: the first), µm, relative to where it started."""
+        return self._plates.position_um(self._plates.index(plate))
 
-    def plate_rotation_mrad(self) -> float:
-        """Plate rotation about z since the start, mrad, counter-clockwise positive (0 with ``rotation = false``)."""
-        return self._plate.rotation_mrad()
+    def plate_rotation_mrad(self, plate: str | None = None) -> float:
+        """A plate's rotation about z since its start, mrad, counter-clockwise positive (0 with ``rotation = false``)."""
+        return self._plates.rotation_mrad(self._plates.index(plate))
 
-    def plate_pose(self) -> tuple[float, float, float]:
-        """True pose: x, y (µm, from the start) and turn about z (mrad)."""
-        x, y = self.plate_position_um()
-        return x, y, self.plate_rotation_mrad()
+    def plate_pose(self, plate: str | None = None) -> tuple[float, float, float]:
+        """True pose of a plate (default: the first): x, y (µm, from its start) and turn about z (mrad)."""
+        x, y = self.plate_position_um(plate)
+        return x, y, self.plate_rotation_mrad(plate)
 
-    def camera_position_um(self) -> tuple[float, float]:
-        """What the camera measures: the true position plus seeded noise, quantised to its pixels."""
-        return self._plate.camera_position_um()
+    def plate_centre_um(self, plate: str | None = None) -> tuple[float, float]:
+        """Where a plate's mass centre is in the array's frame, µm (not relative to its start)."""
+        c = self._plates.state[self._plates.index(plate)]["pos"] / 1e-6
+        return float(c[0]), float(c[1])
+
+    def camera_position_um(self, plate: str | None = None) -> tuple[float, float]:
+        """What the camera measures of a plate: the true position plus seeded noise, quantised to its pixels."""
+        return self._plates.camera_position_um(self._plates.index(plate))
+
+    def plates_touched(self, since_s: float = -np.inf, until_s: float = np.inf) -> list[dict[str, object]]:
+        """Every first touch of two plates (they were stopped there) between two device times, oldest first.
+
+        Each: ``plates`` [name, name], ``t_s`` device time, ``at_um`` [x, y] the contact point in the
+        array's frame, µm.
+        """
+        t, pairs, at = self._history.touches()
+        out: list[dict[str, object]] = []
+        for k in range(t.shape[0]):
+            if since_s <= t[k] <= until_s:
+                a, b = int(pairs[k, 0]), int(pairs[k, 1])
+                out.append(
+                    {
+                        "plates": [self.plate_names[a], self.plate_names[b]],
+                        "t_s": float(t[k]),
+                        "at_um": [float(at[k, 0] / 1e-6), float(at[k, 1] / 1e-6)],
+                    }
+                )
+        return out
 
     def mpm_positions_um(self) -> dict[str, tuple[float, float]]:
         """Each MPM's offset from the centre of its cavity, µm."""
@@ -154,13 +181,14 @@ class ArrayPlant:
         """Each MPM's corner (the nearest one), e.g. ``{"A1": "x+y-"}``."""
         return self._mpms.corners()
 
-    def history(self) -> tuple[F64, F64, F64]:
-        """The plate's trail: ``(t_s, x_um, y_um)`` relative to the start, rows at ≥ 1 kHz where it moved.
+    def history(self, plate: str | None = None) -> tuple[F64, F64, F64]:
+        """A plate's trail: ``(t_s, x_um, y_um)`` relative to its start, rows at ≥ 1 kHz where a plate moved.
 
-        Where the plate stood still only the ends of the stretch are kept: interpolate linearly
-        between rows (:meth:`positions_at_um`) for its position at any time.
+        Where the plates stood still only the ends of the stretch are kept: interpolate linearly
+        between rows (:meth:`positions_at_um`) for a position at any time.
         """
-        return self._history.trail_um(self._plate.start_m)
+        p = self._plates.index(plate)
+        return self._history.trail_um(self._plates.start_m[p], p)
 
     def mpm_history(self) -> dict[str, F64]:
         """Full time series at the history rate, over the last ``detail_s`` device seconds at most.
@@ -170,23 +198,35 @@ class ArrayPlant:
             offsets in their cavities; ``coil_a`` (rows, actuators, 2): x and y coil currents
             after the converters; ``glass_normal_n`` (rows, actuators): smallest normal force
             on the glass layer since the previous row (0: the MPM jumped; NaN before the first
-            step). Actuators in rig order (``self.actuators``).
+            step). Actuators in rig order (``self.actuators``). ``plates_um`` (rows, plates, 2): every
+            plate's, ``plate_um`` the first's.
         """
-        return self._history.detail(self._plate.start_m)
+        return self._history.detail(self._plates.start_m)
 
     def counters(self) -> dict[str, int]:
-        """Integrator work so far: steps integrated (the others were skipped at rest), support solves, sweeps."""
-        return self._plate.counters()
+        """Integrator work so far: steps integrated (the others were skipped at rest), support solves, sweeps,
+        MPMs solved, plate-steps held by their quiet MPMs (and tries that were not)."""
+        c = self._drive.integrator[0]
+        return {
+            "steps": int(c["steps"]),
+            "support_solves": int(c["support_solves"]),
+            "pgs_sweeps": int(c["sweeps"]),
+            "mpm_solves": int(c["mpm_solves"]),
+            "held_plate_steps": int(c["held_plate_steps"]),
+            "held_plate_misses": int(c["held_plate_misses"]),
+            "pinned_plate_steps": int(c["pinned_plate_steps"]),
+            "pinned_plate_misses": int(c["pinned_plate_misses"]),
+        }
 
     @property
     def first_block_s(self) -> float | None:
         """Device time of the first sample the plant was given (``None`` before any)."""
         return self._t0_s
 
-    def positions_at_um(self, times_s: F64) -> tuple[F64, F64]:
-        """Plate positions at device times (linear between history samples; the current pose at the end)."""
-        t, x, y = self.history()
-        now = self.plate_position_um()
+    def positions_at_um(self, times_s: F64, plate: str | None = None) -> tuple[F64, F64]:
+        """A plate's positions at device times (linear between history samples; the current pose at the end)."""
+        t, x, y = self.history(plate)
+        now = self.plate_position_um(plate)
         if t.size == 0:
             return np.full(times_s.shape, now[0]), np.full(times_s.shape, now[1])
         end = self._t_end_s if self._t_end_s is not None else float(t[-1])
@@ -195,9 +235,9 @@ class ArrayPlant:
         y = np.append(y, now[1])
         return np.interp(times_s, t, x), np.interp(times_s, t, y)
 
-    def position_at_um(self, t_s: float) -> tuple[float, float]:
-        """Plate position at device time ``t_s`` (linear between history samples; the current pose after)."""
-        px, py = self.positions_at_um(np.array([t_s]))
+    def position_at_um(self, t_s: float, plate: str | None = None) -> tuple[float, float]:
+        """A plate's position at device time ``t_s`` (linear between history samples; the current pose after)."""
+        px, py = self.positions_at_um(np.array([t_s]), plate)
         return float(px[0]), float(py[0])
 
 
@@ -263,24 +303,45 @@ def plate_motion(plant: PlateSource, compiled: CompiledSequence, *, t0_s: float 
         to the start of the next step or the end, so its return phase is included;
         ``final_position_um`` and ``camera_position_um`` relative to where the plate started;
         ``final_rotation_mrad`` its turn about z since it started (counter-clockwise positive).
+        All of the first plate; on a rig of several plates also ``plates`` (the same, by plate
+        name) and ``plates_touched`` (:meth:`ArrayPlant.plates_touched` over the sequence).
     """
     t0 = plant.first_block_s if t0_s is None else t0_s
     if t0 is None:
         raise ValueError("the plant has not been given any samples")
+    motion = _one_plate_motion(plant, compiled, t0, None)
+    if isinstance(plant, ArrayPlant) and len(plant.plate_names) > 1:
+        end = t0 + compiled.samples_per_channel / compiled.sample_rate_hz
+        motion["plates"] = {name: _one_plate_motion(plant, compiled, t0, name) for name in plant.plate_names}
+        motion["plates_touched"] = plant.plates_touched(t0, end)
+    return motion
+
+
+def _one_plate_motion(
+    plant: PlateSource, compiled: CompiledSequence, t0: float, plate: str | None
+) -> dict[str, object]:
+    """:func:`plate_motion` of one plate (``None``: the first, the only one a :class:`PlateSource` need know)."""
     rate = compiled.sample_rate_hz
     starts = step_boundaries(compiled)
     times = np.array([t0] + [t0 + s / rate for s in starts] + [t0 + compiled.samples_per_channel / rate])
-    px, py = plant.positions_at_um(times)
+    if plate is None:
+        px, py = plant.positions_at_um(times)
+        x, y, turn = plant.plate_pose()
+        camera = plant.camera_position_um()
+    else:
+        assert isinstance(plant, ArrayPlant)
+        px, py = plant.positions_at_um(times, plate)
+        x, y, turn = plant.plate_pose(plate)
+        camera = plant.camera_position_um(plate)
     p0 = (px[0], py[0])
     p_end = (px[-1], py[-1])
     steps: list[list[float]] = []
     for i in range(len(starts)):
         steps.append([float(px[i + 2] - px[i + 1]), float(py[i + 2] - py[i + 1])])
-    x, y, turn = plant.plate_pose()
     return {
         "displacement_um": [float(p_end[0] - p0[0]), float(p_end[1] - p0[1])],
         "steps_um": steps,
         "final_position_um": [x, y],
-        "camera_position_um": list(plant.camera_position_um()),
+        "camera_position_um": list(camera),
         "final_rotation_mrad": turn,
     }

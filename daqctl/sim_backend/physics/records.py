@@ -27,11 +27,9 @@ MODEL = np.dtype(
         ("map_x0", F8),  # first grid coordinate of the force maps, m (the same along x and y)
         ("map_dx", F8),  # grid spacing of the force maps, m
         ("mpm_mass", F8),  # kg
-        ("plate_mass", F8),  # kg
         ("gravity", F8),  # m/s²
         ("half_stroke", F8),  # travel of an MPM centre from its cavity centre to a wall, m
         ("tilt_accel", F8, (2,)),  # g × the array's tilt about y and x: the in-plane pull of gravity, m/s²
-        ("plate_half", F8, (2,)),  # half width and height of the plate, m
         ("mpm_half", F8, (2,)),  # half sides of the MPM's top face, m
         ("support_stiffness", F8),  # Hooke's k = E A / H of one MPM ([Conveyor8] Eq. 13), N/m
         ("protrusion", F8),  # height of an MPM's top above the structure, m
@@ -51,15 +49,24 @@ MODEL = np.dtype(
         ("mpm_inertia", F8),  # MPM moment of inertia about z, kg m²
         ("fpm_yaw_stiffness", F8),  # k of the FPMs' torque −k ψ on a yawed MPM, N m/rad
         ("torsion_lever", F8),  # mean lever of a pressed square face's friction, a (√2 + asinh 1) / 6, m
-        ("plate_inertia", F8),  # plate moment of inertia about z, kg m² (0: the plate does not turn)
         # derived from the above by the plant (once, not every step)
         ("inv_mpm_mass", F8),  # 1 / mpm_mass
-        ("inv_plate_mass", F8),  # 1 / plate_mass
-        ("pair_mass", F8),  # 1 / (1/m + 1/m_plate): effective mass of an MPM–plate contact, kg
         ("inv_mpm_inertia", F8),  # 1 / mpm_inertia with yaw on, else 0
-        ("inv_plate_inertia", F8),  # 1 / plate_inertia when the plate turns, else 0
-        ("spin_k", F8),  # inverse effective mass of a plate contact's spin row, lever² / I_plate
-        ("corner_lever", F8),  # half diagonal of the plate: lever of its corners on the structure, m
+    ],
+    align=True,
+)
+
+#: Constants of one plate (one record per plate, rig order).
+PLATE = np.dtype(
+    [
+        ("mass", F8),  # kg
+        ("inv_mass", F8),  # 1 / mass
+        ("half", F8, (2,)),  # half width and height, m
+        ("inertia", F8),  # moment of inertia about z, kg m² (0: the plate does not turn)
+        ("inv_inertia", F8),  # 1 / inertia when the plate turns, else 0
+        ("pair_mass", F8),  # 1 / (1/m_mpm + 1/m_plate): effective mass of an MPM–plate contact, kg
+        ("spin_k", F8),  # inverse effective mass of a plate contact's spin row, lever² / I
+        ("corner_lever", F8),  # half diagonal: lever of its corners on the structure, m
         ("corner_spin_k", F8),  # inverse effective mass of the structure's spin row
     ],
     align=True,
@@ -120,11 +127,15 @@ MPM_STATE = np.dtype(
         ("yaw_rate", F8),  # rad/s
         ("p_corner", F8, (CORNER_SLOTS, 2)),  # corner impulses (normal, friction) by wall and corner
         ("stuck", I8, (3,)),  # 1 while its glass, plate, wall contact sticks
+        ("quiet", I8),  # 1: at rest with every contact stuck; not integrated until its currents or load change
+        ("pinned", I8),  # 1: at rest on its glass and walls (the plate over it may slide): a fixed support
+        ("quiet_steps", I8),  # steps in a row it moved slower than V_REST
+        ("quiet_current", F8, (2,)),  # its coil currents when it fell quiet, A
     ],
     align=True,
 )
 
-#: The plate, its contact with the structure, and the integrator's own bookkeeping.
+#: One plate's state and its contact with the structure (one record per plate).
 PLATE_STATE = np.dtype(
     [
         ("pos", F8, (2,)),  # mass centre in the array, m
@@ -137,17 +148,44 @@ PLATE_STATE = np.dtype(
         ("p_struct", F8, (2,)),  # last friction impulse of the structure, N s
         ("p_struct_spin", F8),  # its spin impulse (÷ the corners' lever), N s
         ("struct_stuck", I8),  # 1 while the structure contact sticks
-        # bookkeeping
+        ("still", I8),  # 1: it did not move last step (its MPMs may then be solved against it held)
+    ],
+    align=True,
+)
+
+#: The integrator's own bookkeeping (one record per plant).
+INTEGRATOR = np.dtype(
+    [
         ("group_count", I8),  # samples of the pending group received
         ("held_samples", I8),  # samples of the pending group equal to the held input
         ("hist_phase", I8),  # samples since the last history row (mod hist_every)
-        ("rest", I8),  # 1: at rest (steps are skipped while the currents hold)
+        ("rest", I8),  # 1: everything at rest (whole steps are skipped while the currents hold)
         ("settled", I8),  # 1: every converter output reached its target
-        ("quiet_steps", I8),  # steps in a row with every speed below V_REST
         ("support_valid", I8),  # 0 until the first support solve
+        ("sample", I8),  # index of the played sample being integrated, in its block
+        ("touches", I8),  # plate contacts written to the block's touch list
         ("steps", I8),  # counters: steps integrated,
         ("support_solves", I8),  # support solves,
-        ("sweeps", I8),  # Gauss–Seidel sweeps
+        ("sweeps", I8),  # Gauss–Seidel sweeps,
+        ("mpm_solves", I8),  # MPMs solved (a quiet one is not),
+        ("held_plate_steps", I8),  # plate-steps solved with the plate held by its quiet MPMs,
+        ("held_plate_misses", I8),  # and tries where they could not hold it (then solved whole),
+        ("pinned_plate_steps", I8),  # plate-steps solved sliding over its pinned MPMs,
+        ("pinned_plate_misses", I8),  # and tries where they could not stay pinned
+    ],
+    align=True,
+)
+
+#: A pair of plates and their contact (one record per pair a < b: (0, 1), (0, 2), …, (1, 2), …).
+PLATE_PAIR = np.dtype(
+    [
+        ("a", I8),  # plate indices
+        ("b", I8),
+        ("touching", I8),  # 1 from the step they touch until they are apart again
+        ("gap", F8),  # their separation along the contact normal, m (negative: overlap)
+        ("normal", F8, (2,)),  # unit normal from a to b
+        ("point", F8, (2,)),  # contact point in the array, m
+        ("p_n", F8),  # normal impulse of the last step, N s
     ],
     align=True,
 )
@@ -175,6 +213,11 @@ MPM_WORK = np.dtype(
         ("support_at", F8, (2,)),  # where the plate rests on it (overlap centroid), m
         ("support_ok", np.bool_),  # whether its top is under the plate
         ("support_n", F8),  # solve_support's result, N
+        ("plate", I8),  # the plate over it (the one covering most of its top), −1: none
+        ("overlap", F8),  # area of its top under that plate, m²
+        ("awake", np.bool_),  # solved and integrated this step
+        ("pinned", np.bool_),  # a fixed support of the plate sliding over it this step (not integrated)
+        ("fresh", np.bool_),  # a support whose forces were brought up to date this step (to be checked)
         # experimental yaw: the corner contacts of this step
         ("w", F8),  # yaw rate being solved for, rad/s
         ("n_corner", I8),
@@ -192,9 +235,11 @@ MPM_WORK = np.dtype(
     align=True,
 )
 
-#: Per-step scratch of the plate (one record).
+#: Per-step scratch of one plate (one record per plate).
 PLATE_WORK = np.dtype(
     [
+        ("members", I8),  # how many MPMs are under it (their indices: its row of the member table)
+        ("mode", I8),  # this step: HELD_ASLEEP, HELD_BY_QUIET, SLID_ON_PINNED or SOLVED_WHOLE (kernel)
         ("v", F8, (2,)),  # plate velocity being solved for, m/s
         ("w", F8),  # plate turn rate being solved for, rad/s
         ("n_struct", F8),  # total normal force of the structure, N
@@ -208,7 +253,7 @@ PLATE_WORK = np.dtype(
     align=True,
 )
 
-#: Scratch of the support solve: one point per MPM, then the plate's four corners.
+#: Scratch of the support solve: one point per MPM, then the plate's four corners (reused plate by plate).
 SUPPORT_POINT = np.dtype(
     [
         ("dx", F8),  # offset from the plate's mass centre, m
