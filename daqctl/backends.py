@@ -46,7 +46,7 @@ def _plate_reporter(
 def build_simulator(
     rig: Rig, *, speed: float = math.inf, physics: bool = True, record: bool = False, seed: int | None = None
 ) -> RigController:
-    """A controller on the simulated PCI-6733, with the rig's physics attached if it has any.
+    """A controller on the simulated PCI-6733 (with every channel the rig names), and the rig's physics if it has any.
 
     Args:
         rig: The setup.
@@ -56,9 +56,10 @@ def build_simulator(
         seed: Noise seed of the simulated camera (default: the rig's).
     """
     from daqctl.sim_backend.physics import attach_plant
-    from daqctl.sim_backend.simdaq import SimDaq, pci6733_capabilities
+    from daqctl.sim_backend.simdaq import SimDaq, simulated_capabilities
 
-    daq = SimDaq(pci6733_capabilities(rig.daq), speed=speed, record=record)
+    # As many channels as the rig names: the simulated card is not bound to one real card's eight.
+    daq = SimDaq(simulated_capabilities(rig.daq), speed=speed, record=record)
     plant = attach_plant(daq, rig, seed=seed) if physics else None
     # The plant listens to this very card: the driver's start time is the plant's.
     reporter = (

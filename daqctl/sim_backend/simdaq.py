@@ -10,7 +10,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,11 +24,25 @@ from daqctl.drivers.base import (
 )
 from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
-from daqctl.rig import coerced_rate_hz
+from daqctl.rig import DaqConfig, coerced_rate_hz
 
-__all__ = ["Fault", "PlayedBlock", "SimDaq", "pci6733_capabilities"]
+__all__ = ["Fault", "PlayedBlock", "SimDaq", "pci6733_capabilities", "simulated_capabilities"]
 
 Listener = Callable[[float, float, tuple[str, ...], Volts], None]
+
+
+def simulated_capabilities(daq: DaqConfig) -> Capabilities:
+    """A simulated PCI-6733 with every channel the rig names: ``ao0`` up to its highest, eight at least.
+
+    A real card has eight (the NI driver refuses a rig naming more); a larger simulated rig
+    (``daa-4x4``: 32 coils, each on its own channel) plays on one simulated card before it is
+    decided which real cards its channels are on. Range, resolution and rate stay the card's.
+    """
+    card = pci6733_capabilities(daq)
+    highest = max(int(ch.removeprefix("ao")) for ch in daq.channels)
+    count = max(len(card.channels), highest + 1)
+    return replace(card, channels=tuple(f"ao{i}" for i in range(count)))
+
 
 #: Host buffer of a streamed generation in real-time mode, samples per channel.
 STREAM_BUFFER_SAMPLES = 262_144

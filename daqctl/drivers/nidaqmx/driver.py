@@ -27,7 +27,7 @@ from daqctl.drivers.nidaqmx._zero import ZeroOutput
 from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
 from daqctl.drivers.nidaqmx.ownership import NidaqmxOwnership, record_session, reservation_id, session_names
 from daqctl.drivers.ownership import DeviceLock, Owner, OwnerJournal
-from daqctl.drivers.pci6733 import pci6733_capabilities
+from daqctl.drivers.pci6733 import pci6733_capabilities, require_one_card
 from daqctl.errors import DaqError
 from daqctl.rig import DaqConfig
 
@@ -35,7 +35,12 @@ log = logging.getLogger(__name__)
 
 
 def nidaqmx_capabilities(daq: DaqConfig) -> Capabilities:
-    """Capabilities of the PCI-6733 named by the rig's ``[daq]`` table."""
+    """Capabilities of the PCI-6733 named by the rig's ``[daq]`` table.
+
+    Raises:
+        ConfigError: the rig names channels one PCI-6733 does not have (this driver drives one card).
+    """
+    require_one_card(daq, where=f"the NI-DAQmx driver ({daq.device})")
     return pci6733_capabilities(daq)
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import session_pb2_grpc
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 
+from daqctl.drivers.pci6733 import require_one_card
 from daqctl.errors import ConfigError, DaqError
 from daqctl.rig import Rig
 from daqctl.sim_backend.grpc_server.card import SimCard
@@ -115,7 +116,11 @@ def start_server(
 
     Returns:
         The running server.
+
+    Raises:
+        ConfigError: the rig names channels one PCI-6733 does not have (the server stands for one card).
     """
+    require_one_card(rig.daq, where=f"the simulated NI device server ({rig.daq.device})")
     card = SimCard(pci6733_capabilities(rig.daq), speed=speed, record=record)
     plant = None
     if physics and rig.physics is not None:
