@@ -125,6 +125,11 @@ def rig_8() -> Rig:
 
 
 @pytest.fixture(scope="session")
+def rig_4x4() -> Rig:
+    return load_rig(RIGS / "daa-4x4.toml")
+
+
+@pytest.fixture(scope="session")
 def rig_series() -> Rig:
     return load_rig_text(SERIES_RIG, "series-2")
 

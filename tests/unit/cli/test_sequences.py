@@ -1,4 +1,4 @@
-"""``daqctl run``: flags that do not go together are refused before the card is opened (exit 2, one line)."""
+"""``daqctl run`` and ``validate``: flags, or a rig, the card cannot take are refused before it is opened (exit 2)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ import pytest
 
 from api.container import JOURNAL_FILE
 from daqctl.cli.main import EXIT_INPUT, main
+from daqctl.sim_backend.grpc_server import SimGrpcServer
 from tests.conftest import RIGS, ROOT
 
 RIG = str(RIGS / "daa-2x2.toml")
+RIG_4X4 = str(RIGS / "daa-4x4.toml")
 EXAMPLE = str(ROOT / "examples" / "sequences" / "steps-2x2.json")
 
 
@@ -32,3 +34,26 @@ def test_validate_reads_and_stores_the_shared_heat(tmp_path: Path, capsys: pytes
     assert main(["validate", EXAMPLE, "--rig", RIG, "--state-dir", str(tmp_path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["samples_per_channel"] == 93001
     assert (tmp_path / JOURNAL_FILE).is_file()  # the journal the service reads
+
+
+def test_validate_on_daa_4x4_checks_all_32_coils(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", EXAMPLE, "--rig", RIG_4X4, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["channels"] == [f"ao{i}" for i in range(32)]
+    assert set(summary["peak_current_a"]) == {f"A{n}.{axis}" for n in range(1, 17) for axis in "xy"}
+    # Four +x and four -x steps: 8 driving pulses, each MPM returned alone after each (8 × 16), and
+    # each repositioned alone once when the direction reverses (16).
+    assert summary["step_count"] == 8 and summary["pulse_count"] == 8 + 8 * 16 + 16
+
+
+def test_run_on_daa_4x4_with_the_nidaqmx_backend_is_refused_naming_the_channels(
+    server: SimGrpcServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    calls = dict(server.servicer.calls)
+    argv = ["run", EXAMPLE, "--rig", RIG_4X4, "--backend", "nidaqmx", "--grpc", server.address]
+    assert main(argv) == EXIT_INPUT
+    assert capsys.readouterr().err == (
+        "error: daq.channels: 32 channels named; one PCI-6733 has 8 (ao0–ao7); a rig of several cards is not "
+        "supported yet\n"
+    )
+    assert dict(server.servicer.calls) == calls  # refused before the server was asked anything

@@ -30,6 +30,78 @@ def test_conveyor_8_has_one_channel_per_x_coil_and_unwired_y(rig_8: Rig) -> None
     assert all(c.channel is None for c in y) and len(y) == 8
 
 
+def test_daa_4x4_is_sixteen_daa_2x2_edas_on_a_4x4_grid(rig_4x4: Rig, rig_2x2: Rig) -> None:
+    assert rig_4x4.actuator_ids == [f"A{n}" for n in range(1, 17)]
+    for n, actuator in enumerate(rig_4x4.array.actuators):  # row-major from the origin
+        row, col = divmod(n, 4)
+        assert actuator.position_mm == pytest.approx((9.9 * col, 9.9 * row)), actuator.id
+    assert rig_4x4.array.pitch_mm == rig_2x2.array.pitch_mm == 9.9
+    assert rig_4x4.limits == rig_2x2.limits
+    assert rig_4x4.daq.model_dump(exclude={"channels"}) == rig_2x2.daq.model_dump(exclude={"channels"})
+    four, two = rig_4x4.physics, rig_2x2.physics
+    assert four is not None and two is not None
+    assert four.model_dump(exclude={"plate", "plates"}) == two.model_dump(exclude={"plate", "plates"})
+    assert rig_4x4.planner is None
+
+
+def test_daa_4x4_has_each_of_its_32_coils_on_its_own_channel_and_converter(rig_4x4: Rig, rig_2x2: Rig) -> None:
+    assert rig_4x4.daq.channels == [f"ao{i}" for i in range(32)]
+    assert [c.name for c in rig_4x4.coils] == [f"A{n}.{axis}" for n in range(1, 17) for axis in "xy"]
+    assert [c.channel for c in rig_4x4.coils] == rig_4x4.daq.channels
+    assert all(len(rig_4x4.coils_on_channel(ch)) == 1 for ch in rig_4x4.daq.channels)
+    assert [c.channel for c in rig_4x4.converters] == rig_4x4.daq.channels
+    like_2x2 = {c.model_dump_json(exclude={"channel"}) for c in rig_2x2.converters}
+    assert {c.model_dump_json(exclude={"channel"}) for c in rig_4x4.converters} == like_2x2
+    assert all(c.sign == 1 and c.limits is None for c in rig_4x4.coils)
+
+
+def _mpm_tops_under(
+    rig: Rig, center_mm: tuple[float, float], size_mm: tuple[float, float]
+) -> tuple[set[str], set[str]]:
+    """The MPMs whose top is under a plate in every corner of the stroke, and those it touches in any."""
+    assert rig.physics is not None
+    half = [rig.physics.mpm.dimensions_mm[k] / 2 for k in (0, 1)]
+    reach = rig.physics.geometry.stroke_mm / 2
+    wholly, partly = set(), set()
+    for a in rig.array.actuators:
+        lo = [a.position_mm[k] - half[k] - reach for k in (0, 1)]
+        hi = [a.position_mm[k] + half[k] + reach for k in (0, 1)]
+        edge_lo = [center_mm[k] - size_mm[k] / 2 for k in (0, 1)]
+        edge_hi = [center_mm[k] + size_mm[k] / 2 for k in (0, 1)]
+        if all(edge_lo[k] <= lo[k] and hi[k] <= edge_hi[k] for k in (0, 1)):
+            wholly.add(a.id)
+        if all(lo[k] < edge_hi[k] and edge_lo[k] < hi[k] for k in (0, 1)):
+            partly.add(a.id)
+    return wholly, partly
+
+
+def test_daa_4x4s_two_plates_start_apart_each_on_four_mpm_tops(rig_4x4: Rig, rig_2x2: Rig) -> None:
+    assert rig_4x4.physics is not None and rig_2x2.physics is not None
+    left, right = rig_4x4.physics.all_plates
+    assert (left.name, right.name) == ("left", "right")
+    assert rig_4x4.physics.plate == left  # what reads one plate reads the first
+    one = rig_2x2.physics.plate
+    for plate in (left, right):
+        assert (plate.mass_mg, plate.size_mm, plate.rotation) == (one.mass_mg, one.size_mm, True)
+    assert left.start_center_mm is not None and right.start_center_mm is not None
+    # Side by side along x with a gap, level along y: the footprints do not meet.
+    gap_mm = right.start_center_mm[0] - left.start_center_mm[0] - (left.size_mm[0] + right.size_mm[0]) / 2
+    assert gap_mm == pytest.approx(1.1)
+    assert left.start_center_mm[1] == right.start_center_mm[1]
+    assert _mpm_tops_under(rig_4x4, left.start_center_mm, left.size_mm) == ({"A5", "A6", "A9", "A10"},) * 2
+    assert _mpm_tops_under(rig_4x4, right.start_center_mm, right.size_mm) == ({"A7", "A8", "A11", "A12"},) * 2
+
+
+def test_daa_4x4_with_its_plates_overlapping_is_refused_by_name() -> None:
+    text = (RIGS / "daa-4x4.toml").read_text(encoding="utf-8")
+    moved = text.replace("start_center_mm = [26.4, 14.85]", "start_center_mm = [24.0, 14.85]")
+    assert moved != text
+    with pytest.raises(ConfigError) as e:
+        load_rig_text(moved, "daa-4x4-overlapping")
+    assert [p.loc for p in e.value.problems] == ["physics"]
+    assert "plates[1].start_center_mm: it starts overlapping plates[0] ('left')" in e.value.problems[0].message
+
+
 def test_coil_limits_merge_overrides_and_converter(rig_series: Rig) -> None:
     text = SERIES_RIG.replace(
         'name = "A1.x"\nchannel = "ao0"', 'name = "A1.x"\nchannel = "ao0"\nlimits = {max_pulse_ms = 30}'

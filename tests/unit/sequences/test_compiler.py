@@ -89,6 +89,27 @@ def test_step_expands_as_daa2x2_fig3(rig_2x2: Rig) -> None:
     assert c.summary.duration_s == pytest.approx(0.10001)
 
 
+def test_a_step_on_daa_4x4_fills_its_32_rows_and_ends_at_0_v(rig_4x4: Rig) -> None:
+    c = compile_sequence(rig_4x4, seq(STEP_X))
+    v = c.volts()
+    assert c.channels == tuple(f"ao{i}" for i in range(32))
+    assert v.shape == (32, c.samples_per_channel)
+    assert np.all(v[:, -1] == 0.0)
+    segs = list(c.segments())
+    assert [s.kind for s in segs] == ["driving"] + ["return"] * 16 + ["tail"]
+    # Driving on the 16 x coils together (ao0, ao2, ...), holding on the 16 y coils (ao1, ao3, ...).
+    drive = v[:, segs[0].start : segs[0].start + segs[0].n]
+    assert np.all(np.abs(drive[0::2] - 3.0) <= LSB) and np.all(np.abs(drive[1::2] + 1.0) <= LSB)
+    # Then each MPM returned alone, in rig order: its x row at -7 A, every other row at 0 V.
+    assert [s.actuator for s in segs[1:17]] == rig_4x4.actuator_ids
+    for k, ret in enumerate(segs[1:17]):
+        played = v[:, ret.start : ret.start + ret.n]
+        others = np.delete(played, 2 * k, axis=0)
+        assert np.all(np.abs(played[2 * k] + 7.0) <= LSB) and np.all(others == 0.0), ret.actuator
+    assert c.summary.final_corners == dict.fromkeys(rig_4x4.actuator_ids, "x-y-")
+    assert c.summary.pulse_count == 17
+
+
 def test_holding_pushes_towards_the_wall_each_mpm_rests_on(rig_2x2: Rig) -> None:
     c = compile_sequence(rig_2x2, seq(STEP_X, initial_corners={"A2": "x-y+", "A3": "x-y+"}))
     drive = next(iter(c.segments()))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from typing import Any
@@ -13,10 +14,11 @@ from daqctl.backends import build_simulator
 from daqctl.control.controller import RigController
 from daqctl.drivers.base import AnalogOutput, GenerationState, Timing
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost, EStopLatched, OutputsUnknown, SequenceError
-from daqctl.rig.config import Rig
+from daqctl.rig.config import Rig, load_rig_text
 from daqctl.sequences.compiler import compile_sequence
 from daqctl.sequences.document import parse_sequence
-from daqctl.sim_backend.simdaq import Fault, SimDaq
+from daqctl.sim_backend.simdaq import Fault, SimDaq, pci6733_capabilities, simulated_capabilities
+from tests.conftest import SERIES_RIG
 
 STEP_X = {"type": "step", "axis": "x", "direction": "+", "driving_a": 3.0, "holding_a": 1.0, "return_a": 7.0}
 CH = ("ao0", "ao1")
@@ -105,6 +107,35 @@ def test_timing_outside_the_card_is_refused(timing: Timing, needle: str) -> None
     d = opened()
     with pytest.raises(DaqError, match=needle):
         d.configure(timing)
+
+
+def test_the_simulated_card_has_every_channel_the_rig_names_and_a_real_cards_otherwise(
+    rig_2x2: Rig, rig_4x4: Rig
+) -> None:
+    assert simulated_capabilities(rig_2x2.daq) == pci6733_capabilities(rig_2x2.daq)  # eight: ao0-ao7
+    four = simulated_capabilities(rig_4x4.daq)
+    assert four.channels == tuple(f"ao{i}" for i in range(32))
+    assert four == dataclasses.replace(pci6733_capabilities(rig_4x4.daq), channels=four.channels)
+    # Up to the highest channel named: a card's outputs are numbered from ao0.
+    sparse = load_rig_text(SERIES_RIG.replace('"ao1"', '"ao9"'), "series-on-ao9")
+    assert sparse.daq.channels == ["ao0", "ao9"]
+    assert simulated_capabilities(sparse.daq).channels == tuple(f"ao{i}" for i in range(10))
+
+
+def test_daa_4x4_plays_sample_for_sample_on_the_simulated_card_and_ends_at_0_v(rig_4x4: Rig) -> None:
+    sequence = seq(dict(STEP_X, repeat=2), {"type": "wait", "ms": 10}, dict(STEP_X, direction="-"))
+    expected = compile_sequence(rig_4x4, sequence).volts()
+    c = build_simulator(rig_4x4, physics=False, record=True)
+    with c:
+        summary = c.run(sequence)
+        daq = c.driver
+        assert isinstance(daq, SimDaq)
+        _, played = daq.recorded(tuple(rig_4x4.daq.channels))
+        assert daq.all_zero() and len(daq.output_levels()) == 32
+    assert summary.outcome == "completed" and summary.channels == rig_4x4.daq.channels
+    assert played.shape == expected.shape == (32, summary.samples_per_channel)
+    assert np.array_equal(played, expected)
+    assert set(summary.peak_current_a) == {c.name for c in rig_4x4.coils}
 
 
 def test_a_rate_the_card_would_coerce_is_refused_before_a_sample_plays() -> None:

@@ -38,14 +38,14 @@ from daqctl.drivers.base import GenerationAborted, GenerationState, Timing
 from daqctl.drivers.nidaqmx.driver import NidaqmxDriver, max_samples_per_write, padded_channels, session_names
 from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
 from daqctl.drivers.ownership import CardInUse
-from daqctl.errors import DaqError, DaqTimeout, DeviceLost
+from daqctl.errors import ConfigError, DaqError, DaqTimeout, DeviceLost
 from daqctl.rig.config import Rig
 from daqctl.sequences.compiler import compile_sequence
 from daqctl.sequences.document import parse_sequence
 from daqctl.sim_backend.grpc_server import IMPLEMENTED_RPCS, SimGrpcServer
 from daqctl.sim_backend.grpc_server.probe import snapshot
 from daqctl.sim_backend.simdaq import Fault
-from tests.conftest import wait_until
+from tests.conftest import descendants, wait_until
 from tests.proxy import FreezingProxy
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -678,6 +678,42 @@ def test_a_product_type_mismatch_leaves_nothing_behind(server: SimGrpcServer, ri
         d.open()
     assert d._grpc_channel is None and server.card.zero_writes == zeros
     assert server.sessions.tasks() == [] and server.sessions.reservations() == {}
+
+
+ONE_CARD = "daq.channels: 32 channels named; one PCI-6733 has 8 (ao0–ao7); a rig of several cards is not supported yet"
+
+
+def test_a_rig_of_more_channels_than_one_card_is_refused_before_the_server_is_reached(
+    server: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
+) -> None:
+    calls = dict(server.servicer.calls)
+    zeros = server.card.zero_writes
+    with pytest.raises(ConfigError) as e:
+        NidaqmxDriver(rig_4x4.daq, grpc_address=server.address, exit_handlers=False, lock_directory=tmp_path)
+    assert e.value.lines() == [ONE_CARD] and e.value.code == "config.channels"
+    assert e.value.message == f"the NI-DAQmx driver (Dev1): {ONE_CARD}"
+    # The backend factory too: before an owner record, a watchdog or a plant link is made.
+    children = descendants(os.getpid())
+    with pytest.raises(ConfigError) as built:
+        build_controller(rig_4x4, "nidaqmx", grpc=server.address)
+    assert built.value.lines() == [ONE_CARD]
+    assert descendants(os.getpid()) == children  # no watchdog was spawned
+    # And on the local library: nothing of NI-DAQmx is needed to say so.
+    with pytest.raises(ConfigError) as local:
+        NidaqmxDriver(rig_4x4.daq, exit_handlers=False, lock_directory=tmp_path)
+    assert local.value.lines() == [ONE_CARD]
+    assert dict(server.servicer.calls) == calls and server.card.zero_writes == zeros
+    assert list(tmp_path.iterdir()) == []  # no lock was taken
+
+
+def test_a_channel_one_card_lacks_is_refused_by_name(server: SimGrpcServer, rig: Rig) -> None:
+    past = rig.daq.model_copy(update={"channels": ["ao0", "ao8", "ao9"]})
+    with pytest.raises(ConfigError) as e:
+        NidaqmxDriver(past, grpc_address=server.address, exit_handlers=False)
+    assert e.value.lines() == [
+        "daq.channels: ao8, ao9 not on the card: one PCI-6733 has 8 (ao0–ao7); "
+        "a rig of several cards is not supported yet"
+    ]
 
 
 @pytest.mark.slow

@@ -25,6 +25,7 @@ from nidaqmx.constants import AcquisitionType, RegenerationMode, TaskMode
 from nidaqmx.grpc_session_options import SessionInitializationBehavior as Init
 from nidaqmx.stream_writers import AnalogMultiChannelWriter
 
+from daqctl.errors import ConfigError
 from daqctl.rig.config import Rig
 from daqctl.sim_backend.grpc_server import SimGrpcServer, start_server
 from daqctl.sim_backend.grpc_server.model import SessionRepository
@@ -268,3 +269,13 @@ def test_probe_reports_outputs_and_sessions(rt: SimGrpcServer, channel: grpc.Cha
     assert set(snap["outputs_v"]) == {f"ao{i}" for i in range(8)}
     assert snap["sessions"][0]["name"] == "probed" and snap["sessions"][0]["state"] == "running"
     t.control(TaskMode.TASK_ABORT)
+
+
+def test_a_rig_of_more_channels_than_one_card_is_refused_before_the_server_listens(rig_4x4: Rig) -> None:
+    """The server stands for one PCI-6733 behind NI's server: it has that card's eight channels."""
+    with pytest.raises(ConfigError) as e:
+        start_server(rig_4x4, physics=False)
+    assert e.value.message == (
+        "the simulated NI device server (Dev1): daq.channels: 32 channels named; one PCI-6733 has 8 (ao0–ao7); "
+        "a rig of several cards is not supported yet"
+    )
