@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import TextIO
 
 from daqctl.drivers.nidaqmx import GrpcLink
+from daqctl.drivers.pci6733 import one_card_problem
 from daqctl.errors import DaqctlError
 from daqctl.rig import DaqConfig, Rig
 
@@ -19,7 +20,7 @@ _Say = Callable[[bool, str, str], None]
 
 
 def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *, link: GrpcLink | None = None) -> int:
-    """Check nidaqmx, the C library or gRPC server, the device, its product type, and a 0 V self-test.
+    """Check nidaqmx, the C library or gRPC server, the device, its product type, the channels, and a 0 V self-test.
 
     Args:
         rig: The rig whose ``[daq]`` table names the device and model.
@@ -46,9 +47,19 @@ def run_doctor(rig: Rig, grpc_address: str | None, out: TextIO | None = None, *,
 
     if link is None and grpc_address is not None:
         link = GrpcLink(grpc_address)
-    if not _card_answers(rig.daq, link, say):
+    if not _card_answers(rig.daq, link, say) or not _channels_on_the_card(rig.daq, say):
         return 1
     return _self_test(rig, link, say)
+
+
+def _channels_on_the_card(daq: DaqConfig, say: _Say) -> bool:
+    """The rig's channels are all on this one card: the self-test, as every run, opens them all."""
+    problem = one_card_problem(daq)
+    if problem is not None:
+        say(False, "channels", str(problem))
+        return False
+    say(True, "channels", f"{', '.join(daq.channels)} on {daq.device}")
+    return True
 
 
 def _card_answers(daq: DaqConfig, link: GrpcLink | None, say: _Say) -> bool:

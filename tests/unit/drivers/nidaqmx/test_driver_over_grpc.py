@@ -785,6 +785,16 @@ def test_doctor_names_what_is_missing(server: SimGrpcServer, rig: Rig) -> None:
     assert "Dev7 not found" in out.getvalue()
 
 
+def test_doctor_fails_a_rig_of_more_channels_than_the_card_before_its_self_test(
+    server: SimGrpcServer, rig_4x4: Rig
+) -> None:
+    out = io.StringIO()
+    assert run_doctor(rig_4x4, server.address, out) == 1
+    lines = out.getvalue().splitlines()
+    assert lines[-1].split(None, 2) == ["FAIL", "channels", ONE_CARD]
+    assert all(line.startswith("ok") for line in lines[:-1]) and "product type" in out.getvalue()
+
+
 def test_doctor_says_who_holds_the_card(server: SimGrpcServer, rig: Rig) -> None:
     d = _driver(server, rig, program="daqctl serve")
     try:
