@@ -1947,6 +1947,20 @@ def record_history(ms: Recs, pst: Recs, row: int, hist_plate: F64, hist_mpm: F64
 
 
 @njit(**_INLINE)
+def history_tick(
+    md: Rec, ck: Rec, ms: Recs, pst: Recs, rows: int, hist_plate: F64, hist_mpm: F64, hist_cur: F64, hist_nb: F64
+) -> int:
+    """One played sample's history: a row every ``hist_every`` samples (while the block's rows last); the rows written."""
+    if ck.hist_phase == 0 and rows < hist_plate.shape[0]:
+        record_history(ms, pst, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
+        rows += 1
+    ck.hist_phase += 1
+    if ck.hist_phase >= md.hist_every:
+        ck.hist_phase = 0
+    return rows
+
+
+@njit(**_INLINE)
 def take_sample(md: Rec, volts: F64, k: int, cs: Recs, ck: Rec) -> bool:
     """Add played sample ``k`` to the pending group; whether a group is complete and has input to step on.
 
@@ -2014,12 +2028,7 @@ def advance(
     ck.touches = 0
     rows = 0
     for k in range(n_samples):
-        if ck.hist_phase == 0 and rows < hist_plate.shape[0]:
-            record_history(ms, plate_state, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
-            rows += 1
-        ck.hist_phase += 1
-        if ck.hist_phase >= md.hist_every:
-            ck.hist_phase = 0
+        rows = history_tick(md, ck, ms, plate_state, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
         if not take_sample(md, volts, k, cs, ck):
             continue
         ck.sample = k
