@@ -50,28 +50,36 @@ def _model(rec: KernelRecords, **update: Any) -> np.void:
     return md[0]
 
 
+def _translating_plate(rec: KernelRecords) -> np.void:
+    """The first plate's constants with its turn locked (``inv_inertia`` 0: ``rotation = false``)."""
+    pl = rec.plates.copy()
+    pl[0]["inv_inertia"] = 0.0
+    pl[0]["inertia"] = 0.0
+    return pl[0]
+
+
 # ---- converters and coils ---------------------------------------------------------------------
 
 
 def test_converter_lag_is_a_first_order_lag_that_saturates_and_settles(rec: KernelRecords) -> None:
-    ch, cs, ps = rec.channels, rec.channel_state, rec.plate_state[0]
+    ch, cs, ck = rec.channels, rec.channel_state, rec.integrator[0]
     alpha = float(ch[0]["alpha"])
     assert 0.0 < alpha < 0.1  # 10 µs steps through a 0.5 ms lag
     cs["held"][0] = 3.0  # V on ao0: 3 A at 1 A/V
     cs["held"][1] = 25.0  # beyond the converter's 10 A
-    drift, moved = kernel.converter_lag(ch, cs, ps)
+    drift, moved = kernel.converter_lag(ch, cs, ck)
     assert moved
     assert cs["current"][0] == pytest.approx(alpha * 3.0, rel=1e-12)
     assert cs["current"][1] == pytest.approx(alpha * 10.0, rel=1e-12)
     assert drift == pytest.approx(alpha * 10.0, rel=1e-12)  # the largest move from the rest's currents
-    assert ps["settled"] == 0
+    assert ck["settled"] == 0
     for n in range(2, 2000):
-        kernel.converter_lag(ch, cs, ps)
+        kernel.converter_lag(ch, cs, ck)
         if n == 50:  # one time constant: 1 − 1/e of the way
             assert cs["current"][0] == pytest.approx(3.0 * (1 - (1 - alpha) ** 50), rel=1e-9)
     assert cs["current"][0] == 3.0 and cs["current"][1] == 10.0  # snapped to the target
-    assert ps["settled"] == 1
-    assert kernel.converter_lag(ch, cs, ps) == (10.0, False)  # on target: nothing moves (drift from rest 0 A)
+    assert ck["settled"] == 1
+    assert kernel.converter_lag(ch, cs, ck) == (10.0, False)  # on target: nothing moves (drift from rest 0 A)
 
 
 def test_coil_currents_follow_the_wiring(rec: KernelRecords) -> None:
@@ -162,20 +170,26 @@ def test_friction_discs_use_mu_s_while_stuck_and_the_stribeck_curve_while_slippi
 
 
 def test_warm_start_clips_last_steps_impulses_to_this_steps_discs(rec: KernelRecords) -> None:
-    md, m, w = rec.model[0], rec.mpm_state[0], rec.mpm_work[0]
+    md, m, w, pl = rec.model[0], rec.mpm_state[0], rec.mpm_work[0], rec.plates[0]
+    assert pl["inv_inertia"] > 0.0  # daa-2x2's plate turns: the spin row is warm-started too
     m["p_glass"] = (3e-9, 4e-9)  # |P| = 5e-9 against a disc of 1e-9
     m["p_plate"] = (1e-10, 0.0)
     m["p_spin"] = 1e-8  # more than what sliding leaves of the plate's disc
     w["r_glass"], w["r_plate"] = 1e-9, 5e-10
     w["u"] = (0.0, 0.0)
     w["side"] = (0, 0)
-    dvx, dvy, dw = kernel.warm_start(md, m, w)
+    w["arm"] = (2e-3, -3e-3)  # the contact's lever about the plate's mass centre
+    dvx, dvy, dw = kernel.warm_start(md, m, w, pl)
     assert w["p_glass"][0] == pytest.approx(0.6e-9) and w["p_glass"][1] == pytest.approx(0.8e-9)
     assert w["p_plate"][0] == 1e-10
     assert w["p_spin"] == pytest.approx(math.sqrt(5e-10**2 - 1e-10**2))  # the limit surface |P|² + (T/r̄)² ≤ (μN)²
     assert w["u"][0] == pytest.approx((0.6e-9 + 1e-10) * md["inv_mpm_mass"])
-    assert dvx == pytest.approx(-1e-10 * md["inv_plate_mass"]) and dvy == 0.0
-    assert dw != 0.0  # the spin impulse turns the plate back
+    assert dvx == pytest.approx(-1e-10 * pl["inv_mass"]) and dvy == 0.0
+    # the plate takes the opposite impulse: its torque r × P about the mass centre plus the spin row's r̄ P_spin
+    spin = w["arm"][0] * 0.0 - w["arm"][1] * 1e-10 + md["torsion_lever"] * w["p_spin"]
+    assert dw == pytest.approx(-spin * pl["inv_inertia"], rel=1e-12) and dw != 0.0
+    inv_m_slide = md["inv_mpm_mass"] + pl["inv_mass"] + (2e-3**2 + 3e-3**2) * pl["inv_inertia"]
+    assert w["m_slide"] == pytest.approx(1.0 / inv_m_slide, rel=1e-12)  # the sliding rows' effective mass
 
 
 # ---- the contact solve ----------------------------------------------------------------------------
@@ -214,55 +228,127 @@ def test_wall_sweep_stops_motion_into_the_wall_and_lets_the_mpm_leave(rec: Kerne
 
 
 def test_plate_sweep_conserves_momentum_and_sticks_mpm_to_plate(rec: KernelRecords) -> None:
-    md = _model(rec, inv_plate_inertia=0.0)  # translating plate: the pair's effective mass
-    w = rec.mpm_work[0]
-    m_kg, mp = md["mpm_mass"], md["plate_mass"]
+    md, w = rec.model[0], rec.mpm_work[0]
+    pl = _translating_plate(rec)  # the pair's effective mass
+    m_kg, mp = md["mpm_mass"], pl["mass"]
     w["p_plate"] = (0.0, 0.0)
     w["r_plate"] = 1.0
-    ux, _, vx, vy, wpl, _ = kernel.sweep_plate(md, w, 0.02, 0.0, -0.001, 0.0, 0.0, 0.0)
+    ux, _, vx, vy, wpl, _ = kernel.sweep_plate(md, pl, w, 0.02, 0.0, -0.001, 0.0, 0.0, 0.0)
     assert ux == pytest.approx(vx, abs=1e-15)  # one velocity: stuck
     assert m_kg * ux + mp * vx == pytest.approx(m_kg * 0.02 + mp * -0.001, rel=1e-12)
     assert vy == 0.0 and wpl == 0.0
 
 
-def test_solve_contacts_holds_an_mpm_within_static_friction_and_lets_it_slide_beyond(rec: KernelRecords) -> None:
-    md = _model(rec, inv_plate_inertia=0.0)
-    mw, pw, ps = rec.mpm_work, rec.plate_work[0], rec.plate_state[0]
+def test_the_island_solve_holds_an_mpm_within_static_friction_and_lets_it_slide_beyond(rec: KernelRecords) -> None:
+    """Gauss–Seidel over a plate and its one loaded MPM: stuck below μ N dt of applied impulse, braked by it above."""
+    md, mw, pw, ck = rec.model[0], rec.mpm_work, rec.plate_work[0], rec.integrator[0]
+    pl = _translating_plate(rec)
     mw[:] = np.zeros(1, dtype=mw.dtype)  # no contact but one MPM's glass
     dt, m_kg = md["dt"], md["mpm_mass"]
     r = 0.02 * 5e-4 * dt  # μ N dt
+    row = np.zeros(mw.shape[0], dtype=np.int64)  # members: MPM 0 only
+    pw["members"] = 1
+    pw["r_struct"] = 0.0
     for push, slides in ((0.9, False), (1.5, True)):  # applied force over μ N
         mw[0]["r_glass"] = r
         mw[0]["p_glass"] = (0.0, 0.0)
         mw[0]["u"] = (push * r / m_kg, 0.0)  # the free velocity: applied impulse / m
         pw["v"] = (0.0, 0.0)
-        kernel.solve_contacts(md, mw, pw, ps)
+        pw["w"] = 0.0
+        sweeps = ck["sweeps"]
+        kernel.solve_plate_island(md, pl, pw, mw, row, ck)
+        assert ck["sweeps"] > sweeps  # counted
         if slides:
             assert mw[0]["u"][0] == pytest.approx((push - 1.0) * r / m_kg)
         else:
             assert abs(mw[0]["u"][0]) < 1e-18
+        assert tuple(pw["v"]) == (0.0, 0.0)  # no plate contact (r_plate 0): the plate is not touched
+
+
+def test_an_mpm_alone_is_held_by_its_glass_within_mu_n_and_by_a_held_plate_within_the_plates_disc(
+    rec: KernelRecords,
+) -> None:
+    """:func:`solve_mpm_alone`: glass, then (``held``) a plate held still as a second fixed friction disc."""
+    md, w, ck = rec.model[0], rec.mpm_work[0], rec.integrator[0]
+    m_kg = md["mpm_mass"]
+    r_glass, r_plate = 1e-10, 4e-10  # μ N dt of each
+    for held, push, u_after in (
+        (False, 0.9, 0.0),  # the glass alone holds 0.9 of its disc
+        (False, 1.5, 0.5 * r_glass / m_kg),  # and brakes by its disc beyond
+        (True, 4.5, 0.0),  # with the held plate: up to r_glass + r_plate = 5e-10
+        (True, 6.0, 1.0 * r_glass / m_kg),  # beyond both: braked by both discs
+    ):
+        rec.mpm_work[0] = np.zeros(1, dtype=rec.mpm_work.dtype)[0]  # (w views it)
+        w["r_glass"], w["r_plate"] = r_glass, r_plate
+        w["p_spin"] = 1.0  # any: a held plate does not turn, so its spin impulse is 0
+        w["u"] = (push * r_glass / m_kg, 0.0)
+        kernel.solve_mpm_alone(md, w, held, ck)
+        assert w["u"][0] == pytest.approx(u_after, abs=1e-9 * r_glass / m_kg)  # tolerance: PGS_TOL / m ≈ 3e-10 m/s
+        assert w["u"][1] == 0.0
+        # Newton: the MPM's momentum changed by exactly the impulses of its contacts
+        p_total = w["p_glass"][0] + (w["p_plate"][0] if held else 0.0)
+        assert m_kg * (w["u"][0] - push * r_glass / m_kg) == pytest.approx(p_total, rel=1e-12, abs=1e-24)
+        if held:
+            assert w["p_spin"] == 0.0
+            assert math.hypot(*w["p_plate"]) <= r_plate  # within the plate's disc
+        else:
+            assert tuple(w["p_plate"]) == (0.0, 0.0) and w["p_spin"] == 1.0  # no plate row
+
+
+def test_the_held_plate_sweep_stops_an_mpm_against_the_plate_within_its_disc(rec: KernelRecords) -> None:
+    """One :func:`sweep_held_plate` pass: the impulse ``−m u`` clipped to the plate's disc."""
+    md, w = rec.model[0], rec.mpm_work[0]
+    m_kg, inv_m = md["mpm_mass"], md["inv_mpm_mass"]
+    w["p_plate"] = (0.0, 0.0)
+    w["r_plate"] = 1e-9
+    ux, uy, change = kernel.sweep_held_plate(w, 0.6e-9 / m_kg, -0.7e-9 / m_kg, m_kg, inv_m, 0.0)  # |m u| < r
+    assert abs(ux) < 1e-15 and abs(uy) < 1e-15  # stopped against the plate
+    assert change == pytest.approx(1.3e-9)
+    w["p_plate"] = (0.0, 0.0)
+    ux, uy, _ = kernel.sweep_held_plate(w, 3e-9 / m_kg, 4e-9 / m_kg, m_kg, inv_m, 0.0)  # |m u| = 5 r
+    assert w["p_plate"][0] == pytest.approx(-0.6e-9) and w["p_plate"][1] == pytest.approx(-0.8e-9)  # on the rim
+    assert ux == pytest.approx(2.4e-9 / m_kg) and uy == pytest.approx(3.2e-9 / m_kg)  # braked by r along u
+    w["r_plate"] = 0.0  # no load on the plate contact: no row
+    assert kernel.sweep_held_plate(w, 1.0, 2.0, m_kg, inv_m, 0.5) == (1.0, 2.0, 0.5)
 
 
 def test_stick_states_count_an_impulse_strictly_inside_its_disc_as_stuck(rec: KernelRecords) -> None:
-    md, ms, mw, ps, pw = rec.model[0], rec.mpm_state, rec.mpm_work, rec.plate_state[0], rec.plate_work[0]
-    mw[:] = np.zeros(1, dtype=mw.dtype)
-    pw["r_struct"] = 0.0
-    for w in mw:
+    """Per MPM: (glass and walls stuck, plate contact stuck); an impulse on its disc's rim is slipping."""
+    md, mw = rec.model[0], rec.mpm_work
+    w, m = mw[0], rec.mpm_state[0]
+
+    def stuck(**fields: Any) -> tuple[bool, bool]:
+        mw[0] = np.zeros(1, dtype=mw.dtype)[0]  # (w views it)
         w["r_glass"] = w["r_plate"] = 1e-9
         w["n_glass"] = w["n_plate"] = 1e-3
-    mw[0]["p_glass"] = (0.5e-9, 0.0)
-    assert kernel.stick_states(md, ms, mw, ps, pw)
-    mw[1]["p_glass"] = (0.6e-9, 0.8e-9)  # on the edge of its disc: slipping
-    assert not kernel.stick_states(md, ms, mw, ps, pw)
-    assert ms[1]["stuck"][kernel.C_GLASS] == 0 and ms[0]["stuck"][kernel.C_GLASS] == 1
+        w["mu_wall"] = 0.5
+        for k, v in fields.items():
+            w[k] = v
+        return kernel.stick_states(md, m, w)  # type: ignore[no-any-return]
+
+    assert stuck(p_glass=(0.5e-9, 0.0), p_plate=(0.0, 0.3e-9)) == (True, True)
+    assert tuple(m["stuck"]) == (1, 1, 1)
+    assert stuck(p_glass=(0.6e-9, 0.8e-9)) == (False, True)  # on the edge of its disc: slipping
+    assert m["stuck"][kernel.C_GLASS] == 0 and m["stuck"][kernel.C_PLATE] == 1
+    assert stuck(p_plate=(0.6e-9, 0.0), p_spin=0.8e-9) == (True, False)  # the limit surface |P|² + (T/r̄)²
+    assert m["stuck"][kernel.C_PLATE] == 0
+    # a wall whose friction is at μ_wall × its normal impulse: sliding along it
+    assert stuck(side=(1, 0), p_wall_n=(2e-9, 0.0), p_wall_t=(1e-9, 0.0)) == (False, True)
+    assert m["stuck"][kernel.C_WALL] == 0
+    assert stuck(side=(1, 0), p_wall_n=(2e-9, 0.0), p_wall_t=(0.9e-9, 0.0)) == (True, True)
+    # an unloaded contact (no normal force: the MPM jumped off the glass) does not count against rest
+    assert stuck(n_glass=0.0, r_glass=0.0, p_glass=(0.0, 0.0)) == (True, True)
+    assert m["stuck"][kernel.C_GLASS] == 0  # (it is not "stuck" either: next step starts it kinetic)
+    lugre = _model(rec, friction_model=kernel.MODEL_LUGRE)
+    assert stuck() == (True, True) and kernel.stick_states(lugre, m, w) == (False, False)  # no stick state
 
 
 # ---- motion, rest, input, history ---------------------------------------------------------------
 
 
-def test_integrate_motion_keeps_each_mpm_in_its_cavity_and_turns_the_plate(rec: KernelRecords) -> None:
+def test_motion_keeps_each_mpm_in_its_cavity_and_turns_the_plate(rec: KernelRecords) -> None:
     md, mpms, ms, mw = rec.model[0], rec.mpms, rec.mpm_state, rec.mpm_work
-    ps, pw = rec.plate_state[0], rec.plate_work[0]
+    pl, ps, pw = rec.plates[0], rec.plate_state[0], rec.plate_work[0]
     half, dt = md["half_stroke"], md["dt"]
     mw["u"] = 0.0
     ms["pos"] = 0.0
@@ -271,57 +357,106 @@ def test_integrate_motion_keeps_each_mpm_in_its_cavity_and_turns_the_plate(rec: 
     pw["v"] = (1e-3, 0.0)
     pw["w"] = 0.1
     turn0, x0 = ps["turn"], ps["pos"][0]
-    assert kernel.integrate_motion(md, mpms, ms, mw, ps, pw)
+    assert kernel.move_mpm(md, mpms[0], ms[0], mw[0]) and kernel.move_mpm(md, mpms[1], ms[1], mw[1])
     assert ms[0]["pos"][0] == pytest.approx(dt) and ms[1]["pos"][0] == half
+    assert ms[0]["vel"][0] == 1.0  # the solved velocity is the new one (symplectic Euler)
+    assert kernel.move_plate(md, pl, ps, pw)
     assert ps["pos"][0] == pytest.approx(x0 + 1e-3 * dt) and ps["turn"] == pytest.approx(turn0 + 0.1 * dt)
+    assert ps["vel"][0] == 1e-3 and ps["turn_rate"] == 0.1
     mw["u"] = 0.0
     pw["v"] = (0.0, 0.0)
     pw["w"] = 0.0
-    assert not kernel.integrate_motion(md, mpms, ms, mw, ps, pw)
+    assert not kernel.move_mpm(md, mpms[0], ms[0], mw[0])
+    assert not kernel.move_plate(md, pl, ps, pw)
+    pw["w"] = 0.5 * kernel.V_REST / pl["half"][0]  # its edge turns slower than V_REST: still
+    assert not kernel.move_plate(md, pl, ps, pw)
+    pw["w"] = 2.0 * kernel.V_REST / pl["half"][0]
+    assert kernel.move_plate(md, pl, ps, pw)
+    turn = ps["turn"]
+    assert not kernel.move_plate(md, _translating_plate(rec), ps, pw) and ps["turn"] == turn  # a plate that cannot turn
 
 
-def test_rest_comes_after_quiet_steps_and_zeroes_every_velocity(rec: KernelRecords) -> None:
-    md, cs, ms, ps = rec.model[0], rec.channel_state, rec.mpm_state, rec.plate_state[0]
-    cs["current"] = 2.0
-    ms["vel"] = 1e-9
-    ps["quiet_steps"] = 0
+def test_an_mpm_is_pinned_then_quiet_after_quiet_steps_and_its_velocity_zeroed(rec: KernelRecords) -> None:
+    """:func:`settle_mpm`: pinned (glass and walls at rest) at once when stuck, else after QUIET_STEPS slow steps;
+    quiet when also its plate contact holds under a still plate."""
+    m = rec.mpm_state[0]
+    m["coil_current"] = (2.0, -1.0)
+    m["quiet_steps"] = 0
     for _ in range(kernel.QUIET_STEPS - 1):
-        kernel.rest_test(md, cs, ms, ps, False, False)
-        assert ps["rest"] == 0
-    kernel.rest_test(md, cs, ms, ps, False, False)
-    assert ps["rest"] == 1 and np.all(ms["vel"] == 0.0) and np.all(cs["rest_current"] == 2.0)
-    kernel.rest_test(md, cs, ms, ps, True, True)  # moving again
-    assert ps["rest"] == 0 and ps["quiet_steps"] == 0
+        m["vel"] = (1e-9, 0.0)
+        kernel.settle_mpm(m, False, False, False, True)  # slow, but its contacts were slipping
+        assert m["pinned"] == 0 and m["quiet"] == 0 and m["vel"][0] == 1e-9
+    kernel.settle_mpm(m, False, False, False, True)  # the residual creep of a contact on its disc's edge
+    assert m["pinned"] == 1 and m["quiet"] == 1
+    assert tuple(m["vel"]) == (0.0, 0.0) and tuple(m["quiet_current"]) == (2.0, -1.0)
+    kernel.settle_mpm(m, True, True, True, True)  # moving again
+    assert m["pinned"] == 0 and m["quiet"] == 0 and m["quiet_steps"] == 0
+    kernel.settle_mpm(m, False, True, True, True)  # slow with every contact stuck: at once
+    assert m["pinned"] == 1 and m["quiet"] == 1
+    kernel.settle_mpm(m, False, True, True, False)  # the plate over it moves: a fixed support only
+    assert m["pinned"] == 1 and m["quiet"] == 0
+    m["quiet_steps"] = 0
+    kernel.settle_mpm(m, False, True, False, True)  # its plate contact slipped: pinned, not quiet
+    assert m["pinned"] == 1 and m["quiet"] == 0
+
+
+def test_finish_step_moves_only_the_awake_and_rests_when_every_mpm_is_quiet_and_every_plate_still(
+    rec: KernelRecords,
+) -> None:
+    md, mpms, ms, mw, cs, ck = rec.model[0], rec.mpms, rec.mpm_state, rec.mpm_work, rec.channel_state, rec.integrator[0]
+    pls, pst, pw = rec.plates, rec.plate_state, rec.plate_work
+    cs["current"] = 2.0
+    cs["rest_current"] = 0.0
+    mw[:] = np.zeros(1, dtype=mw.dtype)  # every MPM a support that held (not awake, not pinned), under plate 0
+    pw["mode"] = kernel.HELD_BY_QUIET
+    pst["still"] = 1
+    ms["quiet"] = 0
+    pos = ms["pos"].copy()
+    kernel.finish_step(md, mpms, ms, pls, pst, mw, pw, cs, ck)
+    assert ck["rest"] == 1 and np.all(ms["quiet"] == 1) and np.all(cs["rest_current"] == 2.0)
+    np.testing.assert_array_equal(ms["pos"], pos)  # nothing integrated
+    mw[1]["awake"] = True  # one MPM solved this step, moving at 1 mm/s
+    mw[1]["u"] = (1e-3, 0.0)
+    kernel.finish_step(md, mpms, ms, pls, pst, mw, pw, cs, ck)
+    assert ck["rest"] == 0 and ms[1]["quiet"] == 0 and ms[1]["pinned"] == 0
+    assert ms[1]["pos"][0] == pytest.approx(pos[1][0] + 1e-3 * md["dt"])
+    np.testing.assert_array_equal(ms["pos"][[0, 2, 3]], pos[[0, 2, 3]])
+    mw[1]["awake"] = False
+    pw["mode"] = kernel.SOLVED_WHOLE  # the plate solved and moving at 1 mm/s: no rest, its supports not quiet
+    pw["v"] = (1e-3, 0.0)
+    kernel.finish_step(md, mpms, ms, pls, pst, mw, pw, cs, ck)
+    assert ck["rest"] == 0 and pst[0]["still"] == 0 and np.all(ms["quiet"] == 0)
 
 
 def test_take_sample_steps_on_the_group_mean_and_skips_a_held_group(rec: KernelRecords) -> None:
     md = _model(rec, group=2)
-    cs, ps = rec.channel_state, rec.plate_state[0]
+    cs, ck = rec.channel_state, rec.integrator[0]
     nch = cs.shape[0]
     volts = np.zeros((nch, 4))
     volts[0] = (1.0, 3.0, 3.0, 3.0)
-    assert not kernel.take_sample(md, volts, 0, cs, ps)
-    assert kernel.take_sample(md, volts, 1, cs, ps)
+    assert not kernel.take_sample(md, volts, 0, cs, ck)
+    assert kernel.take_sample(md, volts, 1, cs, ck)
     assert cs["held"][0] == 2.0  # the mean of the group
-    ps["rest"], ps["settled"] = 1, 1
-    assert not kernel.take_sample(md, volts, 2, cs, ps)
-    assert kernel.take_sample(md, volts, 3, cs, ps)  # 3 V is not the held 2 V: a step
+    ck["rest"], ck["settled"] = 1, 1
+    assert not kernel.take_sample(md, volts, 2, cs, ck)
+    assert kernel.take_sample(md, volts, 3, cs, ck)  # 3 V is not the held 2 V: a step
     assert cs["held"][0] == 3.0
-    assert not kernel.take_sample(md, volts, 2, cs, ps)
-    assert not kernel.take_sample(md, volts, 3, cs, ps)  # a whole group at the held input: skipped
+    assert not kernel.take_sample(md, volts, 2, cs, ck)
+    assert not kernel.take_sample(md, volts, 3, cs, ck)  # a whole group at the held input: skipped
 
 
 def test_record_history_keeps_the_smallest_glass_normal_force_since_the_last_row(rec: KernelRecords) -> None:
-    ms, ps = rec.mpm_state, rec.plate_state[0]
+    ms, pst = rec.mpm_state, rec.plate_state
     n = ms.shape[0]
-    hp, hm, hc, hn = np.zeros((2, 2)), np.zeros((2, n, 2)), np.zeros((2, n, 2)), np.zeros((2, n))
+    hp, hm, hc, hn = np.zeros((2, pst.shape[0], 2)), np.zeros((2, n, 2)), np.zeros((2, n, 2)), np.zeros((2, n))
     ms["normal_glass"] = 1e-3
     ms[0]["normal_glass_min"] = 0.0  # a jump since the last row
-    kernel.record_history(ms, ps, 0, hp, hm, hc, hn)
-    kernel.record_history(ms, ps, 1, hp, hm, hc, hn)
+    kernel.record_history(ms, pst, 0, hp, hm, hc, hn)
+    kernel.record_history(ms, pst, 1, hp, hm, hc, hn)
     assert hn[0, 0] == 0.0 and hn[0, 1] == 1e-3 and hn[1, 0] == 1e-3  # then the last step's again
-    np.testing.assert_array_equal(hp[0], ps["pos"])
+    np.testing.assert_array_equal(hp[0], pst["pos"])
     np.testing.assert_array_equal(hm[1], ms["pos"])
+    np.testing.assert_array_equal(hc[1], ms["coil_current"])
 
 
 def test_a_centred_plate_weighs_equally_on_four_identical_mpms(daa: Rig) -> None:
@@ -335,13 +470,15 @@ def test_a_centred_plate_weighs_equally_on_four_identical_mpms(daa: Rig) -> None
         }
     )
     r = _records(centred)
-    md, ps = r.model[0], r.plate_state[0]
-    kernel.refresh_support(md, r.mpms, r.mpm_state, ps, r.mpm_work, r.plate_work[0], r.support_points)
-    weight = md["plate_mass"] * md["gravity"]
+    md, ps, ck = r.model[0], r.plate_state[0], r.integrator[0]
+    args = (md, r.mpms, r.mpm_state, r.plates, r.plate_state, r.mpm_work, r.plate_work, r.support_points, r.members, ck)
+    assert kernel.refresh_support(*args)
+    weight = r.plates[0]["mass"] * md["gravity"]
     np.testing.assert_allclose(r.mpm_state["support"], weight / 4, rtol=1e-9)
-    assert ps["support_solves"] == 1 and np.all(ps["struct_force"] == 0.0)
-    kernel.refresh_support(md, r.mpms, r.mpm_state, ps, r.mpm_work, r.plate_work[0], r.support_points)
-    assert ps["support_solves"] == 1  # nothing moved: not solved again
+    assert ck["support_solves"] == 1 and np.all(ps["struct_force"] == 0.0)
+    assert r.plate_work[0]["members"] == 4 and sorted(r.members[0][:4]) == [0, 1, 2, 3]
+    assert not kernel.refresh_support(*args)
+    assert ck["support_solves"] == 1  # nothing moved: not solved again
 
 
 def test_a_square_mpm_in_its_corner_touches_the_two_walls_of_that_corner(daa: Rig) -> None:
