@@ -343,6 +343,78 @@ def test_stick_states_count_an_impulse_strictly_inside_its_disc_as_stuck(rec: Ke
     assert stuck() == (True, True) and kernel.stick_states(lugre, m, w) == (False, False)  # no stick state
 
 
+def test_a_resting_mpm_takes_a_push_into_its_wall_and_the_rest_with_its_glass_disc(rec: KernelRecords) -> None:
+    """:func:`_mpm_can_take`: a seated wall pushes back (λ ≥ 0) without limit, never pulls; the glass takes
+    what is left within its disc, the applied impulse of the step (``m dv``) included."""
+    md, w = rec.model[0], rec.mpm_work[0]
+    m_kg, dt, r = md["mpm_mass"], md["dt"], 1e-9  # r: the glass disc μ N dt, N s
+    rec.mpm_work[0] = np.zeros(1, dtype=rec.mpm_work.dtype)[0]  # (w views it)
+    w["r_glass"] = r
+    w["side"] = (-1, 0)  # seated on its x− wall (the daa-2x2 start corner x−y−), no y wall
+    w["gap_rate"] = (0.0, 0.0)
+
+    def takes(ex: float, ey: float) -> bool:
+        return bool(kernel._mpm_can_take(md, w, ex, ey))
+
+    assert takes(-1e3 * r, 0.0)  # into the wall: the wall takes any push
+    assert takes(0.9 * r, 0.0) and not takes(1.1 * r, 0.0)  # away from it: the glass alone, within its disc
+    assert takes(0.0, 0.9 * r) and not takes(0.0, 1.1 * r)  # along the wall: the glass (the wall's friction left out)
+    assert takes(-1e3 * r, 0.9 * r) and not takes(-1e3 * r, 1.1 * r)  # the wall takes x, the glass still y
+    assert takes(0.6 * r, 0.6 * r) and not takes(0.75 * r, 0.75 * r)  # a disc, not a square: |0.85 r|, |1.06 r|
+    w["gap_rate"] = (2.0 * kernel.SEATED_M / dt, 0.0)  # 2 nm off the wall: not seated, it would move into it
+    assert not takes(-1.1 * r, 0.0) and takes(-0.9 * r, 0.0)
+    w["gap_rate"] = (0.0, 0.0)
+    w["dv"] = (0.0, 0.7 * r / m_kg)  # its own forces over the step: an applied impulse of 0.7 r along +y
+    assert takes(0.0, 0.25 * r) and not takes(0.0, 0.35 * r) and takes(0.0, -1.6 * r)
+    # the FPMs hold it into its wall with 5 r: a pull away from the wall is met by that hold, then by the glass
+    w["dv"] = (-5.0 * r / m_kg, 0.0)
+    assert takes(4.9 * r, 0.0) and takes(5.8 * r, 0.0) and not takes(6.2 * r, 0.0)
+
+
+def test_a_resting_mpm_whose_currents_held_is_not_prepared_and_one_whose_current_moved_is(rec: KernelRecords) -> None:
+    """:func:`wake_mpms`: a quiet MPM under a still plate with its currents held is left as it was (not solved,
+    not prepared); one whose coil current drifted ``REST_DRIFT_A`` has its forces brought up to date and stays a
+    support to check; one not at rest is solved. :func:`finish_step` then moves only the solved one."""
+    md, mpms, ms, mw, ck = rec.model[0], rec.mpms, rec.mpm_state, rec.mpm_work, rec.integrator[0]
+    pls, pst, pw, cs = rec.plates, rec.plate_state, rec.plate_work, rec.channel_state
+    mw[:] = np.zeros(1, dtype=mw.dtype)  # every MPM under plate 0
+    pst["still"] = 1
+    ms["quiet"], ms["pinned"] = 1, 1
+    ms["vel"] = 0.0
+    ms["coil_current"] = (0.0, 0.0)
+    ms["quiet_current"] = (0.0, 0.0)
+    ms[1]["coil_current"] = (2.0 * kernel.REST_DRIFT_A, 0.0)  # its x current moved since it fell quiet
+    ms[2]["coil_current"] = (0.5 * kernel.REST_DRIFT_A, 0.0)  # a drift under REST_DRIFT_A: held
+    ms[3]["quiet"], ms[3]["pinned"] = 0, 0  # moving: solved
+    mw["force"] = np.nan  # what prepare_mpm writes first (the map forces)
+    kernel.wake_mpms(md, mpms, rec.table, ms, pls, pst, mw, False)
+    for i in (0, 2):
+        assert not mw[i]["awake"] and not mw[i]["fresh"] and not mw[i]["pinned"]
+        assert np.all(np.isnan(mw[i]["force"]))  # not prepared
+    assert not mw[1]["awake"] and mw[1]["fresh"] and not mw[1]["pinned"]  # a support of its still plate, to check
+    want = np.zeros(3)
+    kernel.map_forces(rec.table, md, ms[1]["pos"][0], ms[1]["pos"][1], 2.0 * kernel.REST_DRIFT_A, 0.0, want)
+    np.testing.assert_array_equal(mw[1]["force"], want)  # its forces at the new current
+    assert tuple(ms[1]["quiet_current"]) == (2.0 * kernel.REST_DRIFT_A, 0.0)  # the drift counts from here
+    assert mw[3]["awake"] and np.all(np.isnan(mw[3]["force"]))  # solved (prepared by the solve, not here)
+    kernel.wake_mpms(md, mpms, rec.table, ms, pls, pst, mw, True)  # the loads were solved again: every support
+    assert mw[0]["fresh"] and np.all(np.isfinite(mw[0]["force"]))
+    # the plate over them starts sliding: its resting MPMs become fixed supports (pinned), still not solved
+    pst["still"] = 0
+    kernel.wake_mpms(md, mpms, rec.table, ms, pls, pst, mw, False)
+    assert all(mw[i]["pinned"] and not mw[i]["awake"] for i in (0, 1, 2)) and mw[3]["awake"]
+    # finish_step integrates only the solved MPM
+    pst["still"] = 1
+    kernel.wake_mpms(md, mpms, rec.table, ms, pls, pst, mw, False)
+    pw["mode"] = kernel.HELD_BY_QUIET
+    mw[3]["u"] = (1e-3, 0.0)
+    pos = ms["pos"].copy()
+    kernel.finish_step(md, mpms, ms, pls, pst, mw, pw, cs, ck)
+    np.testing.assert_array_equal(ms["pos"][:3], pos[:3])
+    assert ms[3]["pos"][0] == pytest.approx(pos[3][0] + 1e-3 * md["dt"])
+    assert all(ms[i]["quiet"] == 1 for i in (0, 1, 2)) and ms[3]["quiet"] == 0 and ck["rest"] == 0
+
+
 # ---- motion, rest, input, history ---------------------------------------------------------------
 
 
