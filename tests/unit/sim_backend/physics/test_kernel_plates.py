@@ -201,6 +201,8 @@ def test_a_plate_sliding_over_pinned_mpms_decelerates_by_mu_n_and_changes_moment
     np.testing.assert_allclose(rim, mw["r_plate"], rtol=1e-12)
     if not turning:  # along the sliding direction, by μ g dt in all (Σ μ N = μ m g)
         dv = np.array(pw["v"]) - np.array(v0)
+        # rtol: Δv = μ g dt ≈ 7e-5 m/s is the difference of two ~1e-3 m/s speeds: rounding ~2e-19 m/s, 3e-15 of it;
+        # 1e-9 leaves room and is far below any change of the law (one contact's share is 0.25 of it)
         np.testing.assert_allclose(dv, -mu[0] * md["gravity"] * md["dt"] * np.array(v0) / np.hypot(*v0), rtol=1e-9)
 
 
@@ -218,7 +220,7 @@ def test_a_slow_plate_over_pinned_mpms_is_stopped_and_they_hold_it_only_if_their
         pw["v"] = (direction * 0.5 * r_total / pl["mass"], 0.0)  # half of what the discs take
         pw["w"] = 0.0
         kernel.solve_plate_island(md, pl, pw, mw, row, ck)
-        assert abs(pw["v"][0]) < 1e-15 and pw["v"][1] == 0.0  # stopped (rounding of ~1e-5 m/s: 1e-10 of it)
+        assert abs(pw["v"][0]) < 1e-15 and pw["v"][1] == 0.0  # stopped: 1e-15 m/s is 6e-11 of its 18 µm/s
         assert mw["p_plate"][:, 0].sum() == pytest.approx(direction * 0.5 * r_total, rel=1e-12)
         drag = float(np.abs(mw["p_plate"][:, 0]).max())  # the largest drag on one MPM
         mw["side"] = (-1, -1)  # seated in their x−y− corners (gap 0)
@@ -342,7 +344,9 @@ def test_plates_closing_are_stopped_at_contact_with_momentum_conserved_and_the_t
     vb = pw[1]["v"] + pw[1]["w"] * np.array((-rb[1], rb[0]))
     vn = float((vb - va) @ n)
     gap = float(pr["gap"])
-    assert gap == pytest.approx(0.5 * UM, rel=1e-6)
+    assert gap == pytest.approx(
+        0.5 * UM, rel=1e-6
+    )  # the 0.5 µm placed, from ~25 mm coordinates (rounding ~1e-11 of it)
     # exactly at the limit (the impulse is the one that stops it there): rounding only, 1e-9 of 5 cm/s
     assert vn == pytest.approx(-gap / dt, rel=1e-9) and vn >= -gap / dt * (1 + 1e-9)
     lin, ang = _momenta(rec2)
