@@ -54,6 +54,7 @@ class MpmArray:
         )
         self.state = self._initial_state(n)
         self.work = np.zeros(n, dtype=records.MPM_WORK)
+        self.work["plate"] = -1  # under no plate until the first support solve
 
     def _friction_draws(self, n: int, seed: int) -> tuple[F64, F64]:
         """μ_s and μ_k of each MPM's glass, plate and wall contacts: the rig's, times a seeded spread."""

@@ -81,6 +81,7 @@ class Plates:
         for q, (a, b) in enumerate(pairs):
             self.pairs[q]["a"] = a
             self.pairs[q]["b"] = b
+        self.pairs["min_gap"] = np.inf
         #: The support solve's points: one per MPM and a plate's four corners on the structure.
         self.support_points = np.zeros(n + 4, dtype=records.SUPPORT_POINT)
 
@@ -95,6 +96,22 @@ class Plates:
         if name not in self.names:
             raise KeyError(f"no plate {name!r} on this rig (plates: {', '.join(self.names)})")
         return self.names.index(name)
+
+    def gaps_um(self) -> list[dict[str, object]]:
+        """Each pair of plates: its gap now (when near: ``None`` when far apart) and the smallest seen, µm."""
+        out: list[dict[str, object]] = []
+        for pr in self.pairs:
+            a, b = int(pr["a"]), int(pr["b"])
+            near = bool(pr["touching"]) or np.isfinite(pr["min_gap"])
+            out.append(
+                {
+                    "plates": [self.names[a], self.names[b]],
+                    "touching": bool(pr["touching"]),
+                    "smallest_gap_um": float(pr["min_gap"] / UM) if np.isfinite(pr["min_gap"]) else None,
+                    "gap_um": float(pr["gap"] / UM) if near else None,
+                }
+            )
+        return out
 
     def displacement_m(self, p: int = 0) -> F64:
         """True position (mass centre) of plate ``p`` relative to its start, m."""

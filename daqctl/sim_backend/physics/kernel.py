@@ -1431,6 +1431,20 @@ def _plate_gap(pls: Recs, pst: Recs, a: int, b: int, pair: Rec) -> None:
 
 
 @njit(**_INLINE)
+def _far_apart(pls: Recs, pst: Recs, a: int, b: int) -> bool:
+    """Whether two plates' bounding boxes are more than ``RELEASE_M`` apart (then they cannot touch this step)."""
+    for ax in range(2):
+        ea = pls[a].half[0] * abs(math.cos(pst[a].turn)) + pls[a].half[1] * abs(math.sin(pst[a].turn))
+        eb = pls[b].half[0] * abs(math.cos(pst[b].turn)) + pls[b].half[1] * abs(math.sin(pst[b].turn))
+        if ax == 1:
+            ea = pls[a].half[0] * abs(math.sin(pst[a].turn)) + pls[a].half[1] * abs(math.cos(pst[a].turn))
+            eb = pls[b].half[0] * abs(math.sin(pst[b].turn)) + pls[b].half[1] * abs(math.cos(pst[b].turn))
+        if abs(pst[b].pos[ax] - pst[a].pos[ax]) - ea - eb > RELEASE_M:
+            return True
+    return False
+
+
+@njit(**_INLINE)
 def _extent(pl: Rec, turn: float, nx: float, ny: float) -> float:
     """Half the extent of a turned plate along the unit axis ``(nx, ny)``."""
     c = math.cos(turn)
@@ -1457,7 +1471,13 @@ def plate_contacts(md: Rec, pls: Recs, pst: Recs, pw: Recs, pairs: Recs, touches
         pr = pairs[q]
         a = pr.a
         b = pr.b
+        if _far_apart(pls, pst, a, b):
+            pr.p_n = 0.0
+            pr.touching = 0
+            continue
         _plate_gap(pls, pst, a, b, pr)
+        if pr.gap < pr.min_gap:
+            pr.min_gap = pr.gap
         if pr.gap > NEAR_PLATE_M:
             pr.p_n = 0.0
             if pr.gap > RELEASE_M:
@@ -1476,7 +1496,9 @@ def plate_contacts(md: Rec, pls: Recs, pst: Recs, pw: Recs, pairs: Recs, touches
         ca = rax * ny - ray * nx
         cb = rbx * ny - rby * nx
         k = pls[a].inv_mass + pls[b].inv_mass + ca * ca * pls[a].inv_inertia + cb * cb * pls[b].inv_inertia
-        lam = (-max(pr.gap, 0.0) / dt - vn) / k
+        # the gap may close within the step, never be crossed; an overlap left by the turns' second-order
+        # terms (the row is linear in ω) is opened again within the step
+        lam = (-pr.gap / dt - vn) / k
         pr.p_n = 0.0
         if lam > 0.0:
             pr.p_n = lam
@@ -1654,7 +1676,8 @@ def currents_held(m: Rec) -> bool:
 @njit(**_INLINE)
 def stays_quiet(m: Rec) -> bool:
     """A quiet MPM whose coil currents held: a step cannot move it."""
-    return m.quiet == 1 and currents_held(m)
+    quiet: bool = m.quiet == 1 and currents_held(m)
+    return quiet
 
 
 # ==== one integrator step, one played sample, one block ====================================================
@@ -1810,8 +1833,9 @@ def _solve_plate_over(
 def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, mw: Recs, reloaded: bool) -> None:
     """Which MPMs are solved this step, and which stay put as supports that are only checked.
 
-    An MPM pinned last step (at rest on its glass and walls) is not solved: quiet under a still
-    plate with its currents and load unchanged, nothing about it changed; otherwise its forces
+    An MPM pinned last step (at rest on its glass and walls) is not solved: quiet (under no plate,
+    or under a still plate whose load did not change) with its currents unchanged, nothing about it
+    changed; otherwise its forces
     are brought up to date (:func:`prepare_mpm`, without moving it) and it stays a support: of
     the still plate over it (checked by :func:`quiet_mpms_hold`), of the plate sliding over it
     (``pinned``, checked by :func:`pinned_mpms_hold`), or, under no plate, if it can take its
@@ -1831,7 +1855,7 @@ def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, m
             m.quiet = 0
             m.pinned = 0
             continue
-        if p >= 0 and still and m.quiet == 1 and currents_held(m) and not reloaded:
+        if m.quiet == 1 and currents_held(m) and (p < 0 or (still and not reloaded)):
             continue  # quiet: nothing about it changed since it was last prepared
         q = max(p, 0)
         prepare_mpm(md, mpms[i], m, w, pls[q], pst[q], table)
@@ -1950,7 +1974,7 @@ def record_history(ms: Recs, pst: Recs, row: int, hist_plate: F64, hist_mpm: F64
 def history_tick(
     md: Rec, ck: Rec, ms: Recs, pst: Recs, rows: int, hist_plate: F64, hist_mpm: F64, hist_cur: F64, hist_nb: F64
 ) -> int:
-    """One played sample's history: a row every ``hist_every`` samples (while the block's rows last); the rows written."""
+    """One played sample's history: a row every ``hist_every`` samples (while the block's rows last); rows written."""
     if ck.hist_phase == 0 and rows < hist_plate.shape[0]:
         record_history(ms, pst, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
         rows += 1

@@ -136,7 +136,7 @@ class ArrayPlant:
         return self._plates.position_um(self._plates.index(plate))
 
     def plate_rotation_mrad(self, plate: str | None = None) -> float:
-        """A plate's rotation about z since its start, mrad, counter-clockwise positive (0 with ``rotation = false``)."""
+        """A plate's turn about z since its start, mrad, counter-clockwise positive (0 with ``rotation = false``)."""
         return self._plates.rotation_mrad(self._plates.index(plate))
 
     def plate_pose(self, plate: str | None = None) -> tuple[float, float, float]:
@@ -152,6 +152,21 @@ class ArrayPlant:
     def camera_position_um(self, plate: str | None = None) -> tuple[float, float]:
         """What the camera measures of a plate: the true position plus seeded noise, quantised to its pixels."""
         return self._plates.camera_position_um(self._plates.index(plate))
+
+    def supports(self) -> dict[str, list[str]]:
+        """The MPMs each plate rests on now (as of the last support solve), by plate name, in rig order."""
+        under = self._mpms.work["plate"]
+        return {
+            name: [a for a, q in zip(self.actuators, under, strict=True) if q == p]
+            for p, name in enumerate(self.plate_names)
+        }
+
+    def plate_gaps(self) -> list[dict[str, object]]:
+        """Each pair of plates: ``plates``, ``touching``, ``gap_um`` (when near), ``smallest_gap_um`` (since the start).
+
+        Measured by the kernel on the simulated plates (their turned footprints), every step they are near.
+        """
+        return self._plates.gaps_um()
 
     def plates_touched(self, since_s: float = -np.inf, until_s: float = np.inf) -> list[dict[str, object]]:
         """Every first touch of two plates (they were stopped there) between two device times, oldest first.
@@ -219,6 +234,11 @@ class ArrayPlant:
         }
 
     @property
+    def end_s(self) -> float | None:
+        """Device time of the end of the last block the plant was given (``None`` before any)."""
+        return self._t_end_s
+
+    @property
     def first_block_s(self) -> float | None:
         """Device time of the first sample the plant was given (``None`` before any)."""
         return self._t0_s
@@ -268,6 +288,11 @@ def step_boundaries(compiled: CompiledSequence) -> list[int]:
 
 class PlateSource(Protocol):
     """What :func:`plate_motion` reads: an :class:`ArrayPlant`, or a proxy of one on a device server."""
+
+    @property
+    def end_s(self) -> float | None:
+        """Device time of the end of the last block the plant was given (``None`` before any)."""
+        return self._t_end_s
 
     @property
     def first_block_s(self) -> float | None:

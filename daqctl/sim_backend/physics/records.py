@@ -182,7 +182,8 @@ PLATE_PAIR = np.dtype(
         ("a", I8),  # plate indices
         ("b", I8),
         ("touching", I8),  # 1 from the step they touch until they are apart again
-        ("gap", F8),  # their separation along the contact normal, m (negative: overlap)
+        ("gap", F8),  # their separation along the contact normal, m (negative: overlap), when near
+        ("min_gap", F8),  # the smallest gap seen since the plant started, m
         ("normal", F8, (2,)),  # unit normal from a to b
         ("point", F8, (2,)),  # contact point in the array, m
         ("p_n", F8),  # normal impulse of the last step, N s

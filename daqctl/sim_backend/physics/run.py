@@ -8,7 +8,7 @@ from daqctl.drivers.base import Timing
 from daqctl.rig import Rig
 from daqctl.sequences import CompiledSequence, compile_sequence, parse_sequence
 from daqctl.sim_backend.physics.plant import ArrayPlant, attach_plant, plate_motion
-from daqctl.sim_backend.simdaq import SimDaq
+from daqctl.sim_backend.simdaq import SimDaq, simulated_capabilities
 
 
 def play_on_plant(
@@ -27,16 +27,24 @@ def play_on_plant(
     """
     corners = plant.corners() if plant is not None else None
     compiled = compile_sequence(rig, parse_sequence(sequence), corners)
-    daq = SimDaq(record=False)
+    daq = SimDaq(simulated_capabilities(rig.daq), record=False)
     daq.open()
     if plant is None:
         p = attach_plant(daq, rig, seed=seed)
         if p is None:
             raise ValueError(f"rig {rig.name} has no [physics] table")
         plant = p
+        offset = 0.0
     else:
-        daq.add_listener(plant.on_played)
-    t0 = daq.clock_s()
+        # the new card's clock starts at 0: the plant's device time goes on from where it ended
+        offset = plant.end_s or 0.0
+        resumed = plant
+
+        def listener(t_s: float, rate: float, channels: tuple[str, ...], volts: Any) -> None:
+            resumed.on_played(t_s + offset, rate, channels, volts)
+
+        daq.add_listener(listener)
+    t0 = daq.clock_s() + offset
     daq.configure(Timing(compiled.channels, compiled.sample_rate_hz, compiled.samples_per_channel, streamed=True))
     daq.start()
     for chunk in compiled.chunks():
