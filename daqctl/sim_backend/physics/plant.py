@@ -290,11 +290,6 @@ class PlateSource(Protocol):
     """What :func:`plate_motion` reads: an :class:`ArrayPlant`, or a proxy of one on a device server."""
 
     @property
-    def end_s(self) -> float | None:
-        """Device time of the end of the last block the plant was given (``None`` before any)."""
-        return self._t_end_s
-
-    @property
     def first_block_s(self) -> float | None:
         """Device time of the first sample the plant was given."""
         ...
