@@ -1,18 +1,17 @@
-"""The simulator's numbers that a change of the kernel must keep, recorded and compared.
+"""The simulator's numbers, recorded and compared: what a change of the kernel moved, and by how much.
 
-A change of the kernel (such as its rewrite into named parts, and faster) must leave every physics test's numbers,
-the calibration report's figures and [Conveyor8]'s long-range numbers unchanged: bit-identical
-where the arithmetic order is kept, otherwise within 0.01 µm. This script computes each of
-those numbers the way its test or report does (same rig, sequence, seed) and either records
-them or compares them with the record:
+This script computes every physics test's numbers, the calibration report's figures and
+[Conveyor8]'s long-range numbers the way its test or report does (same rig, sequence, seed)
+and either records them or compares them with the record (bit-identical, or the largest
+difference), so a change of the kernel says what it changed:
 
     python tools/physics_baseline.py --record    # write tests/unit/data/physics_baseline.json
     python tools/physics_baseline.py             # recompute, compare: bit-identical or max |Δ|
     python tools/physics_baseline.py --only conveyor_long_range
 
 The record was written by the kernel as of commit 8d559f9 (before the rewrite into named steps). Not a test
-(about a minute on one core); ``tests/unit/sim_backend/physics/test_equivalence.py`` checks the new
-kernel against the frozen reference in the same process.
+(about a minute on one core): the simulator is judged against the papers by
+``tests/unit/sim_backend/physics/test_papers.py``.
 """
 
 from __future__ import annotations
