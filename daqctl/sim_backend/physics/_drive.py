@@ -83,6 +83,8 @@ class CardDrive:
         self._plates = plates
         #: The integrator's bookkeeping (pending input group, rest, history phase, work counters).
         self.integrator = np.zeros(1, dtype=records.INTEGRATOR)
+        #: Where the kernel writes a block's plate touches (read out after each block).
+        self._touches = np.zeros((self.MAX_TOUCHES, 5))
         # one contiguous (n, n, 9) table: FPM force, x coil and y coil force per ampere
         self._table = force_table(maps)
         self._yaw_k = fpm_yaw_stiffness(physics) if physics.yaw.enabled else 0.0
@@ -185,7 +187,7 @@ class CardDrive:
         hm = np.empty((rows_max, actuators, 2))
         hc = np.empty((rows_max, actuators, 2))
         hn = np.empty((rows_max, actuators))
-        touches = np.zeros((self.MAX_TOUCHES, 5))
+        touches = self._touches
         rows = kernel.advance(volts, n, *rec.args(), touches, hp, hm, hc, hn)
         t = t_start_s + (k0 + he * np.arange(rows)) / rate
         found = min(int(self.integrator[0]["touches"]), self.MAX_TOUCHES)

@@ -209,20 +209,29 @@ def fpm_yaw_stiffness(physics: PhysicsConfig) -> float:
 
 #: Maps already loaded in this process, by file (a plant per run must not re-read the disk).
 _LOADED: dict[Path, ForceMaps] = {}
+#: The same, by map key and where the cache directory came from.
+_BY_KEY: dict[tuple[str, Path | None, str | None], ForceMaps] = {}
 
 
 def load_maps(physics: PhysicsConfig, *, directory: Path | None = None) -> ForceMaps:
     """The maps for ``physics``: from memory, else read from the cache, else built and stored there."""
     key = map_key(physics)
+    # (the memo is looked up before any path is built: a plant is built per run)
+    memo = (key, directory, None if directory is not None else os.environ.get("DAQCTL_CACHE_DIR"))
+    hit = _BY_KEY.get(memo)
+    if hit is not None:
+        return hit
     d = directory or cache_dir()
     path = d / f"forcemap-{key}.npz"
     hit = _LOADED.get(path)
     if hit is not None:
+        _BY_KEY[memo] = hit
         return hit
     maps = _read_or_build(physics, path, key)
     for arr in (maps.axis_m, maps.magnetic_n, maps.coil_x_n_per_a, maps.coil_y_n_per_a):
         arr.flags.writeable = False  # shared by every plant of this process
     _LOADED[path] = maps
+    _BY_KEY[memo] = maps
     return maps
 
 

@@ -329,12 +329,11 @@ def plate_motion(plant: PlateSource, compiled: CompiledSequence, *, t0_s: float 
     t0 = plant.first_block_s if t0_s is None else t0_s
     if t0 is None:
         raise ValueError("the plant has not been given any samples")
-    motion = _one_plate_motion(plant, compiled, t0, None)
     if isinstance(plant, ArrayPlant) and len(plant.plate_names) > 1:
         end = t0 + compiled.samples_per_channel / compiled.sample_rate_hz
-        motion["plates"] = {name: _one_plate_motion(plant, compiled, t0, name) for name in plant.plate_names}
-        motion["plates_touched"] = plant.plates_touched(t0, end)
-    return motion
+        plates = {name: _one_plate_motion(plant, compiled, t0, name) for name in plant.plate_names}
+        return {**plates[plant.plate_names[0]], "plates": plates, "plates_touched": plant.plates_touched(t0, end)}
+    return _one_plate_motion(plant, compiled, t0, None)
 
 
 def _one_plate_motion(
