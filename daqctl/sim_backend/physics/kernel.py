@@ -1478,10 +1478,10 @@ def plate_contacts(md: Rec, pls: Recs, pst: Recs, pw: Recs, pairs: Recs, touches
         _plate_gap(pls, pst, a, b, pr)
         if pr.gap < pr.min_gap:
             pr.min_gap = pr.gap
+        if pr.gap > RELEASE_M:
+            pr.touching = 0
         if pr.gap > NEAR_PLATE_M:
             pr.p_n = 0.0
-            if pr.gap > RELEASE_M:
-                pr.touching = 0
             continue
         nx = pr.normal[0]
         ny = pr.normal[1]
