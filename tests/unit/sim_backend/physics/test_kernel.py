@@ -123,6 +123,7 @@ def test_normal_forces_lift_the_mpm_off_the_glass_when_the_z_force_beats_weight_
     md, m, w = rec.model[0], rec.mpm_state[0], rec.mpm_work[0]
     weight = md["mpm_mass"] * md["gravity"]
     m["support"] = 1e-3
+    w["plate"] = 0  # under the plate (what the first support solve finds on daa-2x2)
     kernel.normal_forces(md, m, w, -2e-4)  # pulled down: N_b = m g + S − F_z
     assert w["n_glass"] == pytest.approx(weight + 1e-3 + 2e-4) and w["n_plate"] == 1e-3
     kernel.normal_forces(md, m, w, weight + 3e-3)  # lifted: presses the plate with what is left
@@ -130,6 +131,9 @@ def test_normal_forces_lift_the_mpm_off_the_glass_when_the_z_force_beats_weight_
     kernel.normal_forces(md, m, w, 0.0)
     assert m["normal_glass"] == pytest.approx(weight + 1e-3)
     assert m["normal_glass_min"] == 0.0  # the jump stays visible until the history row
+    w["plate"] = -1  # under no plate: a lifted MPM presses nothing
+    kernel.normal_forces(md, m, w, weight + 3e-3)
+    assert w["n_glass"] == 0.0 and w["n_plate"] == 0.0
 
 
 def test_an_mpm_hitting_a_wall_rebounds_with_the_coefficient_of_restitution(rec: KernelRecords) -> None:
@@ -153,6 +157,7 @@ def test_friction_discs_use_mu_s_while_stuck_and_the_stribeck_curve_while_slippi
     mpm["mu_s"] = (0.3, 0.8, 0.6)
     mpm["mu_k"] = (0.1, 0.5, 0.4)
     w["n_glass"], w["n_plate"] = 1e-3, 2e-3
+    w["plate"] = 0  # under the plate (what the first support solve finds on daa-2x2)
     m["stuck"] = 1
     kernel.friction_discs(md, mpm, m, w, ps)
     assert w["r_glass"] == pytest.approx(0.3 * 1e-3 * md["dt"]) and w["r_plate"] == pytest.approx(0.8 * 2e-3 * md["dt"])
@@ -167,6 +172,9 @@ def test_friction_discs_use_mu_s_while_stuck_and_the_stribeck_curve_while_slippi
     coulomb = _model(rec, friction_model=kernel.MODEL_COULOMB)
     kernel.friction_discs(coulomb, mpm, m, w, ps)
     assert w["r_glass"] == pytest.approx(0.1 * 1e-3 * md["dt"])  # [Conveyor8] Eq. 8
+    w["plate"] = -1  # under no plate: no plate contact, whatever its normal force
+    kernel.friction_discs(coulomb, mpm, m, w, ps)
+    assert w["r_plate"] == 0.0 and w["r_glass"] == pytest.approx(0.1 * 1e-3 * md["dt"])
 
 
 def test_warm_start_clips_last_steps_impulses_to_this_steps_discs(rec: KernelRecords) -> None:

@@ -394,11 +394,6 @@ def test_plates_far_apart_are_released_and_touch_again(rec2: KernelRecords) -> N
     assert ck["touches"] == 2 and touches[1, 0] == 11
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kernel: plate_contacts releases a pair only beyond NEAR_PLATE_M (50 µm), not at RELEASE_M (10 µm) as "
-    "its docstring and RELEASE_M's say (the release test sits inside the `gap > NEAR_PLATE_M` branch)",
-)
 def test_plates_are_released_once_release_m_apart(rec2: KernelRecords) -> None:
     """A pair touches from its first step within TOUCH_M until it is RELEASE_M apart (kernel's docstring)."""
     md, pls, pst, pw, pairs, ck = (
