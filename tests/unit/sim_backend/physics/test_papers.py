@@ -15,7 +15,7 @@ Where the tolerances come from:
   camera included. A σ estimated from 30 runs is known only within its χ² interval (29 degrees
   of freedom): the 95 % upper limit is 1.34 σ = 5.04 µm. The camera adds its own spread, so
   the mechanical one can only be smaller.
-* [Conveyor8] §4: one camera pixel is 10.42 µm; the paper cannot see less ("about 0", "less
+* [Conveyor8] §4.2: one camera pixel is 10.42 µm; the paper cannot see less ("about 0", "less
   than one pixel").
 * docs/physics.md, "Known limits": a result depends on the integrator step by ±10 % near the
   switching threshold (a stick–slip transition is resolved to one step), ±2 % away from it.
@@ -51,7 +51,7 @@ F64 = NDArray[np.float64]
 
 #: [Conveyor8] §5.1: the largest difference between its model and its measurement (5 A).
 C8_MODEL_DIFFERENCE = 0.137
-#: [Conveyor8] §4: the camera's resolution, µm a pixel.
+#: [Conveyor8] §4.2: the camera's resolution, µm a pixel.
 C8_PIXEL_UM = 10.42
 #: [Conveyor8] §5.3: the larger of the two measured step standard deviations (x+ / x−), µm.
 C8_STEP_SIGMA_UM = 3.75
@@ -115,12 +115,12 @@ def _with_dt(rig: Rig, dt_us: float) -> Rig:
 def test_conveyor8_stable_zone_mean_step_and_linear_range(long_run: tuple[ArrayPlant, CompiledSequence, F64]) -> None:
     """[Conveyor8] §5.4, Fig. 13: stable zone to sequence 164, mean step 37.44 µm, linear range 0–6.14 mm.
 
-    The mean is a prediction (nothing was fitted to it): 13.7 %, the paper's own model's
-    difference. The plate's start was chosen so that the stop falls at 6.14 mm (the rig's
-    comments), so the range checks that the plate still stops where it was placed to: the
-    paper's 6.14 mm is 164 × 37.44 µm, known to one sequence (where Fig. 13's zone is cut,
-    37.44 µm) plus the random walk of 164 steps of σ 3.75 µm (√164 × 3.75 = 48 µm): ±85 µm,
-    2.3 steps, 1.4 % of the range.
+    The mean is a prediction (conveyor-8 keeps the default friction; nothing was fitted to
+    it): 13.7 %, the paper's own model's difference. The plate's start was chosen so that the
+    stop falls at 6.14 mm (the rig's comments), so the range checks that the plate still stops
+    where it was placed to: the paper's 6.14 mm is 164 × 37.44 µm, known to one sequence (where
+    Fig. 13's zone is cut, 37.44 µm) plus the random walk of 164 steps of σ 3.75 µm
+    (√164 × 3.75 = 48 µm): ±85 µm, 2.3 steps, 1.4 % of the range.
     """
     _, _, steps = long_run
     end = stable_zone_end(steps)
@@ -165,10 +165,9 @@ def test_conveyor8_stable_zone_steps_repeat_within_the_measured_spread(
 
     The spread compared is the sequence-to-sequence one, the standard deviation of the
     differences of consecutive steps over √2: the paper's 30 runs were made at one place, while
-    along the model's stable zone the step also drifts slowly (32 → 48 µm in 20-sequence means,
-    as the plate's weight moves onto the leading MPMs; the zone's whole σ is ~4.9 µm), which
-    the repeatability runs do not contain. Bound: the 95 % upper limit of the paper's σ (5.04 µm),
-    since the mechanical spread is at most the measured one.
+    along the model's stable zone the step also drifts slowly (32 → 48 µm in 20-sequence means;
+    the zone's whole σ is 4.9 µm), which the repeatability runs do not contain. Bound: the 95 %
+    upper limit of the paper's σ (5.04 µm), since the mechanical spread is at most the measured one.
     """
     _, _, steps = long_run
     zone = steps[: stable_zone_end(steps)]
@@ -326,8 +325,9 @@ def _step_um(rig: Rig, axis: str, driving_a: float, holding_a: float = 0.0, seed
 
 #: [DAA2x2] §5.1: the smallest driving currents that moved the object, A, by (axis, holding current).
 DAA_MINIMUM_A = {("x", 0.0): 1.5, ("y", 0.0): 1.75, ("x", 1.0): 2.5, ("y", 1.0): 2.75}
-#: Fig. 9's points are 0.25 A apart (1.5, 1.75, 2, 2.5, 2.75 A are all printed): each published
-#: minimum current is the first point of that grid that moved, so the true one is up to 0.25 A lower.
+#: The currents the paper prints (1.5, 1.75, 2, 2.5, 2.75, 6 A) lie on a 0.25 A grid and it gives no
+#: finer resolution for its minimum currents: each is taken as the first point of that grid that
+#: moved, so the true one is up to 0.25 A lower.
 DAA_GRID_A = 0.25
 
 
@@ -536,9 +536,10 @@ def test_conveyor8_long_run_is_the_same_in_one_block_and_in_10_ms_blocks(
     The long run (72 s, 7.2 M samples a channel) played in one block and in 10 ms blocks; the
     streamed run of the module's fixture is a third cut. The state carried between blocks is
     the whole state, so the cuts may differ by round-off at most; this run amplifies round-off
-    (one expression rounded differently moved its per-step values by up to 10.7 µm near the stop
-    and its range by 0.023 µm, docs/physics.md), so the final positions must agree to 0.1 µm:
-    4× that amplified round-off, 1 % of a camera pixel, 0.3 % of a step.
+    (on the kernel before this one, one expression rounded differently moved its per-step values
+    by up to 10.7 µm near the stop and its range by 0.023 µm), so the final positions must agree
+    to 0.1 µm: 4× that amplified round-off, 1 % of a camera pixel, 0.3 % of a step. Measured:
+    equal to the bit.
     """
     _, compiled, _ = long_run
     volts = compiled.volts()
