@@ -1251,7 +1251,7 @@ def solve_mpm_alone(md: Rec, w: Rec, held: bool, ck: Rec) -> None:
     w.u[1] = uy
 
 
-@njit(**_INLINE)
+@njit(**_JIT)
 def _mpm_can_take(md: Rec, w: Rec, ex: float, ey: float) -> bool:
     """Whether a quiet MPM stays stuck with the impulse ``(ex, ey)`` added to its own (walls, then glass).
 
@@ -1683,7 +1683,7 @@ def stays_quiet(m: Rec) -> bool:
 # ==== one integrator step, one played sample, one block ====================================================
 
 
-@njit(**_INLINE)
+@njit(**_JIT)
 def prepare_mpm(md: Rec, mpm: Rec, m: Rec, w: Rec, pl: Rec, ps: Rec, table: F64) -> tuple[float, float, float]:
     """One MPM before the solve: forces, normal forces, free velocity, contacts and their warm start.
 
