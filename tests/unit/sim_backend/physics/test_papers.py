@@ -42,6 +42,7 @@ from daqctl.sequences import CompiledSequence
 from daqctl.sim_backend.physics import ArrayPlant
 from daqctl.sim_backend.physics.run import play_on_plant
 from tests.conftest import step_seq
+from tools import calibrate  # the repository root is on sys.path (pytest's pythonpath)
 
 RIGS = Path(__file__).resolve().parents[4] / "deploy" / "rigs"
 
@@ -450,18 +451,9 @@ def test_daa2x2_minimum_currents_with_holding_within_a_grid_step(daa: Rig) -> No
 
 
 #: [DAA2x2] Fig. 9 points printed in the text (axis, holding A, driving A, µm) and §5.1's RMSE of
-#: the paper's own model over its points, by (axis, holding).
-DAA_FIG9 = [
-    ("x", 0.0, 1.5, 179.0),
-    ("x", 0.0, 2.0, 151.0),
-    ("y", 0.0, 1.75, 205.0),
-    ("y", 0.0, 2.0, 192.3),
-    ("x", 1.0, 2.5, 189.0),
-    ("x", 1.0, 6.0, 26.86),
-    ("y", 1.0, 2.75, 177.0),
-    ("y", 1.0, 6.0, 26.29),
-]
-DAA_PAPER_MODEL_RMSE_UM = {("x", 0.0): 29.9, ("y", 0.0): 19.0, ("x", 1.0): 38.6, ("y", 1.0): 49.3}
+#: the paper's own model over its points, by (axis, holding): the calibration tool's, one list.
+DAA_FIG9 = calibrate.PUBLISHED
+DAA_PAPER_MODEL_RMSE_UM = calibrate.PAPER_RMSE
 
 
 def test_daa2x2_published_points_within_the_papers_own_model_error(daa: Rig) -> None:
