@@ -1018,13 +1018,22 @@ def sweep_glass(w: Rec, ux: float, uy: float, m: float, inv_m: float, change: fl
     """One pass over an MPM's glass contact: the impulse that stops it, within its friction disc."""
     if not w.r_glass > 0.0:
         return ux, uy, change
-    ox = w.p_glass[0]
-    oy = w.p_glass[1]
-    nx, ny, _c = _clip_disc(ox - m * ux, oy - m * uy, w.r_glass)
+    out: tuple[float, float, float] = _stop_against(w.p_glass, w.r_glass, ux, uy, m, inv_m, change)
+    return out
+
+
+@njit(**_INLINE)
+def _stop_against(
+    p: F64, r: float, ux: float, uy: float, m: float, inv_m: float, change: float
+) -> tuple[float, float, float]:
+    """The impulse ``p`` (updated in place) that stops an MPM against something that does not move, within ``r``."""
+    ox = p[0]
+    oy = p[1]
+    nx, ny, _c = _clip_disc(ox - m * ux, oy - m * uy, r)
     ux += (nx - ox) * inv_m
     uy += (ny - oy) * inv_m
-    w.p_glass[0] = nx
-    w.p_glass[1] = ny
+    p[0] = nx
+    p[1] = ny
     change += abs(nx - ox) + abs(ny - oy)
     return ux, uy, change
 
@@ -1086,16 +1095,9 @@ def sweep_held_plate(w: Rec, ux: float, uy: float, m: float, inv_m: float, chang
     """
     if not w.r_plate > 0.0:
         return ux, uy, change
-    ox = w.p_plate[0]
-    oy = w.p_plate[1]
-    nx, ny, _c = _clip_disc(ox - m * ux, oy - m * uy, w.r_plate)
-    ux += (nx - ox) * inv_m
-    uy += (ny - oy) * inv_m
-    w.p_plate[0] = nx
-    w.p_plate[1] = ny
     w.p_spin = 0.0
-    change += abs(nx - ox) + abs(ny - oy)
-    return ux, uy, change
+    out: tuple[float, float, float] = _stop_against(w.p_plate, w.r_plate, ux, uy, m, inv_m, change)
+    return out
 
 
 @njit(**_INLINE)
