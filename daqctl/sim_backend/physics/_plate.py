@@ -81,6 +81,7 @@ class Plates:
         for q, (a, b) in enumerate(pairs):
             self.pairs[q]["a"] = a
             self.pairs[q]["b"] = b
+        self.pairs["gap"] = np.inf  # not measured until they are near
         self.pairs["min_gap"] = np.inf
         #: The support solve's points: one per MPM and a plate's four corners on the structure.
         self.support_points = np.zeros(n + 4, dtype=records.SUPPORT_POINT)
@@ -98,11 +99,12 @@ class Plates:
         return self.names.index(name)
 
     def gaps_um(self) -> list[dict[str, object]]:
-        """Each pair of plates: its gap now (when near: ``None`` when far apart) and the smallest seen, µm."""
+        """Each pair of plates: its gap at the last step (``None`` when they were too far apart to measure) and the
+        smallest gap seen, µm."""
         out: list[dict[str, object]] = []
         for pr in self.pairs:
             a, b = int(pr["a"]), int(pr["b"])
-            near = bool(pr["touching"]) or np.isfinite(pr["min_gap"])
+            near = bool(np.isfinite(pr["gap"]))
             out.append(
                 {
                     "plates": [self.names[a], self.names[b]],

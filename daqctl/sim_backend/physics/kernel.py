@@ -1474,6 +1474,7 @@ def plate_contacts(md: Rec, pls: Recs, pst: Recs, pw: Recs, pairs: Recs, touches
         a = pr.a
         b = pr.b
         if _far_apart(pls, pst, a, b):
+            pr.gap = np.inf  # not measured while they are this far apart
             pr.p_n = 0.0
             pr.touching = 0
             continue

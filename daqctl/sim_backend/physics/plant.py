@@ -162,7 +162,8 @@ class ArrayPlant:
         }
 
     def plate_gaps(self) -> list[dict[str, object]]:
-        """Each pair of plates: ``plates``, ``touching``, ``gap_um`` (when near), ``smallest_gap_um`` (since the start).
+        """Each pair of plates: ``plates``, ``touching``, ``gap_um`` (at the last step; ``None`` when far apart),
+        ``smallest_gap_um`` (since the start).
 
         Measured by the kernel on the simulated plates (their turned footprints), every step they are near.
         """

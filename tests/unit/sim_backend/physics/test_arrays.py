@@ -139,6 +139,7 @@ def test_two_plates_driven_towards_each_other_stop_at_contact_reported_without_o
     (gap,) = plant.plate_gaps()
     assert gap["smallest_gap_um"] is not None and gap["smallest_gap_um"] >= -0.1, gap
     assert gap["touching"]
+    assert gap["gap_um"] is not None and abs(gap["gap_um"]) < 0.1  # pressed together at the end
     # they did close the 1.1 mm: each moved about half of it towards the other
     plates = motion["plates"]
     assert isinstance(plates, dict)
@@ -160,3 +161,7 @@ def test_an_mpm_under_no_plate_moves_to_its_corner_and_drives_nothing(daa4: Rig)
         assert plates[name]["displacement_um"] == [0.0, 0.0]
         assert plant.plate_rotation_mrad(name) == 0.0
     assert motion["plates_touched"] == []
+    # 1.1 mm apart: too far to be measured at any step (the kernel measures pairs within 10 µm)
+    assert plant.plate_gaps() == [
+        {"plates": ["left", "right"], "touching": False, "smallest_gap_um": None, "gap_um": None}
+    ]
