@@ -1068,14 +1068,7 @@ def sweep_plate(
         rvy = uy - (vy + wpl * w.arm[0])
         ms = w.m_slide
         nx, ny, _c = _clip_disc(ox - ms * rvx, oy - ms * rvy, w.r_plate)
-        wpl -= (w.arm[0] * (ny - oy) - w.arm[1] * (nx - ox)) * inv_ip
-        # spin row: stop the plate turning over this face, within what is left
-        oq = w.p_spin
-        rq = math.sqrt(max(w.r_plate * w.r_plate - nx * nx - ny * ny, 0.0))
-        nq = min(max(oq + wpl * md.torsion_lever / pl.spin_k, -rq), rq)
-        wpl -= md.torsion_lever * (nq - oq) * inv_ip
-        w.p_spin = nq
-        change += abs(nq - oq)
+        wpl, change = _spin_row(md, pl, w, nx - ox, ny - oy, nx, ny, wpl, change)
     ux += (nx - ox) * inv_m
     uy += (ny - oy) * inv_m
     vx -= (nx - ox) * inv_mp
@@ -1084,6 +1077,27 @@ def sweep_plate(
     w.p_plate[1] = ny
     change += abs(nx - ox) + abs(ny - oy)
     return ux, uy, vx, vy, wpl, change
+
+
+@njit(**_INLINE)
+def _spin_row(
+    md: Rec, pl: Rec, w: Rec, dx: float, dy: float, nx: float, ny: float, wpl: float, change: float
+) -> tuple[float, float]:
+    """A turning plate's contact with one MPM top, its sliding rows having moved the impulse by ``(dx, dy)``.
+
+    The sliding impulse turns the plate (lever ``w.arm``); then the spin row stops the plate
+    turning over the face, within what sliding left of the disc (the limit surface of
+    :func:`warm_start`). Returns the plate's turn rate and ``change``.
+    """
+    inv_ip = pl.inv_inertia
+    wpl -= (w.arm[0] * dy - w.arm[1] * dx) * inv_ip
+    oq = w.p_spin
+    rq = math.sqrt(max(w.r_plate * w.r_plate - nx * nx - ny * ny, 0.0))
+    nq = min(max(oq + wpl * md.torsion_lever / pl.spin_k, -rq), rq)
+    wpl -= md.torsion_lever * (nq - oq) * inv_ip
+    w.p_spin = nq
+    change += abs(nq - oq)
+    return wpl, change
 
 
 @njit(**_INLINE)
@@ -1126,13 +1140,7 @@ def sweep_pinned(
     w.p_plate[0] = nx
     w.p_plate[1] = ny
     if inv_ip > 0.0:
-        wpl -= (w.arm[0] * (ny - oy) - w.arm[1] * (nx - ox)) * inv_ip
-        oq = w.p_spin
-        rq = math.sqrt(max(w.r_plate * w.r_plate - nx * nx - ny * ny, 0.0))
-        nq = min(max(oq + wpl * md.torsion_lever / pl.spin_k, -rq), rq)
-        wpl -= md.torsion_lever * (nq - oq) * inv_ip
-        w.p_spin = nq
-        change += abs(nq - oq)
+        wpl, change = _spin_row(md, pl, w, nx - ox, ny - oy, nx, ny, wpl, change)
     return vx, vy, wpl, change
 
 
@@ -1174,6 +1182,22 @@ def sweep_structure(
     return vx, vy, wpl, change
 
 
+@njit(**_INLINE)
+def _own_rows(
+    md: Rec, w: Rec, ux: float, uy: float, m: float, inv_m: float, inv_i: float, change: float
+) -> tuple[float, float, float]:
+    """One pass over an MPM's rows against the structure: its walls, its corners (yaw), its glass."""
+    ux, uy, change = sweep_walls(w, ux, uy, m, inv_m, change)
+    if md.yaw:
+        w.u[0] = ux
+        w.u[1] = uy
+        change += sweep_corners(w, inv_m, inv_i)
+        ux = w.u[0]
+        uy = w.u[1]
+    out: tuple[float, float, float] = sweep_glass(w, ux, uy, m, inv_m, change)
+    return out
+
+
 @njit(**_JIT)
 def solve_plate_island(md: Rec, pl: Rec, pw: Rec, mw: Recs, members: I64, ck: Rec) -> None:
     """Projected Gauss–Seidel over one plate and the MPMs under it, until a sweep changes the impulses by < ``PGS_TOL``.
@@ -1200,14 +1224,7 @@ def solve_plate_island(md: Rec, pl: Rec, pw: Rec, mw: Recs, members: I64, ck: Re
             if w.pinned:
                 vx, vy, wpl, change = sweep_pinned(md, pl, w, vx, vy, wpl, change)
                 continue
-            ux, uy, change = sweep_walls(w, w.u[0], w.u[1], m, inv_m, change)
-            if md.yaw:
-                w.u[0] = ux
-                w.u[1] = uy
-                change += sweep_corners(w, inv_m, inv_i)
-                ux = w.u[0]
-                uy = w.u[1]
-            ux, uy, change = sweep_glass(w, ux, uy, m, inv_m, change)
+            ux, uy, change = _own_rows(md, w, w.u[0], w.u[1], m, inv_m, inv_i, change)
             ux, uy, vx, vy, wpl, change = sweep_plate(md, pl, w, ux, uy, vx, vy, wpl, change)
             w.u[0] = ux
             w.u[1] = uy
@@ -1236,14 +1253,7 @@ def solve_mpm_alone(md: Rec, w: Rec, held: bool, ck: Rec) -> None:
     for _it in range(PGS_ITERATIONS_YAW if md.yaw else PGS_ITERATIONS):
         sweeps += 1
         change = 0.0
-        ux, uy, change = sweep_walls(w, ux, uy, m, inv_m, change)
-        if md.yaw:
-            w.u[0] = ux
-            w.u[1] = uy
-            change += sweep_corners(w, inv_m, inv_i)
-            ux = w.u[0]
-            uy = w.u[1]
-        ux, uy, change = sweep_glass(w, ux, uy, m, inv_m, change)
+        ux, uy, change = _own_rows(md, w, ux, uy, m, inv_m, inv_i, change)
         if held:
             ux, uy, change = sweep_held_plate(w, ux, uy, m, inv_m, change)
         if change < PGS_TOL:
