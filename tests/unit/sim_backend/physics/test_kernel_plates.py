@@ -17,7 +17,8 @@ import pytest
 
 from daqctl.rig.config import Rig, load_rig
 from daqctl.sim_backend.physics import kernel
-from daqctl.sim_backend.physics.plant import ArrayPlant, KernelRecords
+from daqctl.sim_backend.physics.plant import KernelRecords
+from tests.unit.sim_backend.physics.test_kernel import _model, _records, _translating_plate
 
 ROOT = Path(__file__).resolve().parents[4]
 RIGS = ROOT / "deploy" / "rigs"
@@ -25,14 +26,6 @@ MM = 1e-3
 UM = 1e-6
 
 pytestmark = pytest.mark.usefixtures("empty_forcemap_cache")
-
-
-def _records(rig: Rig) -> KernelRecords:
-    """The records a plant builds for the rig's channels at its sample rate (nothing played yet)."""
-    plant = ArrayPlant(rig)
-    ch = tuple(rig.daq.channels)
-    plant.on_played(0.0, rig.daq.sample_rate_hz, ch, np.zeros((len(ch), 0)))
-    return plant.records
 
 
 @pytest.fixture(scope="module")
@@ -56,21 +49,6 @@ def rec(daa: Rig) -> KernelRecords:
 @pytest.fixture
 def rec2(two_plates: Rig) -> KernelRecords:
     return _records(two_plates)
-
-
-def _model(rec: KernelRecords, **update: Any) -> np.void:
-    md = rec.model.copy()
-    for k, v in update.items():
-        md[0][k] = v
-    return md[0]
-
-
-def _translating_plate(rec: KernelRecords) -> np.void:
-    """The first plate's constants with its turn locked (``inv_inertia`` 0: ``rotation = false``)."""
-    pl = rec.plates.copy()
-    pl[0]["inv_inertia"] = 0.0
-    pl[0]["inertia"] = 0.0
-    return pl[0]
 
 
 def _under_one_plate(rec: KernelRecords) -> tuple[np.void, np.ndarray[Any, Any]]:
