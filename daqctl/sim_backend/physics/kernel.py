@@ -1784,7 +1784,8 @@ def solve_plate(
     mode = SOLVED_WHOLE
     row = members[p]
     if pinned > 0:
-        if _solve_plate_over(md, pl, ps, pwp, mpms, table, ms, mw, row, ck) and pinned_mpms_hold(md, pwp, mw, row):
+        _solve_plate_over(md, pl, ps, pwp, mpms, table, ms, mw, row, ck)
+        if pinned_mpms_hold(md, pwp, mw, row):
             pwp.mode = SLID_ON_PINNED
             ck.pinned_plate_steps += 1
             return
@@ -1819,7 +1820,7 @@ def solve_plate(
 @njit(**_JIT)
 def _solve_plate_over(
     md: Rec, pl: Rec, ps: Rec, pwp: Rec, mpms: Recs, table: F64, ms: Recs, mw: Recs, row: I64, ck: Rec
-) -> bool:
+) -> None:
     """Prepare every MPM under a plate, warm-start the plate, and Gauss–Seidel over them (pinned MPMs fixed)."""
     dvx = 0.0
     dvy = 0.0
@@ -1839,7 +1840,6 @@ def _solve_plate_over(
     pwp.v[1] = vy
     pwp.w = wpl
     solve_plate_island(md, pl, pwp, mw, row, ck)
-    return True
 
 
 @njit(**_JIT)
