@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from daqctl.rig import PhysicsConfig, Rig
 from daqctl.sim_backend.physics import kernel, records
 from daqctl.sim_backend.physics._mpms import MpmArray
-from daqctl.sim_backend.physics._plate import Plates
+from daqctl.sim_backend.physics._plate import Plates, torsion_lever
 from daqctl.sim_backend.physics.forcemap import ForceMaps, force_table, fpm_yaw_stiffness
 
 F64 = NDArray[np.float64]
@@ -263,13 +263,10 @@ def _rigid_bodies(ph: PhysicsConfig) -> dict[str, Any]:
     # moment of inertia of the cuboid about z: m (a² + b²) / 12 (a cylinder: m r² / 2)
     cuboid = ph.mpm.shape == "cuboid"
     inertia = m_kg * ((a * MM) ** 2 + (b * MM) ** 2) / 12 if cuboid else m_kg * (a * MM / 2) ** 2 / 2
-    # lever of the friction torque of a face under uniform pressure: the mean distance of
-    # its points from the centre, a (√2 + asinh 1) / 6 for a square of side a
-    r_tor = (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
     return {
         "mpm_mass": m_kg,
         "mpm_inertia": inertia,
-        "torsion_lever": r_tor,
+        "torsion_lever": torsion_lever(ph),
         "inv_mpm_mass": 1.0 / m_kg,
         "inv_mpm_inertia": 1.0 / inertia if ph.yaw.enabled else 0.0,
     }

@@ -19,6 +19,13 @@ MM = 1e-3
 UM = 1e-6
 
 
+def torsion_lever(physics: PhysicsConfig) -> float:
+    """Lever of the friction torque of an MPM's pressed top face, m: the mean distance of its points from the
+    centre, a (√2 + asinh 1) / 6 for a square of side a (the plate's spin over it, the MPM's yaw)."""
+    a, b, _ = physics.mpm.dimensions_mm
+    return (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
+
+
 def plate_record(plate: PlateConfig, physics: PhysicsConfig) -> dict[str, float | tuple[float, float]]:
     """One plate's constants (:data:`.records.PLATE`): mass, half sizes, moment of inertia, with their inverses."""
     m_mpm = physics.mpm.mass_mg * 1e-6
@@ -27,9 +34,7 @@ def plate_record(plate: PlateConfig, physics: PhysicsConfig) -> dict[str, float 
     # moment of inertia about z: m (w² + h²) / 12 (0: the plate does not turn)
     inertia = mp * (w_m**2 + h_m**2) / 12 if plate.rotation else 0.0
     inv_i = 1.0 / inertia if inertia > 0.0 else 0.0
-    a, b, _ = physics.mpm.dimensions_mm
-    # lever of the friction torque of a pressed square face: a (√2 + asinh 1) / 6
-    r_tor = (math.sqrt(2.0) + math.asinh(1.0)) / 6.0 * math.sqrt(a * b) * MM
+    r_tor = torsion_lever(physics)
     r_corner = math.hypot(w_m / 2, h_m / 2)
     return {
         "mass": mp,
