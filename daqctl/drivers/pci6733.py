@@ -39,6 +39,14 @@ def one_card_problem(daq: DaqConfig) -> Problem | None:
     """Why one PCI-6733 cannot drive the rig's ``daq.channels`` (too many, or a name it lacks), or ``None``."""
     card = f"one {daq.model} has {len(PCI6733_CHANNELS)} ({PCI6733_CHANNELS[0]}–{PCI6733_CHANNELS[-1]})"
     several = "a rig of several cards is not supported yet"
+    if daq.cards is not None:
+        devices = ", ".join(c.device for c in daq.cards)
+        return Problem(
+            loc="daq.cards",
+            message=f"{len(daq.cards)} cards named ({devices}); this driver drives one {daq.model}; {several}",
+            value=len(daq.cards),
+            limit=1,
+        )
     if len(daq.channels) > len(PCI6733_CHANNELS):
         return Problem(
             loc="daq.channels",

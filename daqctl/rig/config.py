@@ -44,6 +44,15 @@ def known_corner(corner: str) -> str | None:
 Axis = Literal["x", "y"]
 
 CHANNEL_RE = re.compile(r"^ao([0-9]|[1-9][0-9])$")
+#: A DAQmx device name as NI MAX gives it (``Dev1``, ``PXI1Slot2``, ``cDAQ1Mod1``).
+DEVICE_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+#: A channel of a rig of several cards: the card's device name, then its analog output (``Dev2/ao3``),
+#: as DAQmx itself names a physical channel.
+CARD_CHANNEL_RE = re.compile(r"^(?P<device>[A-Za-z][A-Za-z0-9_]{0,63})/(?P<channel>ao([0-9]|[1-9][0-9]))$")
+#: The RTSI bus lines of a PCI card (NI RTSI: eight trigger lines, ``RTSI0``…``RTSI6`` routable, ``RTSI7``
+#: the bus clock).
+RTSI_LINES: tuple[str, ...] = tuple(f"RTSI{i}" for i in range(7))
+RtsiLine = Annotated[str, Field(pattern=r"^RTSI[0-6]$")]
 COIL_RE = re.compile(r"^(?P<actuator>[A-Za-z][A-Za-z0-9_]*)\.(?P<axis>[xy])$")
 
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -93,8 +102,71 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class CardConfig(_Strict):
+    """One card of a rig of several: its DAQmx device name and the analog outputs the rig uses on it."""
+
+    device: Annotated[str, Field(pattern=DEVICE_RE.pattern)]
+    channels: list[str] = Field(min_length=1)
+
+    @field_validator("channels")
+    @classmethod
+    def _channel_names(cls, v: list[str]) -> list[str]:
+        return _checked_channels(v)
+
+
+class SyncConfig(_Strict):
+    """How the cards of a rig play as one: which card is the master, and over which RTSI lines.
+
+    The master card's AO sample clock and start trigger reach the other cards over the RTSI bus;
+    every other card (a slave) takes its sample clock and its start trigger from them, is started
+    first and waits; the master is started last, and its start edge starts every card on the same
+    sample clock edge (NI-DAQmx, "Synchronization": AO devices that cannot share one task). With no
+    line named, DAQmx routes the master's own terminals (``/Dev1/ao/SampleClock``,
+    ``/Dev1/ao/StartTrigger``) over the RTSI cable itself; a named line (``RTSI0``) is exported by the
+    master and read by each slave at ``/<slave>/RTSI0``.
+    """
+
+    #: The master card's device (default: the first card).
+    master: str | None = None
+    #: RTSI line carrying the master's AO sample clock, or ``None`` for DAQmx's own route.
+    sample_clock_line: RtsiLine | None = None
+    #: RTSI line carrying the master's AO start trigger, or ``None`` for DAQmx's own route.
+    start_trigger_line: RtsiLine | None = None
+
+    @model_validator(mode="after")
+    def _two_lines(self) -> SyncConfig:
+        if self.sample_clock_line is not None and self.sample_clock_line == self.start_trigger_line:
+            raise ValueError(
+                f"sample_clock_line and start_trigger_line are both {self.sample_clock_line}: "
+                "one RTSI line carries one signal"
+            )
+        return self
+
+
+def _checked_channels(v: list[str]) -> list[str]:
+    for ch in v:
+        if not CHANNEL_RE.match(ch):
+            raise ValueError(f"channel {ch!r} is not an analog output name like 'ao0'")
+    if len(set(v)) != len(v):
+        raise ValueError("channels must be unique")
+    return v
+
+
+def card_channel(device: str, channel: str) -> str:
+    """The rig's name of ``channel`` on card ``device`` in a rig of several cards (``Dev2/ao3``)."""
+    return f"{device}/{channel}"
+
+
 class DaqConfig(_Strict):
-    """The analog-output card (an NI PCI-6733 on the lab rigs)."""
+    """The analog-output card (an NI PCI-6733 on the lab rigs), or several of them playing as one.
+
+    One card: ``device`` and ``channels`` (``ao0``…). Several: ``[[daq.cards]]``, each with its
+    ``device`` and ``channels``, and ``[daq.sync]``; ``channels`` is then every card's channels named
+    ``<device>/<channel>`` (``Dev2/ao3``), in card order, which is the order of the rows of a compiled
+    buffer; ``device`` is the master's. The rig names its channels one way only: a ``[daq]`` table
+    with ``cards`` may not also set ``device`` or ``channels``. Range, resolution and rates are every
+    card's (one model).
+    """
 
     device: str = "Dev1"
     model: Literal["PCI-6733"] = "PCI-6733"
@@ -106,16 +178,98 @@ class DaqConfig(_Strict):
     sample_rate_hz: PositiveFloat = 100_000.0
     #: Samples per channel per chunk of a streamed sequence (bounds memory).
     chunk_samples: Annotated[int, Field(ge=1024, le=1_048_576)] = 65_536
+    #: The cards of a rig of several (``None``: one card, ``device`` and ``channels``).
+    cards: list[CardConfig] | None = Field(default=None, min_length=2)
+    #: How the cards play as one (only with ``cards``; default: the first card is the master).
+    sync: SyncConfig | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_way_to_name_channels(cls, data: Any) -> Any:
+        """With ``cards``, derive ``channels`` and ``device`` (refusing either given as well)."""
+        if not isinstance(data, Mapping):
+            return data
+        if "sync" in data and "cards" not in data:
+            raise ValueError("sync: only a rig of several cards ([[daq.cards]]) has a master to follow")
+        cards = data.get("cards")
+        if cards is None:
+            return data
+        both = [k for k in ("device", "channels") if k in data]
+        if both:
+            raise ValueError(
+                f"{' and '.join(both)}: a rig of several cards names its channels in [[daq.cards]] only "
+                "(each card's device and channels); leave daq." + " and daq.".join(both) + " out"
+            )
+        if not isinstance(cards, list) or not all(isinstance(c, Mapping) for c in cards):
+            return data  # the field's own validation says what is wrong
+        devices = [c.get("device") for c in cards]
+        for i, dev in enumerate(devices):
+            if devices.count(dev) > 1 and devices.index(dev) != i:
+                raise ValueError(f"cards[{i}].device: {dev!r} is named by more than one card")
+        out = dict(data)
+        out["channels"] = [
+            card_channel(str(c.get("device")), str(ch)) for c in cards for ch in (c.get("channels") or [])
+        ]
+        sync = data.get("sync")
+        master = sync.get("master") if isinstance(sync, Mapping) else None
+        out["device"] = master if isinstance(master, str) else str(cards[0].get("device") if cards else "")
+        return out
 
     @field_validator("channels")
     @classmethod
     def _channel_names(cls, v: list[str]) -> list[str]:
-        for ch in v:
-            if not CHANNEL_RE.match(ch):
-                raise ValueError(f"channel {ch!r} is not an analog output name like 'ao0'")
-        if len(set(v)) != len(v):
-            raise ValueError("channels must be unique")
-        return v
+        if v and all(CARD_CHANNEL_RE.match(ch) for ch in v):
+            if len(set(v)) != len(v):
+                raise ValueError("channels must be unique")
+            return v  # derived from [[daq.cards]]: each card's own names were checked there
+        return _checked_channels(v)
+
+    @model_validator(mode="after")
+    def _cards_distinct(self) -> DaqConfig:
+        if self.cards is None:
+            return self
+        devices = [c.device for c in self.cards]
+        if self.sync is not None and self.sync.master is not None and self.sync.master not in devices:
+            raise ValueError(f"sync.master: {self.sync.master!r} is not one of the cards ({', '.join(devices)})")
+        return self
+
+    @property
+    def several_cards(self) -> bool:
+        """Whether the rig's channels are on several cards (``[[daq.cards]]``)."""
+        return self.cards is not None
+
+    def card_list(self) -> tuple[CardConfig, ...]:
+        """Every card, the master first (one card: ``device`` with ``channels``)."""
+        if self.cards is None:
+            return (CardConfig(device=self.device, channels=list(self.channels)),)
+        master = [c for c in self.cards if c.device == self.device]
+        return (*master, *(c for c in self.cards if c.device != self.device))
+
+    @property
+    def master_device(self) -> str:
+        """The card whose sample clock and start trigger the others follow (one card: that card)."""
+        return self.device
+
+    def card_of(self, channel: str) -> tuple[str, str]:
+        """The card and its own channel name for one of ``channels`` (``Dev2/ao3`` → ``("Dev2", "ao3")``)."""
+        m = CARD_CHANNEL_RE.match(channel)
+        if self.cards is not None and m is not None:
+            return m["device"], m["channel"]
+        return self.device, channel
+
+    def sample_clock_source(self, device: str) -> str | None:
+        """The terminal a slave card takes its sample clock from (``None`` for the master: its own)."""
+        if device == self.device:
+            return None
+        line = self.sync.sample_clock_line if self.sync else None
+        return f"/{device}/{line}" if line else f"/{self.device}/ao/SampleClock"
+
+    def start_trigger_source(self, device: str) -> str | None:
+        """The terminal a slave card takes its start trigger from (``None`` for the master: software start)."""
+        if device == self.device:
+            return None
+        line = self.sync.start_trigger_line if self.sync else None
+        return f"/{device}/{line}" if line else f"/{self.device}/ao/StartTrigger"
 
     @model_validator(mode="after")
     def _range_and_rate(self) -> DaqConfig:

@@ -39,6 +39,9 @@ def simulated_capabilities(daq: DaqConfig) -> Capabilities:
     decided which real cards its channels are on. Range, resolution and rate stay the card's.
     """
     card = pci6733_capabilities(daq)
+    if daq.several_cards:
+        # Until the simulated cards play as a set, one simulated card holds every card's channels.
+        return replace(card, channels=tuple(daq.channels))
     highest = max(int(ch.removeprefix("ao")) for ch in daq.channels)
     count = max(len(card.channels), highest + 1)
     return replace(card, channels=tuple(f"ao{i}" for i in range(count)))

@@ -39,21 +39,21 @@ def test_validate_reads_and_stores_the_shared_heat(tmp_path: Path, capsys: pytes
 def test_validate_on_daa_4x4_checks_all_32_coils(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["validate", EXAMPLE, "--rig", RIG_4X4, "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
-    assert summary["channels"] == [f"ao{i}" for i in range(32)]
+    assert summary["channels"] == [f"Dev{card}/ao{ch}" for card in range(1, 5) for ch in range(8)]
     assert set(summary["peak_current_a"]) == {f"A{n}.{axis}" for n in range(1, 17) for axis in "xy"}
     # Four +x and four -x steps: 8 driving pulses, each MPM returned alone after each (8 × 16), and
     # each repositioned alone once when the direction reverses (16).
     assert summary["step_count"] == 8 and summary["pulse_count"] == 8 + 8 * 16 + 16
 
 
-def test_run_on_daa_4x4_with_the_nidaqmx_backend_is_refused_naming_the_channels(
+def test_run_on_daa_4x4_with_the_nidaqmx_backend_is_refused_naming_the_cards(
     server: SimGrpcServer, capsys: pytest.CaptureFixture[str]
 ) -> None:
     calls = dict(server.servicer.calls)
     argv = ["run", EXAMPLE, "--rig", RIG_4X4, "--backend", "nidaqmx", "--grpc", server.address]
     assert main(argv) == EXIT_INPUT
     assert capsys.readouterr().err == (
-        "error: daq.channels: 32 channels named; one PCI-6733 has 8 (ao0–ao7); a rig of several cards is not "
-        "supported yet\n"
+        "error: daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
+        "a rig of several cards is not supported yet\n"
     )
     assert dict(server.servicer.calls) == calls  # refused before the server was asked anything

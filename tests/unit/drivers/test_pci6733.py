@@ -11,12 +11,23 @@ def test_the_shipped_rigs_of_one_card_fit_it(rig_2x2: Rig, rig_8: Rig) -> None:
     assert one_card_problem(rig_2x2.daq) is None and one_card_problem(rig_8.daq) is None
 
 
-def test_daa_4x4_names_four_cards_worth_of_channels(rig_4x4: Rig) -> None:
-    problem = one_card_problem(rig_4x4.daq)
+def test_one_card_naming_four_cards_worth_of_channels_is_named(rig_2x2: Rig) -> None:
+    one = rig_2x2.daq.model_copy(update={"channels": [f"ao{i}" for i in range(32)]})
+    problem = one_card_problem(one)
     assert problem is not None
     assert (problem.loc, problem.value, problem.limit) == ("daq.channels", 32, 8)
     assert problem.message == (
         "32 channels named; one PCI-6733 has 8 (ao0–ao7); a rig of several cards is not supported yet"
+    )
+
+
+def test_daa_4x4_on_four_cards_is_not_one_cards(rig_4x4: Rig) -> None:
+    problem = one_card_problem(rig_4x4.daq)
+    assert problem is not None
+    assert (problem.loc, problem.value, problem.limit) == ("daq.cards", 4, 1)
+    assert problem.message == (
+        "4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
+        "a rig of several cards is not supported yet"
     )
 
 

@@ -37,7 +37,8 @@ def test_daa_4x4_is_sixteen_daa_2x2_edas_on_a_4x4_grid(rig_4x4: Rig, rig_2x2: Ri
         assert actuator.position_mm == pytest.approx((9.9 * col, 9.9 * row)), actuator.id
     assert rig_4x4.array.pitch_mm == rig_2x2.array.pitch_mm == 9.9
     assert rig_4x4.limits == rig_2x2.limits
-    assert rig_4x4.daq.model_dump(exclude={"channels"}) == rig_2x2.daq.model_dump(exclude={"channels"})
+    like = {"channels", "cards", "sync"}
+    assert rig_4x4.daq.model_dump(exclude=like) == rig_2x2.daq.model_dump(exclude=like)
     four, two = rig_4x4.physics, rig_2x2.physics
     assert four is not None and two is not None
     assert four.model_dump(exclude={"plate", "plates"}) == two.model_dump(exclude={"plate", "plates"})
@@ -45,7 +46,8 @@ def test_daa_4x4_is_sixteen_daa_2x2_edas_on_a_4x4_grid(rig_4x4: Rig, rig_2x2: Ri
 
 
 def test_daa_4x4_has_each_of_its_32_coils_on_its_own_channel_and_converter(rig_4x4: Rig, rig_2x2: Rig) -> None:
-    assert rig_4x4.daq.channels == [f"ao{i}" for i in range(32)]
+    # Four cards, one per row of EDAs: A<n>'s coils are the (2n-1)th and 2nth channels, eight a card.
+    assert rig_4x4.daq.channels == [f"Dev{card}/ao{ch}" for card in range(1, 5) for ch in range(8)]
     assert [c.name for c in rig_4x4.coils] == [f"A{n}.{axis}" for n in range(1, 17) for axis in "xy"]
     assert [c.channel for c in rig_4x4.coils] == rig_4x4.daq.channels
     assert all(len(rig_4x4.coils_on_channel(ch)) == 1 for ch in rig_4x4.daq.channels)

@@ -114,7 +114,7 @@ def test_the_simulated_card_has_every_channel_the_rig_names_and_a_real_cards_oth
 ) -> None:
     assert simulated_capabilities(rig_2x2.daq) == pci6733_capabilities(rig_2x2.daq)  # eight: ao0-ao7
     four = simulated_capabilities(rig_4x4.daq)
-    assert four.channels == tuple(f"ao{i}" for i in range(32))
+    assert four.channels == tuple(rig_4x4.daq.channels)  # every card's, on one simulated card
     assert four == dataclasses.replace(pci6733_capabilities(rig_4x4.daq), channels=four.channels)
     # Up to the highest channel named: a card's outputs are numbered from ao0.
     sparse = load_rig_text(SERIES_RIG.replace('"ao1"', '"ao9"'), "series-on-ao9")

@@ -680,10 +680,13 @@ def test_a_product_type_mismatch_leaves_nothing_behind(server: SimGrpcServer, ri
     assert server.sessions.tasks() == [] and server.sessions.reservations() == {}
 
 
-ONE_CARD = "daq.channels: 32 channels named; one PCI-6733 has 8 (ao0–ao7); a rig of several cards is not supported yet"
+ONE_CARD = (
+    "daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
+    "a rig of several cards is not supported yet"
+)
 
 
-def test_a_rig_of_more_channels_than_one_card_is_refused_before_the_server_is_reached(
+def test_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
     server: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
 ) -> None:
     calls = dict(server.servicer.calls)

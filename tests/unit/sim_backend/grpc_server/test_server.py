@@ -271,11 +271,11 @@ def test_probe_reports_outputs_and_sessions(rt: SimGrpcServer, channel: grpc.Cha
     t.control(TaskMode.TASK_ABORT)
 
 
-def test_a_rig_of_more_channels_than_one_card_is_refused_before_the_server_listens(rig_4x4: Rig) -> None:
+def test_a_rig_of_several_cards_is_refused_before_the_server_listens(rig_4x4: Rig) -> None:
     """The server stands for one PCI-6733 behind NI's server: it has that card's eight channels."""
     with pytest.raises(ConfigError) as e:
         start_server(rig_4x4, physics=False)
     assert e.value.message == (
-        "the simulated NI device server (Dev1): daq.channels: 32 channels named; one PCI-6733 has 8 (ao0–ao7); "
-        "a rig of several cards is not supported yet"
+        "the simulated NI device server (Dev1): daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver "
+        "drives one PCI-6733; a rig of several cards is not supported yet"
     )
