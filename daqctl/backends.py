@@ -46,7 +46,8 @@ def _plate_reporter(
 def build_simulator(
     rig: Rig, *, speed: float = math.inf, physics: bool = True, record: bool = False, seed: int | None = None
 ) -> RigController:
-    """A controller on the simulated PCI-6733 (with every channel the rig names), and the rig's physics if it has any.
+    """A controller on the simulated PCI-6733 (or, for a rig of several, a card set of simulated PCI-6733 on one
+    simulated RTSI cable), and the rig's physics if it has any.
 
     Args:
         rig: The setup.
@@ -58,6 +59,8 @@ def build_simulator(
     from daqctl.sim_backend.physics import attach_plant
     from daqctl.sim_backend.simdaq import SimDaq, simulated_capabilities
 
+    if rig.daq.several_cards:
+        return _simulated_card_set(rig, speed=speed, physics=physics, record=record, seed=seed)
     # As many channels as the rig names: the simulated card is not bound to one real card's eight.
     daq = SimDaq(simulated_capabilities(rig.daq), speed=speed, record=record)
     plant = attach_plant(daq, rig, seed=seed) if physics else None
@@ -66,6 +69,28 @@ def build_simulator(
         _plate_reporter(plant, lambda start_s: start_s, release=plant.forget_before) if plant is not None else None
     )
     return RigController(rig, daq, plant=plant, plate_reporter=reporter, speed=speed if math.isfinite(speed) else 1e9)
+
+
+def _simulated_card_set(rig: Rig, *, speed: float, physics: bool, record: bool, seed: int | None) -> RigController:
+    """A :class:`~daqctl.drivers.card_set.CardSet` of one simulated card per ``[[daq.cards]]``, on one RTSI cable.
+
+    The plant listens to the cable, which hands it every card's rows of the same samples
+    together; its clock is the master's, the set's own.
+    """
+    from daqctl.drivers.card_set import CardSet
+    from daqctl.sim_backend.physics import ArrayPlant
+    from daqctl.sim_backend.simcards import RtsiBus, SimCard
+    from daqctl.sim_backend.simdaq import pci6733_capabilities
+
+    bus = RtsiBus()
+    card = pci6733_capabilities(rig.daq)
+    cards = CardSet(rig.daq, lambda role: SimCard(role, bus, card, speed=speed, record=record))
+    plant = ArrayPlant(rig, seed=seed) if physics and rig.physics is not None else None
+    reporter = None
+    if plant is not None:
+        bus.add_listener(plant.on_played)
+        reporter = _plate_reporter(plant, lambda start_s: start_s, release=plant.forget_before)
+    return RigController(rig, cards, plant=plant, plate_reporter=reporter, speed=speed if math.isfinite(speed) else 1e9)
 
 
 def build_nidaqmx(

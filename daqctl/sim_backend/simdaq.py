@@ -234,7 +234,7 @@ class SimDaq(AnalogOutputBase):
         """
         with self._lock:
             if self._running and self.realtime:
-                self._play_until(self._played_wall_target())
+                self._advance_clock()
 
     def advance_idle(self, seconds: float) -> None:
         """Let virtual time pass with no generation (coils cool)."""
@@ -289,27 +289,39 @@ class SimDaq(AnalogOutputBase):
             while self._queued - self._played_wall_target() > STREAM_BUFFER_SAMPLES:
                 if self._abort_event.wait(0.005):
                     raise GenerationAborted("generation aborted while writing", code="daq.aborted")
-                self._play_until(self._played_wall_target())
+                self._advance_clock()
                 self._raise_pending()
         self._queue.append(block.copy())
         self._queued += block.shape[1]
         if not self.realtime:
-            self._play_until(self._queued)
+            self._advance_clock()
             self._raise_pending()
 
     def _start(self) -> None:
+        self._held_start()
+        self._check_lost()
+        self._begin(self.clock_s(), time.monotonic())
+        if not self.realtime:
+            self._advance_clock()
+            self._raise_pending()
+
+    def _held_start(self) -> None:
+        """Wait here while a start is held (:meth:`hold_next_start`)."""
         hold, self._start_hold = self._start_hold, None
         if hold is not None:
             self.start_entered.set()
             hold.wait(self._start_hold_s)
-        self._check_lost()
+
+    def _begin(self, t0_s: float, wall_s: float) -> None:
+        """The sample clock starts: the first sample plays at clock time ``t0_s`` (wall time ``wall_s``)."""
         self._running = True
         self._started_once = True
-        self._t0 = self.clock_s()
-        self._start_wall = time.monotonic()
-        if not self.realtime:
-            self._play_until(self._queued)
-            self._raise_pending()
+        self._t0 = t0_s
+        self._start_wall = wall_s
+
+    def _advance_clock(self) -> None:
+        """Play what the sample clock has reached: all that is written (virtual time), or what wall time reached."""
+        self._play_until(self._played_wall_target() if self.realtime else self._queued)
 
     def _played_wall_target(self) -> int:
         assert self._timing is not None
@@ -327,16 +339,13 @@ class SimDaq(AnalogOutputBase):
                 raise GenerationAborted("generation aborted", code="daq.aborted")
             if self._played >= total:
                 break
-            if self.realtime:
-                self._play_until(self._played_wall_target())
-            elif self._queued < total and not timing.streamed:
+            if not self.realtime and self._queued < total and not timing.streamed:
                 raise DaqError(
                     f"finite generation started with {self._queued} of {total} samples written",
                     code="daq.underflow",
                     daqmx_code=-200290,
                 )
-            else:
-                self._play_until(self._queued)
+            self._advance_clock()
             self._raise_pending()
             if self._played >= total:
                 break

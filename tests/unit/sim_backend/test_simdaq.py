@@ -13,10 +13,12 @@ import pytest
 from daqctl.backends import build_simulator
 from daqctl.control.controller import RigController
 from daqctl.drivers.base import AnalogOutput, GenerationState, Timing
+from daqctl.drivers.card_set import CardSet
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost, EStopLatched, OutputsUnknown, SequenceError
 from daqctl.rig.config import Rig, load_rig_text
 from daqctl.sequences.compiler import compile_sequence
 from daqctl.sequences.document import parse_sequence
+from daqctl.sim_backend.simcards import SimCard
 from daqctl.sim_backend.simdaq import Fault, SimDaq, pci6733_capabilities, simulated_capabilities
 from tests.conftest import SERIES_RIG
 
@@ -122,19 +124,25 @@ def test_the_simulated_card_has_every_channel_the_rig_names_and_a_real_cards_oth
     assert simulated_capabilities(sparse.daq).channels == tuple(f"ao{i}" for i in range(10))
 
 
-def test_daa_4x4_plays_sample_for_sample_on_the_simulated_card_and_ends_at_0_v(rig_4x4: Rig) -> None:
+def test_daa_4x4_plays_sample_for_sample_on_its_four_simulated_cards_and_ends_at_0_v(rig_4x4: Rig) -> None:
     sequence = seq(dict(STEP_X, repeat=2), {"type": "wait", "ms": 10}, dict(STEP_X, direction="-"))
     expected = compile_sequence(rig_4x4, sequence).volts()
     c = build_simulator(rig_4x4, physics=False, record=True)
     with c:
         summary = c.run(sequence)
-        daq = c.driver
-        assert isinstance(daq, SimDaq)
-        _, played = daq.recorded(tuple(rig_4x4.daq.channels))
-        assert daq.all_zero() and len(daq.output_levels()) == 32
+        cards = c.driver
+        assert isinstance(cards, CardSet) and [card.device for card in cards.cards] == ["Dev1", "Dev2", "Dev3", "Dev4"]
+        played = []
+        for card in cards.cards:
+            daq = card.driver
+            assert isinstance(daq, SimCard)
+            _, volts = daq.recorded(card.role.channels)  # each card's own output, its own channel names
+            played.append(volts)
+            assert daq.all_zero() and len(daq.output_levels()) == 8
     assert summary.outcome == "completed" and summary.channels == rig_4x4.daq.channels
-    assert played.shape == expected.shape == (32, summary.samples_per_channel)
-    assert np.array_equal(played, expected)
+    whole = np.concatenate(played, axis=0)  # the cards' rows in the rig's order
+    assert whole.shape == expected.shape == (32, summary.samples_per_channel)
+    assert np.array_equal(whole, expected)
     assert set(summary.peak_current_a) == {c.name for c in rig_4x4.coils}
 
 
