@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -61,6 +63,22 @@ class TrajectoryResult(BaseModel):
     cooling_wait_s: float = Field(default=0.0, description="0 V waits the thermal interlocks asked for")
 
 
+class CardReport(BaseModel):
+    """One card of a rig of several PCI-6733: its part, and (after a run) where its generation started."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    device: str
+    role: Literal["master", "slave"]
+    channels: list[str] = Field(description="the rig's channels on this card (Dev2/ao3)")
+    start_sample: int | None = Field(
+        default=None,
+        description="after a run: the sample of the master's clock on which the card's first sample played "
+        "(0 for every card started by the master's start trigger); null: it never started, or nothing was played",
+    )
+    outputs: str | None = Field(default=None, description="after a run: zero | unknown | driven, this card's own")
+
+
 class SequenceSummary(BaseModel):
     """What a sequence does (validate) or did (run)."""
 
@@ -92,6 +110,9 @@ class SequenceSummary(BaseModel):
     warnings: list[str] = Field(
         default_factory=list,
         description="after a run: what played but looks wrong (the plate moved far less than its steps expect)",
+    )
+    cards: list[CardReport] | None = Field(
+        default=None, description="a rig of several cards: each card, the master first (null: one card)"
     )
 
 

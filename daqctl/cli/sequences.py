@@ -72,6 +72,12 @@ def _print_summary(s: SequenceSummary, out: Any) -> None:
             file=out,
         )
     print("final corners   " + ", ".join(f"{a} {c or 'unknown'}" for a, c in s.final_corners.items()), file=out)
+    for card in s.cards or ():
+        start = "" if card.start_sample is None and card.outputs is None else f"  start sample {card.start_sample}"
+        if card.start_sample is None and card.outputs is not None:
+            start = "  never started"
+        outputs = f"  outputs {card.outputs}" if card.outputs is not None else ""
+        print(f"card {card.device:<10} {card.role:<6}  {len(card.channels)} channels{start}{outputs}", file=out)
     if s.plate is not None:
         dx, dy = s.plate.displacement_um
         turned = "" if s.plate.final_rotation_mrad is None else f", turned {s.plate.final_rotation_mrad:.3f} mrad"

@@ -9,7 +9,11 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 from daqctl.control._corners import public
-from daqctl.models import PlateMotion, SequenceSummary
+from daqctl.drivers.base import AnalogOutput
+from daqctl.drivers.card_set import CardSet
+from daqctl.drivers.cards import card_roles
+from daqctl.models import CardReport, PlateMotion, SequenceSummary
+from daqctl.rig import Rig
 from daqctl.safety import CheckedSequence, Interlocks
 
 
@@ -33,6 +37,7 @@ def summary_of(
     outcome: str | None,
     plate: dict[str, Any] | None,
     estop_latched: bool | None,
+    cards: list[dict[str, Any]] | None = None,
 ) -> SequenceSummary:
     """The summary of a checked (or played) sequence; ``corners``: the tracked ones, final unless it completed."""
     s = checked.compiled.summary
@@ -53,7 +58,38 @@ def summary_of(
         plate=PlateMotion.model_validate(plate) if plate is not None else None,
         simulated_corners=plant.corners() if plant is not None else None,
         estop_latched=estop_latched,
+        cards=[CardReport.model_validate(c) for c in cards] if cards is not None else None,
     )
+
+
+def cards_of(rig: Rig, driver: AnalogOutput | None) -> list[dict[str, Any]] | None:
+    """Each card of a rig of several, the master first (``None``: one card); with ``driver``, as it is now.
+
+    Without a driver (validate: nothing is played) each card's part alone; with the card set that
+    played, each card's start sample on the master's clock and its own outputs.
+    """
+    if not rig.daq.several_cards:
+        return None
+    now = {c["device"]: c for c in driver.cards_status()} if isinstance(driver, CardSet) else {}
+    out: list[dict[str, Any]] = []
+    for role in card_roles(rig.daq):
+        card: dict[str, Any] = {
+            "device": role.device,
+            "role": "master" if role.is_master else "slave",
+            "channels": list(role.rig_channels),
+        }
+        if role.device in now:
+            card["start_sample"] = now[role.device]["start_sample"]
+            card["outputs"] = now[role.device]["outputs"]
+        out.append(card)
+    return out
+
+
+def cards_status(driver: AnalogOutput) -> list[dict[str, Any]] | None:
+    """Each card's device, role, state and outputs for ``/status`` (``None``: one card)."""
+    if not isinstance(driver, CardSet):
+        return None
+    return [{k: c[k] for k in ("device", "role", "state", "outputs")} for c in driver.cards_status()]
 
 
 def status_of(
@@ -66,6 +102,7 @@ def status_of(
     corners: dict[str, str],
     pulses_played: int,
     plant: Plant | None,
+    cards: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The rig's state at device time ``now_s``, for ``GET /status`` and the live view."""
     out: dict[str, Any] = {
@@ -78,6 +115,8 @@ def status_of(
         "corners": public(corners),
         "pulses_played": pulses_played,
     }
+    if cards is not None:
+        out["cards"] = cards
     if plant is not None:
         x, y, turn = plant.plate_pose()
         out["plate_position_um"] = [x, y]

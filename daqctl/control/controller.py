@@ -23,7 +23,7 @@ from daqctl.control._estop import EStop, EStopOutcome
 from daqctl.control._heat_book import HEAT_DRAIN_S, Clocks, HeatWriter, restore_heat
 from daqctl.control._ownership import CardOwnership
 from daqctl.control._problems import check_sequence, every_problem
-from daqctl.control._report import Plant, status_of, summary_of
+from daqctl.control._report import Plant, cards_of, cards_status, status_of, summary_of
 from daqctl.control._sequence_run import START_SLACK_S, SequenceRun, Stage
 from daqctl.control.player import Outputs, OutputState
 from daqctl.drivers.base import AnalogOutput
@@ -260,7 +260,14 @@ class RigController:
     ) -> SequenceSummary:
         """The summary of a checked (or played) sequence."""
         return summary_of(
-            checked, corners=self.corners, plant=self.plant, outcome=outcome, plate=plate, estop_latched=estop_latched
+            checked,
+            corners=self.corners,
+            plant=self.plant,
+            outcome=outcome,
+            plate=plate,
+            estop_latched=estop_latched,
+            # after a run, each card as the set left it; validate: each card's part alone
+            cards=cards_of(self.rig, self.driver if outcome is not None else None),
         )
 
     def validate(self, sequence: Sequence) -> SequenceSummary:
@@ -368,4 +375,5 @@ class RigController:
             corners=self.corners,
             pulses_played=self.pulses_played,
             plant=self.plant,
+            cards=cards_status(self.driver),
         )

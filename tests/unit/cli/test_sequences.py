@@ -57,3 +57,41 @@ def test_run_on_daa_4x4_with_the_nidaqmx_backend_is_refused_naming_the_cards(
         "a rig of several cards is not supported yet\n"
     )
     assert dict(server.servicer.calls) == calls  # refused before the server was asked anything
+
+
+FOUR_CARDS = str(ROOT / "examples" / "sequences" / "daa-4x4-four-cards.json")
+DEVICES = ["Dev1", "Dev2", "Dev3", "Dev4"]
+
+
+def test_validate_on_four_cards_names_each_card_and_its_part(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", FOUR_CARDS, "--rig", RIG_4X4, "--json"]) == 0
+    cards = json.loads(capsys.readouterr().out)["cards"]
+    assert [(c["device"], c["role"]) for c in cards] == list(zip(DEVICES, ["master", "slave", "slave", "slave"]))
+    assert cards[3]["channels"] == [f"Dev4/ao{ch}" for ch in range(8)]
+    assert all("start_sample" not in c for c in cards)  # nothing was played
+    assert main(["validate", FOUR_CARDS, "--rig", RIG_4X4]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("card ")]
+    assert lines == [
+        "card Dev1       master  8 channels",
+        "card Dev2       slave   8 channels",
+        "card Dev3       slave   8 channels",
+        "card Dev4       slave   8 channels",
+    ]
+
+
+def test_run_on_four_simulated_cards_reports_each_cards_start_sample(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", FOUR_CARDS, "--rig", RIG_4X4, "--backend", "sim", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["outcome"] == "completed"
+    assert [(c["device"], c["start_sample"], c["outputs"]) for c in summary["cards"]] == [
+        (d, 0, "zero") for d in DEVICES
+    ]
+    assert main(["run", FOUR_CARDS, "--rig", RIG_4X4, "--backend", "sim"]) == 0
+    out = capsys.readouterr().out
+    assert "card Dev1       master  8 channels  start sample 0  outputs zero" in out
+    assert "card Dev4       slave   8 channels  start sample 0  outputs zero" in out
+
+
+def test_a_one_card_rig_reports_no_cards(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["validate", EXAMPLE, "--rig", RIG, "--json"]) == 0
+    assert "cards" not in json.loads(capsys.readouterr().out)
