@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from daqctl.control._card_keeper import CardKeeper
 from daqctl.control.player import Outputs, OutputState, StartGate, zero_outputs
 from daqctl.drivers.base import AnalogOutput
+from daqctl.drivers.card_set import CardSet
 from daqctl.errors import ConverterFault, DeviceLost, OutputsUnknown
 from daqctl.safety import Interlocks
 
@@ -141,6 +142,8 @@ class EStop:
             if wrote
             else "the 0 V write failed"
         )
+        if not wrote and isinstance(self._driver, CardSet) and self._driver.last_zero_error:
+            why += f" on {self._driver.last_zero_error}"  # which card(s) hold their last values
         log.error("e-stop latched (%s): outputs %s (%s)", interlocks.estop_reason, state, why)
         return EStopOutcome("unknown", None, why)
 

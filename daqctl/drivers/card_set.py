@@ -16,7 +16,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Protocol, runtime_checkable
+from typing import Literal, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -32,9 +32,12 @@ from daqctl.drivers.cards import CardRole, card_roles
 from daqctl.errors import DaqctlError, DaqError
 from daqctl.rig import DaqConfig
 
-__all__ = ["CardFactory", "CardSet", "SetCard", "StartReporting"]
+__all__ = ["CardFactory", "CardOutputs", "CardSet", "SetCard", "StartReporting"]
 
 log = logging.getLogger(__name__)
+
+#: What one card's outputs are known to be (as the controller's ``Outputs``).
+CardOutputs = Literal["zero", "unknown", "driven"]
 
 #: Builds the driver of one card from its part in the set (the backend's choice).
 CardFactory = Callable[[CardRole], AnalogOutput]
@@ -98,7 +101,7 @@ class CardSet(AnalogOutputBase):
         self._own_name = {ch: own for c in cards for own, ch in zip(c.role.channels, c.role.rig_channels, strict=True)}
         #: Rows of the configured generation each card plays (indices into the block written).
         self._rows: dict[str, list[int]] = {}
-        self._outputs: dict[str, str] = {c.device: "unknown" for c in cards}
+        self._outputs: dict[str, CardOutputs] = {c.device: "unknown" for c in cards}
         self.last_zero_error: str | None = None
 
     # ---- what the set is made of --------------------------------------------------------
@@ -125,9 +128,19 @@ class CardSet(AnalogOutputBase):
                 return c
         raise KeyError(device)
 
-    def card_outputs(self) -> dict[str, str]:
+    def card_outputs(self) -> dict[str, CardOutputs]:
         """Each card's outputs as the last call that set them left them: ``zero``, ``unknown`` or ``driven``."""
         return dict(self._outputs)
+
+    def output_levels(self) -> dict[str, float]:
+        """The voltage each rig channel generates now, from every card that can tell (a simulated card)."""
+        out: dict[str, float] = {}
+        for c in self._cards:
+            levels = getattr(c.driver, "output_levels", None)
+            if callable(levels):
+                own = levels()
+                out.update({rig: own[ch] for ch, rig in zip(c.role.channels, c.role.rig_channels, strict=True)})
+        return out
 
     def start_samples(self) -> dict[str, int | None]:
         """Each card's first sample on the master's clock (``None``: it never started, or the card cannot tell)."""

@@ -125,6 +125,17 @@ class JobList(BaseModel):
     total: int = Field(description="jobs in the journal matching the filter")
 
 
+class CardStatus(BaseModel):
+    """One card of a rig of several, in ``GET /status``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    device: str
+    role: Literal["master", "slave"]
+    state: str = Field(description="the card's driver: closed | idle | configured | running | done")
+    outputs: Outputs = Field(description="this card's own outputs, as the last call that set them left them")
+
+
 class ServiceStatus(BaseModel):
     """``GET /status``: the rig, the e-stop, the queue, the coils' thermal headroom and the MPMs' corners."""
 
@@ -158,6 +169,9 @@ class ServiceStatus(BaseModel):
     simulated_corners: dict[str, str] | None = Field(default=None, description="simulator only")
     outputs_v: dict[str, float] | None = Field(
         default=None, description="simulator only: the voltage each channel generates now"
+    )
+    cards: list[CardStatus] | None = Field(
+        default=None, description="a rig of several cards: each card, the master first; outputs is zero only if all are"
     )
 
 
