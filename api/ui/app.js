@@ -300,6 +300,9 @@ function render() {
   }
   $("#outputs-state").textContent = stale ? "Outputs UNKNOWN — the page cannot see them; use the hardware stop if in doubt" : outputsLine(status);
   $("#outputs-state").classList.toggle("why", stale);
+  const cards = $("#cards-state");
+  cards.hidden = stale || !Array.isArray(status.cards);
+  cards.textContent = cards.hidden ? "" : cardsLine(status.cards);
   $("#estop-reset").disabled = !status.estop_latched || stale;
   $("#estop-reset").title = status.estop_latched ? "clear the latched e-stop (asks for a confirmation)" : "the e-stop is not latched";
   composer.refreshRun();
@@ -308,10 +311,20 @@ function render() {
   updatePlayGates();
 }
 
+// A rig of several cards: each card's part and its own outputs ("Dev1 master 0 V · Dev3 slave UNKNOWN").
+function cardsLine(cards) {
+  const outs = { zero: "0 V", unknown: "UNKNOWN", driven: "driven" };
+  return cards.map((c) => `${c.device} ${c.role} ${outs[c.outputs] || c.outputs}`).join(" · ");
+}
+
 function outputsLine(st) {
   const outs = st.outputs;
   if (outs === "zero") return "Outputs at 0 V";
-  if (outs === "unknown") return "Outputs UNKNOWN (the zeroing could not be confirmed)";
+  if (outs === "unknown") {
+    const cards = (st.cards || []).filter((c) => c.outputs === "unknown").map((c) => c.device);
+    const where = cards.length ? ` on ${cards.join(", ")}` : "";
+    return `Outputs UNKNOWN${where} (the zeroing could not be confirmed)`;
+  }
   if (outs === "driven") return "Outputs driven";
   const v = st.outputs_v;
   if (v) {
