@@ -235,6 +235,7 @@ class InProcessServer:
     sim_speed: float
     port: int = field(default_factory=free_port)
     estop_zero_wait_s: float = 0.5
+    rig_path: Path = ROOT / "deploy/rigs/daa-2x2.toml"
     _server: Any = None
     _thread: threading.Thread | None = None
 
@@ -272,6 +273,17 @@ class InProcessServer:
         assert isinstance(driver, SimDaq)
         return driver
 
+    @property
+    def cards(self) -> list[SimDaq]:
+        """Every simulated card the service drives: the one, or each card of a set (the master first)."""
+        from daqctl.drivers.card_set import CardSet
+        from daqctl.sim_backend.simdaq import SimDaq
+
+        driver = self.container.scheduler.controller.driver
+        drivers = [c.driver for c in driver.cards] if isinstance(driver, CardSet) else [driver]
+        assert all(isinstance(d, SimDaq) for d in drivers)
+        return [d for d in drivers if isinstance(d, SimDaq)]
+
     def start(self) -> InProcessServer:
         import uvicorn
 
@@ -279,7 +291,7 @@ class InProcessServer:
         from api.settings import ServiceSettings, TokenConfig
 
         settings = ServiceSettings(
-            rig_path=ROOT / "deploy/rigs/daa-2x2.toml",
+            rig_path=self.rig_path,
             backend="sim",
             host="127.0.0.1",
             port=self.port,
@@ -306,7 +318,8 @@ class InProcessServer:
     def stop(self) -> None:
         if self._server is not None and self._thread is not None:
             if self._server.config.app.state.container is not None:
-                self.card.fail_zeros(False)  # a failed test must not leave the card unable to zero
+                for card in self.cards:
+                    card.fail_zeros(False)  # a failed test must not leave a card unable to zero
             self._server.should_exit = True
             self._thread.join(30)
             assert not self._thread.is_alive(), "the in-process server did not stop"
@@ -318,8 +331,10 @@ def inprocess_server(tmp_path: Path) -> Iterator[Callable[..., InProcessServer]]
     """Start in-process servers; each is stopped at the end (outputs zeroed, journal closed)."""
     servers: list[InProcessServer] = []
 
-    def start(*, sim_speed: float = 2.0, estop_zero_wait_s: float = 0.5) -> InProcessServer:
+    def start(*, sim_speed: float = 2.0, estop_zero_wait_s: float = 0.5, rig: Path | None = None) -> InProcessServer:
         s = InProcessServer(tmp_path / f"state-{len(servers)}", sim_speed, estop_zero_wait_s=estop_zero_wait_s)
+        if rig is not None:
+            s.rig_path = rig
         servers.append(s)
         return s.start()
 

@@ -127,9 +127,10 @@ def test_the_plant_sees_every_cards_channels_sample_aligned_as_on_one_card_of_32
     with single:
         on_one = single.run(example()).plate
     assert on_four is not None and on_one is not None
-    left = on_four.plates["left"]["displacement_um"]
-    assert left[0] > 50.0  # the step moved the plate
-    assert on_four.plates == on_one.plates
+    four_plates, one_plates = on_four.model_dump()["plates"], on_one.model_dump()["plates"]
+    assert four_plates["left"]["displacement_um"][0] > 50.0  # the step moved the plate
+    assert four_plates["right"]["displacement_um"][0] > 50.0
+    assert four_plates == one_plates
 
 
 def test_a_streamed_generation_plays_every_card_in_step(rig_4x4: Rig) -> None:
