@@ -163,6 +163,29 @@ class CardSet(AnalogOutputBase):
             for c in self._cards
         ]
 
+    def abort(self) -> None:
+        """Stop every card now and write 0 V on every card: each card's own abort does both, each tried.
+
+        One call per card, not an abort and then a second zero (the base class's order): on the
+        e-stop path every call to a card is one more round trip before its 0 V.
+
+        Raises:
+            DaqError: the abort or its 0 V failed on some card(s), named; the others were stopped and zeroed.
+        """
+        if self._state is GenerationState.CLOSED:
+            return
+        self._aborted = True
+        try:
+            failed = self._every_card("abort", lambda d: d.abort(), zeroes=True)
+            if failed:
+                raise DaqError(
+                    f"0 V was not confirmed on {_names(failed)} (abort: {self.last_zero_error}): "
+                    "their outputs are unknown",
+                    code="daq.zero",
+                )
+        finally:
+            self._mark_idle()
+
     # ---- hooks ----------------------------------------------------------------------------
 
     def clock_s(self) -> float:
@@ -279,11 +302,10 @@ class CardSet(AnalogOutputBase):
                 self._outputs[c.device] = "zero"  # played to its 0 V last sample
 
     def _abort(self) -> None:
+        # the base class's failure path (a stop, then a zero of its own): each card's abort zeroes it too
         failed = self._every_card("abort", lambda d: d.abort(), zeroes=True)
         if failed:
-            raise DaqError(
-                f"abort failed on {_names(failed)}: their outputs are unknown", code="daq.zero", channel=None
-            )
+            raise DaqError(f"abort failed on {_names(failed)}: their outputs are unknown", code="daq.zero")
 
     def _write_zeros(self) -> None:
         failed = self._every_card("0 V write", lambda d: d.write_zeros(), zeroes=True)
