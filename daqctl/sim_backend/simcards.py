@@ -32,13 +32,19 @@ import numpy as np
 from daqctl.drivers.base import Capabilities, Timing, Volts
 from daqctl.drivers.cards import CardRole
 from daqctl.errors import DaqTimeout
-from daqctl.sim_backend.simdaq import Listener, SimDaq, pci6733_capabilities
+from daqctl.sim_backend.simdaq import STREAM_BUFFER_SAMPLES, Listener, SimDaq, pci6733_capabilities
 
 __all__ = ["WAIT_TIMEOUT_CODE", "RtsiBus", "SimCard"]
 
 #: DAQmx's error for a wait that times out (``DAQmxErrors.WAIT_UNTIL_DONE_DOES_NOT_INDICATE_DONE``).
 WAIT_TIMEOUT_CODE = -200560
 _WAIT_TIMEOUT_TEXT = "Wait Until Done did not indicate that the task was done within the specified timeout."
+
+#: DAQmx's error for a write that found no space in the buffer within its timeout (``SAMPLES_CAN_NOT_YET_BE_WRITTEN``).
+WRITE_TIMEOUT_CODE = -200292
+_WRITE_TIMEOUT_TEXT = "Some or all of the samples to write could not be written to the buffer yet."
+#: How long a write waits for space in real time, s (nidaqmx's default write timeout).
+WRITE_TIMEOUT_S = 10.0
 
 SAMPLE_CLOCK = "sample_clock"
 START_TRIGGER = "start_trigger"
@@ -338,6 +344,30 @@ class SimCard(SimDaq):
         if not self.realtime:
             self._advance_clock()
             self._raise_pending()
+
+    def _write(self, block: Volts) -> None:
+        timing = self._timing
+        assert timing is not None
+        if timing.streamed and self.armed and self._queued + block.shape[1] > STREAM_BUFFER_SAMPLES:
+            self._wait_for_space(block.shape[1])
+        super()._write(block)
+
+    def _wait_for_space(self, n: int) -> None:
+        """A slave armed for a trigger that has not come plays nothing: its buffer fills, and a write then
+        waits for space as DAQmx's does (its write timeout, then ``-200292``); in virtual time it fails at once.
+        """
+        deadline = time.monotonic() + WRITE_TIMEOUT_S
+        while self.realtime and self.armed and time.monotonic() < deadline:
+            if self._abort_event.wait(0.005):
+                return  # the writer learns of the abort from the write itself
+        if self.armed:
+            raise DaqTimeout(
+                f"{self.device}: {_WRITE_TIMEOUT_TEXT} Its buffer of {STREAM_BUFFER_SAMPLES} samples per channel is "
+                f"full and nothing was generated: it is still waiting for the master's start trigger "
+                f"({n} more samples)",
+                code="daq.timeout",
+                daqmx_code=WRITE_TIMEOUT_CODE,
+            )
 
     def _advance_clock(self) -> None:
         self._bus.advance()

@@ -20,7 +20,13 @@ from daqctl.rig import Rig, load_rig_text
 from daqctl.sequences import compile_sequence, parse_sequence
 from daqctl.sim_backend.physics import attach_plant
 from daqctl.sim_backend.simcards import WAIT_TIMEOUT_CODE, RtsiBus, SimCard
-from daqctl.sim_backend.simdaq import Fault, SimDaq, pci6733_capabilities, simulated_capabilities
+from daqctl.sim_backend.simdaq import (
+    STREAM_BUFFER_SAMPLES,
+    Fault,
+    SimDaq,
+    pci6733_capabilities,
+    simulated_capabilities,
+)
 from tests.conftest import RIGS, ROOT
 
 EXAMPLE = ROOT / "examples" / "sequences" / "daa-4x4-four-cards.json"
@@ -307,4 +313,26 @@ def test_a_zero_that_fails_on_one_card_is_tried_on_every_card_and_named(rig_4x4:
     dev2.fail_zeros(False)
     cards.write_zeros()
     assert every_card_at_zero(cards) and set(cards.card_outputs().values()) == {"zero"}
+    cards.close()
+
+
+def test_a_streamed_slave_that_never_started_fills_its_buffer_and_its_write_times_out(rig_4x4: Rig) -> None:
+    # Dev2 reads its start trigger from a terminal nobody drives: it stays armed, plays nothing, and
+    # its buffer (as the streamed generation's host buffer) fills: the write is refused as DAQmx's.
+    roles = {r.device: r for r in card_roles(rig_4x4.daq)}
+    cards = sim_set(rig_4x4, roles={"Dev2": dataclasses.replace(roles["Dev2"], start_trigger_source="/Dev9/PFI0")})
+    cards.open()
+    n, chunk = STREAM_BUFFER_SAMPLES + 50_000, 10_000
+    cards.configure(Timing(tuple(rig_4x4.daq.channels), RATE, n, streamed=True))
+    written = 0
+    with pytest.raises(DaqTimeout, match=r"^Dev2: Some or all of the samples to write could not be written") as e:
+        while written < n:
+            cards.write(np.zeros((len(rig_4x4.daq.channels), min(chunk, n - written))))
+            written += chunk
+            if written == 2 * chunk:
+                cards.start()
+    assert e.value.daqmx_code == -200292
+    assert STREAM_BUFFER_SAMPLES - chunk < written <= STREAM_BUFFER_SAMPLES  # refused at the full buffer, not later
+    assert sim_card(cards, "Dev2").played == 0 and cards.start_samples()["Dev2"] is None
+    assert every_card_at_zero(cards) and cards.state is GenerationState.IDLE
     cards.close()
