@@ -34,13 +34,13 @@ Listener = Callable[[float, float, tuple[str, ...], Volts], None]
 def simulated_capabilities(daq: DaqConfig) -> Capabilities:
     """A simulated PCI-6733 with every channel the rig names: ``ao0`` up to its highest, eight at least.
 
-    A real card has eight (the NI driver refuses a rig naming more); a larger simulated rig
-    (``daa-4x4``: 32 coils, each on its own channel) plays on one simulated card before it is
+    A real card has eight; a rig of one card naming more plays on one simulated card before it is
     decided which real cards its channels are on. Range, resolution and rate stay the card's.
     """
     card = pci6733_capabilities(daq)
     if daq.several_cards:
-        # Until the simulated cards play as a set, one simulated card holds every card's channels.
+        # One simulated card of every card's channels (Dev2/ao3): what play_on_plant drives for the
+        # physics alone. build_simulator plays such a rig on a card set of SimCards instead.
         return replace(card, channels=tuple(daq.channels))
     highest = max(int(ch.removeprefix("ao")) for ch in daq.channels)
     count = max(len(card.channels), highest + 1)
