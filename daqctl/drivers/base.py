@@ -269,7 +269,8 @@ class AnalogOutputBase(ABC):
                 f"writing {n} samples would exceed the configured {timing.samples_per_channel}",
                 code="daq.write",
             )
-        if n and (not np.isfinite(block).all() or block.min() < self._caps.min_v or block.max() > self._caps.max_v):
+        # min and max propagate a NaN, and a NaN or an infinity fails the range: two passes over the samples, not three
+        if n and not (self._caps.min_v <= block.min() and block.max() <= self._caps.max_v):
             self._safe_zero()
             raise DaqError(
                 f"block has samples outside [{self._caps.min_v}, {self._caps.max_v}] V or not finite",

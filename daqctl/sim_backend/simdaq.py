@@ -291,11 +291,24 @@ class SimDaq(AnalogOutputBase):
                     raise GenerationAborted("generation aborted while writing", code="daq.aborted")
                 self._advance_clock()
                 self._raise_pending()
-        self._queue.append(block.copy())
-        self._queued += block.shape[1]
-        if not self.realtime:
+        if self.realtime:
+            self._queue.append(block.copy())
+            self._queued += block.shape[1]
+            return
+        # Virtual time: the block plays now. Played whole and not recorded, nothing here keeps it
+        # (a listener copies what it keeps), so it is not copied first; if it stays queued (a fault
+        # inside it, a master's clock waiting for its slaves' samples, a listener that raised) it is
+        # copied then: the caller may reuse its array once the write returns.
+        n = block.shape[1]
+        at_once = not self.record and not self._queue
+        self._queue.append(block if at_once else block.copy())
+        self._queued += n
+        try:
             self._advance_clock()
-            self._raise_pending()
+        finally:
+            if at_once and self._queue:
+                self._queue = [b.copy() if b is block else b for b in self._queue]
+        self._raise_pending()
 
     def _start(self) -> None:
         self._held_start()

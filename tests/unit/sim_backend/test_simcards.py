@@ -336,3 +336,33 @@ def test_a_streamed_slave_that_never_started_fills_its_buffer_and_its_write_time
     assert sim_card(cards, "Dev2").played == 0 and cards.start_samples()["Dev2"] is None
     assert every_card_at_zero(cards) and cards.state is GenerationState.IDLE
     cards.close()
+
+
+def test_a_masters_block_waiting_for_its_slaves_samples_is_its_own_copy(rig_4x4: Rig) -> None:
+    # Not recording, in virtual time, a block that plays inside write() is not copied; the
+    # master's first block cannot play until the slave has samples, so it waits in the queue
+    # and must be the card's own: the writer may fill its array again once write() returns.
+    bus = RtsiBus()
+    roles = card_roles(rig_4x4.daq)
+    master, slave = SimCard(roles[0], bus, record=False), SimCard(roles[1], bus, record=False)
+    played: list[tuple[tuple[str, ...], np.ndarray]] = []
+    bus.add_listener(lambda t, rate, channels, v: played.append((channels, v.copy())))
+    n = 1_000
+    for card in (master, slave):
+        card.open()
+        card.configure(Timing(("ao0",), RATE, n, streamed=True))
+    slave.start()
+    master.start()
+    mine = np.zeros((1, n))
+    mine[0, 10:20] = 1.0
+    master.write(mine)
+    assert master.played == 0  # the slave has nothing yet: the master's clock waits
+    mine[0, 10:20] = 9.0
+    slave.write(np.zeros((1, n)))
+    master.wait(1.0)
+    slave.wait(1.0)
+    volts = np.concatenate([v for _, v in played], axis=1)
+    row = played[0][0].index("Dev1/ao0")
+    assert volts.shape[1] == n and np.all(volts[row, 10:20] == 1.0) and np.count_nonzero(volts[row]) == 10
+    for card in (master, slave):
+        card.close()

@@ -96,6 +96,21 @@ def test_base_refuses_out_of_range_or_nan(bad: np.ndarray) -> None:
         d.write(bad)
 
 
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf, -10.5, 10.0001])
+@pytest.mark.parametrize("at", [0, 4097, 9_998])
+def test_one_bad_sample_anywhere_in_a_long_block_is_refused_at_0_v(value: float, at: int) -> None:
+    # the range check reads each sample through min and max (vectorised): a NaN or an infinity
+    # in the middle of a block must fail it as surely as the first sample of a short one
+    d = opened()
+    d.configure(Timing(CH, 1000.0, 10_000))
+    block = np.full((2, 10_000), 2.5)
+    block[:, -1] = 0.0
+    block[1, at] = value
+    with pytest.raises(DaqError, match="outside"):
+        d.write(block)
+    assert d.all_zero()
+
+
 @pytest.mark.parametrize(
     ("timing", "needle"),
     [
@@ -375,3 +390,26 @@ def test_a_device_lost_for_good_is_not_revived_by_a_zero(rig_2x2: Rig, speed: fl
         assert d.all_zero()
         c.reset_estop()
         assert c.run(seq({"type": "home", "corner": "x-y-"}, dict(STEP_X))).outcome == "completed"
+
+
+@pytest.mark.parametrize("record", [False, True])
+def test_a_block_played_at_once_is_not_copied_and_a_recorded_one_is_the_cards_own(record: bool) -> None:
+    # Virtual time, not recording: the block plays inside write() and nothing keeps it, so the
+    # listeners read the caller's samples without a copy. Recording keeps them: then they are
+    # the card's own, and a writer reusing its array changes nothing that was played.
+    n = 1000
+    d = opened(record=record)
+    seen: list[np.ndarray] = []
+    d.add_listener(lambda t, rate, channels, v: seen.append(v))
+    d.configure(Timing(CH, 1000.0, 2 * n, streamed=True))
+    d.start()
+    mine = np.zeros((2, n))
+    mine[0, :10] = 1.0
+    d.write(mine)
+    assert len(seen) == 1 and np.shares_memory(seen[0], mine) is not record
+    mine[0, :10] = 9.0  # the writer fills its array again
+    d.write(np.zeros((2, n)))
+    d.wait(1.0)
+    if record:
+        _, volts = d.recorded()
+        assert np.all(volts[0, :10] == 1.0) and np.count_nonzero(volts) == 10
