@@ -15,10 +15,18 @@ import numpy as np
 from daqctl.drivers.base import Volts
 from daqctl.errors import Problem
 from daqctl.rig import Rig
+from daqctl.rig.memo import RigMemo
 from daqctl.sequences._segments import Block, Segment
 from daqctl.sequences._wiring import channel_plan
 
 _EPS_V = 1e-9
+
+#: A set of coil currents (coil, (first, last) A), sorted.
+Currents = tuple[tuple[str, tuple[float, float]], ...]
+#: Each rig's wiring of each set of coil currents it wired without a problem (read only: shared by its compiles).
+_WIRED: RigMemo[Rig, dict[Currents, dict[int, tuple[float, float]]]] = RigMemo(lambda rig: {})
+#: Sets kept per rig at most (then forgotten at once: a service compiling ramps of every current stays bounded).
+_WIRED_MAX = 4096
 
 I64 = np.ndarray
 
@@ -104,49 +112,75 @@ class PlanBuilder:
         self.ramp_v0: list[list[float]] = []
         self.ramp_v1: list[list[float]] = []
         self.rec: list[tuple[int, int, int, int]] = []
-        self._commanded: dict[tuple[tuple[str, tuple[float, float]], ...], int] = {}
+        self._commanded: dict[Currents, int] = {}
+        #: Each set of currents wired and checked without a problem: (level ref, commanded ref).
+        self._known: dict[Currents, tuple[int, int]] = {}
         self.commanded: list[dict[str, float]] = []
         self.blk: list[tuple[int, int, int]] = []
-        self._plans: dict[tuple[str, tuple[tuple[str, tuple[float, float]], ...]], dict[int, tuple[float, float]]] = {}
 
     def add(self, b: Block, problems: list[Problem]) -> None:
-        """Record one block: each segment wired, its volts range-checked, its level interned."""
+        """Record one block: each segment wired, its volts range-checked, its level interned.
+
+        A set of currents that wired and checked without a problem is not wired or checked again
+        (:attr:`_known`): most of a sequence's segments repeat a few sets. One that had a problem
+        is, so that every item asking for it is named.
+        """
         self.blk.append((len(self.rec), len(b.segments), b.repeat))
-        lo, hi = self.rig.daq.min_v, self.rig.daq.max_v
         for s in b.segments:
-            plan = self.channel_plan(s, problems)
-            for row, (v0, v1) in plan.items():
-                for v in (v0, v1):
-                    if not (lo - _EPS_V <= v <= hi + _EPS_V) or not math.isfinite(v):
-                        ch = self.channels[row]
-                        problems.append(
-                            Problem(
-                                loc=f"items[{s.item_index}]",
-                                message=f"channel {ch} would need {v:.4g} V, outside the card's [{lo:g}, {hi:g}] V",
-                                value=round(v, 6),
-                                limit=[lo, hi],
-                                kind="range",
-                            )
+            key: Currents = tuple(sorted(s.coil_currents.items()))
+            known = self._known.get(key)
+            if known is None:
+                plan, ok = self._wire(s, key, problems)
+                ok = self._in_range(s, plan, problems) and ok
+                known = (self.ref(plan), self.commanded_ref(key))
+                if ok:
+                    self._known[key] = known
+            self.rec.append((s.n, s.item_index, *known))
+
+    def _in_range(self, s: Segment, plan: dict[int, tuple[float, float]], problems: list[Problem]) -> bool:
+        """Whether every volt of the segment's plan is within the card's range (each one outside said)."""
+        lo, hi = self.rig.daq.min_v, self.rig.daq.max_v
+        ok = True
+        for row, (v0, v1) in plan.items():
+            for v in (v0, v1):
+                if not (lo - _EPS_V <= v <= hi + _EPS_V) or not math.isfinite(v):
+                    ok = False
+                    ch = self.channels[row]
+                    problems.append(
+                        Problem(
+                            loc=f"items[{s.item_index}]",
+                            message=f"channel {ch} would need {v:.4g} V, outside the card's [{lo:g}, {hi:g}] V",
+                            value=round(v, 6),
+                            limit=[lo, hi],
+                            kind="range",
                         )
-            self.rec.append((s.n, s.item_index, self.ref(plan), self.commanded_ref(s)))
+                    )
+        return ok
 
-    def channel_plan(self, s: Segment, problems: list[Problem]) -> dict[int, tuple[float, float]]:
-        """The segment's channel volts (:func:`~daqctl.sequences._wiring.channel_plan`), wired once per distinct set."""
-        # Segments with the same currents wire the same way: most of a step's are repeats.
-        key = (s.kind, tuple(sorted(s.coil_currents.items())))
-        plan = self._plans.get(key)
-        if plan is None:
-            mine: list[Problem] = []
-            plan = channel_plan(self.rig, s, mine)
-            if mine:
-                problems.extend(mine)
-            else:
-                self._plans[key] = plan
-        return plan
+    def _wire(self, s: Segment, key: Currents, problems: list[Problem]) -> tuple[dict[int, tuple[float, float]], bool]:
+        """The segment's channel volts (:func:`~daqctl.sequences._wiring.channel_plan`) and whether they wired
+        without a problem.
 
-    def commanded_ref(self, s: Segment) -> int:
-        """Index of the segment's set of commanded currents (each distinct set once)."""
-        key = tuple(sorted(s.coil_currents.items()))
+        Segments with the same currents wire the same way, and most sequences compiled on a rig
+        drive the currents the ones before them did: what wired without a problem is kept with
+        the rig (:data:`_WIRED`).
+        """
+        wired = _WIRED(self.rig)
+        plan = wired.get(key)
+        if plan is not None:
+            return plan, True
+        mine: list[Problem] = []
+        plan = channel_plan(self.rig, s, mine)
+        if mine:
+            problems.extend(mine)
+            return plan, False
+        if len(wired) >= _WIRED_MAX:
+            wired.clear()
+        wired[key] = plan
+        return plan, True
+
+    def commanded_ref(self, key: Currents) -> int:
+        """Index of a set of commanded currents (each distinct set once)."""
         ref = self._commanded.get(key)
         if ref is None:
             ref = self._commanded[key] = len(self.commanded)

@@ -46,7 +46,7 @@ class SampleRenderer:
         # (levels, nch, 1): a level's column, broadcast over a segment's samples
         self._level_cols = plan.levels.reshape(-1, nch)[:, :, None]
         self._zero_level: list[bool] = np.logical_not(plan.levels.reshape(-1, nch).any(axis=1)).tolist()
-        rq0, _ = plan.ramp_q(quantiser)
+        rq0 = quantiser.array(plan.ramp_v0) if plan.ramp_v0.shape[0] else plan.ramp_v0
         #: Each ramp's rows: (row, v0, v1, quantised v0); a row with v0 == v1 is rendered from its quantised v0.
         self._ramp_rows = [
             [(row, float(plan.ramp_v0[r, row]), float(plan.ramp_v1[r, row]), float(rq0[r, row])) for row in range(nch)]

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from daqctl.rig import Rig
+from daqctl.rig.memo import RigMemo
 from daqctl.sequences._plan import Quantiser, SegmentPlan
 from daqctl.sequences._segments import PULSE_KINDS, Block
 
@@ -78,13 +79,28 @@ def played_peaks(rig: Rig, plan: SegmentPlan, quantiser: Quantiser) -> dict[str,
     linear ramp's extreme samples are its first and last); undriven samples are 0 V and
     carry the converter's offset.
     """
-    rq0, rq1 = plan.ramp_q(quantiser)
-    volts = np.concatenate([plan.levels, rq0, rq1], axis=0)
-    out: dict[str, float] = {}
-    for coil in rig.coils:
-        if coil.channel is None:
-            continue
-        conv = rig.converter_by_channel[coil.channel]
-        current = conv.gain_a_per_v * volts[:, rig.channel_index[coil.channel]] + conv.offset_a
-        out[coil.name] = float(np.abs(current).max())
-    return out
+    volts = plan.levels
+    if plan.ramp_v0.shape[0]:
+        rq0, rq1 = plan.ramp_q(quantiser)
+        volts = np.concatenate([volts, rq0, rq1], axis=0)
+    names, rows, gains, offsets = _wired_coils(rig)
+    if not names:
+        return {}
+    # every wired coil's current on every level at once: gain · V + offset, as the converter does
+    current = gains * volts[:, rows] + offsets
+    return dict(zip(names, np.abs(current).max(axis=0).tolist(), strict=True))
+
+
+def _coil_converters(rig: Rig) -> tuple[list[str], list[int], np.ndarray, np.ndarray]:
+    """Each wired coil's name, its channel's row, and its converter's gain (A/V) and offset (A), in rig order."""
+    wired = [c for c in rig.coils if c.channel is not None]
+    convs = [rig.converter_by_channel[c.channel] for c in wired if c.channel is not None]
+    return (
+        [c.name for c in wired],
+        [rig.channel_index[c.channel] for c in wired if c.channel is not None],
+        np.array([conv.gain_a_per_v for conv in convs], dtype=np.float64),
+        np.array([conv.offset_a for conv in convs], dtype=np.float64),
+    )
+
+
+_wired_coils = RigMemo(_coil_converters)

@@ -387,3 +387,20 @@ def test_home_pulses_only_what_a_coil_can_move(rig_8: Rig, rig_series: Rig) -> N
     # coils in series cannot move one MPM alone: refused, naming the channel
     with pytest.raises(SequenceError, match=r"channel ao0 drives A1\.x, A2\.x in series: this home pulse"):
         compile_sequence(rig_series, seq({"type": "home", "corner": "x-y-"}))
+
+
+def test_every_item_asking_for_refused_currents_is_named_however_often_the_rig_compiled_them(rig_series: Rig) -> None:
+    # What wired and checked is kept for the rig and not checked again; what was refused is,
+    # for every item that asks for it, and on every compile: none of it hides behind the first.
+    ok = {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 3, "width_ms": 1}
+    partial = {"type": "pulse", "coils": ["A1.x"], "current_a": 2, "width_ms": 1}
+    too_high = {"type": "pulse", "coils": ["A1.x", "A2.x"], "current_a": 6, "width_ms": 1}  # 12 V at 0.5 A/V
+    wait = {"type": "wait", "ms": 1}
+    compile_sequence(rig_series, seq(ok, wait, ok))
+    for _ in range(2):
+        with pytest.raises(SequenceError) as e:
+            compile_sequence(rig_series, seq(ok, partial, wait, partial, too_high, wait, too_high, ok))
+        series = sorted(p.loc for p in e.value.problems if "in series" in p.message)
+        ranges = sorted(p.loc for p in e.value.problems if p.kind == "range")
+        assert series == ["items[1]", "items[3]"]
+        assert ranges == ["items[4]", "items[6]"]
