@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daqctl.rig import PhysicsConfig, Rig
+from daqctl.rig.memo import RigMemo
 from daqctl.sim_backend.physics import kernel, records
 
 F64 = NDArray[np.float64]
@@ -38,23 +39,42 @@ class MpmArray:
         n = len(self.actuators)
         #: Half the stroke, m: how far an MPM's centre can go from its cavity's centre on each axis.
         self.half_stroke_m = physics.geometry.stroke_mm / 2 * MM
-        self.cavities_m = np.array([a.position_mm for a in rig.array.actuators], dtype=np.float64) * MM
-        self._mu_s, self._mu_k = self._friction_draws(n, seed)
+        # What depends on the rig and the seed alone is drawn once per rig object and seed (the
+        # plant of every run starts from it); each plant gets its own copies.
+        drawn = _DRAWN(rig) if physics is rig.physics else {}
+        fixed = drawn.get(seed)
+        if fixed is None:
+            fixed = self._draw(n, seed)
+            if physics is rig.physics:
+                if len(drawn) >= _DRAWN_MAX:
+                    drawn.clear()
+                drawn[seed] = fixed
+        cavities, mu_s, mu_k, face_err, state = fixed
+        self.cavities_m = cavities.copy()
+        self._mu_s, self._mu_k = mu_s.copy(), mu_k.copy()
+        self._face_err = face_err.copy()
+        self.state = state.copy()
+        self.work = np.zeros(n, dtype=records.MPM_WORK)
+        self.work["plate"] = -1  # under no plate until the first support solve
+
+    def _draw(self, n: int, seed: int) -> tuple[F64, F64, F64, F64, NDArray[np.void]]:
+        """Cavity centres, μ_s and μ_k, face errors and the initial state record of the rig's MPMs for ``seed``."""
+        rig, physics = self._rig, self._physics
+        cavities = np.array([a.position_mm for a in rig.array.actuators], dtype=np.float64) * MM
+        mu_s, mu_k = self._friction_draws(n, seed)
         # Face-angle errors of each MPM (x faces, y faces), rad: their own seeded stream, so that
         # switching yaw on leaves the friction and camera draws as they were (unused without yaw).
-        self._face_err = np.zeros((n, 2))
+        face_err = np.zeros((n, 2))
         if physics.yaw.enabled:
             emax = physics.yaw.face_error_mrad * 1e-3
-            self._face_err = np.ascontiguousarray(np.random.default_rng([seed, 2]).uniform(-emax, emax, (n, 2)))
-        self._corner_signs = np.array(
+            face_err = np.ascontiguousarray(np.random.default_rng([seed, 2]).uniform(-emax, emax, (n, 2)))
+        corner_signs = np.array(
             [
                 [-1.0 if a.initial_corner[1] == "-" else 1.0, -1.0 if a.initial_corner[3] == "-" else 1.0]
                 for a in rig.array.actuators
             ]
         )
-        self.state = self._initial_state(n)
-        self.work = np.zeros(n, dtype=records.MPM_WORK)
-        self.work["plate"] = -1  # under no plate until the first support solve
+        return cavities, mu_s, mu_k, face_err, self._initial_state(n, corner_signs, face_err)
 
     def _friction_draws(self, n: int, seed: int) -> tuple[F64, F64]:
         """μ_s and μ_k of each MPM's glass, plate and wall contacts: the rig's, times a seeded spread."""
@@ -69,16 +89,16 @@ class MpmArray:
             mu_k[:, c] = cf.mu_k * factor
         return mu_s, mu_k
 
-    def _initial_state(self, n: int) -> NDArray[np.void]:
+    def _initial_state(self, n: int, corner_signs: F64, face_err: F64) -> NDArray[np.void]:
         """Every MPM in its initial corner with every contact stuck, at rest."""
         ms = np.zeros(n, dtype=records.MPM_STATE)
-        ms["pos"] = self._corner_signs * self.half_stroke_m
+        ms["pos"] = corner_signs * self.half_stroke_m
         if self._physics.yaw.enabled:
             # each MPM starts with its y faces flush with the y walls (ψ = −e_y) and every corner inside
-            ms["yaw"] = -self._face_err[:, 1]
+            ms["yaw"] = -face_err[:, 1]
             hx, hy = (d / 2 * MM for d in self._physics.mpm.dimensions_mm[:2])
             for i in range(n):
-                kernel.yaw_project(ms[i], self._face_err[i], self.half_stroke_m, hx, hy)
+                kernel.yaw_project(ms[i], face_err[i], self.half_stroke_m, hx, hy)
         ms["normal_glass"] = np.nan  # unknown until the first step
         ms["normal_glass_min"] = np.inf
         ms["stuck"] = 1
@@ -91,14 +111,9 @@ class MpmArray:
         out["mu_s"] = self._mu_s
         out["mu_k"] = self._mu_k
         out["face_error"] = self._face_err
-        out["coil_channel"] = -1
-        out["coil_sign"] = 1
-        for i, act in enumerate(self.actuators):
-            for ax_i, ax in enumerate(("x", "y")):
-                coil = self._rig.coil_by_name.get(f"{act}.{ax}")
-                if coil is not None and coil.channel is not None and coil.channel in channels:
-                    out[i]["coil_channel"][ax_i] = channels.index(coil.channel)
-                    out[i]["coil_sign"][ax_i] = coil.sign
+        coil_channel, coil_sign = _coil_wiring(self._rig, channels)
+        out["coil_channel"] = coil_channel
+        out["coil_sign"] = coil_sign
         return out
 
     def positions_um(self) -> dict[str, tuple[float, float]]:
@@ -112,3 +127,40 @@ class MpmArray:
         for a, (x, y) in self.positions_um().items():
             out[a] = f"x{'+' if x >= 0 else '-'}y{'+' if y >= 0 else '-'}"
         return out
+
+
+def _wire_coils(rig: Rig, channels: tuple[str, ...]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Each MPM's x and y coil: its index in ``channels`` (-1: not wired or not played) and its wiring sign."""
+    n = len(rig.actuator_ids)
+    coil_channel = np.full((n, 2), -1, dtype=np.int64)
+    coil_sign = np.ones((n, 2), dtype=np.int64)
+    index: dict[str, int] = {}
+    for c, ch in enumerate(channels):
+        index.setdefault(ch, c)  # the first, as channels.index() would
+    for i, act in enumerate(rig.actuator_ids):
+        for ax_i, ax in enumerate(("x", "y")):
+            coil = rig.coil_by_name.get(f"{act}.{ax}")
+            if coil is not None and coil.channel is not None and coil.channel in index:
+                coil_channel[i, ax_i] = index[coil.channel]
+                coil_sign[i, ax_i] = coil.sign
+    return coil_channel, coil_sign
+
+
+def _coil_wiring(rig: Rig, channels: tuple[str, ...]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """:func:`_wire_coils`, kept with the rig per set of channels (read only: copied into each record)."""
+    per_channels = _WIRING(rig)
+    wiring = per_channels.get(channels)
+    if wiring is None:
+        wiring = _wire_coils(rig, channels)
+        if len(per_channels) >= _DRAWN_MAX:
+            per_channels.clear()
+        per_channels[channels] = wiring
+    return wiring
+
+
+#: Each rig's MPM draws by seed: (cavities, μ_s, μ_k, face errors, initial state), copied into each plant.
+_DRAWN: RigMemo[Rig, dict[int, tuple[F64, F64, F64, F64, NDArray[np.void]]]] = RigMemo(lambda rig: {})
+#: Each rig's coil wiring by the channels a generation plays.
+_WIRING: RigMemo[Rig, dict[tuple[str, ...], tuple[NDArray[np.int64], NDArray[np.int64]]]] = RigMemo(lambda rig: {})
+#: Seeds (and channel sets) kept per rig at most, then forgotten at once.
+_DRAWN_MAX = 64

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daqctl.rig import PhysicsConfig, PlateConfig
+from daqctl.rig.memo import RigMemo
 from daqctl.sim_backend.physics import records
 
 F64 = NDArray[np.float64]
@@ -49,6 +50,15 @@ def plate_record(plate: PlateConfig, physics: PhysicsConfig) -> dict[str, float 
     }
 
 
+def _build_plate_constants(physics: PhysicsConfig) -> NDArray[np.void]:
+    """Every plate's constants (:data:`.records.PLATE`) of a ``[physics]`` table."""
+    return records.build(records.PLATE, [plate_record(p, physics) for p in physics.all_plates])
+
+
+#: :func:`_build_plate_constants`, once per table object (each plant gets its own copy).
+_plate_constants = RigMemo(_build_plate_constants)
+
+
 class Plates:
     """The plates on the MPMs, their poses relative to their starts, and the camera that measures each.
 
@@ -72,7 +82,7 @@ class Plates:
             ]
         )
         n = cavities_m.shape[0]
-        self.constants = records.build(records.PLATE, [plate_record(p, physics) for p in self.configs])
+        self.constants = _plate_constants(physics).copy()
         # at rest where it starts, its contact with the structure stuck
         self.state = np.zeros(n_plates, dtype=records.PLATE_STATE)
         self.state["pos"] = self.start_m

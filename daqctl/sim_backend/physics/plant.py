@@ -9,12 +9,14 @@ read back from it.
 
 from __future__ import annotations
 
+import os
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from daqctl.rig import PhysicsConfig, Rig
+from daqctl.rig.memo import RigMemo
 from daqctl.sequences import CompiledSequence
 from daqctl.sim_backend.physics._drive import HISTORY_HZ, CardDrive, KernelRecords
 from daqctl.sim_backend.physics._history import PlantHistory
@@ -42,6 +44,21 @@ DETAIL_S = 60.0
 #: Device seconds of the plate's trail kept (what a run's report reads): the longest sequence the
 #: service can be configured to accept (24 h), so that any run's report can be made whole.
 TRAIL_S = 24 * 3600.0
+
+
+#: The force maps of each ``[physics]`` table object, by the cache directory they were loaded for
+#: (:func:`.forcemap.load_maps` finds them by value, which hashes the whole table: once per table is enough).
+_MAPS: RigMemo[PhysicsConfig, dict[str | None, ForceMaps]] = RigMemo(lambda physics: {})
+
+
+def _force_maps(physics: PhysicsConfig) -> ForceMaps:
+    """:func:`.forcemap.load_maps` of ``physics``, kept with the table (per ``DAQCTL_CACHE_DIR``, as it keeps them)."""
+    by_dir = _MAPS(physics)
+    where = os.environ.get("DAQCTL_CACHE_DIR")
+    maps = by_dir.get(where)
+    if maps is None:
+        maps = by_dir[where] = load_maps(physics)
+    return maps
 
 
 class ArrayPlant:
@@ -76,7 +93,7 @@ class ArrayPlant:
         self.rig = rig
         self.physics: PhysicsConfig = rig.physics
         self.seed = self.physics.seed if seed is None else seed
-        self.maps: ForceMaps = load_maps(self.physics)
+        self.maps: ForceMaps = _force_maps(self.physics)
         self.actuators = list(rig.actuator_ids)
         self._mpms = MpmArray(rig, self.physics, self.seed)
         self._plates = Plates(self.physics, self._mpms.cavities_m, self.seed)
@@ -275,15 +292,21 @@ def step_boundaries(compiled: CompiledSequence) -> list[int]:
     """Sample index where each displacement step starts (its reposition pulses, else its driving pulse)."""
     starts: list[int] = []
     pending: int | None = None
-    for seg in compiled.segments():
-        if seg.kind == "reposition":
-            if pending is None:
-                pending = seg.start
-        elif seg.kind == "driving":
-            starts.append(seg.start if pending is None else pending)
-            pending = None
-        elif seg.kind not in ("settle",):
-            pending = None
+    # the blocks' segments in time order, each repetition at its own start (CompiledSequence.segments
+    # without a copy of every segment)
+    for b in compiled.blocks():
+        kinds = [(seg.kind, seg.start) for seg in b.segments]
+        for r in range(b.repeat):
+            base = b.start + r * b.period
+            for kind, start in kinds:
+                if kind == "reposition":
+                    if pending is None:
+                        pending = base + start
+                elif kind == "driving":
+                    starts.append(base + start if pending is None else pending)
+                    pending = None
+                elif kind != "settle":
+                    pending = None
     return starts
 
 

@@ -18,6 +18,7 @@ from daqctl.rig.config import Rig, load_rig
 from daqctl.sequences.compiler import compile_sequence
 from daqctl.sequences.document import parse_sequence
 from daqctl.sim_backend.physics import ArrayPlant, attach_plant, plate_motion
+from daqctl.sim_backend.physics.plant import step_boundaries
 from daqctl.sim_backend.physics.run import play_on_plant
 from daqctl.sim_backend.simdaq import SimDaq
 from tests.conftest import step_seq
@@ -377,3 +378,33 @@ def test_other_friction_models_also_convey(daa: Rig, model: str) -> None:
     plant, _, motion = play_on_plant(rig, step_seq("x", 3.0))
     assert 5.0 < motion["steps_um"][0][0] < 250.0  # type: ignore[index]
     assert all(c.startswith("x-") for c in plant.corners().values())  # the returns brought them back
+
+
+def test_step_boundaries_are_where_each_steps_first_pulse_begins(daa: Rig) -> None:
+    # read off the blocks, repetitions included; here against every segment in time order
+    doc = {
+        "pulse_ms": 20,
+        "settle_ms": 5,
+        "items": [
+            {"type": "step", "axis": "x", "direction": "+", "driving_a": 3.0, "return_a": 7.0, "repeat": 2},
+            {"type": "step", "axis": "x", "direction": "-", "driving_a": 3.0, "return_a": 7.0, "repeat": 2},
+            {"type": "home", "corner": "x-y-"},
+            {"type": "step", "axis": "y", "direction": "+", "driving_a": 3.0, "return_a": 7.0, "holding_a": 1.0},
+            {"type": "wait", "ms": 3},
+            {"type": "step", "axis": "y", "direction": "+", "driving_a": 3.0, "return_a": 7.0, "skip_return": True},
+        ],
+    }
+    compiled = compile_sequence(daa, parse_sequence(doc))
+    expected: list[int] = []
+    pending: int | None = None
+    for seg in compiled.segments():
+        if seg.kind == "reposition":
+            pending = seg.start if pending is None else pending
+        elif seg.kind == "driving":
+            expected.append(seg.start if pending is None else pending)
+            pending = None
+        elif seg.kind != "settle":
+            pending = None
+    kinds = {seg.kind for seg in compiled.segments()}
+    assert {"reposition", "settle", "home", "wait"} <= kinds  # every kind the rule looks at
+    assert step_boundaries(compiled) == expected and len(expected) == 6
