@@ -25,6 +25,7 @@ from daqctl.drivers.base import (
 from daqctl.drivers.pci6733 import pci6733_capabilities
 from daqctl.errors import ConverterFault, DaqError, DaqTimeout, DeviceLost
 from daqctl.rig import DaqConfig, coerced_rate_hz
+from daqctl.rig.memo import RigMemo
 
 __all__ = ["Fault", "PlayedBlock", "SimDaq", "pci6733_capabilities", "simulated_capabilities"]
 
@@ -37,6 +38,11 @@ def simulated_capabilities(daq: DaqConfig) -> Capabilities:
     A real card has eight; a rig of one card naming more plays on one simulated card before it is
     decided which real cards its channels are on. Range, resolution and rate stay the card's.
     """
+    return _simulated_capabilities(daq)
+
+
+def _build_simulated_capabilities(daq: DaqConfig) -> Capabilities:
+    """:func:`simulated_capabilities`, computed."""
     card = pci6733_capabilities(daq)
     if daq.several_cards:
         # One simulated card of every card's channels (Dev2/ao3): what play_on_plant drives for the
@@ -45,6 +51,10 @@ def simulated_capabilities(daq: DaqConfig) -> Capabilities:
     highest = max(int(ch.removeprefix("ao")) for ch in daq.channels)
     count = max(len(card.channels), highest + 1)
     return replace(card, channels=tuple(f"ao{i}" for i in range(count)))
+
+
+#: :func:`simulated_capabilities` of each ``[daq]`` table object (a frozen Capabilities: shared by every run).
+_simulated_capabilities = RigMemo(_build_simulated_capabilities)
 
 
 #: Host buffer of a streamed generation in real-time mode, samples per channel.
