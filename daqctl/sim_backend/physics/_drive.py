@@ -188,7 +188,9 @@ class CardDrive:
         hc = np.empty((rows_max, actuators, 2))
         hn = np.empty((rows_max, actuators))
         touches = self._touches
-        rows = kernel.advance(volts, n, *rec.args(), touches, hp, hm, hc, hn)
+        run_end = np.empty(n, dtype=np.int64)
+        kernel.input_runs(volts, n, run_end)
+        rows = kernel.advance(volts, n, run_end, *rec.args(), touches, (hp, hm, hc, hn))
         t = t_start_s + (k0 + he * np.arange(rows)) / rate
         found = min(int(self.integrator[0]["touches"]), self.MAX_TOUCHES)
         touched = touches[:found].copy()

@@ -211,6 +211,57 @@ def converter_lag(chans: Recs, cs: Recs, ck: Rec) -> tuple[float, bool]:
 
 
 @njit(**_INLINE)
+def rest_targets(chans: Recs, cs: Recs) -> float:
+    """At the start of a rest with converters still settling: each output's target, and the drift of those on it.
+
+    The held input does not change through the rest, so neither does a target (:func:`converter_lag`'s,
+    kept in ``cs.target``), nor the drift of an output already on it: only the outputs still moving
+    need a step's work (:func:`rest_lag`).
+    """
+    still = 0.0
+    for c in range(cs.shape[0]):
+        ch = chans[c]
+        target = ch.gain * cs[c].held + ch.offset
+        if target > ch.i_max:
+            target = ch.i_max
+        if target < -ch.i_max:
+            target = -ch.i_max
+        cs[c].target = target
+        if cs[c].current == target:
+            still = max(still, abs(target - cs[c].rest_current))
+    return still
+
+
+@njit(**_INLINE)
+def rest_lag(chans: Recs, cs: Recs, ck: Rec, still: float) -> tuple[float, bool, float]:
+    """:func:`converter_lag` through a rest (targets from :func:`rest_targets`): the same outputs, drift and settling.
+
+    ``still``: the largest drift of the outputs on their targets; returned updated with those that
+    reached theirs this step.
+    """
+    drift = still
+    moved = False
+    ck.settled = 1
+    for c in range(cs.shape[0]):
+        target = cs[c].target
+        cur = cs[c].current
+        if cur == target:
+            continue
+        cur += chans[c].alpha * (target - cur)
+        if abs(target - cur) < SETTLED_A:
+            cur = target
+        else:
+            ck.settled = 0
+        cs[c].current = cur
+        moved = True
+        d = abs(cur - cs[c].rest_current)
+        if cur == target:
+            still = max(still, d)
+        drift = max(drift, d)
+    return drift, moved, still
+
+
+@njit(**_INLINE)
 def coil_currents(mpms: Recs, cs: Recs, ms: Recs) -> None:
     """Each coil's current: its channel's converter output times its wiring sign (0 when unwired)."""
     for i in range(ms.shape[0]):
@@ -1984,17 +2035,14 @@ def record_history(ms: Recs, pst: Recs, row: int, hist_plate: F64, hist_mpm: F64
 
 
 @njit(**_INLINE)
-def history_tick(
-    md: Rec, ck: Rec, ms: Recs, pst: Recs, rows: int, hist_plate: F64, hist_mpm: F64, hist_cur: F64, hist_nb: F64
-) -> int:
-    """One played sample's history: a row every ``hist_every`` samples (while the block's rows last); rows written."""
-    if ck.hist_phase == 0 and rows < hist_plate.shape[0]:
-        record_history(ms, pst, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
-        rows += 1
+def history_tick(md: Rec, ck: Rec, ms: Recs, pst: Recs, hist: tuple[F64, F64, F64, F64]) -> None:
+    """One played sample's history: a row every ``hist_every`` samples (while the block's rows last)."""
+    if ck.hist_phase == 0 and ck.hist_rows < hist[0].shape[0]:
+        record_history(ms, pst, ck.hist_rows, hist[0], hist[1], hist[2], hist[3])
+        ck.hist_rows += 1
     ck.hist_phase += 1
     if ck.hist_phase >= md.hist_every:
         ck.hist_phase = 0
-    return rows
 
 
 @njit(**_INLINE)
@@ -2032,9 +2080,152 @@ def take_sample(md: Rec, volts: F64, k: int, cs: Recs, ck: Rec) -> bool:
 
 
 @njit(**_JIT)
+def input_runs(volts: F64, n_samples: int, run_end: I64) -> None:
+    """``run_end[k]``: the first sample after ``k`` whose input differs from sample ``k``'s on some channel.
+
+    One pass a channel along its row (contiguous, no branch), then one backward over the samples:
+    the kernel then knows how long the input holds without comparing every channel every sample.
+    """
+    for j in range(n_samples):
+        run_end[j] = 0
+    for c in range(volts.shape[0]):
+        for j in range(1, n_samples):
+            run_end[j] |= volts[c, j] != volts[c, j - 1]
+    end = n_samples
+    for j in range(n_samples - 1, -1, -1):
+        changed = run_end[j]
+        run_end[j] = end
+        if changed:
+            end = j
+
+
+@njit(**_INLINE)
+def held_run(volts: F64, k: int, run_end: I64, cs: Recs) -> int:
+    """How many samples from ``k`` repeat the held input on every channel (0 unless sample ``k`` does)."""
+    for c in range(cs.shape[0]):
+        if volts[c, k] != cs[c].held:
+            return 0
+    span: int = run_end[k] - k
+    return span
+
+
+@njit(**_INLINE)
+def history_span(md: Rec, ck: Rec, ms: Recs, pst: Recs, span: int, hist: tuple[F64, F64, F64, F64]) -> None:
+    """:func:`history_tick` for ``span`` samples over which nothing steps, phase by phase."""
+    he = md.hist_every
+    left = span
+    while left > 0:
+        if ck.hist_phase == 0 and ck.hist_rows < hist[0].shape[0]:
+            record_history(ms, pst, ck.hist_rows, hist[0], hist[1], hist[2], hist[3])
+            ck.hist_rows += 1
+        to_wrap = he - ck.hist_phase  # samples until the phase is 0 again, this one included
+        if to_wrap > left:
+            ck.hist_phase += left
+            left = 0
+        else:
+            ck.hist_phase = 0
+            left -= to_wrap
+
+
+@njit(**_INLINE)
+def _substep(
+    md: Rec,
+    chans: Recs,
+    mpms: Recs,
+    table: F64,
+    cs: Recs,
+    ms: Recs,
+    plates: Recs,
+    pst: Recs,
+    mw: Recs,
+    pw: Recs,
+    sp: Recs,
+    members: I64,
+    pairs: Recs,
+    touches: F64,
+    ck: Rec,
+    still: float,
+) -> float:
+    """One integrator substep: the converters, then a step unless at rest with the currents held.
+
+    ``still < 0``: the converters' targets follow the held input (:func:`converter_lag`); else
+    the rest's targets hold and ``still`` is :func:`rest_targets`' drift, returned updated
+    (the coils' currents are then left for the caller to bring up to date: ``ck.stale``).
+    """
+    if still < 0.0:
+        drift, moved = converter_lag(chans, cs, ck)
+        if moved:
+            coil_currents(mpms, cs, ms)
+    else:
+        drift, moved, still = rest_lag(chans, cs, ck, still)
+        if moved:
+            ck.stale = 1
+    if ck.rest == 1 and drift < REST_DRIFT_A:
+        return still  # at rest and the currents barely moved: the step would reproduce the state
+    if ck.stale == 1:
+        coil_currents(mpms, cs, ms)
+        ck.stale = 0
+    ck.rest_steps += ck.rest
+    integrator_step(md, mpms, table, cs, ms, plates, pst, mw, pw, sp, members, pairs, touches, ck)
+    return rest_targets(chans, cs) if still >= 0.0 else still  # a step at rest moves the rest currents
+
+
+@njit(**_INLINE)
+def _rest_window(
+    volts: F64,
+    k: int,
+    span: int,
+    md: Rec,
+    chans: Recs,
+    mpms: Recs,
+    table: F64,
+    cs: Recs,
+    ms: Recs,
+    plates: Recs,
+    pst: Recs,
+    mw: Recs,
+    pw: Recs,
+    sp: Recs,
+    members: I64,
+    pairs: Recs,
+    touches: F64,
+    ck: Rec,
+    hist: tuple[F64, F64, F64, F64],
+) -> int:
+    """Groups of a rest whose converters still settle, while the input repeats the held one: the samples used.
+
+    What :func:`advance` does sample by sample, with the work that cannot change anything left
+    out: the group means are the held input (a group of one or two equal samples averages to it
+    exactly), so only the outputs still moving are stepped (:func:`rest_lag`), and the coils'
+    currents are brought up to date only where they are read (a history row, a step). A step is
+    integrated as soon as an output drifts ``REST_DRIFT_A`` from the rest; the window ends with the
+    group in which everything settles or something wakes.
+    """
+    still = rest_targets(chans, cs)
+    used = 0
+    while used < span and ck.settled == 0 and ck.rest == 1:
+        for _s in range(md.group):
+            if ck.stale == 1 and ck.hist_phase == 0:
+                coil_currents(mpms, cs, ms)
+                ck.stale = 0
+            history_tick(md, ck, ms, pst, hist)
+        used += md.group
+        ck.sample = k + used - 1
+        for _sub in range(md.substeps):
+            still = _substep(
+                md, chans, mpms, table, cs, ms, plates, pst, mw, pw, sp, members, pairs, touches, ck, still
+            )
+    if ck.stale == 1:
+        coil_currents(mpms, cs, ms)
+        ck.stale = 0
+    return used
+
+
+@njit(**_JIT)
 def advance(
     volts: F64,
     n_samples: int,
+    run_end: I64,
     model: Recs,
     chans: Recs,
     mpms: Recs,
@@ -2042,53 +2233,63 @@ def advance(
     cs: Recs,
     ms: Recs,
     plates: Recs,
-    plate_state: Recs,
+    pst: Recs,
     integrator: Recs,
     mw: Recs,
-    plate_work: Recs,
-    support_points: Recs,
+    pw: Recs,
+    sp: Recs,
     members: I64,
     pairs: Recs,
     touches: F64,
-    hist_plate: F64,
-    hist_mpm: F64,
-    hist_cur: F64,
-    hist_nb: F64,
+    hist: tuple[F64, F64, F64, F64],
 ) -> int:
     """Advance the plant over ``n_samples`` played samples (rows of ``volts``: channels); the history rows written.
 
     The records are :mod:`.records`' (constants, state, per-step scratch: ``_drive.KernelRecords``);
-    ``touches`` receives the plates' first touches (:func:`plate_contacts`).
+    ``run_end`` is :func:`input_runs` of the block; ``touches`` receives the plates' first touches
+    (:func:`plate_contacts`); ``hist`` the history rows (plates, MPMs, coil currents, glass normal forces).
     """
     md = model[0]
     ck = integrator[0]
     ck.touches = 0
-    rows = 0
-    for k in range(n_samples):
-        rows = history_tick(md, ck, ms, plate_state, rows, hist_plate, hist_mpm, hist_cur, hist_nb)
-        if not take_sample(md, volts, k, cs, ck):
-            continue
-        ck.sample = k
-        for _sub in range(md.substeps):
-            drift, moved = converter_lag(chans, cs, ck)
-            if moved:
-                coil_currents(mpms, cs, ms)
-            if ck.rest == 1 and drift < REST_DRIFT_A:
-                continue  # at rest and the currents barely moved: the step would reproduce the state
-            integrator_step(
+    ck.hist_rows = 0
+    k = 0
+    while k < n_samples:
+        span = held_run(volts, k, run_end, cs) if ck.rest == 1 and ck.group_count == 0 and md.group <= 2 else 0
+        span -= span % md.group
+        if span > 0 and ck.settled == 1:
+            # At rest with settled converters, whole groups repeating the held input cannot change
+            # anything (take_sample would skip each): they are only counted, a run at a time.
+            history_span(md, ck, ms, pst, span, hist)
+            k += span
+        elif span > 0:
+            k += _rest_window(
+                volts,
+                k,
+                span,
                 md,
+                chans,
                 mpms,
                 table,
                 cs,
                 ms,
                 plates,
-                plate_state,
+                pst,
                 mw,
-                plate_work,
-                support_points,
+                pw,
+                sp,
                 members,
                 pairs,
                 touches,
                 ck,
+                hist,
             )
+        else:
+            history_tick(md, ck, ms, pst, hist)
+            if take_sample(md, volts, k, cs, ck):
+                ck.sample = k
+                for _sub in range(md.substeps):
+                    _substep(md, chans, mpms, table, cs, ms, plates, pst, mw, pw, sp, members, pairs, touches, ck, -1.0)
+            k += 1
+    rows: int = ck.hist_rows
     return rows

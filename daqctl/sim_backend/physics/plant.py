@@ -232,6 +232,7 @@ class ArrayPlant:
             "held_plate_misses": int(c["held_plate_misses"]),
             "pinned_plate_steps": int(c["pinned_plate_steps"]),
             "pinned_plate_misses": int(c["pinned_plate_misses"]),
+            "rest_steps": int(c["rest_steps"]),
         }
 
     @property

@@ -103,6 +103,7 @@ CHANNEL_STATE = np.dtype(
         ("acc", F8),  # sum of the pending group's inputs, V
         ("held", F8),  # the input of the current step: the last group's mean, V
         ("rest_current", F8),  # output when the current rest began, A
+        ("target", F8),  # what the output settles on for the held input (kept through a rest), A
     ],
     align=True,
 )
@@ -164,6 +165,8 @@ INTEGRATOR = np.dtype(
         ("support_valid", I8),  # 0 until the first support solve
         ("sample", I8),  # index of the played sample being integrated, in its block
         ("touches", I8),  # plate contacts written to the block's touch list
+        ("hist_rows", I8),  # history rows written so far in the block
+        ("stale", I8),  # 1: converter outputs moved since the coils' currents were last set from them
         ("steps", I8),  # counters: steps integrated,
         ("support_solves", I8),  # support solves,
         ("sweeps", I8),  # Gauss–Seidel sweeps,
@@ -171,7 +174,8 @@ INTEGRATOR = np.dtype(
         ("held_plate_steps", I8),  # plate-steps solved with the plate held by its quiet MPMs,
         ("held_plate_misses", I8),  # and tries where they could not hold it (then solved whole),
         ("pinned_plate_steps", I8),  # plate-steps solved sliding over its pinned MPMs,
-        ("pinned_plate_misses", I8),  # and tries where they could not stay pinned
+        ("pinned_plate_misses", I8),  # and tries where they could not stay pinned,
+        ("rest_steps", I8),  # steps taken from rest: everything still, only coil currents drifting
     ],
     align=True,
 )
