@@ -1894,7 +1894,7 @@ def _solve_plate_over(
 
 
 @njit(**_JIT)
-def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, mw: Recs, reloaded: bool) -> None:
+def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, mw: Recs, reloaded: bool) -> int:
     """Which MPMs are solved this step, and which stay put as supports that are only checked.
 
     An MPM pinned last step (at rest on its glass and walls) is not solved: quiet (under no plate,
@@ -1904,9 +1904,10 @@ def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, m
     the still plate over it (checked by :func:`quiet_mpms_hold`), of the plate sliding over it
     (``pinned``, checked by :func:`pinned_mpms_hold`), or, under no plate, if it can take its
     own forces (:func:`_mpm_can_take`). Every other MPM is solved. LuGre rigs have no stick
-    state: every MPM is solved.
+    state: every MPM is solved. Returns how many MPMs under no plate are awake (:func:`solve_free_mpms`' work).
     """
     lugre = md.friction_model == MODEL_LUGRE
+    free = 0
     for i in range(ms.shape[0]):
         w = mw[i]
         m = ms[i]
@@ -1918,6 +1919,7 @@ def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, m
         if w.awake:
             m.quiet = 0
             m.pinned = 0
+            free += p < 0
             continue
         if m.quiet == 1 and currents_held(m) and (p < 0 or (still and not reloaded)):
             continue  # quiet: nothing about it changed since it was last prepared
@@ -1933,6 +1935,8 @@ def wake_mpms(md: Rec, mpms: Recs, table: F64, ms: Recs, pls: Recs, pst: Recs, m
         if w.awake:
             m.quiet = 0
             m.pinned = 0
+            free += p < 0
+    return free
 
 
 @njit(**_JIT)
@@ -2005,8 +2009,8 @@ def integrator_step(
     """One step of ``dt`` of the MPMs and the plates (after the converters), in the order of docs/physics.md."""
     ck.steps += 1
     reloaded = refresh_support(md, mpms, ms, pls, pst, mw, pw, sp, members, ck)
-    wake_mpms(md, mpms, table, ms, pls, pst, mw, reloaded)
-    solve_free_mpms(md, mpms, table, ms, pls, pst, mw, ck)
+    if wake_mpms(md, mpms, table, ms, pls, pst, mw, reloaded) > 0:
+        solve_free_mpms(md, mpms, table, ms, pls, pst, mw, ck)
     for p in range(pst.shape[0]):
         solve_plate(md, p, mpms, table, ms, pls, pst, mw, pw, members, ck)
     if pairs.shape[0] > 0:
