@@ -47,10 +47,8 @@ PGS_ITERATIONS_YAW = 64
 #: A converter output this close to its target (A) counts as settled and snaps to it.
 SETTLED_A = 1e-9
 #: At rest, steps are skipped until some converter output has moved this far (A) since the
-#: rest began, and a quiet MPM is brought up to date once its coils' currents have (1 mA: a
-#: force change of ~2 µN, a hundredth of the friction that holds it; it gives the positions
-#: 0.1 mA gave, to the bit, on daa-2x2, conveyor-8 and daa-4x4, in up to 17 % fewer steps).
-REST_DRIFT_A = 1e-3
+#: rest began (0.1 mA: a force change of ~0.2 µN, a thousandth of the friction that holds it).
+REST_DRIFT_A = 1e-4
 #: Gauss–Seidel stops when the impulses changed by less than this over a sweep, N·s.
 PGS_TOL = 1e-11
 #: An impulse strictly inside its disc by this fraction counts as stuck.
