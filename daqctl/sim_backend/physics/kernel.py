@@ -2175,8 +2175,7 @@ def _substep(
 
 
 @njit(**_INLINE)
-def _rest_window(
-    volts: F64,
+def _rest(
     k: int,
     span: int,
     md: Rec,
@@ -2196,15 +2195,20 @@ def _rest_window(
     ck: Rec,
     hist: tuple[F64, F64, F64, F64],
 ) -> int:
-    """Groups of a rest whose converters still settle, while the input repeats the held one: the samples used.
+    """``span`` samples (whole groups) of a rest while the input repeats the held one: the samples used.
 
-    What :func:`advance` does sample by sample, with the work that cannot change anything left
-    out: the group means are the held input (a group of one or two equal samples averages to it
-    exactly), so only the outputs still moving are stepped (:func:`rest_lag`), and the coils'
-    currents are brought up to date only where they are read (a history row, a step). A step is
-    integrated as soon as an output drifts ``REST_DRIFT_A`` from the rest; the window ends with the
-    group in which everything settles or something wakes.
+    With settled converters nothing can change (take_sample would skip each group): the samples are
+    only counted, a run at a time. While the converters settle, what :func:`advance` does sample by
+    sample, with the work that cannot change anything left out: the group means are the held input
+    (a group of one or two equal samples averages to it exactly), so only the outputs still moving
+    are stepped (:func:`rest_lag`), and the coils' currents are brought up to date only where they
+    are read (a history row, a step). A step is integrated as soon as an output drifts
+    ``REST_DRIFT_A`` from the rest; the window ends with the group in which everything settles or
+    something wakes.
     """
+    if ck.settled == 1:
+        history_span(md, ck, ms, pst, span, hist)
+        return span
     still = rest_targets(chans, cs)
     used = 0
     while used < span and ck.settled == 0 and ck.rest == 1:
@@ -2261,39 +2265,16 @@ def advance(
     while k < n_samples:
         span = held_run(volts, k, run_end, cs) if ck.rest == 1 and ck.group_count == 0 and md.group <= 2 else 0
         span -= span % md.group
-        if span > 0 and ck.settled == 1:
-            # At rest with settled converters, whole groups repeating the held input cannot change
-            # anything (take_sample would skip each): they are only counted, a run at a time.
-            history_span(md, ck, ms, pst, span, hist)
-            k += span
-        elif span > 0:
-            k += _rest_window(
-                volts,
-                k,
-                span,
-                md,
-                chans,
-                mpms,
-                table,
-                cs,
-                ms,
-                plates,
-                pst,
-                mw,
-                pw,
-                sp,
-                members,
-                pairs,
-                touches,
-                ck,
-                hist,
+        if span > 0:
+            k += _rest(
+                k, span, md, chans, mpms, table, cs, ms, plates, pst, mw, pw, sp, members, pairs, touches, ck, hist
             )
-        else:
-            history_tick(md, ck, ms, pst, hist)
-            if take_sample(md, volts, k, cs, ck):
-                ck.sample = k
-                for _sub in range(md.substeps):
-                    _substep(md, chans, mpms, table, cs, ms, plates, pst, mw, pw, sp, members, pairs, touches, ck, -1.0)
-            k += 1
+            continue
+        history_tick(md, ck, ms, pst, hist)
+        if take_sample(md, volts, k, cs, ck):
+            ck.sample = k
+            for _sub in range(md.substeps):
+                _substep(md, chans, mpms, table, cs, ms, plates, pst, mw, pw, sp, members, pairs, touches, ck, -1.0)
+        k += 1
     rows: int = ck.hist_rows
     return rows
