@@ -12,7 +12,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from daqctl.drivers.nidaqmx.driver import NidaqmxDriver, max_samples_per_write, padded_channels, session_names
+    from daqctl.drivers.nidaqmx.driver import (
+        NidaqmxDriver,
+        max_samples_per_write,
+        nidaqmx_cards,
+        padded_channels,
+        session_names,
+    )
     from daqctl.drivers.nidaqmx.grpc_link import GrpcLink, GrpcTls
 else:
     from daqctl import names_on_first_use
@@ -22,6 +28,7 @@ else:
         {
             "NidaqmxDriver": "driver",
             "max_samples_per_write": "driver",
+            "nidaqmx_cards": "driver",
             "padded_channels": "driver",
             "session_names": "driver",
             "GrpcLink": "grpc_link",
@@ -34,6 +41,7 @@ __all__ = [
     "GrpcTls",
     "NidaqmxDriver",
     "max_samples_per_write",
+    "nidaqmx_cards",
     "padded_channels",
     "session_names",
 ]

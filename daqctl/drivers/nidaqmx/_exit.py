@@ -14,15 +14,14 @@ import weakref
 from types import FrameType
 from typing import Any, Protocol
 
-from daqctl.rig import DaqConfig
-
 log = logging.getLogger("daqctl.drivers.nidaqmx.driver")  # the driver's records, whoever writes them
 
 
 class Zeroable(Protocol):
     """An open driver, as the exit handlers see it."""
 
-    daq: DaqConfig
+    #: The card's DAQmx device name.
+    device: str
 
     def abort(self) -> None:
         """Abort any generation and write 0 V to every channel."""
@@ -63,7 +62,7 @@ def zero_all_drivers() -> None:
         try:
             driver.abort()
         except Exception:  # at exit there is no one left to tell but the log
-            log.exception("could not zero %s at exit", driver.daq.device)
+            log.exception("could not zero %s at exit", driver.device)
 
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:

@@ -2,7 +2,10 @@
 
 Regeneration off, its buffer sized for a streamed generation, its writes split to what one
 message of the link carries, its wait polled in short slices, and the card's own count of
-samples generated as the only proof that a generation finished (docs/ni-driver.md).
+samples generated as the only proof that a generation finished (docs/ni-driver.md). In a rig
+of several cards the task plays its card's part: a slave's sample clock and start trigger come
+from the master, a master exports both where the rig names RTSI lines (docs/ni-driver.md,
+"Several cards").
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from daqctl.drivers.base import Timing, Volts
+from daqctl.drivers.cards import CardRole
 from daqctl.drivers.nidaqmx._errors import WAIT_NOT_DONE
 from daqctl.drivers.nidaqmx._links import DaqmxLink
 from daqctl.errors import DaqError, DaqTimeout
@@ -51,11 +55,16 @@ class TimedTask:
     Args:
         link: How NI-DAQmx is reached (error translation, message size).
         new_task: Makes a new AO task over the given channels in the owner's main session.
+        role: The card's part in the rig: where a slave's sample clock and start trigger come
+            from, where a master exports its own (default: a card on its own clock, started by software).
     """
 
-    def __init__(self, link: DaqmxLink, new_task: Callable[[tuple[str, ...]], Any]) -> None:
+    def __init__(
+        self, link: DaqmxLink, new_task: Callable[[tuple[str, ...]], Any], role: CardRole | None = None
+    ) -> None:
         self._link = link
         self._new_task = new_task
+        self.role = role
         self.task: Any = None
         #: Channels of the task in buffer order, padding channel included.
         self.channels: tuple[str, ...] = ()
@@ -102,11 +111,17 @@ class TimedTask:
                 self.task = self._new_task(channels)
                 self.channels = channels
             task = self.task
+            role = self.role
             task.timing.cfg_samp_clk_timing(
                 timing.sample_rate_hz,
+                # A slave's samples are clocked by the master's sample clock ("": the card's own).
+                source=(role.sample_clock_source or "") if role is not None else "",
+                active_edge=nidaqmx.constants.Edge.RISING,
                 sample_mode=nidaqmx.constants.AcquisitionType.FINITE,
                 samps_per_chan=timing.samples_per_channel,
             )
+            if role is not None:
+                self._route(task, role, nidaqmx.constants)
             task.out_stream.regen_mode = nidaqmx.constants.RegenerationMode.DONT_ALLOW_REGENERATION
             task.out_stream.output_buf_size = buffer
             self._writer = nidaqmx.stream_writers.AnalogMultiChannelWriter(task.out_stream, auto_start=False)
@@ -121,6 +136,22 @@ class TimedTask:
         self._prestart = 0
         self.abort_requested = False
         return actual_hz
+
+    @staticmethod
+    def _route(task: Any, role: CardRole, constants: Any) -> None:
+        """A slave waits for the master's start edge; a master exports its clock and start to the named lines.
+
+        A slave's task, once started, is armed: it plays nothing until the rising edge of its start
+        trigger, on the master's first sample clock edge, so every card starts on the same sample.
+        """
+        if role.start_trigger_source is not None:
+            task.triggers.start_trigger.cfg_dig_edge_start_trig(
+                role.start_trigger_source, trigger_edge=constants.Edge.RISING
+            )
+        if role.export_sample_clock_to is not None:
+            task.export_signals.export_signal(constants.Signal.SAMPLE_CLOCK, role.export_sample_clock_to)
+        if role.export_start_trigger_to is not None:
+            task.export_signals.export_signal(constants.Signal.START_TRIGGER, role.export_start_trigger_to)
 
     def write(self, block: Volts, rate_hz: float, step: int) -> None:
         """Write ``block`` in pieces of at most ``step`` samples per channel (padding channels at 0 V)."""

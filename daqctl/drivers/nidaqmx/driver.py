@@ -20,6 +20,7 @@ from typing import Any
 
 from daqctl.drivers.base import AnalogOutputBase, Capabilities, GenerationState, Timing, Volts
 from daqctl.drivers.card_state import card_key
+from daqctl.drivers.cards import CardRole, card_roles
 from daqctl.drivers.nidaqmx._exit import register, unregister, zero_all_drivers
 from daqctl.drivers.nidaqmx._links import DaqmxLink, choose_link, max_samples_per_write
 from daqctl.drivers.nidaqmx._timed import WRITE_MARGIN_S, TimedTask, buffer_samples
@@ -34,13 +35,15 @@ from daqctl.rig import DaqConfig
 log = logging.getLogger(__name__)
 
 
-def nidaqmx_capabilities(daq: DaqConfig) -> Capabilities:
-    """Capabilities of the PCI-6733 named by the rig's ``[daq]`` table.
+def nidaqmx_capabilities(daq: DaqConfig, role: CardRole | None = None) -> Capabilities:
+    """Capabilities of the PCI-6733 that plays ``role`` (default: the rig's one card).
 
     Raises:
-        ConfigError: the rig names channels one PCI-6733 does not have (this driver drives one card).
+        ConfigError: the card is asked for channels one PCI-6733 does not have, or the rig has
+            several cards and no role says which this is (this driver drives one card).
     """
-    require_one_card(daq, where=f"the NI-DAQmx driver ({daq.device})")
+    device = role.device if role is not None else daq.device
+    require_one_card(daq, where=f"the NI-DAQmx driver ({device})", role=role)
     return pci6733_capabilities(daq)
 
 
@@ -60,8 +63,16 @@ class NidaqmxDriver(AnalogOutputBase):
     The link is chosen once, here (:func:`~daqctl.drivers.nidaqmx._links.choose_link`); who
     may touch the card is :class:`~daqctl.drivers.nidaqmx.ownership.NidaqmxOwnership`'s.
 
+    In a rig of several cards each card has its own driver, given its ``role``: a slave's task
+    takes its sample clock and start trigger from the master's terminals (or the RTSI lines the
+    master exports them to) and waits, armed, for the master's start; the master exports its
+    clock and trigger where the rig names lines. Who starts whom first is the card set's
+    (:func:`nidaqmx_cards` builds the drivers, master first; docs/ni-driver.md, "Several cards").
+
     Args:
         daq: The rig's ``[daq]`` table (device name, model, channels, range).
+        role: This card's part in the rig (:func:`~daqctl.drivers.cards.card_roles`); default the
+            rig's one card (a rig of several cards without a role is refused).
         grpc_address: ``"host:port"`` of an NI gRPC Device Server (a plain link); ``None`` for the
             local C library, unless ``link`` is given.
         link: The gRPC link in full (TLS, deadlines); overrides ``grpc_address``.
@@ -78,6 +89,7 @@ class NidaqmxDriver(AnalogOutputBase):
         self,
         daq: DaqConfig,
         *,
+        role: CardRole | None = None,
         grpc_address: str | None = None,
         link: GrpcLink | None = None,
         program: str = "daqctl",
@@ -88,13 +100,17 @@ class NidaqmxDriver(AnalogOutputBase):
         connect_timeout_s: float = 5.0,
         exit_handlers: bool = True,
     ) -> None:
-        super().__init__(nidaqmx_capabilities(daq))
+        super().__init__(nidaqmx_capabilities(daq, role))
         self.daq = daq
+        #: This card's part: its device, its channels, where its clock and start trigger come from.
+        self.role: CardRole = role if role is not None else card_roles(daq)[0]
+        #: The card's DAQmx device name.
+        self.device: str = self.role.device
         if link is None and grpc_address is not None:
             link = GrpcLink(grpc_address, connect_timeout_s=connect_timeout_s)
         self.link = link
         self.grpc_address = link.address if link is not None else None
-        self._daqmx_link: DaqmxLink = choose_link(daq.device, link)
+        self._daqmx_link: DaqmxLink = choose_link(self.device, link)
         self.program = program
         self.rig_name = rig_name
         self.take_over = take_over
@@ -104,7 +120,7 @@ class NidaqmxDriver(AnalogOutputBase):
         #: Who this driver is on the card while it is open.
         self.owner: Owner | None = None
         self._ownership = NidaqmxOwnership(
-            daq.device,
+            self.device,
             self.device_key,
             self._caps,
             program=program,
@@ -115,7 +131,7 @@ class NidaqmxDriver(AnalogOutputBase):
         )
         self._device_lock: DeviceLock | None = None
         self._nidaqmx: Any = None
-        self._timed = TimedTask(self._daqmx_link, self._new_main_task)
+        self._timed = TimedTask(self._daqmx_link, self._new_main_task, self.role)
         self._zero: ZeroOutput | None = None
         self._clock_origin = time.monotonic()
         self._clock_offset_s = 0.0
@@ -145,7 +161,7 @@ class NidaqmxDriver(AnalogOutputBase):
         The local library and a device server on this machine reach one card: one key
         (:func:`~daqctl.drivers.card_state.card_key`).
         """
-        return card_key(self.daq.device, self.grpc_address)
+        return card_key(self.device, self.grpc_address)
 
     @property
     def max_samples_per_write(self) -> int:
@@ -171,7 +187,7 @@ class NidaqmxDriver(AnalogOutputBase):
         """A new AO task over ``channels`` in a new session ``name`` (never someone else's)."""
         task = self._daqmx_link.new_session(name)
         try:
-            physical = ", ".join(f"{self.daq.device}/{c}" for c in channels)
+            physical = ", ".join(f"{self.device}/{c}" for c in channels)
             task.ao_channels.add_ao_voltage_chan(physical, min_val=self._caps.min_v, max_val=self._caps.max_v)
         except Exception:
             with contextlib.suppress(Exception):
@@ -181,7 +197,7 @@ class NidaqmxDriver(AnalogOutputBase):
 
     def _new_main_task(self, channels: tuple[str, ...]) -> Any:
         assert self.owner is not None
-        return self._new_task(session_names(self.daq.device, self.owner.id)[0], channels)
+        return self._new_task(session_names(self.device, self.owner.id)[0], channels)
 
     def owns_card(self) -> bool:
         """Whether the server still grants this driver the card's reservation (``True`` locally)."""
@@ -230,19 +246,19 @@ class NidaqmxDriver(AnalogOutputBase):
         link = self._daqmx_link
         link.connect()
         with self._daqmx("reading the product type"):
-            product = self._nidaqmx.system.Device(self.daq.device, grpc_options=link.options("")).product_type
+            product = self._nidaqmx.system.Device(self.device, grpc_options=link.options("")).product_type
         if product != self.daq.model:
             raise DaqError(
-                f"{self.daq.device} is a {product}, but the rig declares a {self.daq.model}; nothing was written",
+                f"{self.device} is a {product}, but the rig declares a {self.daq.model}; nothing was written",
                 code="daq.device_mismatch",
             )
         link.claim(self._ownership, owner, lock, self._open_zero_task)
         with self._daqmx("creating the AO task"):
-            self._timed.create(padded_channels(tuple(self.daq.channels), self._caps.channels))
+            self._timed.create(padded_channels(self.role.channels, self._caps.channels))
 
     def _open_zero_task(self) -> ZeroOutput:
         assert self.owner is not None
-        task = self._new_task(session_names(self.daq.device, self.owner.id)[1], self._caps.channels)
+        task = self._new_task(session_names(self.device, self.owner.id)[1], self._caps.channels)
         self._zero = ZeroOutput(task, self._nidaqmx, len(self._caps.channels))
         return self._zero
 
@@ -276,7 +292,7 @@ class NidaqmxDriver(AnalogOutputBase):
         if not self._daqmx_link.give_back(self._ownership, self.owner, link_ok):
             left_behind = True
         if left_behind:
-            log.warning("left sessions of %s on %s: the next owner reclaims them", self.daq.device, self.grpc_address)
+            log.warning("left sessions of %s on %s: the next owner reclaims them", self.device, self.grpc_address)
         self._daqmx_link.close()
         if self._device_lock is not None:
             self._device_lock.release(forget=forget and not left_behind)
@@ -310,17 +326,50 @@ class NidaqmxDriver(AnalogOutputBase):
 
     def _write_zeros(self) -> None:
         if self._nidaqmx is None or self.owner is None:
-            raise DaqError(f"{self.daq.device} is not open: nothing was written", code="daq.state")
+            raise DaqError(f"{self.device} is not open: nothing was written", code="daq.state")
         with self._daqmx("writing 0 V"), self._daqmx_link.short_calls():
             # Reopened, if need be, through the same link: a closed one refuses.
             zero = self._zero if self._zero is not None else self._open_zero_task()
             zero.write_over(self._timed.task, WRITE_MARGIN_S)  # releases the main task's channels if it holds them
 
 
+def nidaqmx_cards(
+    daq: DaqConfig,
+    *,
+    grpc_address: str | None = None,
+    link: GrpcLink | None = None,
+    connect_timeout_s: float = 5.0,
+    **options: Any,
+) -> dict[str, NidaqmxDriver]:
+    """One driver per card of the rig, each playing its part, master first (by device name).
+
+    Every card is judged before any driver is made, so a card naming a channel it lacks refuses
+    the whole set before any link is opened or lock taken. The drivers share one gRPC link
+    description (each opens its own channel to the server, as NI's server has every device).
+
+    Args:
+        daq: The rig's ``[daq]`` table (one card, or ``[[daq.cards]]``).
+        grpc_address: ``host:port`` of the NI gRPC Device Server of every card; ``None``: the local library.
+        link: The gRPC link in full (TLS, deadlines); overrides ``grpc_address``.
+        connect_timeout_s: How long to wait for the server when opening (with ``grpc_address``).
+        **options: The other :class:`NidaqmxDriver` arguments (``program``, ``rig_name``, ``take_over``, ...).
+
+    Raises:
+        ConfigError: a card is asked for channels one PCI-6733 does not have.
+    """
+    roles = card_roles(daq)
+    for role in roles:
+        require_one_card(daq, where=f"the NI-DAQmx driver ({role.device})", role=role)
+    if link is None and grpc_address is not None:
+        link = GrpcLink(grpc_address, connect_timeout_s=connect_timeout_s)
+    return {role.device: NidaqmxDriver(daq, role=role, link=link, **options) for role in roles}
+
+
 __all__ = [
     "NidaqmxDriver",
     "max_samples_per_write",
     "nidaqmx_capabilities",
+    "nidaqmx_cards",
     "padded_channels",
     "record_session",
     "reservation_id",

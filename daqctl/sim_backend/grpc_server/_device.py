@@ -1,4 +1,7 @@
-"""The one device the simulated server has, as NI-DAQmx describes it: name, product type, attributes.
+"""The devices the simulated server has, as NI-DAQmx describes them: name, product type, attributes.
+
+One server answers for every card of the rig, as NI's device server answers for every device of
+its PC; each device is a card of its own (:class:`SimDevices`).
 
 What ``daqctl doctor`` and the driver's open read (driver version, device names, product
 type, AO channels, maximum rate); an attribute the simulator does not answer is an error,
@@ -6,6 +9,8 @@ never a made-up value.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 from nidaqmx.error_codes import DAQmxErrors
 
@@ -67,7 +72,7 @@ class SimDevice:
         return values[attr]
 
     def system_string(self, attr: int) -> str:
-        """Device names."""
+        """Device names (this one alone; :class:`SimDevices` answers for the server)."""
         if attr != ATTR_SYS_DEV_NAMES:
             raise unsimulated("system", attr)
         return self.name
@@ -101,3 +106,43 @@ class SimDevice:
         if attr != ATTR_DEV_AO_MAX_RATE:
             raise unsimulated("device", attr)
         return self.card.capabilities.max_rate_hz
+
+
+class SimDevices:
+    """Every device of the server, by name (the first is the rig's master card).
+
+    Args:
+        devices: The devices, master first.
+    """
+
+    def __init__(self, devices: list[SimDevice]) -> None:
+        if not devices:
+            raise ValueError("a server has at least one device")
+        self._by_name = {d.name: d for d in devices}
+        self.first = devices[0]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The device names, master first."""
+        return tuple(self._by_name)
+
+    def __iter__(self) -> Iterator[SimDevice]:
+        return iter(self._by_name.values())
+
+    def get(self, name: str) -> SimDevice:
+        """The device ``name``: -200220 when the server has none of that name (and the fault injector's lost device)."""
+        device = self._by_name.get(name)
+        if device is None:
+            raise NiError(DAQmxErrors.INVALID_DEVICE_ID.value, f"Device identifier is invalid: {name!r}")
+        device.faults.check_device()
+        return device
+
+    def system_uint32(self, attr: int) -> int:
+        """Driver version parts."""
+        return self.first.system_uint32(attr)
+
+    def system_string(self, attr: int) -> str:
+        """Device names, as DAQmx lists them: ``Dev1, Dev2``."""
+        if attr != ATTR_SYS_DEV_NAMES:
+            raise unsimulated("system", attr)
+        return ", ".join(self._by_name)

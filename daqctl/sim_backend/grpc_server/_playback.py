@@ -2,18 +2,22 @@
 
 As the PCI-6733 and DAQmx do: an even total of samples per write, a buffer that takes no
 more than it holds before start, a started task that reserves its channels (-50103 for
-anyone else) until it is stopped, aborted or cleared, and regeneration when it is allowed.
+anyone else) until it is stopped, aborted or cleared, and regeneration when it is allowed. A
+task with a start trigger is armed when started and plays from the master's start edge, on the
+clock its source names (:mod:`._routes`).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
 from nidaqmx.error_codes import DAQmxErrors
 
 from daqctl.drivers.base import Volts
-from daqctl.sim_backend.grpc_server._device import SimDevice
+from daqctl.sim_backend.grpc_server._device import SimDevice, SimDevices
+from daqctl.sim_backend.grpc_server._routes import Routes, Signal, Source
 from daqctl.sim_backend.grpc_server.errors import NiError
 from daqctl.sim_backend.grpc_server.generation import Generation
 from daqctl.sim_backend.grpc_server.model import SessionRepository, SimTask
@@ -37,13 +41,19 @@ class Playback:
     """What the device does with the samples written to its tasks.
 
     Args:
-        device: The simulated device (its card, its faults, its product type).
+        devices: The simulated devices (their cards, faults, product type).
         sessions: The session repository (who holds which channels).
+        routes: The trigger lines between the cards (default: one cable joining every device).
     """
 
-    def __init__(self, device: SimDevice, sessions: SessionRepository) -> None:
-        self.device = device
+    def __init__(self, devices: SimDevices, sessions: SessionRepository, routes: Routes | None = None) -> None:
+        self.devices = devices
         self.sessions = sessions
+        self.routes = routes if routes is not None else Routes(devices.names)
+
+    def device_of(self, task: SimTask) -> SimDevice:
+        """The device of ``task``'s channels (the first before it has any)."""
+        return self.devices.get(task.device) if task.device is not None else self.devices.first
 
     def write(
         self, task: SimTask, block: Volts, *, auto_start: bool, timeout_s: float, is_active: Callable[[], bool]
@@ -52,9 +62,10 @@ class Playback:
         if not task.timed:
             self._write_on_demand(task, block)
             return
-        self.device.faults.check_device()
+        device = self.device_of(task)
+        device.faults.check_device()
         nchan, n = block.shape
-        product = self.device.product_type
+        product = device.product_type
         if (nchan * n) % 2 and product == "PCI-6733":
             raise NiError(
                 DAQmxErrors.ODD_TOTAL_NUM_SAMPS_TO_WRITE.value,
@@ -84,9 +95,10 @@ class Playback:
         task.pending_samples += n
 
     def _write_on_demand(self, task: SimTask, block: Volts) -> None:
-        self.device.faults.before_on_demand_write()
+        device = self.device_of(task)
+        device.faults.before_on_demand_write()
         self.sessions.check_channels_free(task, task.channels)
-        self.device.card.write_on_demand(task.channels, block[:, -1])
+        device.card.write_on_demand(task.channels, block[:, -1])
 
     def start(self, task: SimTask) -> None:
         """Start the generation on the card's clock (an on-demand task: nothing to start)."""
@@ -96,7 +108,14 @@ class Playback:
             raise NiError(DAQmxErrors.CAN_NOT_PERFORM_OP_WHILE_TASK_RUNNING.value)
         if task.pending_samples == 0:
             raise NiError(DAQmxErrors.OUTPUT_BUFFER_EMPTY.value)
-        self.device.faults.check_device()
+        device = self.device_of(task)
+        device.faults.check_device()
+        # DAQmx routes on commit, before the channels are reserved: a bad route leaves the task idle.
+        routes = self.routes
+        clock = routes.source(device.name, task.clock_source) if task.clock_source else None
+        trigger = routes.source(device.name, task.start_trigger) if task.start_trigger else None
+        for terminal in task.exports.values():
+            routes.check_export(device.name, terminal)
         self.sessions.check_channels_free(task, task.channels)
         blocks = list(task.pending)
         total = task.samps_per_chan
@@ -107,8 +126,8 @@ class Playback:
             tiled = np.concatenate(blocks, axis=1)
             blocks = [np.tile(tiled, -(-total // task.pending_samples))[:, :total]]
         gen = Generation(
-            self.device.card,
-            self.device.faults,
+            device.card,
+            device.faults,
             name=task.name,
             channels=tuple(task.channels),
             rate_hz=task.rate_hz,
@@ -120,7 +139,40 @@ class Playback:
         task.pending_samples = 0
         task.generation = gen
         task.released = False
-        gen.start()
+        device.card.arm_generation()
+        self._begin(task, device, gen, clock, trigger)
+
+    def _running_master(self, signal: Signal | None) -> SimTask | None:
+        """The task playing on its own clock on ``signal``'s device, if one plays (not armed) now."""
+        if signal is None:
+            return None
+        for t in self.sessions.tasks():
+            if t.device == signal.device and not t.clock_source and t.state() == "running":
+                return t
+        return None
+
+    def _begin(
+        self, task: SimTask, device: SimDevice, gen: Generation, clock: Source | None, trigger: Source | None
+    ) -> None:
+        """Play now (software start), or arm on the start trigger; a master's start is every armed slave's edge."""
+        routes = self.routes
+        own = Signal(device.name, "SampleClock")
+        if trigger is None and clock is not None:
+            # No trigger: the first edge of its clock starts it, now if that clock runs, else at its start.
+            master = self._running_master(routes.clock_signal(clock, own))
+            if master is None:
+                routes.arm(task.name, gen, clock, clock)
+            else:
+                gen.start(device.card.clock_s(), time.monotonic(), master.rate_hz)
+            return
+        if trigger is not None:
+            routes.arm(task.name, gen, trigger, clock)
+            return
+        # Started by software: its start edge is now, and so is every armed slave's.
+        t0_s, wall0 = device.card.clock_s(), time.monotonic()
+        routes.drive(task.name, device.name, dict(task.exports), gen)  # type: ignore[arg-type]  # keys are Kind
+        routes.start_edge(Signal(device.name, "StartTrigger"), t0_s, wall0, task.rate_hz)
+        gen.start(t0_s, wall0)
 
     @staticmethod
     def wait(task: SimTask, timeout_s: float, is_active: Callable[[], bool]) -> None:

@@ -1,8 +1,10 @@
 """How a simulated task is set up and read back: its channels, its timing, its attributes.
 
-DAQmx's rules as the PCI-6733 has them: AO channels of this device only, a range inside
+DAQmx's rules as the PCI-6733 has them: AO channels of one device a task, a range inside
 the card's, a finite generation on the onboard clock at a rate coerced to what the 20 MHz
-timebase divides down to; nothing changes on a running task.
+timebase divides down to (or on another card's clock, named by its terminal), a digital edge
+start trigger, exported signals; nothing changes on a running task. Routes are checked when the
+task starts (:mod:`._routes`), as DAQmx checks them when it commits.
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ from nidaqmx.error_codes import DAQmxErrors
 from nidaqmx.utils import unflatten_channel_string
 
 from daqctl.rig import coerced_rate_hz
-from daqctl.sim_backend.grpc_server._device import SimDevice, unsimulated
+from daqctl.sim_backend.grpc_server._device import SimDevice, SimDevices, unsimulated
+from daqctl.sim_backend.grpc_server._routes import EDGE_RISING, signal_kind
 from daqctl.sim_backend.grpc_server.errors import NiError
 from daqctl.sim_backend.grpc_server.model import MODE_FINITE, SimTask
 
@@ -43,37 +46,50 @@ class TaskSetup:
     """Channels, timing and attributes of the simulated device's tasks.
 
     Args:
-        device: The device the tasks' channels are on.
+        devices: The devices the tasks' channels are on.
     """
 
-    def __init__(self, device: SimDevice) -> None:
-        self.device = device
+    def __init__(self, devices: SimDevices) -> None:
+        self.devices = devices
+
+    def device_of(self, task: SimTask) -> SimDevice:
+        """The device of ``task``'s channels (the first device's rules before it has any)."""
+        return self.devices.get(task.device) if task.device is not None else self.devices.first
 
     # ---- channels ------------------------------------------------------------------------
 
     def add_ao_channels(self, task: SimTask, physical_channel: str, min_v: float, max_v: float) -> None:
         """Add AO channels (``Dev1/ao0:3``, comma lists) with a range inside the card's."""
-        caps = self.device.card.capabilities
         _idle(task)
-        if min_v < caps.min_v or max_v > caps.max_v or min_v >= max_v:
-            raise NiError(
-                DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
-                f"AO range [{min_v}, {max_v}] V is not supported by the {self.device.product_type} "
-                f"([{caps.min_v}, {caps.max_v}] V)",
-            )
         added: list[str] = []
+        owner = task.device
         for phys in unflatten_channel_string(physical_channel):
             dev, _, chan = phys.strip().partition("/")
-            self.device.check(dev)
-            if chan not in self.device.card.channels:
+            device = self.devices.get(dev)
+            caps = device.card.capabilities
+            if min_v < caps.min_v or max_v > caps.max_v or min_v >= max_v:
+                raise NiError(
+                    DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
+                    f"AO range [{min_v}, {max_v}] V is not supported by the {device.product_type} "
+                    f"([{caps.min_v}, {caps.max_v}] V)",
+                )
+            if owner is not None and dev != owner:
+                raise NiError(
+                    DAQmxErrors.MULTI_DEVS_IN_TASK.value,
+                    f"Task cannot contain channels of more than one {device.product_type}: {owner} and {dev} "
+                    "(one task per card, synchronised by their clock and start trigger)",
+                )
+            owner = dev
+            if chan not in device.card.channels:
                 raise NiError(
                     DAQmxErrors.PHYSICAL_CHAN_DOES_NOT_EXIST.value,
-                    f"Physical channel {phys!r} does not exist on {self.device.name}",
+                    f"Physical channel {phys!r} does not exist on {device.name}",
                 )
             if chan in task.channels or chan in added:
                 raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, f"{phys} is already in the task")
             added.append(chan)
         task.channels.extend(added)
+        task.device = owner
 
     @staticmethod
     def channel_of(task: SimTask, name: str) -> str:
@@ -104,10 +120,23 @@ class TaskSetup:
 
     # ---- timing --------------------------------------------------------------------------
 
-    def configure_timing(self, task: SimTask, rate_hz: float, sample_mode: int, samps_per_chan: int) -> None:
-        """Hardware-timed finite generation on the onboard sample clock."""
+    def configure_timing(
+        self,
+        task: SimTask,
+        rate_hz: float,
+        sample_mode: int,
+        samps_per_chan: int,
+        source: str = "",
+        active_edge: int = EDGE_RISING,
+    ) -> None:
+        """Hardware-timed finite generation on the onboard sample clock, or on the clock at ``source``.
+
+        ``source`` is checked when the task starts (DAQmx routes on commit). On another card's clock
+        the rate is what the task is told to expect (nothing to coerce: no divider of its own).
+        """
         _idle(task)
-        max_rate = self.device.card.capabilities.max_rate_hz
+        device = self.device_of(task)
+        max_rate = device.card.capabilities.max_rate_hz
         if not 0 < rate_hz <= max_rate:
             raise NiError(
                 DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value,
@@ -120,22 +149,38 @@ class TaskSetup:
             )
         if samps_per_chan < 2:
             raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, "samps_per_chan must be at least 2")
+        if source and active_edge != EDGE_RISING:
+            raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, "only a rising clock edge is simulated")
         task.timed = True
+        task.clock_source = source.strip()
         # DAQmx coerces a rate the 20 MHz timebase cannot divide down to ("Clock Frequency
         # Coercion"); the coerced rate is what SampClkRate reads back and what the card plays.
-        task.rate_hz = coerced_rate_hz(float(rate_hz), self.device.card.capabilities.timebase_hz)
+        timebase = device.card.capabilities.timebase_hz
+        task.rate_hz = float(rate_hz) if task.clock_source else coerced_rate_hz(float(rate_hz), timebase)
         task.samps_per_chan = int(samps_per_chan)
         task.pending = []
         task.pending_samples = 0
         task.generation = None
         task.stopped_count = 0
 
+    def set_start_trigger(self, task: SimTask, source: str, edge: int) -> None:
+        """A digital edge start trigger from ``source`` (checked when the task starts)."""
+        _idle(task)
+        if edge != EDGE_RISING:
+            raise NiError(DAQmxErrors.INVALID_ATTRIBUTE_VALUE.value, "only a rising trigger edge is simulated")
+        task.start_trigger = source.strip()
+
+    def export_signal(self, task: SimTask, signal_id: int, terminal: str) -> None:
+        """Export the task's AO sample clock or start trigger to ``terminal`` (checked when the task starts)."""
+        _idle(task)
+        task.exports[signal_kind(signal_id)] = terminal.strip()
+
     def timing(self, task: SimTask, attr: int) -> float:
         """Sample clock rate and its maximum."""
         if attr == ATTR_TIMING_SAMP_CLK_RATE:
             return task.rate_hz
         if attr == ATTR_TIMING_SAMP_CLK_MAX_RATE:
-            return self.device.card.capabilities.max_rate_hz
+            return self.device_of(task).card.capabilities.max_rate_hz
         raise unsimulated("timing", attr)
 
     # ---- the task, its writes and its buffer -------------------------------------------------
@@ -145,7 +190,7 @@ class TaskSetup:
         if attr == ATTR_TASK_NAME:
             return task.name
         if attr == ATTR_TASK_CHANNELS:
-            return self.device.physical(task.channels)
+            return self.device_of(task).physical(task.channels)
         raise unsimulated("task", attr)
 
     def task_uint32(self, task: SimTask, attr: int) -> int:

@@ -20,6 +20,44 @@ from daqctl.sim_backend.simdaq import PlayedBlock
 Listener = Callable[[float, float, tuple[str, ...], Volts], None]
 
 
+class SimClock:
+    """Device time, shared by every card of one server: virtual (advanced by what plays) or scaled wall time.
+
+    One clock for every device, so that "the same sample index" means one instant for every card: a
+    card started by software before the master plays first and ends later on it, as it would on the
+    rig (one card's samples do not happen in a time of their own).
+
+    Args:
+        speed: ``math.inf`` for virtual time; any positive value plays that many device seconds per wall second.
+    """
+
+    def __init__(self, speed: float = math.inf) -> None:
+        if not speed > 0:
+            raise ValueError("speed must be positive")
+        self.speed = speed
+        self._virtual_s = 0.0
+        self._wall_origin = time.monotonic()
+        self._lock = threading.Lock()
+
+    @property
+    def realtime(self) -> bool:
+        """Whether generations play at wall-clock pace (scaled by ``speed``)."""
+        return math.isfinite(self.speed)
+
+    def now_s(self) -> float:
+        """The clock: virtual time, or scaled wall time in real-time mode."""
+        with self._lock:
+            if self.realtime:
+                return self._virtual_s + (time.monotonic() - self._wall_origin) * self.speed
+            return self._virtual_s
+
+    def advance_to(self, t_s: float) -> None:
+        """Virtual time: a card played until ``t_s`` (the clock never goes back)."""
+        with self._lock:
+            if not self.realtime:
+                self._virtual_s = max(self._virtual_s, t_s)
+
+
 class SimCard:
     """Eight analog outputs that hold their last value, on a sample clock.
 
@@ -29,6 +67,8 @@ class SimCard:
             that many device seconds per wall second.
         record: Keep every played block (tests). Bounded by ``max_record_samples``.
         max_record_samples: Beyond this many recorded samples per channel the oldest blocks go.
+        clock: The device time this card shares with the server's other cards (default its own, at ``speed``).
+        name: The card's DAQmx device name (what the probe reports it as).
     """
 
     def __init__(
@@ -38,12 +78,14 @@ class SimCard:
         speed: float = math.inf,
         record: bool = True,
         max_record_samples: int = 2_000_000,
+        clock: SimClock | None = None,
+        name: str = "Dev1",
     ) -> None:
-        if not speed > 0:
-            raise ValueError("speed must be positive")
+        self.clock = clock if clock is not None else SimClock(speed)
         self.capabilities = capabilities
         self.channels = capabilities.channels
-        self.speed = speed
+        self.speed = self.clock.speed
+        self.name = name
         self.record = record
         self.max_record_samples = max_record_samples
         self.recording: list[PlayedBlock] = []
@@ -57,21 +99,18 @@ class SimCard:
         #: from, the card's own record rather than a client's polling. The last 4096 are kept.
         self.zero_changes: collections.deque[tuple[float, bool]] = collections.deque(maxlen=4096)
         self._at_zero = True
-        self._virtual_s = 0.0
-        self._wall_origin = time.monotonic()
         self._generation_start_s: float | None = None
+        self._start_sample: int | None = None
         self._lock = threading.Lock()
 
     @property
     def realtime(self) -> bool:
         """Whether generations play at wall-clock pace (scaled by ``speed``)."""
-        return math.isfinite(self.speed)
+        return self.clock.realtime
 
     def clock_s(self) -> float:
-        """The card's clock: virtual time, or scaled wall time in real-time mode."""
-        if self.realtime:
-            return self._virtual_s + (time.monotonic() - self._wall_origin) * self.speed
-        return self._virtual_s
+        """The card's clock (the server's, shared by its cards): virtual time, or scaled wall time."""
+        return self.clock.now_s()
 
     def add_listener(self, listener: Listener) -> None:
         """Call ``listener`` with every block the card plays (the physics hooks in here)."""
@@ -82,10 +121,27 @@ class SimCard:
         """Clock time of the first sample of the last generation started (``None`` before any)."""
         return self._generation_start_s
 
-    def begin_generation(self) -> float:
-        """A generation starts now: remember when (the plant service reports it); returns the time."""
-        t0 = self.clock_s()
+    @property
+    def start_sample(self) -> int | None:
+        """The sample index, on the sample clock it played at, of the first sample of the last generation.
+
+        Counted from the server's time 0 (``round(t0 × rate)``): cards started on one start edge of
+        one clock have the same index; a card started on its own, another (``None`` before any).
+        """
+        return self._start_sample
+
+    def arm_generation(self) -> None:
+        """A generation was started and waits for its first sample: no start sample until it plays one."""
+        self._start_sample = None
+
+    def begin_generation(self, t0_s: float | None = None, rate_hz: float | None = None) -> float:
+        """A generation starts at ``t0_s`` (default now): remember when (the plant service reports it).
+
+        ``rate_hz``: its sample clock, for :attr:`start_sample`. Returns the start time.
+        """
+        t0 = self.clock_s() if t0_s is None else t0_s
         self._generation_start_s = t0
+        self._start_sample = round(t0 * rate_hz) if rate_hz else None
         return t0
 
     def play(self, t_start_s: float, sample_rate_hz: float, channels: tuple[str, ...], block: Volts) -> None:
@@ -97,8 +153,7 @@ class SimCard:
         with self._lock:
             self._levels[rows] = block[:, -1]
             self._note_zero()
-            if not self.realtime:
-                self._virtual_s = max(self._virtual_s, t_start_s + n / sample_rate_hz)
+            self.clock.advance_to(t_start_s + n / sample_rate_hz)
             if self.record:
                 self.recording.append(PlayedBlock(t_start_s, sample_rate_hz, channels, block))
                 self._recorded += n

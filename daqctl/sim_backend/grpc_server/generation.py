@@ -2,7 +2,8 @@
 
 Once started the card plays on its own, client or not; its last sample, an underflow, an abort or stop, or an
 injected fault ends it, and the card holds the last sample played. Nothing here writes 0 V.
-How: docs/internals/drivers.md."""
+A generation waiting for a start trigger is armed: running for DAQmx (not done, its channels held),
+playing nothing until the edge comes, if ever. How: docs/internals/drivers.md."""
 
 from __future__ import annotations
 
@@ -71,15 +72,36 @@ class Generation:
         self._cond = threading.Condition()
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"sim-card-{name}", daemon=True)
+        self._t0_s: float | None = None
+        self._wall0: float | None = None
+        self._began = False
 
     @property
     def running(self) -> bool:
         """Whether the card is still generating (a stalled clock counts as running)."""
         return not self._done.is_set()
 
-    def start(self) -> None:
-        """Start the sample clock."""
+    @property
+    def armed(self) -> bool:
+        """Started by its task but still waiting for its start edge (nothing played)."""
+        return not self._began and not self._done.is_set()
+
+    def start(self, t0_s: float | None = None, wall0: float | None = None, rate_hz: float | None = None) -> bool:
+        """Start playing: its first sample at ``t0_s`` of the card's clock (default now), at ``rate_hz``.
+
+        A generation started by a start edge is given the master's start time and wall time
+        (``wall0``), and the master's sample clock rate when it is clocked by the master. Returns
+        whether it started (an aborted or already started one does not).
+        """
+        with self._cond:
+            if self._began or self.aborted or self._done.is_set():
+                return False
+            self._began = True
+            self._t0_s, self._wall0 = t0_s, wall0
+            if rate_hz is not None:
+                self.rate_hz = rate_hz
         self._thread.start()
+        return True
 
     def space(self) -> int:
         """Free room in the output buffer, samples per channel."""
@@ -136,6 +158,8 @@ class Generation:
             if self._done.is_set():
                 return
             self.aborted = True
+            if not self._began:  # armed, never triggered: nothing plays, it is over
+                self._done.set()
             self._cond.notify_all()
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
@@ -144,8 +168,8 @@ class Generation:
 
     def _run(self) -> None:
         card = self.card
-        t0 = card.begin_generation()
-        wall0 = time.monotonic()
+        t0 = card.begin_generation(self._t0_s, self.rate_hz)
+        wall0 = time.monotonic() if self._wall0 is None else self._wall0
         slack = max(1, int(UNDERFLOW_SLACK_S * self.rate_hz))
         try:
             while True:

@@ -25,6 +25,8 @@ class SimTask:
     """One DAQmx task (one named session): channels, timing, the buffer written before start."""
 
     name: str
+    #: The device its channels are on (a PCI-6733 task holds one card's channels); ``None`` before any.
+    device: str | None = None
     channels: list[str] = field(default_factory=list)
     #: Per-channel ``DAQmx_ChanDescr`` (daqctl keeps its owner record there).
     descriptions: dict[str, str] = field(default_factory=dict)
@@ -41,6 +43,12 @@ class SimTask:
     stopped_count: int = 0
     #: An abort gave the channels back (the generation, its count and its state stay).
     released: bool = False
+    #: The sample clock's source terminal (``CfgSampClkTiming``'s ``source``); ``""``: the card's own.
+    clock_source: str = ""
+    #: The digital edge start trigger's source terminal; ``None``: started by software.
+    start_trigger: str | None = None
+    #: Signals the task exports while it runs: ``SampleClock``/``StartTrigger`` → terminal.
+    exports: dict[str, str] = field(default_factory=dict)
 
     @property
     def running(self) -> bool:
@@ -58,10 +66,12 @@ class SimTask:
         return self.buf_size if self.buf_size is not None else self.samps_per_chan
 
     def state(self) -> str:
-        """``idle``, ``running``, ``done``, ``aborted`` or ``failed`` (what the probe reports)."""
+        """``idle``, ``armed`` (waiting for its start edge), ``running``, ``done``, ``aborted`` or ``failed``."""
         gen = self.generation
         if gen is None:
             return "idle"
+        if gen.armed:
+            return "armed"
         if gen.running:
             return "running"
         if gen.error is not None:
@@ -144,10 +154,10 @@ class SessionRepository:
     def check_channels_free(self, task: SimTask, channels: list[str]) -> None:
         """-50103 when another started task holds one of ``channels`` (DAQmx resource reservation)."""
         with self._lock:
-            others = [t for t in self._tasks.values() if t is not task and t.holds_channels]
+            others = [t for t in self._tasks.values() if t is not task and t.holds_channels and t.device == task.device]
         for other in others:
             if set(other.channels) & set(channels):
-                what = {"running": "running", "done": "finished but not stopped"}.get(
+                what = {"running": "running", "armed": "armed", "done": "finished but not stopped"}.get(
                     other.state(), "failed, not stopped"
                 )
                 raise NiError(

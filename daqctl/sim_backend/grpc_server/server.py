@@ -14,10 +14,12 @@ import numpy as np
 import session_pb2_grpc
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 
+from daqctl.drivers.cards import card_roles
 from daqctl.drivers.pci6733 import require_one_card
 from daqctl.errors import ConfigError, DaqError
 from daqctl.rig import Rig
-from daqctl.sim_backend.grpc_server.card import SimCard
+from daqctl.sim_backend.grpc_server._routes import Routes
+from daqctl.sim_backend.grpc_server.card import SimCard, SimClock
 from daqctl.sim_backend.grpc_server.faults import FaultInjector
 from daqctl.sim_backend.grpc_server.model import SessionRepository
 from daqctl.sim_backend.grpc_server.probe import probe_handler
@@ -52,7 +54,7 @@ class ServerTls:
 
 
 class SimGrpcServer:
-    """A running simulated device server: ``.port``, ``.card``, ``.faults``, ``.sessions``, ``.stop()``."""
+    """A running simulated device server: ``.port``, ``.card`` (the master's), ``.cards``, ``.faults``, ``.stop()``."""
 
     def __init__(
         self,
@@ -64,6 +66,7 @@ class SimGrpcServer:
         faults: FaultInjector,
         servicer: SimDaqmxServicer,
         plant: Any = None,
+        cards: dict[str, SimCard] | None = None,
     ) -> None:
         self._server = server
         self.host = host
@@ -74,6 +77,10 @@ class SimGrpcServer:
         self.servicer = servicer
         #: The physics of the array and plate the card drives (``None`` without ``[physics]``).
         self.plant = plant
+        #: Every device's card, master first (one: ``{device: card}``).
+        self.cards = cards if cards is not None else {card.name: card}
+        #: The trigger lines between the cards.
+        self.routes: Routes = servicer.routes
 
     @property
     def address(self) -> str:
@@ -101,8 +108,13 @@ def start_server(
     physics: bool = True,
     record: bool = True,
     tls: ServerTls | None = None,
+    rtsi_cable: tuple[str, ...] | None = None,
 ) -> SimGrpcServer:
-    """Start a simulated NI-DAQmx gRPC device server for ``rig``'s card.
+    """Start a simulated NI-DAQmx gRPC device server for ``rig``'s cards.
+
+    One server answers for every card of the rig, as NI's answers for every device of its PC;
+    each device is a simulated PCI-6733 of its own, all on one device clock, the RTSI cable
+    between them modelled (:mod:`._routes`).
 
     Args:
         rig: The rig (its ``[daq]`` table: device name, model, range, rate).
@@ -113,17 +125,30 @@ def start_server(
             answer ``daqctl.sim.v1.Plant`` beside NI's services.
         record: Keep the played samples on the server's card (tests); ``serve`` runs without.
         tls: Serve TLS (mutual TLS with a client CA) instead of plain TCP.
+        rtsi_cable: The devices the RTSI cable registered in NI MAX joins (default: every card);
+            a route to a card off it is refused with DAQmx's -89125.
 
     Returns:
         The running server.
 
     Raises:
-        ConfigError: the rig names channels one PCI-6733 does not have (the server stands for one card).
+        ConfigError: a card is asked for channels one PCI-6733 does not have.
     """
-    require_one_card(rig.daq, where=f"the simulated NI device server ({rig.daq.device})")
-    card = SimCard(pci6733_capabilities(rig.daq), speed=speed, record=record)
+    roles = card_roles(rig.daq)
+    for role in roles:
+        require_one_card(rig.daq, where=f"the simulated NI device server ({role.device})", role=role)
+    clock = SimClock(speed)
+    cards = {
+        role.device: SimCard(pci6733_capabilities(rig.daq), record=record, clock=clock, name=role.device)
+        for role in roles
+    }
+    card = cards[roles[0].device]
     plant = None
-    if physics and rig.physics is not None:
+    if physics and rig.physics is not None and len(cards) > 1:
+        # The plant integrates one stream of every channel's samples; four cards each play their
+        # own. Not simulated behind this server yet: no plate is reported (as a real server).
+        log.warning("several cards: the simulated device server attaches no plant (no plate motion reported)")
+    elif physics and rig.physics is not None:
         from daqctl.sim_backend.physics import ArrayPlant
 
         # Compile the physics (numba, force maps) on a throwaway plant before any client
@@ -135,15 +160,18 @@ def start_server(
         card.add_listener(plant.on_played)
     sessions = SessionRepository()
     faults = FaultInjector()
-    daqmx = SimDaqmxServicer(card, sessions, faults, device=rig.daq.device, product_type=rig.daq.model)
-    utilities = SessionUtilitiesServicer(card, sessions, faults, rig.daq.device)
+    routes = Routes(tuple(cards), rtsi_cable)
+    daqmx = SimDaqmxServicer(
+        card, sessions, faults, device=rig.daq.device, product_type=rig.daq.model, cards=cards, routes=routes
+    )
+    utilities = SessionUtilitiesServicer(card, sessions, faults, rig.daq.device, cards=cards)
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=16, thread_name_prefix="sim-grpc"),
         options=[("grpc.max_receive_message_length", MAX_MESSAGE_BYTES)],
     )
     pb_grpc.add_NiDAQmxServicer_to_server(daqmx, server)
     session_pb2_grpc.add_SessionUtilitiesServicer_to_server(utilities, server)
-    handlers = [probe_handler(card, sessions)]
+    handlers = [probe_handler(card, sessions, cards)]
     if plant is not None:
         from daqctl.sim_backend.plant_service import plant_handler
 
@@ -156,13 +184,13 @@ def start_server(
     server.start()
     log.info(
         "simulated NI-DAQmx gRPC server for %s (%s) on %s:%d%s",
-        rig.daq.device,
+        ", ".join(cards),
         rig.daq.model,
         host,
         bound,
         " (TLS)" if tls else "",
     )
-    return SimGrpcServer(server, host, bound, card, sessions, faults, daqmx, plant)
+    return SimGrpcServer(server, host, bound, card, sessions, faults, daqmx, plant, cards)
 
 
 def serve(
@@ -171,7 +199,7 @@ def serve(
     """Run the simulated device server until interrupted (``daqctl sim-grpc-server``)."""
     srv = start_server(rig, host=host, port=port, speed=speed, record=False, tls=tls)
     print(
-        f"simulated NI-DAQmx gRPC server: {rig.daq.model} as {rig.daq.device} on {host}:{srv.port}"
+        f"simulated NI-DAQmx gRPC server: {rig.daq.model} as {', '.join(srv.cards)} on {host}:{srv.port}"
         f"{' (TLS)' if tls else ''}",
         flush=True,
     )

@@ -25,8 +25,9 @@ from nidaqmx._stubs import nidaqmx_pb2 as pb
 from nidaqmx._stubs import nidaqmx_pb2_grpc as pb_grpc
 from session_pb2 import Session
 
-from daqctl.sim_backend.grpc_server._device import SimDevice
+from daqctl.sim_backend.grpc_server._device import SimDevice, SimDevices
 from daqctl.sim_backend.grpc_server._playback import Playback, decode_block
+from daqctl.sim_backend.grpc_server._routes import EDGE_RISING, Routes
 from daqctl.sim_backend.grpc_server._setup import TaskSetup
 from daqctl.sim_backend.grpc_server.card import SimCard
 from daqctl.sim_backend.grpc_server.errors import NiError, ServerError, error_text
@@ -81,9 +82,18 @@ class _Servicer:
 class SessionUtilitiesServicer(_Servicer, session_pb2_grpc.SessionUtilitiesServicer):
     """``nidevice_grpc.SessionUtilities``: reservations and server reset, as NI's server has them."""
 
-    def __init__(self, card: SimCard, sessions: SessionRepository, faults: FaultInjector, device: str) -> None:
+    def __init__(
+        self,
+        card: SimCard,
+        sessions: SessionRepository,
+        faults: FaultInjector,
+        device: str,
+        cards: dict[str, SimCard] | None = None,
+    ) -> None:
         super().__init__(card, sessions, faults)
         self.device = device
+        #: Every device of the server and its card, master first (default: ``device`` alone).
+        self.cards = cards if cards is not None else {device: card}
 
     @_rpc
     def Reserve(self, request: Any, context: Any) -> Any:
@@ -112,31 +122,49 @@ class SessionUtilitiesServicer(_Servicer, session_pb2_grpc.SessionUtilitiesServi
 
     @_rpc
     def EnumerateDevices(self, request: Any, context: Any) -> Any:
-        """The one simulated device."""
-        dev = session_pb2.DeviceProperties(name=self.device, model=self.card.capabilities.model, vendor="NI")
-        return session_pb2.EnumerateDevicesResponse(devices=[dev])
+        """Every simulated device."""
+        devices = [
+            session_pb2.DeviceProperties(name=name, model=card.capabilities.model, vendor="NI")
+            for name, card in self.cards.items()
+        ]
+        return session_pb2.EnumerateDevicesResponse(devices=devices)
 
 
 class SimDaqmxServicer(_Servicer, pb_grpc.NiDAQmxServicer):  # type: ignore[misc]  # base class is untyped
     """``nidaqmx_grpc.NiDAQmx`` on the simulated card; unlisted RPCs are UNIMPLEMENTED.
 
     Args:
-        card: The simulated card that plays every sample.
+        card: The simulated card of ``device`` (the master's, in a rig of several cards).
         sessions: The session repository (shared with SessionUtilities).
         faults: Asked before every RPC, generation and on-demand write.
-        device: The DAQmx device name (the rig's ``[daq].device``).
-        product_type: What the device reports itself as (the rig's ``[daq].model``).
+        device: The DAQmx device name (the rig's ``[daq].device``, the master).
+        product_type: What every device reports itself as (the rig's ``[daq].model``).
+        cards: Every device of the server and its card, master first (default: ``device`` alone).
+        routes: The trigger lines between the cards (default: one RTSI cable joining them all).
     """
 
     def __init__(
-        self, card: SimCard, sessions: SessionRepository, faults: FaultInjector, *, device: str, product_type: str
+        self,
+        card: SimCard,
+        sessions: SessionRepository,
+        faults: FaultInjector,
+        *,
+        device: str,
+        product_type: str,
+        cards: dict[str, SimCard] | None = None,
+        routes: Routes | None = None,
     ) -> None:
         super().__init__(card, sessions, faults)
         self.device = device
         self.product_type = product_type
-        self._device = SimDevice(card, faults, name=device, product_type=product_type)
-        self._setup = TaskSetup(self._device)
-        self._playback = Playback(self._device, sessions)
+        self.cards = cards if cards is not None else {device: card}
+        self._devices = SimDevices(
+            [SimDevice(c, faults, name=name, product_type=product_type) for name, c in self.cards.items()]
+        )
+        self._device = self._devices.first
+        self.routes = routes if routes is not None else Routes(self._devices.names)
+        self._setup = TaskSetup(self._devices)
+        self._playback = Playback(self._devices, sessions, self.routes)
 
     def _task(self, request: Any) -> SimTask:
         return self.sessions.get(request.task.name)
@@ -146,35 +174,35 @@ class SimDaqmxServicer(_Servicer, pb_grpc.NiDAQmxServicer):  # type: ignore[misc
     @_rpc
     def GetSystemInfoAttributeUInt32(self, request: Any, context: Any) -> Any:
         """Driver version parts."""
-        return pb.GetSystemInfoAttributeUInt32Response(status=0, value=self._device.system_uint32(_attr(request)))
+        return pb.GetSystemInfoAttributeUInt32Response(status=0, value=self._devices.system_uint32(_attr(request)))
 
     @_rpc
     def GetSystemInfoAttributeString(self, request: Any, context: Any) -> Any:
         """Device names."""
-        return pb.GetSystemInfoAttributeStringResponse(status=0, value=self._device.system_string(_attr(request)))
+        return pb.GetSystemInfoAttributeStringResponse(status=0, value=self._devices.system_string(_attr(request)))
 
     @_rpc
     def GetDeviceAttributeString(self, request: Any, context: Any) -> Any:
         """Product type and AO physical channels."""
-        value = self._device.string(request.device_name, _attr(request))
+        value = self._devices.get(request.device_name).string(request.device_name, _attr(request))
         return pb.GetDeviceAttributeStringResponse(status=0, value=value)
 
     @_rpc
     def GetDeviceAttributeBool(self, request: Any, context: Any) -> Any:
         """Whether the device is simulated (it is)."""
-        value = self._device.boolean(request.device_name, _attr(request))
+        value = self._devices.get(request.device_name).boolean(request.device_name, _attr(request))
         return pb.GetDeviceAttributeBoolResponse(status=0, value=value)
 
     @_rpc
     def GetDeviceAttributeUInt32(self, request: Any, context: Any) -> Any:
         """Serial number (0 on the simulator)."""
-        value = self._device.uint32(request.device_name, _attr(request))
+        value = self._devices.get(request.device_name).uint32(request.device_name, _attr(request))
         return pb.GetDeviceAttributeUInt32Response(status=0, value=value)
 
     @_rpc
     def GetDeviceAttributeDouble(self, request: Any, context: Any) -> Any:
         """AO maximum update rate."""
-        value = self._device.double(request.device_name, _attr(request))
+        value = self._devices.get(request.device_name).double(request.device_name, _attr(request))
         return pb.GetDeviceAttributeDoubleResponse(status=0, value=value)
 
     @_rpc
@@ -236,10 +264,27 @@ class SimDaqmxServicer(_Servicer, pb_grpc.NiDAQmxServicer):  # type: ignore[misc
 
     @_rpc
     def CfgSampClkTiming(self, request: Any, context: Any) -> Any:
-        """Hardware-timed finite generation on the onboard sample clock."""
+        """Hardware-timed finite generation on the onboard sample clock, or another card's (``source``)."""
         mode = int(request.sample_mode_raw or request.sample_mode)
-        self._setup.configure_timing(self._task(request), request.rate, mode, int(request.samps_per_chan))
+        edge = int(request.active_edge_raw or request.active_edge or EDGE_RISING)
+        self._setup.configure_timing(
+            self._task(request), request.rate, mode, int(request.samps_per_chan), request.source, edge
+        )
         return pb.CfgSampClkTimingResponse(status=0)
+
+    @_rpc
+    def CfgDigEdgeStartTrig(self, request: Any, context: Any) -> Any:
+        """A digital edge start trigger (a slave card's: the master's start trigger, or an RTSI line)."""
+        edge = int(request.trigger_edge_raw or request.trigger_edge or EDGE_RISING)
+        self._setup.set_start_trigger(self._task(request), request.trigger_source, edge)
+        return pb.CfgDigEdgeStartTrigResponse(status=0)
+
+    @_rpc
+    def ExportSignal(self, request: Any, context: Any) -> Any:
+        """Export the AO sample clock or start trigger to a terminal (the master's, to an RTSI line)."""
+        signal = int(request.signal_id_raw or request.signal_id)
+        self._setup.export_signal(self._task(request), signal, request.output_terminal)
+        return pb.ExportSignalResponse(status=0)
 
     @_rpc
     def SetWriteAttributeInt32(self, request: Any, context: Any) -> Any:

@@ -271,11 +271,15 @@ def test_probe_reports_outputs_and_sessions(rt: SimGrpcServer, channel: grpc.Cha
     t.control(TaskMode.TASK_ABORT)
 
 
-def test_a_rig_of_several_cards_is_refused_before_the_server_listens(rig_4x4: Rig) -> None:
-    """The server stands for one PCI-6733 behind NI's server: it has that card's eight channels."""
+def test_a_card_naming_a_channel_past_ao7_is_refused_by_name_before_the_server_listens(rig_4x4: Rig) -> None:
+    """The server answers for every card of the rig, each a PCI-6733 of eight channels: each is judged on its own."""
+    cards = [
+        c.model_copy(update={"channels": [*c.channels[:7], "ao8"]}) if c.device == "Dev3" else c
+        for c in rig_4x4.daq.cards or []
+    ]
+    bad = rig_4x4.model_copy(update={"daq": rig_4x4.daq.model_copy(update={"cards": cards})})
     with pytest.raises(ConfigError) as e:
-        start_server(rig_4x4, physics=False)
+        start_server(bad, physics=False)
     assert e.value.message == (
-        "the simulated NI device server (Dev1): daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver "
-        "drives one PCI-6733; a rig of several cards is not supported yet"
+        "the simulated NI device server (Dev3): daq.cards[Dev3].channels: ao8 not on Dev3: one PCI-6733 has 8 (ao0–ao7)"
     )
