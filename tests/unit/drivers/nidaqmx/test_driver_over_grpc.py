@@ -45,7 +45,7 @@ from daqctl.sequences.document import parse_sequence
 from daqctl.sim_backend.grpc_server import IMPLEMENTED_RPCS, SimGrpcServer
 from daqctl.sim_backend.grpc_server.probe import snapshot
 from daqctl.sim_backend.simdaq import Fault
-from tests.conftest import descendants, wait_until
+from tests.conftest import wait_until
 from tests.proxy import FreezingProxy
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -681,12 +681,12 @@ def test_a_product_type_mismatch_leaves_nothing_behind(server: SimGrpcServer, ri
 
 
 ONE_CARD = (
-    "daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
-    "a rig of several cards is not supported yet"
+    "daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); one driver drives one PCI-6733: "
+    "give each card's driver its part (daqctl.drivers.cards.card_roles)"
 )
 
 
-def test_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
+def test_a_driver_given_no_part_in_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
     server: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
 ) -> None:
     calls = dict(server.servicer.calls)
@@ -695,12 +695,6 @@ def test_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
         NidaqmxDriver(rig_4x4.daq, grpc_address=server.address, exit_handlers=False, lock_directory=tmp_path)
     assert e.value.lines() == [ONE_CARD] and e.value.code == "config.channels"
     assert e.value.message == f"the NI-DAQmx driver (Dev1): {ONE_CARD}"
-    # The backend factory too: before an owner record, a watchdog or a plant link is made.
-    children = descendants(os.getpid())
-    with pytest.raises(ConfigError) as built:
-        build_controller(rig_4x4, "nidaqmx", grpc=server.address)
-    assert built.value.lines() == [ONE_CARD]
-    assert descendants(os.getpid()) == children  # no watchdog was spawned
     # And on the local library: nothing of NI-DAQmx is needed to say so.
     with pytest.raises(ConfigError) as local:
         NidaqmxDriver(rig_4x4.daq, exit_handlers=False, lock_directory=tmp_path)
@@ -713,10 +707,7 @@ def test_a_channel_one_card_lacks_is_refused_by_name(server: SimGrpcServer, rig:
     past = rig.daq.model_copy(update={"channels": ["ao0", "ao8", "ao9"]})
     with pytest.raises(ConfigError) as e:
         NidaqmxDriver(past, grpc_address=server.address, exit_handlers=False)
-    assert e.value.lines() == [
-        "daq.channels: ao8, ao9 not on the card: one PCI-6733 has 8 (ao0–ao7); "
-        "a rig of several cards is not supported yet"
-    ]
+    assert e.value.lines() == ["daq.channels: ao8, ao9 not on Dev1: one PCI-6733 has 8 (ao0–ao7)"]
 
 
 @pytest.mark.slow
