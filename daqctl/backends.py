@@ -119,14 +119,27 @@ def build_nidaqmx(
             ``$DAQCTL_WATCHDOG``, else ``spawn``.
     """
     try:
-        from daqctl.drivers.nidaqmx import NidaqmxDriver
+        from daqctl.drivers.nidaqmx import NidaqmxDriver, nidaqmx_cards
     except ImportError as e:
         raise ConfigError(f"the nidaqmx backend is not available: {e}", code="config.backend") from None
     if link is None and grpc is not None:
         link = GrpcLink(grpc)
-    driver = NidaqmxDriver(
-        rig.daq, link=link, program=program, rig_name=rig.name, take_over=take_over, owner_journal=owner_journal
-    )
+    driver: Any
+    if rig.daq.several_cards:
+        # One NI driver per card (each judged on its own channels first), played as one by the card
+        # set: slaves armed first, the master last; every card's lock taken together.
+        from daqctl.drivers.card_set import CardSet
+
+        drivers = nidaqmx_cards(
+            rig.daq, link=link, program=program, rig_name=rig.name, take_over=take_over, owner_journal=owner_journal
+        )
+        driver = CardSet(rig.daq, lambda role: drivers[role.device])
+        device_key = drivers[rig.daq.master_device].device_key  # the rig's coils' state beside the master's lock
+    else:
+        driver = NidaqmxDriver(
+            rig.daq, link=link, program=program, rig_name=rig.name, take_over=take_over, owner_journal=owner_journal
+        )
+        device_key = driver.device_key
     plant = None
     reporter = None
     if link is not None and rig.physics is not None:
@@ -141,7 +154,7 @@ def build_nidaqmx(
             remote = plant  # the server's clock: its own record of when the generation started
             reporter = _plate_reporter(remote, lambda _start_s: remote.generation_start_s, release=remote.forget_before)
     # The card's own state (heat, e-stop latch, corners) beside its lock: one file per card, whatever the link.
-    controller = RigController(rig, driver, plant=plant, plate_reporter=reporter, card=CardState(driver.device_key))
+    controller = RigController(rig, driver, plant=plant, plate_reporter=reporter, card=CardState(device_key))
     from daqctl.watchdog.guard import start_watchdog
 
     # Started now, while the driver opens: it imports nidaqmx in parallel, and is armed after the open.

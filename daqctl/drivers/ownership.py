@@ -14,7 +14,9 @@ import re
 import socket
 import sys
 import tempfile
+import threading
 import uuid
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -172,3 +174,65 @@ class DeviceLock:
             return Owner.from_json(self.record_path.read_text(encoding="utf-8"))
         except OSError:
             return None
+
+
+class CardLocks:
+    """The locks of every card of a rig, taken together: all or none.
+
+    The first card of the set to open takes every card's lock at once (its own owner each); a card
+    held elsewhere releases what was taken and refuses the set naming that card, before any card is
+    touched. The others then find theirs taken. When a card gives its lock back while others have
+    not claimed theirs (an open of the set failed part way), those are given back too.
+
+    Args:
+        keys: Each card's device name and lock key (:func:`~daqctl.drivers.card_state.card_key`), master first.
+        directory: The lock directory (default :func:`lock_dir`).
+    """
+
+    def __init__(self, keys: list[tuple[str, str]], directory: Path | None = None) -> None:
+        self.keys = list(keys)
+        self.directory = directory
+        self._held: dict[str, tuple[Owner, DeviceLock]] = {}
+        self._claimed: set[str] = set()
+        self._mutex = threading.Lock()
+
+    def take(self, device: str, new_owner: Callable[[], Owner]) -> tuple[Owner, DeviceLock]:
+        """``device``'s owner and lock, every card's lock being taken first if none is held.
+
+        Raises:
+            CardInUse: a card's lock is held by another live process (named); none is held after.
+            DaqError: the lock directory cannot be used (``daq.lock``).
+        """
+        with self._mutex:
+            if device not in self._held:
+                # None held: every card's, all or none. Others held (this card alone was closed and
+                # opens again): its own.
+                keys = [(d, k) for d, k in self.keys if d == device] if self._held else self.keys
+                taken: dict[str, tuple[Owner, DeviceLock]] = {}
+                try:
+                    for dev, key in keys:
+                        owner, lock = new_owner(), DeviceLock(key, self.directory)
+                        try:
+                            lock.acquire(owner)
+                        except CardInUse as e:
+                            names = ", ".join(d for d, _ in self.keys)
+                            raise CardInUse(
+                                f"card {dev} is {e.message}; none of the rig's cards ({names}) was taken",
+                                code=e.code,
+                            ) from None
+                        taken[dev] = (owner, lock)
+                except BaseException:
+                    for _, lock in taken.values():
+                        lock.release(forget=True)
+                    raise
+                self._held.update(taken)
+            self._claimed.add(device)
+            return self._held[device]
+
+    def given_back(self, device: str) -> None:
+        """``device``'s driver released its lock; the unclaimed ones go too (the set did not open whole)."""
+        with self._mutex:
+            self._claimed.discard(device)
+            self._held.pop(device, None)
+            for dev in [d for d in self._held if d not in self._claimed]:
+                self._held.pop(dev)[1].release(forget=True)

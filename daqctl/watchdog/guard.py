@@ -184,42 +184,27 @@ class Watchdog:
         return reply
 
     def arm(self, driver: Any) -> None:
-        """Tell the watchdog who drives which card through which link (``driver``: an open NidaqmxDriver).
+        """Tell the watchdog who drives which card through which link.
+
+        ``driver``: an open NidaqmxDriver, or a card set of them (its ``cards``): then every card is
+        armed in one command, all or none, and one death zeros them all.
 
         Raises:
             WatchdogDown: it is gone or did not answer. DaqError: it could not reach the card's sessions.
         """
-        owner = driver.owner
-        if owner is None:
-            raise DaqError("the driver is not open: nothing to guard", code="watchdog.arm")
-        link = driver.link
-        tls = None
-        if link is not None and link.tls is not None:
-            t = link.tls
-            tls = {
-                "ca": str(t.ca_path),
-                "cert": t.cert_path and str(t.cert_path),
-                "key": t.key_path and str(t.key_path),
-            }
-        caps = driver.capabilities
-        arm = {
-            "device": driver.daq.device,
-            "owner": owner.id,
-            "grpc": link.address if link is not None else None,
-            "tls": tls,
-            "channels": list(caps.channels),
-            "min_v": caps.min_v,
-            "max_v": caps.max_v,
-            "lock_dir": str(driver.lock_directory or lock_dir()),
-            "lock_key": driver.device_key,
-            "pid": os.getpid(),
-            "program": driver.program,
-        }
-        reply = self._request({"arm": arm}, "arm", ARM_TIMEOUT_S)
-        if reply.get("armed") != owner.id:
+        drivers = card_drivers(driver)
+        arms = [_arm_of(d) for d in drivers]
+        owners = [a["owner"] for a in arms]
+        if len(arms) == 1:
+            reply = self._request({"arm": arms[0]}, "arm", ARM_TIMEOUT_S)
+            armed_ok = reply.get("armed") == owners[0]
+        else:
+            reply = self._request({"arm_cards": arms}, "arm", ARM_TIMEOUT_S)
+            armed_ok = reply.get("armed") == owners
+        if not armed_ok:
             raise DaqError(f"{self.describe} answered the arm with {reply}", code="watchdog.arm")
-        self._armed_owner = owner.id
-        log.info("%s guards %s as %r", self.describe, driver.daq.device, owner.id)
+        self._armed_owner = owners[0]
+        log.info("%s guards %s as %r", self.describe, ", ".join(d.device for d in drivers), owners)
 
     def disarm(self) -> None:
         """The outputs are confirmed at 0 V and the card is given back: a death from now on is no emergency."""
@@ -269,6 +254,40 @@ class Watchdog:
         self._reader.join(timeout=EXIT_WAIT_S)
 
 
+def card_drivers(driver: Any) -> list[Any]:
+    """The NI drivers behind ``driver``: each card of a card set (its ``cards``), or ``driver`` itself."""
+    cards = getattr(driver, "cards", None)
+    if isinstance(cards, tuple | list):
+        return [c.driver for c in cards]
+    return [driver]
+
+
+def _arm_of(driver: Any) -> dict[str, Any]:
+    """The ``arm`` of one open NidaqmxDriver: its card, its owner, its link."""
+    owner = driver.owner
+    if owner is None:
+        raise DaqError(f"the driver of {driver.device} is not open: nothing to guard", code="watchdog.arm")
+    link = driver.link
+    tls = None
+    if link is not None and link.tls is not None:
+        t = link.tls
+        tls = {"ca": str(t.ca_path), "cert": t.cert_path and str(t.cert_path), "key": t.key_path and str(t.key_path)}
+    caps = driver.capabilities
+    return {
+        "device": driver.device,
+        "owner": owner.id,
+        "grpc": link.address if link is not None else None,
+        "tls": tls,
+        "channels": list(caps.channels),
+        "min_v": caps.min_v,
+        "max_v": caps.max_v,
+        "lock_dir": str(driver.lock_directory or lock_dir()),
+        "lock_key": driver.device_key,
+        "pid": os.getpid(),
+        "program": driver.program,
+    }
+
+
 class Unavailable:
     """Stands in for a watchdog that could not be started or reached: every play is refused, with why."""
 
@@ -315,7 +334,8 @@ def start_watchdog(where: str | None = None) -> Watchdog | Unavailable:
 
 
 def check(driver: Any, where: str | None = None) -> tuple[bool, str]:
-    """``daqctl doctor``: start the watchdog the service would use, arm it on ``driver`` (open), ask it, disarm it.
+    """``daqctl doctor``: start the watchdog the service would use, arm it on ``driver`` (open; a card set: every
+    card), ask it, disarm it.
 
     Returns:
         Whether it works, and one line saying what was found.
@@ -329,6 +349,8 @@ def check(driver: Any, where: str | None = None) -> tuple[bool, str]:
         return False, f"{e.message}"
     finally:
         watchdog.close()
-    link = driver.link.address if driver.link is not None else "the local NI-DAQmx library"
+    drivers = card_drivers(driver)
+    link = drivers[0].link.address if drivers[0].link is not None else "the local NI-DAQmx library"
     who = watchdog.describe if isinstance(watchdog, Watchdog) else "the watchdog"
-    return True, f"{who} armed on {driver.daq.device}'s sessions through {link}, answered, disarmed"
+    devices = ", ".join(f"{d.device}'s" for d in drivers)
+    return True, f"{who} armed on {devices} sessions through {link}, answered, disarmed"

@@ -1,8 +1,9 @@
-"""``daqctl watchdog``: wait for the end of the driving process, then zero the card it drove.
+"""``daqctl watchdog``: wait for the end of the driving process, then zero every card it drove.
 
 Spawned (a pipe on standard input) or standalone (``--listen``, a TCP connection), one session logic: the end of
-its input is the driving process's death. It then zeros the card through the owner's link and records it in the
-card's state file: the disk comes after the zero, never before. How: docs/internals/watchdog.md."""
+its input is the driving process's death. It then zeros each card through the owner's link (every card of a rig
+of several at once, so a dead link to one does not hold up the others) and records it in each card's state
+file: the disk comes after the zero, never before. How: docs/internals/watchdog.md."""
 
 from __future__ import annotations
 
@@ -96,15 +97,21 @@ class Session:
         self.send = send
         self.where = where
         self.make_target = make_target
-        self.arm: Arm | None = None
-        self.target: Target | None = None
+        #: The cards armed for (one, or every card of a rig of several), and their targets, in that order.
+        self.arms: list[Arm] = []
+        self.targets: list[Target] = []
         self._lock = threading.Lock()
         self._ended = False
 
     @property
+    def arm(self) -> Arm | None:
+        """The first card armed for (the master), or ``None``."""
+        return self.arms[0] if self.arms else None
+
+    @property
     def armed(self) -> bool:
         """Whether a death now would zero a card."""
-        return self.target is not None
+        return bool(self.targets)
 
     def run(self, *, driver_dying: Callable[[int], bool] | None = None) -> str:
         """Serve commands until the end of input; returns ``idle``, ``zeroed``, ``gone`` or ``failed``.
@@ -153,33 +160,41 @@ class Session:
             self._reply({"pong": cmd.ping, "armed": self.armed})
         elif cmd.disarm:
             self._drop_target()
-            self.arm = None
+            self.arms = []
             log.info("disarmed by %s: its outputs are its own to zero", self.where)
             self._reply({"disarmed": True})
-        elif cmd.arm is not None:
+        else:
             self._drop_target()
-            arm = cmd.arm
-            try:
-                target = self.make_target(arm)
-                target.prepare()
-            except Exception as e:
-                log.error("cannot arm for %s on %s: %s", arm.device, arm.grpc or "local NI-DAQmx", e)
-                self._reply({"error": f"cannot reach {arm.device} on {arm.grpc or 'local NI-DAQmx'}: {e}"})
-                return
-            self.arm, self.target = arm, target
-            log.info(
-                "armed: %s (pid %d) drives %s on %s as %r",
-                arm.program,
-                arm.pid,
-                arm.device,
-                arm.grpc or "local NI-DAQmx",
-                arm.owner,
-            )
-            self._reply({"armed": arm.owner})
+            self.arms = []
+            arms = cmd.arms()
+            targets: list[Target] = []
+            for arm in arms:  # all or none: one card it cannot reach, and it guards none
+                try:
+                    target = self.make_target(arm)
+                    targets.append(target)
+                    target.prepare()
+                except Exception as e:
+                    log.error("cannot arm for %s on %s: %s", arm.device, arm.grpc or "local NI-DAQmx", e)
+                    for t in targets:
+                        t.close()
+                    self._reply({"error": f"cannot reach {arm.device} on {arm.grpc or 'local NI-DAQmx'}: {e}"})
+                    return
+            self.arms, self.targets = arms, targets
+            for arm in arms:
+                log.info(
+                    "armed: %s (pid %d) drives %s on %s as %r",
+                    arm.program,
+                    arm.pid,
+                    arm.device,
+                    arm.grpc or "local NI-DAQmx",
+                    arm.owner,
+                )
+            owners = [a.owner for a in arms]
+            self._reply({"armed": owners[0] if cmd.arm is not None else owners})
 
     def _drop_target(self) -> None:
-        target, self.target = self.target, None
-        if target is not None:
+        targets, self.targets = self.targets, []
+        for target in targets:
             target.close()
 
     def _after_end(self, *, until_gone: Callable[[], bool] | None = None) -> str:
@@ -191,58 +206,101 @@ class Session:
             return self._after_end_locked(until_gone)
 
     def _after_end_locked(self, until_gone: Callable[[], bool] | None) -> str:
-        arm, target = self.arm, self.target
-        if arm is None or target is None:
+        arms, targets = list(self.arms), list(self.targets)
+        if not arms or not targets:
             log.info("%s closed its end, disarmed: nothing to do", self.where)
             return "idle"
         t_end = time.time()
+        first = arms[0]
         log.warning(
             "%s (pid %d) is gone while driving %s (its end seen at %.3f): aborting its generation, writing 0 V",
-            arm.program,
-            arm.pid,
-            arm.device,
+            first.program,
+            first.pid,
+            ", ".join(a.device for a in arms),
             t_end,
         )
-        state = CardState(card_key(arm.device, arm.grpc), Path(arm.lock_dir))
         try:
-            outcome: Outcome = target.zero()
-            t_zero = time.time()
-            if outcome == "zeroed" and until_gone is not None:
-                log.warning(
-                    "%s: every channel at 0 V, %.1f ms after %s's death was seen",
-                    arm.device,
-                    (t_zero - t_end) * 1000.0,
-                    self.where,
-                )
+            outcomes = _zero_every_card(arms, targets)
+            if until_gone is not None and any(r[0] == "zeroed" for r in outcomes.values()):
+                for arm in arms:
+                    o, t, _ = outcomes[arm.device]
+                    if o == "zeroed":
+                        log.warning(
+                            "%s: every channel at 0 V, %.1f ms after %s's death was seen",
+                            arm.device,
+                            (t - t_end) * 1000.0,
+                            self.where,
+                        )
                 if until_gone():
                     # Once it is gone nothing of it can land after this one ("gone": its next owner
                     # has reclaimed the card since, and zeroed it; the first zero stands).
-                    if target.zero() == "zeroed":
-                        t_zero = time.time()
+                    again = _zero_every_card(arms, targets)
+                    for device, result in again.items():
+                        if result[0] == "zeroed" and outcomes[device][0] == "zeroed":
+                            outcomes[device] = result
                 else:
-                    log.error("%s (pid %d) is not gone after %g s", arm.program, arm.pid, GONE_WAIT_S)
-        except Exception as e:
-            reason = f"watchdog: 0 V could not be written after {arm.program} (pid {arm.pid}) died: {e}"
-            log.error("%s; the outputs are unknown: switch the converters off", reason)
-            with contextlib.suppress(Exception):
-                state.set_estop(reason, timeout_s=STATE_TIMEOUT_S)
-            return "failed"
+                    log.error("%s (pid %d) is not gone after %g s", first.program, first.pid, GONE_WAIT_S)
         finally:
             self._drop_target()
-        if outcome == "gone":
-            log.warning("%s was taken by another owner before the watchdog: its open zeroed it", arm.device)
-            return "gone"
-        log.warning(
-            "%s: every channel at 0 V, %.1f ms after %s's end was seen",
-            arm.device,
-            (t_zero - t_end) * 1000.0,
-            self.where,
-        )
+        failed = [a for a in arms if outcomes[a.device][0] == "failed"]
+        for arm in arms:
+            outcome, t_zero, why = outcomes[arm.device]
+            state = CardState(card_key(arm.device, arm.grpc), Path(arm.lock_dir))
+            if outcome == "failed":
+                reason = (
+                    f"watchdog: 0 V could not be written to {arm.device} after {arm.program} (pid {arm.pid}) "
+                    f"died: {why}"
+                )
+                log.error("%s; the outputs are unknown: switch the converters off", reason)
+                with contextlib.suppress(Exception):
+                    state.set_estop(reason, timeout_s=STATE_TIMEOUT_S)
+                continue
+            if outcome == "gone":
+                log.warning("%s was taken by another owner before the watchdog: its open zeroed it", arm.device)
+                continue
+            log.warning(
+                "%s: every channel at 0 V, %.1f ms after %s's end was seen",
+                arm.device,
+                (t_zero - t_end) * 1000.0,
+                self.where,
+            )
+            try:
+                state.record_zeroed(t_zero, by="watchdog", timeout_s=STATE_TIMEOUT_S)
+            except Exception as e:  # the zero stands; the next owner then counts the heat until its own open
+                log.error("could not record the 0 V in %s: %s", state.path, e)
+        if failed:
+            return "failed"
+        return "gone" if all(outcomes[a.device][0] == "gone" for a in arms) else "zeroed"
+
+
+def _zero_every_card(arms: list[Arm], targets: list[Target]) -> dict[str, tuple[str, float, str]]:
+    """Abort and zero every card at once (one thread a card; a lone card in this thread).
+
+    A card whose link is dead waits out its own deadlines (a couple of RPCs, seconds) without holding
+    up the others' zeros. Returns each card's outcome (``zeroed``, ``gone`` or ``failed``), when it
+    was known, and why it failed (empty otherwise).
+    """
+    results: dict[str, tuple[str, float, str]] = {}
+
+    def zero(arm: Arm, target: Target) -> None:
         try:
-            state.record_zeroed(t_zero, by="watchdog", timeout_s=STATE_TIMEOUT_S)
-        except Exception as e:  # the zero stands; the next owner then counts the heat until its own open
-            log.error("could not record the 0 V in %s: %s", state.path, e)
-        return "zeroed"
+            outcome: Outcome = target.zero()
+            results[arm.device] = (outcome, time.time(), "")
+        except Exception as e:
+            results[arm.device] = ("failed", time.time(), str(e))
+
+    if len(arms) == 1:
+        zero(arms[0], targets[0])
+    else:
+        threads = [
+            threading.Thread(target=zero, args=(a, t), name=f"watchdog-zero-{a.device}", daemon=True)
+            for a, t in zip(arms, targets, strict=True)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()  # each target's RPCs have their own deadlines
+    return results
 
 
 def _ignore_signals(session: Callable[[], bool]) -> None:

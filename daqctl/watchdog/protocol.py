@@ -1,6 +1,7 @@
 """The watchdog's line protocol: one JSON object per line each way, read strictly.
 
-The driving process sends exactly one command a line (``arm``, ``disarm`` or ``ping``); the
+The driving process sends exactly one command a line (``arm``, ``arm_cards``, ``disarm`` or
+``ping``; ``arm_cards`` arms it for every card of a rig of several at once); the
 watchdog answers each in order, and says ``ready`` once when it can take commands. A line
 it cannot read one way only (duplicate keys, an unknown field, two commands at once) is
 answered with ``error`` and changes nothing.
@@ -60,20 +61,34 @@ class Arm(BaseModel):
 
 
 class Command(BaseModel):
-    """One line from the driving process: exactly one of ``arm``, ``disarm``, ``ping``."""
+    """One line from the driving process: exactly one of ``arm``, ``arm_cards``, ``disarm``, ``ping``."""
 
     model_config = ConfigDict(extra="forbid")
 
     arm: Arm | None = None
+    #: Every card of a rig of several, one arm each (one process drives them all: one death zeros them all).
+    arm_cards: list[Arm] | None = Field(default=None, min_length=1)
     disarm: bool | None = None
     ping: int | None = None
 
     @model_validator(mode="after")
     def _exactly_one(self) -> Command:
-        given = [k for k in ("arm", "disarm", "ping") if getattr(self, k) is not None]
+        given = [k for k in ("arm", "arm_cards", "disarm", "ping") if getattr(self, k) is not None]
         if len(given) != 1:
-            raise ValueError(f"a command line carries exactly one of arm, disarm, ping (got {given or 'none'})")
+            raise ValueError(
+                f"a command line carries exactly one of arm, arm_cards, disarm, ping (got {given or 'none'})"
+            )
+        if self.arm_cards is not None:
+            devices = [a.device for a in self.arm_cards]
+            if len(set(devices)) != len(devices):
+                raise ValueError(f"arm_cards names a card twice ({', '.join(devices)})")
         return self
+
+    def arms(self) -> list[Arm]:
+        """The cards an ``arm`` or ``arm_cards`` command arms for (empty for the others)."""
+        if self.arm_cards is not None:
+            return list(self.arm_cards)
+        return [self.arm] if self.arm is not None else []
 
 
 def read_command(line: bytes) -> Command:

@@ -27,7 +27,7 @@ from daqctl.drivers.nidaqmx._timed import WRITE_MARGIN_S, TimedTask, buffer_samp
 from daqctl.drivers.nidaqmx._zero import ZeroOutput
 from daqctl.drivers.nidaqmx.grpc_link import GrpcLink
 from daqctl.drivers.nidaqmx.ownership import NidaqmxOwnership, record_session, reservation_id, session_names
-from daqctl.drivers.ownership import DeviceLock, Owner, OwnerJournal
+from daqctl.drivers.ownership import CardLocks, DeviceLock, Owner, OwnerJournal
 from daqctl.drivers.pci6733 import pci6733_capabilities, require_one_card
 from daqctl.errors import DaqError
 from daqctl.rig import DaqConfig
@@ -83,6 +83,8 @@ class NidaqmxDriver(AnalogOutputBase):
         lock_directory: The per-card lock files (default :func:`daqctl.drivers.ownership.lock_dir`).
         connect_timeout_s: How long to wait for the gRPC server when opening (with ``grpc_address``).
         exit_handlers: Zero the outputs at interpreter exit and on SIGTERM/SIGINT.
+        card_locks: In a rig of several cards, every card's locks, taken together on the first open
+            (all or none; :func:`nidaqmx_cards` gives the set one).
     """
 
     def __init__(
@@ -99,6 +101,7 @@ class NidaqmxDriver(AnalogOutputBase):
         lock_directory: Path | None = None,
         connect_timeout_s: float = 5.0,
         exit_handlers: bool = True,
+        card_locks: CardLocks | None = None,
     ) -> None:
         super().__init__(nidaqmx_capabilities(daq, role))
         self.daq = daq
@@ -128,7 +131,9 @@ class NidaqmxDriver(AnalogOutputBase):
             take_over=take_over,
             owner_journal=owner_journal,
             lock_directory=lock_directory,
+            card_locks=card_locks,
         )
+        self._card_locks = card_locks
         self._device_lock: DeviceLock | None = None
         self._nidaqmx: Any = None
         self._timed = TimedTask(self._daqmx_link, self._new_main_task, self.role)
@@ -297,6 +302,8 @@ class NidaqmxDriver(AnalogOutputBase):
         if self._device_lock is not None:
             self._device_lock.release(forget=forget and not left_behind)
             self._device_lock = None
+            if self._card_locks is not None:
+                self._card_locks.given_back(self.device)
         self.owner = None
 
     def _configure(self, timing: Timing) -> float:
@@ -344,7 +351,8 @@ def nidaqmx_cards(
     """One driver per card of the rig, each playing its part, master first (by device name).
 
     Every card is judged before any driver is made, so a card naming a channel it lacks refuses
-    the whole set before any link is opened or lock taken. The drivers share one gRPC link
+    the whole set before any link is opened or lock taken; the first card opened takes every
+    card's lock, all or none (:class:`~daqctl.drivers.ownership.CardLocks`). The drivers share one gRPC link
     description (each opens its own channel to the server, as NI's server has every device).
 
     Args:
@@ -362,7 +370,12 @@ def nidaqmx_cards(
         require_one_card(daq, where=f"the NI-DAQmx driver ({role.device})", role=role)
     if link is None and grpc_address is not None:
         link = GrpcLink(grpc_address, connect_timeout_s=connect_timeout_s)
-    return {role.device: NidaqmxDriver(daq, role=role, link=link, **options) for role in roles}
+    address = link.address if link is not None else None
+    locks = None
+    if len(roles) > 1:
+        keys = [(role.device, card_key(role.device, address)) for role in roles]
+        locks = CardLocks(keys, options.get("lock_directory"))
+    return {role.device: NidaqmxDriver(daq, role=role, link=link, card_locks=locks, **options) for role in roles}
 
 
 __all__ = [

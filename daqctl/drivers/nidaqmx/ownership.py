@@ -18,7 +18,7 @@ from typing import Any, Protocol
 from daqctl.drivers.base import Capabilities
 from daqctl.drivers.nidaqmx._errors import RESOURCE_RESERVED
 from daqctl.drivers.nidaqmx._zero import ZERO_WRITE_TIMEOUT_S, ZeroOutput
-from daqctl.drivers.ownership import CardInUse, DeviceLock, Owner, OwnerJournal
+from daqctl.drivers.ownership import CardInUse, CardLocks, DeviceLock, Owner, OwnerJournal
 
 log = logging.getLogger("daqctl.drivers.nidaqmx.driver")  # the driver's records, whoever writes them
 
@@ -82,6 +82,7 @@ class NidaqmxOwnership:
         take_over: Reclaim the card from an owner that cannot be proven gone (logged).
         owner_journal: Where a long-lived owner keeps its owner id across crashes.
         lock_directory: The per-card lock files (default :func:`daqctl.drivers.ownership.lock_dir`).
+        card_locks: In a rig of several cards, every card's locks, taken together (all or none).
     """
 
     def __init__(
@@ -95,6 +96,7 @@ class NidaqmxOwnership:
         take_over: bool,
         owner_journal: OwnerJournal | None,
         lock_directory: Path | None,
+        card_locks: CardLocks | None = None,
     ) -> None:
         self.device = device
         self.device_key = device_key
@@ -104,6 +106,7 @@ class NidaqmxOwnership:
         self.take_over = take_over
         self.owner_journal = owner_journal
         self.lock_directory = lock_directory
+        self.card_locks = card_locks
         #: NI's reservation is held on the server for the current owner.
         self.reserved = False
         self._record_task: Any = None
@@ -117,6 +120,8 @@ class NidaqmxOwnership:
             CardInUse: another live process on this machine holds the card, by whatever link.
             DaqError: the lock directory cannot be used (``daq.lock``).
         """
+        if self.card_locks is not None:
+            return self.card_locks.take(self.device, lambda: Owner.new(program=self.program, rig=self.rig_name))
         owner = Owner.new(program=self.program, rig=self.rig_name)
         lock = DeviceLock(self.device_key, self.lock_directory)
         try:

@@ -9,6 +9,7 @@ clock its source names (:mod:`._routes`).
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 
@@ -50,6 +51,7 @@ class Playback:
         self.devices = devices
         self.sessions = sessions
         self.routes = routes if routes is not None else Routes(devices.names)
+        self._starts = itertools.count(1)
 
     def device_of(self, task: SimTask) -> SimDevice:
         """The device of ``task``'s channels (the first before it has any)."""
@@ -140,6 +142,7 @@ class Playback:
         task.generation = gen
         task.released = False
         device.card.arm_generation()
+        task.start_order = next(self._starts)
         self._begin(task, device, gen, clock, trigger)
 
     def _running_master(self, signal: Signal | None) -> SimTask | None:

@@ -51,8 +51,21 @@ class FaultInjector:
         self._generation: GenerationFault | None = None
         self._zero_failures: collections.deque[NiError] = collections.deque()
         self._device_lost = False
+        #: RPC name → (calls to let through first, set when the held call arrives, what releases it).
+        self._holds: dict[str, tuple[int, threading.Event, threading.Event]] = {}
 
     # ---- what tests arm ----------------------------------------------------------------
+
+    def hold_rpc(self, rpc_name: str, release: threading.Event, *, after: int = 0) -> threading.Event:
+        """Hold the call of ``rpc_name`` after the next ``after`` ones until ``release`` is set (10 s at most).
+
+        Returns the event set when the held call has arrived (a client is then inside it): what a
+        test needs to make something happen between two of a client's calls.
+        """
+        entered = threading.Event()
+        with self._lock:
+            self._holds[rpc_name] = (after, entered, release)
+        return entered
 
     def inject_error(self, rpc_name: str, code: int, message: str = "") -> None:
         """Make the next call of ``rpc_name`` (e.g. ``"WriteAnalogF64"``) fail with DAQmx ``code``."""
@@ -90,6 +103,7 @@ class FaultInjector:
         """Disarm everything (a test starting afresh)."""
         with self._lock:
             self._rpc_errors.clear()
+            self._holds.clear()
             self._generation = None
             self._zero_failures.clear()
             self._device_lost = False
@@ -103,9 +117,21 @@ class FaultInjector:
 
     def before_rpc(self, rpc_name: str) -> None:
         """Raise the error injected for this RPC, if any (one-shot)."""
+        held: threading.Event | None = None
         with self._lock:
             queue = self._rpc_errors.get(rpc_name)
             err = queue.popleft() if queue else None
+            hold = self._holds.get(rpc_name)
+            if hold is not None:
+                after, entered, release = hold
+                if after > 0:
+                    self._holds[rpc_name] = (after - 1, entered, release)
+                else:
+                    del self._holds[rpc_name]
+                    entered.set()
+                    held = release
+        if held is not None:
+            held.wait(10.0)
         if err is not None:
             raise err
 

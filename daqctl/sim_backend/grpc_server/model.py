@@ -49,6 +49,8 @@ class SimTask:
     start_trigger: str | None = None
     #: Signals the task exports while it runs: ``SampleClock``/``StartTrigger`` → terminal.
     exports: dict[str, str] = field(default_factory=dict)
+    #: The server's count of task starts when this task was last started (``None``: never): who started first.
+    start_order: int | None = None
 
     @property
     def running(self) -> bool:

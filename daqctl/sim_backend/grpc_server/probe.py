@@ -60,6 +60,7 @@ def snapshot(card: SimCard, sessions: SessionRepository, cards: dict[str, SimCar
                 "sample_clock_source": t.clock_source,
                 "start_trigger_source": t.start_trigger,
                 "exports": dict(t.exports),
+                "start_order": t.start_order,
             }
             for t in sessions.tasks()
         ],

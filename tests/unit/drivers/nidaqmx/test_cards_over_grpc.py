@@ -7,6 +7,7 @@ rig's ``[daq.sync]``.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,8 +16,9 @@ import numpy as np
 import pytest
 
 from daqctl.drivers.base import GenerationState, Timing
+from daqctl.drivers.card_set import CardSet
 from daqctl.drivers.nidaqmx.driver import NidaqmxDriver, nidaqmx_cards
-from daqctl.errors import ConfigError, DaqTimeout
+from daqctl.errors import ConfigError, DaqError, DaqTimeout
 from daqctl.rig.config import Rig
 from daqctl.sim_backend.grpc_server import SimGrpcServer, start_server
 from daqctl.sim_backend.grpc_server.probe import read_probe
@@ -165,3 +167,82 @@ def test_a_slave_started_after_the_master_times_out_and_its_card_is_zeroed(
     finally:
         for d in cards.values():
             d.close()
+
+
+# ---- the card set of NI drivers ------------------------------------------------------------------
+
+
+def _card_set(srv: SimGrpcServer, rig: Rig, tmp_path: Path) -> CardSet:
+    drivers = nidaqmx_cards(
+        rig.daq, grpc_address=srv.address, exit_handlers=False, rig_name=rig.name, lock_directory=tmp_path
+    )
+    return CardSet(rig.daq, lambda role: drivers[role.device])
+
+
+def _rig_block(rig: Rig) -> np.ndarray:
+    """Each rig channel its own level (row i: 0.01 × (i + 1) V), last sample 0 V."""
+    v = np.repeat(0.01 * (1 + np.arange(len(rig.daq.channels)))[:, None], N, axis=1)
+    v[:, -1] = 0.0
+    return v
+
+
+def _ao_sessions(srv: SimGrpcServer) -> dict[str, dict[str, object]]:
+    return {str(s["device"]): s for s in _probe(srv)["sessions"] if str(s["name"]).endswith(" ao")}  # type: ignore[attr-defined]
+
+
+def test_a_card_set_of_ni_drivers_starts_the_slaves_first_and_every_card_on_one_sample(
+    four: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
+) -> None:
+    cards = _card_set(four, rig_4x4, tmp_path)
+    cards.open()
+    try:
+        block = _rig_block(rig_4x4)
+        cards.configure(Timing(tuple(rig_4x4.daq.channels), RATE, N))
+        cards.write(block)
+        cards.start()
+        cards.wait(timeout_s=10.0)
+        order = {dev: s["start_order"] for dev, s in _ao_sessions(four).items()}
+        assert max(order["Dev2"], order["Dev3"], order["Dev4"]) < order["Dev1"]  # type: ignore[type-var]
+        starts = {dev: e["start_sample"] for dev, e in _probe(four)["devices"].items()}  # type: ignore[attr-defined]
+        assert len(set(starts.values())) == 1 and None not in starts.values(), starts
+        for dev in ("Dev1", "Dev2", "Dev3", "Dev4"):
+            rows = [i for i, ch in enumerate(rig_4x4.daq.channels) if ch.startswith(f"{dev}/")]
+            np.testing.assert_array_equal(four.cards[dev].recorded(OWN)[1], block[rows])
+    finally:
+        cards.close()
+    assert all(c.all_zero() for c in four.cards.values())
+
+
+def test_a_card_set_refuses_to_start_the_master_when_a_slave_is_not_armed_before_anything_plays(
+    four: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
+) -> None:
+    cards = _card_set(four, rig_4x4, tmp_path)
+    cards.open()
+    try:
+        cards.configure(Timing(tuple(rig_4x4.daq.channels), RATE, N))
+        cards.write(_rig_block(rig_4x4))
+        release = threading.Event()
+        entered = four.faults.hold_rpc("StartTask", release, after=2)  # Dev4's, the last slave's
+        errors: list[BaseException] = []
+
+        def start() -> None:
+            try:
+                cards.start()
+            except BaseException as e:  # handed to the test
+                errors.append(e)
+
+        th = threading.Thread(target=start, daemon=True)
+        th.start()
+        assert entered.wait(5.0)
+        cards.card("Dev2").driver.abort()  # Dev2 was armed; now it is not
+        release.set()
+        th.join(10.0)
+        assert not th.is_alive() and len(errors) == 1
+        err = errors[0]
+        assert isinstance(err, DaqError) and err.code == "daq.start_order"
+        assert "Dev2 (idle) not armed" in err.message and "nothing was played" in err.message
+        assert _ao_sessions(four)["Dev1"]["start_order"] is None  # the master was never started
+        for sim in four.cards.values():
+            assert sim.recorded()[1].shape[1] == 0 and sim.all_zero()
+    finally:
+        cards.close()
