@@ -9,7 +9,8 @@ import pytest
 
 from api.container import JOURNAL_FILE
 from daqctl.cli.main import EXIT_INPUT, main
-from daqctl.sim_backend.grpc_server import SimGrpcServer
+from daqctl.rig.config import Rig
+from daqctl.sim_backend.grpc_server import start_server
 from tests.conftest import RIGS, ROOT
 
 RIG = str(RIGS / "daa-2x2.toml")
@@ -46,17 +47,31 @@ def test_validate_on_daa_4x4_checks_all_32_coils(capsys: pytest.CaptureFixture[s
     assert summary["step_count"] == 8 and summary["pulse_count"] == 8 + 8 * 16 + 16
 
 
-def test_run_on_daa_4x4_with_the_nidaqmx_backend_is_refused_naming_the_cards(
-    server: SimGrpcServer, capsys: pytest.CaptureFixture[str]
+@pytest.mark.slow
+def test_run_on_daa_4x4_with_the_nidaqmx_backend_plays_every_card_of_the_servers_rig(
+    rig_4x4: Rig, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    calls = dict(server.servicer.calls)
-    argv = ["run", EXAMPLE, "--rig", RIG_4X4, "--backend", "nidaqmx", "--grpc", server.address]
-    assert main(argv) == EXIT_INPUT
-    assert capsys.readouterr().err == (
-        "error: daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
-        "a rig of several cards is not supported yet\n"
-    )
-    assert dict(server.servicer.calls) == calls  # refused before the server was asked anything
+    """One NI driver a card under the card set, one device server for the four cards, one watchdog for them all."""
+    srv = start_server(rig_4x4, physics=False)
+    try:
+        argv = ["run", EXAMPLE, "--rig", RIG_4X4, "--backend", "nidaqmx", "--grpc", srv.address, "--json"]
+        assert main(argv) == 0, capsys.readouterr().err
+        summary = json.loads(capsys.readouterr().out)
+        assert [(c["device"], c["role"]) for c in summary["cards"]] == [
+            ("Dev1", "master"),
+            ("Dev2", "slave"),
+            ("Dev3", "slave"),
+            ("Dev4", "slave"),
+        ]
+        starts = {c.start_sample for c in srv.cards.values()}
+        assert len(starts) == 1 and None not in starts  # every card began on the master's first sample
+        assert all(c.all_zero() for c in srv.cards.values())
+        assert all(c.recorded()[1].shape[1] == summary["samples_per_channel"] for c in srv.cards.values())
+        assert srv.sessions.reservations() == {}  # every card given back
+    finally:
+        for t in srv.sessions.reset():
+            t.abort()
+        srv.stop()
 
 
 FOUR_CARDS = str(ROOT / "examples" / "sequences" / "daa-4x4-four-cards.json")

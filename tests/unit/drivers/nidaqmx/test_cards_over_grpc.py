@@ -7,6 +7,7 @@ rig's ``[daq.sync]``.
 
 from __future__ import annotations
 
+import io
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,6 +16,7 @@ import grpc
 import numpy as np
 import pytest
 
+from daqctl.cli.doctor import run_doctor
 from daqctl.drivers.base import GenerationState, Timing
 from daqctl.drivers.card_set import CardSet
 from daqctl.drivers.nidaqmx.driver import NidaqmxDriver, nidaqmx_cards
@@ -246,3 +248,18 @@ def test_a_card_set_refuses_to_start_the_master_when_a_slave_is_not_armed_before
             assert sim.recorded()[1].shape[1] == 0 and sim.all_zero()
     finally:
         cards.close()
+
+
+@pytest.mark.slow
+def test_doctor_checks_every_card_and_arms_one_watchdog_for_them_all(four: SimGrpcServer, rig_4x4: Rig) -> None:
+    out = io.StringIO()
+    assert run_doctor(rig_4x4, four.address, out) == 0, out.getvalue()
+    lines = out.getvalue().splitlines()
+    assert all(line.startswith("ok") for line in lines)
+    for dev in ("Dev1", "Dev2", "Dev3", "Dev4"):
+        assert f"ok    device             {dev} present" in lines
+        assert any(
+            line.startswith("ok    self-test") and line.endswith(f"of {dev}; task state: done") for line in lines
+        )
+    assert "armed on Dev1's, Dev2's, Dev3's, Dev4's sessions" in lines[-1]
+    assert all(c.all_zero() for c in four.cards.values())

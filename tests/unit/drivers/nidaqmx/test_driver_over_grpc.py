@@ -779,14 +779,25 @@ def test_doctor_names_what_is_missing(server: SimGrpcServer, rig: Rig) -> None:
     assert "Dev7 not found" in out.getvalue()
 
 
-def test_doctor_fails_a_rig_of_more_channels_than_the_card_before_its_self_test(
-    server: SimGrpcServer, rig_4x4: Rig
-) -> None:
+def test_doctor_fails_a_card_of_more_channels_than_it_has_before_its_self_test(server: SimGrpcServer, rig: Rig) -> None:
+    many = rig.model_copy(update={"daq": rig.daq.model_copy(update={"channels": [f"ao{i}" for i in range(32)]})})
+    out = io.StringIO()
+    assert run_doctor(many, server.address, out) == 1
+    lines = out.getvalue().splitlines()
+    assert lines[-1].split(None, 2) == [
+        "FAIL",
+        "channels",
+        "daq.channels: 32 channels named on Dev1; one PCI-6733 has 8 (ao0–ao7); name each card in [[daq.cards]]",
+    ]
+    assert all(line.startswith("ok") for line in lines[:-1]) and "product type" in out.getvalue()
+
+
+def test_doctor_names_the_card_of_a_rig_the_server_does_not_have(server: SimGrpcServer, rig_4x4: Rig) -> None:
     out = io.StringIO()
     assert run_doctor(rig_4x4, server.address, out) == 1
     lines = out.getvalue().splitlines()
-    assert lines[-1].split(None, 2) == ["FAIL", "channels", ONE_CARD]
-    assert all(line.startswith("ok") for line in lines[:-1]) and "product type" in out.getvalue()
+    assert lines[-1] == "FAIL  device             Dev2 not found (Dev1); set [[daq.cards]] in the rig or check NI MAX"
+    assert "ok    device             Dev1 present" in lines
 
 
 def test_doctor_says_who_holds_the_card(server: SimGrpcServer, rig: Rig) -> None:
