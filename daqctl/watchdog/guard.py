@@ -193,7 +193,7 @@ class Watchdog:
             WatchdogDown: it is gone or did not answer. DaqError: it could not reach the card's sessions.
         """
         drivers = card_drivers(driver)
-        arms = [_arm_of(d) for d in drivers]
+        arms = [arm_of(d) for d in drivers]
         owners = [a["owner"] for a in arms]
         if len(arms) == 1:
             reply = self._request({"arm": arms[0]}, "arm", ARM_TIMEOUT_S)
@@ -262,7 +262,7 @@ def card_drivers(driver: Any) -> list[Any]:
     return [driver]
 
 
-def _arm_of(driver: Any) -> dict[str, Any]:
+def arm_of(driver: Any) -> dict[str, Any]:
     """The ``arm`` of one open NidaqmxDriver: its card, its owner, its link."""
     owner = driver.owner
     if owner is None:

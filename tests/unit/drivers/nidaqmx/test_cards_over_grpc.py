@@ -19,8 +19,10 @@ import pytest
 from daqctl.cli.doctor import run_doctor
 from daqctl.drivers.base import GenerationState, Timing
 from daqctl.drivers.card_set import CardSet
+from daqctl.drivers.card_state import card_key
 from daqctl.drivers.nidaqmx.driver import NidaqmxDriver, nidaqmx_cards
-from daqctl.errors import ConfigError, DaqError, DaqTimeout
+from daqctl.drivers.ownership import CardInUse, DeviceLock, Owner
+from daqctl.errors import ConfigError, DaqError, DaqTimeout, DeviceLost
 from daqctl.rig.config import Rig
 from daqctl.sim_backend.grpc_server import SimGrpcServer, start_server
 from daqctl.sim_backend.grpc_server.probe import read_probe
@@ -263,3 +265,54 @@ def test_doctor_checks_every_card_and_arms_one_watchdog_for_them_all(four: SimGr
         )
     assert "armed on Dev1's, Dev2's, Dev3's, Dev4's sessions" in lines[-1]
     assert all(c.all_zero() for c in four.cards.values())
+
+
+# ---- one owner of every card -----------------------------------------------------------------------
+
+
+def _free(srv: SimGrpcServer, tmp_path: Path, device: str) -> bool:
+    """Whether ``device``'s lock can be taken now (then given back at once)."""
+    lock = DeviceLock(card_key(device, srv.address), tmp_path)
+    try:
+        lock.acquire(Owner.new(program="probe", rig="test"))
+    except CardInUse:
+        return False
+    lock.release()
+    return True
+
+
+def test_every_cards_lock_is_taken_together_or_none_naming_the_card_held_elsewhere(
+    four: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
+) -> None:
+    other = DeviceLock(card_key("Dev3", four.address), tmp_path)
+    other.acquire(Owner.new(program="daqctl serve", rig="another-rig"))
+    try:
+        calls = dict(four.servicer.calls)
+        cards = _card_set(four, rig_4x4, tmp_path)
+        with pytest.raises(CardInUse) as e:
+            cards.open()
+        assert e.value.message.startswith("card Dev3 is in use by daqctl serve on ")
+        assert "(rig another-rig, pid" in e.value.message
+        assert e.value.message.endswith("none of the rig's cards (Dev1, Dev2, Dev3, Dev4) was taken")
+        assert dict(four.servicer.calls) == calls  # refused before any card was reached
+        assert [_free(four, tmp_path, d) for d in ("Dev1", "Dev2", "Dev4")] == [True] * 3
+    finally:
+        other.release()
+    cards.open()  # once Dev3 is free, the set opens whole
+    assert [_free(four, tmp_path, d) for d in ("Dev1", "Dev2", "Dev3", "Dev4")] == [False] * 4
+    cards.close()
+    assert [_free(four, tmp_path, d) for d in ("Dev1", "Dev2", "Dev3", "Dev4")] == [True] * 4
+
+
+def test_a_set_that_fails_to_open_part_way_gives_back_the_locks_its_other_cards_never_claimed(
+    four: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
+) -> None:
+    drivers = nidaqmx_cards(rig_4x4.daq, grpc_address=four.address, exit_handlers=False, lock_directory=tmp_path)
+    drivers["Dev1"].open()  # takes every card's lock
+    assert [_free(four, tmp_path, d) for d in ("Dev2", "Dev3", "Dev4")] == [False] * 3
+    four.faults.inject_error("GetDeviceAttributeString", -201003)  # Dev2's product type: the device is gone
+    with pytest.raises(DeviceLost):
+        drivers["Dev2"].open()
+    assert [_free(four, tmp_path, d) for d in ("Dev2", "Dev3", "Dev4")] == [True] * 3
+    drivers["Dev1"].close()
+    assert _free(four, tmp_path, "Dev1")
