@@ -81,7 +81,9 @@ DEVICES = ["Dev1", "Dev2", "Dev3", "Dev4"]
 def test_validate_on_four_cards_names_each_card_and_its_part(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["validate", FOUR_CARDS, "--rig", RIG_4X4, "--json"]) == 0
     cards = json.loads(capsys.readouterr().out)["cards"]
-    assert [(c["device"], c["role"]) for c in cards] == list(zip(DEVICES, ["master", "slave", "slave", "slave"]))
+    assert [(c["device"], c["role"]) for c in cards] == list(
+        zip(DEVICES, ["master", "slave", "slave", "slave"], strict=True)
+    )
     assert cards[3]["channels"] == [f"Dev4/ao{ch}" for ch in range(8)]
     assert all("start_sample" not in c for c in cards)  # nothing was played
     assert main(["validate", FOUR_CARDS, "--rig", RIG_4X4]) == 0
