@@ -10,8 +10,14 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -24,10 +30,11 @@ from daqctl.rig.config import Rig
 from daqctl.sim_backend.grpc_server import SimGrpcServer, start_server
 from daqctl.watchdog.guard import arm_of
 from daqctl.watchdog.process import Session
-from tests.conftest import wait_until
+from tests.conftest import RIGS, ROOT, wait_until
 
 DEVICES = ("Dev1", "Dev2", "Dev3", "Dev4")
 RATE = 10_000.0
+RIG_4X4 = RIGS / "daa-4x4.toml"
 
 
 @pytest.fixture(scope="module")
@@ -111,3 +118,39 @@ def test_a_card_whose_zero_fails_is_latched_in_its_own_state_and_the_others_are_
                 assert states[dev].last_zeroed() is not None and states[dev].estop_reason() is None
     finally:
         cards.close()
+
+
+def _turns_on_every_card(seconds: float) -> dict[str, Any]:
+    """5 A on one coil of each card at once, two sets in turns (96 ms each): no instant has a card at 0 A."""
+    sets = (["A1.x", "A5.x", "A9.x", "A13.x"], ["A2.x", "A6.x", "A10.x", "A14.x"])
+    items = [{"type": "pulse", "coils": coils, "current_a": 5.0, "width_ms": 96} for coils in sets]
+    return {"name": "turns-4", "items": items * round(seconds / 0.192)}
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_a_killed_run_of_four_cards_leaves_every_card_at_0_V_through_its_one_watchdog(
+    four_rt: SimGrpcServer, tmp_path: Path
+) -> None:
+    seq = tmp_path / "turns.json"
+    seq.write_text(json.dumps(_turns_on_every_card(30.0)))
+    argv = [sys.executable, "-m", "daqctl.cli.main", "run", str(seq), "--rig", str(RIG_4X4), "--backend", "nidaqmx"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "DAQCTL_LOCK_DIR": str(tmp_path)}
+    p = subprocess.Popen([*argv, "--grpc", four_rt.address], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        every_card_driven = lambda: all(not c.all_zero() for c in four_rt.cards.values())  # noqa: E731
+        assert wait_until(lambda: every_card_driven() or p.poll() is not None, 120.0)
+        assert p.poll() is None, p.communicate()
+        t_kill = time.time()
+        p.send_signal(signal.SIGKILL)  # no handler of its own runs: only the watchdog is left
+        p.wait(10)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        _, err = p.communicate(timeout=30)
+    assert wait_until(lambda: all(c.all_zero() for c in four_rt.cards.values()), 5.0), err.decode()
+    for dev in DEVICES:
+        recorded = CardState(card_key(dev, four_rt.address), tmp_path).last_zeroed()
+        assert recorded is not None and recorded[1] == "watchdog", (dev, err.decode())
+        assert t_kill <= recorded[0] <= time.time()
+        assert f"{dev}: every channel at 0 V".encode() in err
