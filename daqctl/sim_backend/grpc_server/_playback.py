@@ -173,7 +173,7 @@ class Playback:
             return
         # Started by software: its start edge is now, and so is every armed slave's.
         t0_s, wall0 = device.card.clock_s(), time.monotonic()
-        routes.drive(task.name, device.name, dict(task.exports), gen)  # type: ignore[arg-type]  # keys are Kind
+        routes.drive(task.name, device.name, task.exports, gen)
         routes.start_edge(Signal(device.name, "StartTrigger"), t0_s, wall0, task.rate_hz)
         gen.start(t0_s, wall0)
 

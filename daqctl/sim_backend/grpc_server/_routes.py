@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import re
 import threading
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
@@ -153,7 +153,7 @@ class Routes:
             return None
         return export.signal
 
-    def drive(self, task_name: str, device: str, exports: dict[Kind, str], generation: Generation) -> None:
+    def drive(self, task_name: str, device: str, exports: Mapping[str, str], generation: Generation) -> None:
         """A task on ``device`` starts: the lines it exports to carry its signals while it runs.
 
         Raises:
@@ -170,7 +170,8 @@ class Routes:
                         f"Line: {exports[kind]}\nTask Name: {other.task_name}",
                     )
             for kind, key in lines.items():
-                self._exports[key] = _Export(task_name, Signal(device, kind), generation)
+                signal: Kind = "SampleClock" if kind == "SampleClock" else "StartTrigger"
+                self._exports[key] = _Export(task_name, Signal(device, signal), generation)
 
     def arm(self, task_name: str, generation: Generation, trigger: Source, clock: Source | None) -> None:
         """A task started with a start trigger: it waits for the edge (an edge that came before is missed)."""
