@@ -254,6 +254,12 @@ class Session:
                 log.error("%s; the outputs are unknown: switch the converters off", reason)
                 with contextlib.suppress(Exception):
                     state.set_estop(reason, timeout_s=STATE_TIMEOUT_S)
+                if arm is not first:
+                    # The rig's own state is the master's (its heat, latch, corners): the next owner of
+                    # the rig reads that one, so the latch is there too.
+                    rig_state = CardState(card_key(first.device, first.grpc), Path(first.lock_dir))
+                    with contextlib.suppress(Exception):
+                        rig_state.set_estop(reason, timeout_s=STATE_TIMEOUT_S)
                 continue
             if outcome == "gone":
                 log.warning("%s was taken by another owner before the watchdog: its open zeroed it", arm.device)

@@ -107,15 +107,18 @@ def test_a_card_whose_zero_fails_is_latched_in_its_own_state_and_the_others_are_
         four_rt.faults.fail_zero_writes(1)  # whichever card's zero comes first
         assert session.run() == "failed"
         states = {dev: CardState(card_key(dev, four_rt.address), tmp_path) for dev in DEVICES}
-        latched = [dev for dev, st in states.items() if st.estop_reason() is not None]
-        assert len(latched) == 1, latched
-        failed = latched[0]
-        assert f"0 V could not be written to {failed}" in str(states[failed].estop_reason())
-        assert not four_rt.cards[failed].all_zero()  # its outputs are unknown: not claimed at 0 V
+        failed = [dev for dev in DEVICES if not four_rt.cards[dev].all_zero()]
+        assert len(failed) == 1, failed  # its outputs are unknown: not claimed at 0 V
+        card = failed[0]
+        reason = f"0 V could not be written to {card}"
+        assert reason in str(states[card].estop_reason())
+        # ... and latched in the rig's state, the master's, which the rig's next owner reads.
+        assert reason in str(states["Dev1"].estop_reason())
         for dev in DEVICES:
-            if dev != failed:
-                assert four_rt.cards[dev].all_zero()
-                assert states[dev].last_zeroed() is not None and states[dev].estop_reason() is None
+            if dev != card:
+                assert states[dev].last_zeroed() is not None
+                if dev != "Dev1":
+                    assert states[dev].estop_reason() is None
     finally:
         cards.close()
 
