@@ -137,13 +137,21 @@ class Playback:
             buffer_samples=task.buffer_samples,
             blocks=blocks,
         )
+        pending, pending_samples = task.pending, task.pending_samples
         task.pending = []
         task.pending_samples = 0
         task.generation = gen
         task.released = False
         device.card.arm_generation()
         task.start_order = next(self._starts)
-        self._begin(task, device, gen, clock, trigger)
+        try:
+            self._begin(task, device, gen, clock, trigger)
+        except BaseException:
+            # A line another task drives (-89126): DAQmx fails the commit, the task stays as it was.
+            gen.abort()
+            task.generation = None
+            task.pending, task.pending_samples = pending, pending_samples
+            raise
 
     def _running_master(self, signal: Signal | None) -> SimTask | None:
         """The task playing on its own clock on ``signal``'s device, if one plays (not armed) now."""

@@ -236,3 +236,45 @@ def test_every_device_is_listed_and_has_its_own_outputs(four: SimGrpcServer, cha
     assert four.cards["Dev1"].all_zero()
     t.write(0.0, auto_start=True)
     t.close()
+
+
+def test_a_line_another_running_task_drives_is_refused_and_the_task_stays_idle(
+    four: SimGrpcServer, channel: grpc.Channel
+) -> None:
+    # A streamed master with only part of its samples written plays them, then waits for more: it runs on.
+    first = _task(channel, "first on RTSI0")
+    first.ao_channels.add_ao_voltage_chan("Dev1/ao0:1")
+    first.timing.cfg_samp_clk_timing(RATE, sample_mode=AcquisitionType.FINITE, samps_per_chan=4 * N)
+    first.export_signals.export_signal(Signal.SAMPLE_CLOCK, "/Dev1/RTSI0")
+    first.out_stream.regen_mode = RegenerationMode.DONT_ALLOW_REGENERATION
+    first.out_stream.output_buf_size = N
+    AnalogMultiChannelWriter(first.out_stream, auto_start=False).write_many_sample(np.full((2, N), 0.5))
+    first.start()
+    second = _card_task(channel, "Dev2", 1.0, exports={Signal.SAMPLE_CLOCK: "/Dev2/RTSI0"})  # the same cable line
+    with pytest.raises(nidaqmx.errors.DaqError) as e:
+        second.start()
+    assert e.value.error_code == -89126 and "Task Name: first on RTSI0" in str(e.value)
+    assert _sessions(channel)["card Dev2"]["state"] == "idle"
+    assert four.cards["Dev2"].recorded()[1].shape[1] == 0
+    first.control(TaskMode.TASK_ABORT)
+    second.start()  # the line is free once the first task no longer runs; its buffer is still there
+    second.wait_until_done(timeout=5.0)
+    assert np.all(four.cards["Dev2"].recorded(("ao0", "ao1"))[1][:, :-1] == 1.0)
+    first.close()
+    second.close()
+
+
+def test_a_task_on_the_masters_clock_with_no_trigger_starts_on_the_masters_first_edge(
+    four: SimGrpcServer, channel: grpc.Channel
+) -> None:
+    slave = _card_task(channel, "Dev3", 2.0, clock="/Dev1/ao/SampleClock")
+    slave.start()
+    assert _sessions(channel)["card Dev3"]["state"] == "armed"  # no clock edge yet
+    master = _card_task(channel, "Dev1", 1.0)
+    master.start()
+    for t in (slave, master):
+        t.wait_until_done(timeout=5.0)
+    devices = read_probe(channel)["devices"]
+    assert devices["Dev3"]["start_sample"] == devices["Dev1"]["start_sample"] is not None
+    slave.close()
+    master.close()
