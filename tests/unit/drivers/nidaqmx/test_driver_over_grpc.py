@@ -45,7 +45,7 @@ from daqctl.sequences.document import parse_sequence
 from daqctl.sim_backend.grpc_server import IMPLEMENTED_RPCS, SimGrpcServer
 from daqctl.sim_backend.grpc_server.probe import snapshot
 from daqctl.sim_backend.simdaq import Fault
-from tests.conftest import descendants, wait_until
+from tests.conftest import wait_until
 from tests.proxy import FreezingProxy
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -681,12 +681,12 @@ def test_a_product_type_mismatch_leaves_nothing_behind(server: SimGrpcServer, ri
 
 
 ONE_CARD = (
-    "daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
-    "a rig of several cards is not supported yet"
+    "daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); one driver drives one PCI-6733: "
+    "give each card's driver its part (daqctl.drivers.cards.card_roles)"
 )
 
 
-def test_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
+def test_a_driver_given_no_part_in_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
     server: SimGrpcServer, rig_4x4: Rig, tmp_path: Path
 ) -> None:
     calls = dict(server.servicer.calls)
@@ -695,12 +695,6 @@ def test_a_rig_of_several_cards_is_refused_before_the_server_is_reached(
         NidaqmxDriver(rig_4x4.daq, grpc_address=server.address, exit_handlers=False, lock_directory=tmp_path)
     assert e.value.lines() == [ONE_CARD] and e.value.code == "config.channels"
     assert e.value.message == f"the NI-DAQmx driver (Dev1): {ONE_CARD}"
-    # The backend factory too: before an owner record, a watchdog or a plant link is made.
-    children = descendants(os.getpid())
-    with pytest.raises(ConfigError) as built:
-        build_controller(rig_4x4, "nidaqmx", grpc=server.address)
-    assert built.value.lines() == [ONE_CARD]
-    assert descendants(os.getpid()) == children  # no watchdog was spawned
     # And on the local library: nothing of NI-DAQmx is needed to say so.
     with pytest.raises(ConfigError) as local:
         NidaqmxDriver(rig_4x4.daq, exit_handlers=False, lock_directory=tmp_path)
@@ -713,10 +707,7 @@ def test_a_channel_one_card_lacks_is_refused_by_name(server: SimGrpcServer, rig:
     past = rig.daq.model_copy(update={"channels": ["ao0", "ao8", "ao9"]})
     with pytest.raises(ConfigError) as e:
         NidaqmxDriver(past, grpc_address=server.address, exit_handlers=False)
-    assert e.value.lines() == [
-        "daq.channels: ao8, ao9 not on the card: one PCI-6733 has 8 (ao0–ao7); "
-        "a rig of several cards is not supported yet"
-    ]
+    assert e.value.lines() == ["daq.channels: ao8, ao9 not on Dev1: one PCI-6733 has 8 (ao0–ao7)"]
 
 
 @pytest.mark.slow
@@ -788,14 +779,25 @@ def test_doctor_names_what_is_missing(server: SimGrpcServer, rig: Rig) -> None:
     assert "Dev7 not found" in out.getvalue()
 
 
-def test_doctor_fails_a_rig_of_more_channels_than_the_card_before_its_self_test(
-    server: SimGrpcServer, rig_4x4: Rig
-) -> None:
+def test_doctor_fails_a_card_of_more_channels_than_it_has_before_its_self_test(server: SimGrpcServer, rig: Rig) -> None:
+    many = rig.model_copy(update={"daq": rig.daq.model_copy(update={"channels": [f"ao{i}" for i in range(32)]})})
+    out = io.StringIO()
+    assert run_doctor(many, server.address, out) == 1
+    lines = out.getvalue().splitlines()
+    assert lines[-1].split(None, 2) == [
+        "FAIL",
+        "channels",
+        "daq.channels: 32 channels named on Dev1; one PCI-6733 has 8 (ao0–ao7); name each card in [[daq.cards]]",
+    ]
+    assert all(line.startswith("ok") for line in lines[:-1]) and "product type" in out.getvalue()
+
+
+def test_doctor_names_the_card_of_a_rig_the_server_does_not_have(server: SimGrpcServer, rig_4x4: Rig) -> None:
     out = io.StringIO()
     assert run_doctor(rig_4x4, server.address, out) == 1
     lines = out.getvalue().splitlines()
-    assert lines[-1].split(None, 2) == ["FAIL", "channels", ONE_CARD]
-    assert all(line.startswith("ok") for line in lines[:-1]) and "product type" in out.getvalue()
+    assert lines[-1] == "FAIL  device             Dev2 not found (Dev1); set [[daq.cards]] in the rig or check NI MAX"
+    assert "ok    device             Dev1 present" in lines
 
 
 def test_doctor_says_who_holds_the_card(server: SimGrpcServer, rig: Rig) -> None:
