@@ -464,7 +464,7 @@ def _support_active_set(
     return h, a, b
 
 
-@njit(**_JIT)
+@njit(**_INLINE)
 def _support_moved(pls: Recs, ms: Recs, pst: Recs, ck: Rec) -> bool:
     """Whether a plate or an MPM moved (or a plate turned) ``SUPPORT_RESOLVE_M`` since the last solve."""
     r = SUPPORT_RESOLVE_M
@@ -2008,7 +2008,8 @@ def integrator_step(
 ) -> None:
     """One step of ``dt`` of the MPMs and the plates (after the converters), in the order of docs/physics.md."""
     ck.steps += 1
-    reloaded = refresh_support(md, mpms, ms, pls, pst, mw, pw, sp, members, ck)
+    # (checked here first: most steps nothing moved that far, and the call is saved)
+    reloaded = _support_moved(pls, ms, pst, ck) and refresh_support(md, mpms, ms, pls, pst, mw, pw, sp, members, ck)
     if wake_mpms(md, mpms, table, ms, pls, pst, mw, reloaded) > 0:
         solve_free_mpms(md, mpms, table, ms, pls, pst, mw, ck)
     for p in range(pst.shape[0]):
