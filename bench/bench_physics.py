@@ -145,7 +145,8 @@ def report(name: str, rig_file: str, seq: dict[str, Any], repeats: int, baseline
     kern = min(alone["new"])
     print(
         f"  integrator: {c['steps']} of {possible:.0f} steps of {plant.dt_s * 1e6:.0f} µs taken "
-        f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest), {c['mpm_solves']} MPM solves "
+        f"({100 * c['steps'] / possible:.1f} %; the rest skipped at rest; {c['rest_steps']} of them taken from rest "
+        f"as a converter drifted), {c['mpm_solves']} MPM solves "
         f"({c['mpm_solves'] / max(c['steps'], 1):.1f} a step of {len(plant.actuators)} MPMs), "
         f"{c['pgs_sweeps'] / max(c['steps'], 1):.1f} Gauss–Seidel sweeps a step; plate-steps held by resting MPMs "
         f"{c['held_plate_steps']} (tries refused {c['held_plate_misses']}), sliding over pinned MPMs "
