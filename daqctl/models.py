@@ -76,6 +76,11 @@ class CardReport(BaseModel):
         description="after a run: the sample of the master's clock on which the card's first sample played "
         "(0 for every card started by the master's start trigger); null: it never started, or nothing was played",
     )
+    first_driven_sample: int | None = Field(
+        default=None,
+        description="after a run on the simulated cards: the sample of the master's clock on which the card first "
+        "played off 0 V, as the card played it; null: it played only 0 V, or the card cannot tell (an NI card)",
+    )
     outputs: str | None = Field(default=None, description="after a run: zero | unknown | driven, this card's own")
 
 

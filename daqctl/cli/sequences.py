@@ -76,6 +76,8 @@ def _print_summary(s: SequenceSummary, out: Any) -> None:
         start = "" if card.start_sample is None and card.outputs is None else f"  start sample {card.start_sample}"
         if card.start_sample is None and card.outputs is not None:
             start = "  never started"
+        if card.first_driven_sample is not None:
+            start += f", first off 0 V at sample {card.first_driven_sample}"
         outputs = f"  outputs {card.outputs}" if card.outputs is not None else ""
         print(f"card {card.device:<10} {card.role:<6}  {len(card.channels)} channels{start}{outputs}", file=out)
     if s.plate is not None:

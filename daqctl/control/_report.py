@@ -80,6 +80,7 @@ def cards_of(rig: Rig, driver: AnalogOutput | None) -> list[dict[str, Any]] | No
         }
         if role.device in now:
             card["start_sample"] = now[role.device]["start_sample"]
+            card["first_driven_sample"] = now[role.device]["first_driven_sample"]
             card["outputs"] = now[role.device]["outputs"]
         out.append(card)
     return out

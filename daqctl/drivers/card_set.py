@@ -51,6 +51,10 @@ class StartReporting(Protocol):
         """Sample index on the master's clock of this card's first sample (``None``: it never started)."""
         ...
 
+    def first_driven_sample(self) -> int | None:
+        """Sample index on the master's clock of the first sample it played off 0 V (``None``: none)."""
+        ...
+
 
 @dataclass(frozen=True)
 class SetCard:
@@ -159,6 +163,9 @@ class CardSet(AnalogOutputBase):
                 "state": c.driver.state.value,
                 "outputs": self._outputs[c.device],
                 "start_sample": starts[c.device],
+                "first_driven_sample": (
+                    c.driver.first_driven_sample() if isinstance(c.driver, StartReporting) else None
+                ),
             }
             for c in self._cards
         ]

@@ -243,6 +243,7 @@ class SimCard(SimDaq):
         #: The master whose clock plays this card (a triggered slave), else ``None``.
         self.clocked_by: SimCard | None = None
         self._start_index: int | None = None
+        self._first_driven: int | None = None
         #: Parts played during one :meth:`RtsiBus.advance` (the bus collects them for the physics).
         self.capture: list[Volts] | None = None
         bus.join(self)
@@ -292,6 +293,14 @@ class SimCard(SimDaq):
         """Sample index on the master's clock of this card's first sample in this generation (``None``: not started)."""
         return self._start_index
 
+    def first_driven_sample(self) -> int | None:
+        """Sample index on the master's clock of the first sample this card played off 0 V (``None``: none yet).
+
+        What the card itself played, not what was planned: two cards commanded at one instant show
+        the same index here only if they really started together.
+        """
+        return self._first_driven
+
     def wall_target(self) -> int:
         """Real time: the sample index the card's sample clock has reached."""
         return self._played_wall_target()
@@ -331,6 +340,7 @@ class SimCard(SimDaq):
         self.armed = False
         self.clocked_by = None
         self._start_index = None
+        self._first_driven = None
 
     def _start(self) -> None:
         self._held_start()
@@ -429,6 +439,11 @@ class SimCard(SimDaq):
         return super()._incomplete_reason()
 
     def _emit(self, part: Volts) -> None:
+        if self._first_driven is None and part.size:
+            driven = np.flatnonzero(np.any(part != 0.0, axis=0))
+            if driven.size:
+                # (_played: this part's first sample in the generation, before the base counts it)
+                self._first_driven = self.start_index_or_zero + self._played + int(driven[0])
         super()._emit(part)
         if self.capture is not None:
             self.capture.append(part)

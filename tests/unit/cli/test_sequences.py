@@ -97,16 +97,21 @@ def test_validate_on_four_cards_names_each_card_and_its_part(capsys: pytest.Capt
 
 
 def test_run_on_four_simulated_cards_reports_each_cards_start_sample(capsys: pytest.CaptureFixture[str]) -> None:
+    """Every card starts on the master's sample 0; the A1.x (Dev1) and A16.y (Dev4) pulse, commanded for one
+    instant 5 ms in, leaves 0 V on sample 500 of each card as each card played it; Dev2 and Dev3 first move
+    with the step after it."""
     assert main(["run", FOUR_CARDS, "--rig", RIG_4X4, "--backend", "sim", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["outcome"] == "completed"
     assert [(c["device"], c["start_sample"], c["outputs"]) for c in summary["cards"]] == [
         (d, 0, "zero") for d in DEVICES
     ]
+    first = {c["device"]: c["first_driven_sample"] for c in summary["cards"]}
+    assert first["Dev1"] == first["Dev4"] == 500 and first["Dev2"] == first["Dev3"] > 500
     assert main(["run", FOUR_CARDS, "--rig", RIG_4X4, "--backend", "sim"]) == 0
     out = capsys.readouterr().out
-    assert "card Dev1       master  8 channels  start sample 0  outputs zero" in out
-    assert "card Dev4       slave   8 channels  start sample 0  outputs zero" in out
+    assert "card Dev1       master  8 channels  start sample 0, first off 0 V at sample 500  outputs zero" in out
+    assert "card Dev4       slave   8 channels  start sample 0, first off 0 V at sample 500  outputs zero" in out
 
 
 def test_a_one_card_rig_reports_no_cards(capsys: pytest.CaptureFixture[str]) -> None:

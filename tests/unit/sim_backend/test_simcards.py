@@ -95,7 +95,10 @@ def test_the_example_plays_on_four_cards_that_start_on_one_sample_and_the_dev1_a
         a16y = next(coil for coil in rig_4x4.coils if coil.name == "A16.y").channel
         assert (a1x, a16y) == ("Dev1/ao0", "Dev4/ao7")
         on_dev1, on_dev4 = first_nonzero(dev1, "ao0"), first_nonzero(dev4, "ao7")
-        assert on_dev1 == on_dev4 == 0
+        assert on_dev1 == on_dev4 == 500  # the pulse item after a 5 ms wait, at 100 kS/s
+        # and each card says so itself: the first sample it played off 0 V (Dev2, Dev3: only the step)
+        firsts = {card.device: sim_card(cards, card.device).first_driven_sample() for card in cards.cards}
+        assert firsts["Dev1"] == firsts["Dev4"] == 500 and firsts["Dev2"] == firsts["Dev3"] > 500
         # every card played every sample of its rows, as compiled, and ends at 0 V
         expected = compiled.volts()
         for card in cards.cards:
