@@ -13,6 +13,7 @@ docs/internals/drivers.md, "The card set".
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -323,27 +324,43 @@ class CardSet(AnalogOutputBase):
             )
 
     def _every_card(self, what: str, action: Callable[[AnalogOutput], None], *, zeroes: bool) -> list[str]:
-        """Run ``action`` on every card, each tried whatever another did; the devices where it failed."""
-        failed: list[str] = []
-        errors: list[str] = []
-        for c in self._cards:
+        """Run ``action`` on every card at once, each tried whatever another did; the devices where it failed.
+
+        One thread a card besides the caller's (the master's): a card whose abort or 0 V write takes
+        its whole deadline (a link that stopped answering) delays no other card's 0 V, as on the
+        dead-man watchdog's path.
+        """
+        outcome: dict[str, str | None] = {}
+
+        def run(c: SetCard) -> None:
             if c.driver.state is GenerationState.CLOSED and what != "close":
-                failed.append(c.device)
-                errors.append(f"{c.device}: closed")
-                if zeroes:
-                    self._outputs[c.device] = "unknown"
-                continue
+                outcome[c.device] = "closed"
+                return
             try:
                 action(c.driver)
             except Exception as e:
                 log.error("%s failed on %s: %s", what, c.device, e)
-                failed.append(c.device)
-                errors.append(f"{c.device}: {e}")
-                if zeroes:
-                    self._outputs[c.device] = "unknown"
+                outcome[c.device] = str(e)
             else:
-                if zeroes:
-                    self._outputs[c.device] = "zero"
+                outcome[c.device] = None
+
+        others = [
+            threading.Thread(target=run, args=(c,), name=f"{what} {c.device}", daemon=True) for c in self._cards[1:]
+        ]
+        for t in others:
+            t.start()
+        run(self._cards[0])
+        for t in others:
+            t.join()
+        failed: list[str] = []
+        errors: list[str] = []
+        for c in self._cards:
+            error = outcome.get(c.device, "did not answer")
+            if error is not None:
+                failed.append(c.device)
+                errors.append(f"{c.device}: {error}")
+            if zeroes:
+                self._outputs[c.device] = "unknown" if error is not None else "zero"
         self.last_zero_error = "; ".join(errors) if errors else None
         return failed
 
