@@ -319,6 +319,37 @@ def test_a_zero_that_fails_on_one_card_is_tried_on_every_card_and_named(rig_4x4:
     cards.close()
 
 
+def test_a_card_slow_to_abort_delays_no_other_cards_0_v(rig_4x4: Rig) -> None:
+    """Dev2's abort is held (an RPC slow to answer): Dev1, Dev3 and Dev4 are at 0 V while it still waits."""
+    cards = sim_set(rig_4x4)
+    cards.open()
+    cards.configure(Timing(tuple(rig_4x4.daq.channels), RATE, 1_000, streamed=True))
+    cards.write(block(rig_4x4, 600, {ch: (0, 600, 2.0) for ch in rig_4x4.daq.channels}))
+    cards.start()  # streamed: it plays what was written and holds 2 V on every card
+    assert not any(sim_card(cards, c.device).all_zero() for c in cards.cards)
+    release = threading.Event()
+    dev2 = sim_card(cards, "Dev2")
+    dev2.hold_next_abort(release, timeout_s=10.0)
+    aborting = threading.Thread(target=cards.abort)
+    aborting.start()
+    try:
+        assert dev2.abort_entered.wait(5.0)
+        others = [sim_card(cards, d) for d in ("Dev1", "Dev3", "Dev4")]
+        deadline = threading.Event()
+        for _ in range(500):  # bounded: at most 5 s for the other cards' 0 V
+            if all(card.all_zero() for card in others):
+                break
+            deadline.wait(0.01)
+        assert all(card.all_zero() for card in others) and not dev2.all_zero()
+        assert aborting.is_alive()  # the set's abort returns only once every card answered
+    finally:
+        release.set()
+        aborting.join(10.0)
+    assert not aborting.is_alive() and every_card_at_zero(cards)
+    assert set(cards.card_outputs().values()) == {"zero"}
+    cards.close()
+
+
 def test_a_streamed_slave_that_never_started_fills_its_buffer_and_its_write_times_out(rig_4x4: Rig) -> None:
     # Dev2 reads its start trigger from a terminal nobody drives: it stays armed, plays nothing, and
     # its buffer (as the streamed generation's host buffer) fills: the write is refused as DAQmx's.
