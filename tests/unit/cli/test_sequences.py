@@ -9,7 +9,8 @@ import pytest
 
 from api.container import JOURNAL_FILE
 from daqctl.cli.main import EXIT_INPUT, main
-from daqctl.sim_backend.grpc_server import SimGrpcServer
+from daqctl.rig.config import Rig
+from daqctl.sim_backend.grpc_server import start_server
 from tests.conftest import RIGS, ROOT
 
 RIG = str(RIGS / "daa-2x2.toml")
@@ -46,17 +47,31 @@ def test_validate_on_daa_4x4_checks_all_32_coils(capsys: pytest.CaptureFixture[s
     assert summary["step_count"] == 8 and summary["pulse_count"] == 8 + 8 * 16 + 16
 
 
-def test_run_on_daa_4x4_with_the_nidaqmx_backend_is_refused_naming_the_cards(
-    server: SimGrpcServer, capsys: pytest.CaptureFixture[str]
+@pytest.mark.slow
+def test_run_on_daa_4x4_with_the_nidaqmx_backend_plays_every_card_of_the_servers_rig(
+    rig_4x4: Rig, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    calls = dict(server.servicer.calls)
-    argv = ["run", EXAMPLE, "--rig", RIG_4X4, "--backend", "nidaqmx", "--grpc", server.address]
-    assert main(argv) == EXIT_INPUT
-    assert capsys.readouterr().err == (
-        "error: daq.cards: 4 cards named (Dev1, Dev2, Dev3, Dev4); this driver drives one PCI-6733; "
-        "a rig of several cards is not supported yet\n"
-    )
-    assert dict(server.servicer.calls) == calls  # refused before the server was asked anything
+    """One NI driver a card under the card set, one device server for the four cards, one watchdog for them all."""
+    srv = start_server(rig_4x4, physics=False)
+    try:
+        argv = ["run", EXAMPLE, "--rig", RIG_4X4, "--backend", "nidaqmx", "--grpc", srv.address, "--json"]
+        assert main(argv) == 0, capsys.readouterr().err
+        summary = json.loads(capsys.readouterr().out)
+        assert [(c["device"], c["role"]) for c in summary["cards"]] == [
+            ("Dev1", "master"),
+            ("Dev2", "slave"),
+            ("Dev3", "slave"),
+            ("Dev4", "slave"),
+        ]
+        starts = {c.start_sample for c in srv.cards.values()}
+        assert len(starts) == 1 and None not in starts  # every card began on the master's first sample
+        assert all(c.all_zero() for c in srv.cards.values())
+        assert all(c.recorded()[1].shape[1] == summary["samples_per_channel"] for c in srv.cards.values())
+        assert srv.sessions.reservations() == {}  # every card given back
+    finally:
+        for t in srv.sessions.reset():
+            t.abort()
+        srv.stop()
 
 
 FOUR_CARDS = str(ROOT / "examples" / "sequences" / "daa-4x4-four-cards.json")
@@ -82,16 +97,21 @@ def test_validate_on_four_cards_names_each_card_and_its_part(capsys: pytest.Capt
 
 
 def test_run_on_four_simulated_cards_reports_each_cards_start_sample(capsys: pytest.CaptureFixture[str]) -> None:
+    """Every card starts on the master's sample 0; the A1.x (Dev1) and A16.y (Dev4) pulse, commanded for one
+    instant 5 ms in, leaves 0 V on sample 500 of each card as each card played it; Dev2 and Dev3 first move
+    with the step after it."""
     assert main(["run", FOUR_CARDS, "--rig", RIG_4X4, "--backend", "sim", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["outcome"] == "completed"
     assert [(c["device"], c["start_sample"], c["outputs"]) for c in summary["cards"]] == [
         (d, 0, "zero") for d in DEVICES
     ]
+    first = {c["device"]: c["first_driven_sample"] for c in summary["cards"]}
+    assert first["Dev1"] == first["Dev4"] == 500 and first["Dev2"] == first["Dev3"] > 500
     assert main(["run", FOUR_CARDS, "--rig", RIG_4X4, "--backend", "sim"]) == 0
     out = capsys.readouterr().out
-    assert "card Dev1       master  8 channels  start sample 0  outputs zero" in out
-    assert "card Dev4       slave   8 channels  start sample 0  outputs zero" in out
+    assert "card Dev1       master  8 channels  start sample 0, first off 0 V at sample 500  outputs zero" in out
+    assert "card Dev4       slave   8 channels  start sample 0, first off 0 V at sample 500  outputs zero" in out
 
 
 def test_a_one_card_rig_reports_no_cards(capsys: pytest.CaptureFixture[str]) -> None:
