@@ -61,6 +61,39 @@ class TrajectoryResult(BaseModel):
     cooling_wait_s: float = Field(default=0.0, description="0 V waits the thermal interlocks asked for")
 
 
+class ObjectRunResult(BaseModel):
+    """What one object of several did (a trajectory of several objects)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    targets_um: list[list[float]]
+    start_um: list[float]
+    predicted_um: list[list[float]] = Field(description="the start, then after each played chunk: where planned")
+    measured_um: list[list[float] | None] = Field(description="the same moments: the simulated plate (null: unknown)")
+    camera_um: list[list[float]] = Field(default_factory=list, description="its camera readings the closed loop used")
+    final_position_um: list[float] | None
+    final_error_um: list[float] | None = Field(description="[ex, ey] = last target − final position")
+    steps: int
+    reached: bool | None = Field(description="within tolerance_um on both axes (null: not measured)")
+
+
+class MultiTrajectoryResult(BaseModel):
+    """What several objects planned together did: each object's path, and the windows played."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    objects: list[ObjectRunResult]
+    windows: int = Field(description="pulse windows played (corrections included)")
+    planned_windows: int = Field(description="the first plan's makespan, windows")
+    one_at_a_time_windows: int = Field(description="the first plan's steps one object a window")
+    replans: int
+    replan_every_steps: int | None = None
+    tolerance_um: float
+    cooling_wait_s: float = 0.0
+    algorithm: str
+
+
 class SequenceSummary(BaseModel):
     """What a sequence does (validate) or did (run)."""
 
@@ -89,6 +122,9 @@ class SequenceSummary(BaseModel):
         default=None, description="validate only: the e-stop is latched, so a job of it would be held until reset"
     )
     trajectory: TrajectoryResult | None = Field(default=None, description="a trajectory's positions, step by step")
+    multi_trajectory: MultiTrajectoryResult | None = Field(
+        default=None, description="several objects' positions, chunk by chunk"
+    )
     warnings: list[str] = Field(
         default_factory=list,
         description="after a run: what played but looks wrong (the plate moved far less than its steps expect)",

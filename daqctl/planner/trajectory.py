@@ -119,3 +119,95 @@ def parse_trajectory_json(text: str | bytes, source: str = "<trajectory>") -> Tr
     """
     loads_strict(text, source)
     return _validate(text, source)
+
+
+# ---- several objects planned together ----------------------------------------------------------
+
+#: The fields of a one-object document that a document of several objects gives per object instead.
+ONE_OBJECT_FIELDS = ("start_um", "targets_um", "object_um", "objective")
+
+
+class ObjectSpec(BaseModel):
+    """One object of a document of several: its name, where it is, where it must go, its footprint."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: The object's name: on the simulator, the ``[[physics.plates]]`` plate it is.
+    name: Annotated[str, Field(min_length=1, max_length=100)]
+    #: Where its centre is now (omit it where a position is known: the simulator's plate).
+    start_um: Point | None = None
+    targets_um: list[Point] = Field(min_length=1, max_length=1000)
+    #: Its footprint ``[w, h]`` µm (default: the simulated plate of that name, else the rig's object).
+    object_um: tuple[Annotated[float, Field(gt=0, le=MAX_UM)], Annotated[float, Field(gt=0, le=MAX_UM)]] | None = None
+
+
+class MultiTrajectory(BaseModel):
+    """Several objects, each with its targets, planned together; one margin between objects and to obstacles."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: Annotated[str, Field(max_length=200)] | None = None
+    objects: list[ObjectSpec] = Field(min_length=1, max_length=16)
+    obstacles: list[Obstacle] = Field(default_factory=list, max_length=200)
+    #: Distance every object's footprint keeps from every other's and from every obstacle, µm.
+    safety_margin_um: Annotated[float, Field(ge=0, le=MAX_UM, allow_inf_nan=False)] = 1000.0
+    holding_a: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 1.0
+    #: Closed loop: measure every object after every N windows and re-plan the rest from there.
+    replan_every_steps: Annotated[int, Field(ge=1, le=100_000)] | None = None
+    tolerance_um: PosUm = 100.0
+
+    @model_validator(mode="after")
+    def _names_unique(self) -> MultiTrajectory:
+        names = [o.name for o in self.objects]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"objects: the name(s) {', '.join(repr(n) for n in dup)} appear more than once")
+        return self
+
+
+def parse_trajectory_document(data: object, source: str = "<trajectory>") -> Trajectory | MultiTrajectory:
+    """A trajectory document of one object (:class:`Trajectory`) or of several (``objects``: :class:`MultiTrajectory`).
+
+    One way only: a document giving ``objects`` and a one-object field (``targets_um`` …) is
+    refused naming both, not read as either.
+
+    Raises:
+        PlanningError: located problems.
+    """
+    if isinstance(data, dict) and "objects" in data:
+        both = [f for f in ONE_OBJECT_FIELDS if f in data]
+        if both:
+            problems = [
+                Problem(loc=f, message=f"give either objects (several objects) or {f} (one object), not both")
+                for f in both
+            ]
+            raise PlanningError(
+                f"{source}: the document gives both objects and {', '.join(both)}: a document of several objects "
+                "gives each object's start_um, targets_um and object_um inside objects",
+                [Problem(loc="objects", message=f"given together with {', '.join(both)}"), *problems],
+                code="trajectory.invalid",
+            )
+        try:
+            text = json.dumps(data, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise PlanningError(
+                f"{source}: not a JSON document: {e}", [Problem(loc="", message=str(e))], code="trajectory.json"
+            ) from None
+        try:
+            return MultiTrajectory.model_validate_json(text, strict=True)
+        except ValidationError as e:
+            problems = validation_problems(e)
+            raise PlanningError(
+                f"{source}: invalid trajectory ({len(problems)} problem(s))", problems, code="trajectory.invalid"
+            ) from None
+    return parse_trajectory(data, source)
+
+
+def parse_trajectory_document_json(text: str | bytes, source: str = "<trajectory>") -> Trajectory | MultiTrajectory:
+    """:func:`parse_trajectory_document` of JSON text read by the one strict reader (duplicate keys refused).
+
+    Raises:
+        JsonInputError: the text is not JSON that reads one way only.
+        PlanningError: the document is not a valid trajectory.
+    """
+    return parse_trajectory_document(loads_strict(text, source), source)

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from daqctl.errors import Problem
 from daqctl.rig import UNKNOWN_SIDE, Rig
 from daqctl.sequences._segments import PULSE_KINDS, Block, Segment, SegmentKind, side
-from daqctl.sequences.document import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
+from daqctl.sequences.document import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem, WindowItem
 
 #: Longest sequence accepted, s (a typo of a few zeros should not book the rig for a year).
 MAX_SEQUENCE_S = 24 * 3600.0
@@ -79,6 +79,9 @@ class Expansion:
             elif isinstance(item, HomeItem):
                 rep = self._home(self._repetition(), item, idx, self._return_order(item, loc))
                 yield self._block(rep, idx)
+            elif isinstance(item, WindowItem):
+                if self._window_readable(item, loc):
+                    yield self._block(self._window(self._repetition(), item, idx), idx)
             elif isinstance(item, WaitItem):
                 rep = self._repetition()
                 rep.add(self._samples(item.ms, f"{loc}.ms"), idx, "wait", {})
@@ -207,6 +210,76 @@ class Expansion:
             # Return phase: each MPM alone ([DAA2x2] Fig. 3c–d), the others hold the plate.
             for a in order:
                 rep.add(pulse_n, idx, "return", {f"{a}.{ax}": (back_a, back_a)}, a, ((a, ax, from_side),))
+        return rep
+
+    def _window_readable(self, item: WindowItem, loc: str) -> bool:
+        """Whether every move's actuators are the rig's and every side the window needs is known."""
+        ok = True
+        for m, move in enumerate(item.moves):
+            bad = [a for a in move.actuators if a not in self.corners]
+            if bad:
+                self.problems.append(
+                    Problem(loc=f"{loc}.moves[{m}].actuators", message=f"unknown actuator(s) {', '.join(bad)}")
+                )
+                ok = False
+                continue
+            other = "y" if move.axis == "x" else "x"
+            unknown = [
+                a
+                for a in move.actuators
+                if side(self.corners[a], move.axis) == UNKNOWN_SIDE
+                or (move.holding_a > 0 and side(self.corners[a], other) == UNKNOWN_SIDE)
+            ]
+            if unknown:
+                self.problems.append(
+                    Problem(
+                        loc=f"{loc}.moves[{m}]",
+                        message=f"the corner of {', '.join(unknown)} is not known (as after a crash): home the MPMs "
+                        'first with an item {"type": "home", "corner": "x-y-"}, or give "initial_corners"',
+                        value=",".join(unknown),
+                        kind="corners",
+                    )
+                )
+                ok = False
+        return ok
+
+    def _window(self, rep: _Repetition, item: WindowItem, idx: int) -> _Repetition:
+        """One pulse window: each move a step of its own MPMs, their driving pulses together.
+
+        Repositionings and returns are paired across the moves: the k-th pulse of every move in
+        one segment (each MPM alone under its own object, which the object's other MPMs hold).
+        """
+        corners = rep.corners
+        pulse_n = self.pulse_n
+        repositions: list[list[tuple[str, float, tuple[str, str, str]]]] = []
+        returns: list[list[tuple[str, float, tuple[str, str, str]]]] = []
+        driving: dict[str, tuple[float, float]] = {}
+        driven: list[tuple[str, str, str]] = []
+        for move in item.moves:
+            ax = move.axis
+            other = "y" if ax == "x" else "x"
+            from_side = "-" if move.direction == "+" else "+"
+            back_a = item.return_a if from_side == "+" else -item.return_a
+            drive_a = move.driving_a if move.direction == "+" else -move.driving_a
+            repositions.append(
+                [(f"{a}.{ax}", back_a, (a, ax, from_side)) for a in move.actuators if side(corners[a], ax) != from_side]
+            )
+            returns.append([(f"{a}.{ax}", back_a, (a, ax, from_side)) for a in move.actuators])
+            for a in move.actuators:
+                driving[f"{a}.{ax}"] = (drive_a, drive_a)
+                if move.holding_a > 0:
+                    h = move.holding_a if side(corners[a], other) == "+" else -move.holding_a
+                    driving[f"{a}.{other}"] = (h, h)
+                driven.append((a, ax, move.direction))
+        for k in range(max((len(r) for r in repositions), default=0)):
+            pulses = [r[k] for r in repositions if k < len(r)]
+            rep.add(
+                pulse_n, idx, "reposition", {c: (i, i) for c, i, _ in pulses}, None, tuple(sw for _, _, sw in pulses)
+            )
+        rep.add(pulse_n, idx, "driving", driving, switches=tuple(driven))
+        for k in range(max(len(r) for r in returns)):
+            pulses = [r[k] for r in returns if k < len(r)]
+            rep.add(pulse_n, idx, "return", {c: (i, i) for c, i, _ in pulses}, None, tuple(sw for _, _, sw in pulses))
         return rep
 
     def _corners_known(self, item: StepItem, loc: str) -> bool:

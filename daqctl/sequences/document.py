@@ -91,7 +91,46 @@ class HomeItem(_Item):
     return_order: list[str] | None = None
 
 
-AnyItem = StepItem | PulseItem | RampItem | WaitItem | HomeItem
+class WindowMove(BaseModel):
+    """One group of MPMs' part of a window: the EDAs under one object, driven together along one axis."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    #: The actuators driven (the EDAs under the object), in the order their MPMs return.
+    actuators: list[str] = Field(min_length=1)
+    axis: Axis
+    direction: Literal["+", "-"]
+    driving_a: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+    holding_a: Magnitude = 0.0
+
+
+class WindowItem(_Item):
+    """Several objects stepped in one pulse window, each by the EDAs under it (several objects planned together).
+
+    Each move is a displacement step of its own MPMs only (as a ``step`` item is of every MPM):
+    any of them on the wrong side is first repositioned alone; then one driving pulse carries
+    every move's current on its own coils at once (each object follows its MPMs); then the
+    return phase, the k-th MPM of every move returned in one pulse (each MPM alone under its
+    own object, which the others under it hold). The moves' actuators must be disjoint: an
+    MPM is under one object at most. MPMs in no move get no current.
+    """
+
+    type: Literal["window"]
+    moves: list[WindowMove] = Field(min_length=1, max_length=64)
+    return_a: Annotated[float, Field(gt=0.0, le=10.0, allow_inf_nan=False)]
+
+    @field_validator("moves")
+    @classmethod
+    def _disjoint(cls, v: list[WindowMove]) -> list[WindowMove]:
+        seen: set[str] = set()
+        for m in v:
+            if len(set(m.actuators)) != len(m.actuators) or seen & set(m.actuators):
+                raise ValueError("an actuator appears twice in one window (the moves' actuators must be disjoint)")
+            seen |= set(m.actuators)
+        return v
+
+
+AnyItem = StepItem | PulseItem | RampItem | WaitItem | HomeItem | WindowItem
 Item = Annotated[AnyItem, Field(discriminator="type")]
 
 

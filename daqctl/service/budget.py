@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from daqctl.errors import Problem
 from daqctl.rig import Rig
-from daqctl.sequences import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem
+from daqctl.sequences import HomeItem, PulseItem, RampItem, Sequence, StepItem, WaitItem, WindowItem
 from daqctl.service.errors import SequenceTooLarge
 
 
@@ -40,6 +40,10 @@ def sequence_bounds(sequence: Sequence, n_actuators: int) -> tuple[float, int]:
         elif isinstance(item, RampItem | WaitItem):
             duration_ms += item.ms
             segments += 1
+        elif isinstance(item, WindowItem):  # a driving pulse and the longest move's returns; as many repositionings
+            longest = max(len(m.actuators) for m in item.moves)
+            duration_ms += (1 + longest) * (pulse_ms + settle_ms)
+            segments += (1 + 2 * longest) * settle_factor
         elif isinstance(item, HomeItem):  # up to an x and a y pulse per MPM (an unwired axis has none)
             segments += 2 * n_actuators * settle_factor
     return duration_ms / 1000.0, segments

@@ -1,0 +1,488 @@
+"""Space-time A* for one object among others already planned (prioritised planning, windows as time).
+
+Time is counted in pulse windows. An object moves on a coarse lattice anchored where it is,
+one lattice move being :data:`MACRO_STEPS` grid steps (so one lattice move takes that many
+windows), or waits as long; other objects' time lines are reservations it must keep clear of.
+Two occupancies conflict when, over overlapping windows, the footprints they sweep come closer
+than the safety margin, or touch one MPM top (an MPM under two objects cannot move one alone).
+Swept: a move's occupancy is the box the footprint covers over the whole move, not its ends.
+"""
+
+from __future__ import annotations
+
+import bisect
+import heapq
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from daqctl.planner.geometry import Inflated
+from daqctl.planner.support import ArrayTops
+
+Box = tuple[float, float, float, float]
+Point = tuple[float, float]
+
+#: Grid steps per lattice move: one lattice move is this many windows. 8 steps of ~0.12 mm is ~1 mm,
+#: fine enough for margins of 1 mm and coarse enough that an 8 × 8 array's lattice has ~2 500 nodes.
+MACRO_STEPS = 8
+#: A move along one axis with the centre farther than this (µm) from its carriers' centroid across the move
+#: turns the plate: its weight rests more on the nearer MPMs, so the return pulses' friction on them is uneven
+#: about the line of motion (on daa-2x2's EDAs: 1.45 mm off turns a 22 mm plate ~0.6 mrad a step, centred
+#: ~0.05 mrad). The search makes such moves cost :data:`UNEVEN_PENALTY` more.
+UNEVEN_UM = 1000.0
+#: Extra windows a lattice move with the load uneven across it costs: three times a move, so a way that
+#: keeps the load even is taken when it is up to three times as long.
+UNEVEN_PENALTY = 2 * MACRO_STEPS
+#: Moves of the search: +x, -x, +y, -y.
+MOVES = ((1, 0), (-1, 0), (0, 1), (0, -1))
+#: Longest a parked object is checked against the others' time lines, windows past their ends: none of
+#: them moves after its own end, so checking up to the last end is checking forever.
+UNBOUNDED = 1 << 60
+
+
+def box_of(c: Point, obj: tuple[float, float], grow: float = 0.0) -> Box:
+    """The footprint at centre ``c``, grown by ``grow`` on every side."""
+    hw, hh = obj[0] / 2.0 + grow, obj[1] / 2.0 + grow
+    return (c[0] - hw, c[1] - hh, c[0] + hw, c[1] + hh)
+
+
+def hull(a: Box, b: Box) -> Box:
+    """The smallest box holding both."""
+    return (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+
+
+def box_gap_um(a: Box, b: Box) -> float:
+    """Distance between two boxes (0 when they touch or overlap)."""
+    dx = max(a[0] - b[2], b[0] - a[2], 0.0)
+    dy = max(a[1] - b[3], b[1] - a[3], 0.0)
+    return math.hypot(dx, dy)
+
+
+@dataclass(frozen=True)
+class Occupancy:
+    """Where an object's footprint may be over windows ``[t0, t1)``: a box and the MPM tops it touches."""
+
+    t0: int
+    t1: int
+    box: Box
+    mask: int
+
+
+@dataclass
+class Timeline:
+    """An object's whole time line: contiguous occupancies from window 0, then parked from ``end`` on."""
+
+    name: str
+    segments: list[Occupancy] = field(default_factory=list)
+    parked: Occupancy | None = None
+
+    @property
+    def end(self) -> int:
+        """The window from which it no longer moves."""
+        return self.segments[-1].t1 if self.segments else 0
+
+    def overlapping(self, t0: int, t1: int) -> list[Occupancy]:
+        """Its occupancies that overlap windows ``[t0, t1)`` (the parked one from ``end`` on)."""
+        out: list[Occupancy] = []
+        if self.segments:
+            starts = [s.t0 for s in self.segments]
+            k = max(0, bisect.bisect_right(starts, t0) - 1)
+            while k < len(self.segments) and self.segments[k].t0 < t1:
+                if self.segments[k].t1 > t0:
+                    out.append(self.segments[k])
+                k += 1
+        if self.parked is not None and t1 > self.end:
+            out.append(self.parked)
+        return out
+
+
+def conflicts(occ: Occupancy, others: list[Timeline], margin_um: float) -> str | None:
+    """The first other object ``occ`` comes too close to (or shares an MPM with), ``None``: none."""
+    for tl in others:
+        for o in tl.overlapping(occ.t0, occ.t1):
+            if occ.mask & o.mask or box_gap_um(occ.box, o.box) < margin_um:
+                return tl.name
+    return None
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """One object's search lattice: node centres per axis (µm), the start node, and what is allowed.
+
+    Attributes:
+        node_ok: ``(nx, ny)``: the object may rest there (carried, in the area, clear of obstacles).
+        move_ok: ``(4, nx, ny)``: the move from that node in each of :data:`MOVES` is allowed at every
+            grid step along it (carried all the way, clear of every inflated obstacle).
+        uneven: ``(4, nx, ny)``: the move runs with the load uneven across it (:data:`UNEVEN_UM`).
+    """
+
+    xs: npt.NDArray[np.float64]
+    ys: npt.NDArray[np.float64]
+    si: int
+    sj: int
+    node_ok: npt.NDArray[np.bool_]
+    move_ok: npt.NDArray[np.bool_]
+    uneven: npt.NDArray[np.bool_]
+
+    def node(self, i: int, j: int) -> Point:
+        """Where node ``(i, j)`` is, µm."""
+        return (float(self.xs[i]), float(self.ys[j]))
+
+
+def build_lattice(
+    start: Point,
+    boundary: Box,
+    grid_um: tuple[float, float],
+    obj: tuple[float, float],
+    tops: ArrayTops,
+    inflated: list[Inflated],
+    *,
+    carried_ok: bool = True,
+) -> Lattice:
+    """The lattice anchored at ``start``, ``MACRO_STEPS`` grid steps apart, within ``boundary``.
+
+    Every fine grid position along every lattice move is checked to be carried (``carried_ok``):
+    the object is never sent where too few MPMs lie under it, even part-way.
+    """
+    axes = []
+    for p, lo, hi, g in (
+        (start[0], boundary[0], boundary[2], grid_um[0]),
+        (start[1], boundary[1], boundary[3], grid_um[1]),
+    ):
+        d = g * MACRO_STEPS
+        a = min(0, math.ceil((lo - p) / d - 1e-9))
+        b = max(0, math.floor((hi - p) / d + 1e-9))
+        axes.append((p + np.arange(a, b + 1, dtype=np.float64) * d, -a))
+    (xs, si), (ys, sj) = axes
+    nx, ny = xs.size, ys.size
+    gx, gy = grid_um
+    # fine positions: along x through every row, along y through every column
+    fx = xs[0] + np.arange((nx - 1) * MACRO_STEPS + 1, dtype=np.float64) * gx
+    fy = ys[0] + np.arange((ny - 1) * MACRO_STEPS + 1, dtype=np.float64) * gy
+    row_pts = np.stack(np.meshgrid(fx, ys, indexing="ij"), axis=-1).reshape(-1, 2)  # (len(fx) * ny, 2)
+    col_pts = np.stack(np.meshgrid(xs, fy, indexing="ij"), axis=-1).reshape(-1, 2)  # (nx * len(fy), 2)
+    row_ok = _allowed(row_pts, obj, tops, inflated, carried_ok).reshape(fx.size, ny)
+    col_ok = _allowed(col_pts, obj, tops, inflated, carried_ok).reshape(nx, fy.size)
+    node_ok = row_ok[::MACRO_STEPS, :].copy()
+    node_ok[si, sj] = True  # where it is: it may always leave
+    move_ok = np.zeros((4, nx, ny), dtype=np.bool_)
+    off_x, off_y = carrier_offsets(np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2), obj, tops)
+    uneven = np.zeros((4, nx, ny), dtype=np.bool_)
+    uneven[0] = uneven[1] = (np.abs(off_y) > UNEVEN_UM).reshape(nx, ny)
+    uneven[2] = uneven[3] = (np.abs(off_x) > UNEVEN_UM).reshape(nx, ny)
+    m = MACRO_STEPS
+    for i in range(nx - 1):
+        seg = row_ok[i * m : (i + 1) * m + 1, :].all(axis=0)  # every fine position from node i to i+1
+        seg &= _moves_clear(xs[i], xs[i + 1], ys, inflated, axis=0)
+        move_ok[0, i, :] = seg
+        move_ok[1, i + 1, :] = seg
+    for j in range(ny - 1):
+        seg = col_ok[:, j * m : (j + 1) * m + 1].all(axis=1)
+        seg &= _moves_clear(ys[j], ys[j + 1], xs, inflated, axis=1)
+        move_ok[2, :, j] = seg
+        move_ok[3, :, j + 1] = seg
+    # a measured start may lie where the object would not be sent (it drifted there): it may leave it
+    # towards an allowed node when every grid position after the start on the way is allowed
+    for d, (di, dj) in enumerate(MOVES):
+        ti, tj = si + di, sj + dj
+        if 0 <= ti < nx and 0 <= tj < ny and node_ok[ti, tj] and not move_ok[d, si, sj]:
+            p0, p1 = lattice_point(xs, ys, si, sj), lattice_point(xs, ys, ti, tj)
+            if any(ob.segment_enters(p0, p1) for ob in inflated):
+                continue
+            f = np.arange(1, m + 1, dtype=np.float64)[:, None] / m
+            way = np.array([p0]) + f * (np.array([p1]) - np.array([p0]))
+            move_ok[d, si, sj] = bool(_allowed(way, obj, tops, inflated, carried_ok).all())
+    return Lattice(xs, ys, si, sj, node_ok, move_ok, uneven)
+
+
+def carrier_offsets(
+    pts: npt.NDArray[np.float64], obj: tuple[float, float], tops: ArrayTops
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Per centre: its carriers' centroid minus the centre, x and y (µm; 0 where none carry it)."""
+    c, s = tops.centres_um, tops.half_stroke_um
+    hw, hh = obj[0] / 2.0, obj[1] / 2.0
+    under = (
+        (c[None, :, 0] - s >= pts[:, None, 0] - hw)
+        & (c[None, :, 0] + s <= pts[:, None, 0] + hw)
+        & (c[None, :, 1] - s >= pts[:, None, 1] - hh)
+        & (c[None, :, 1] + s <= pts[:, None, 1] + hh)
+    ).astype(np.float64)
+    n = np.maximum(under.sum(axis=1), 1.0)
+    cx = (under @ c[:, 0]) / n
+    cy = (under @ c[:, 1]) / n
+    has = under.sum(axis=1) > 0
+    return np.where(has, cx - pts[:, 0], 0.0), np.where(has, cy - pts[:, 1], 0.0)
+
+
+def lattice_point(xs: npt.NDArray[np.float64], ys: npt.NDArray[np.float64], i: int, j: int) -> Point:
+    """Node ``(i, j)`` of a lattice's axes."""
+    return (float(xs[i]), float(ys[j]))
+
+
+def _allowed(
+    pts: npt.NDArray[np.float64], obj: tuple[float, float], tops: ArrayTops, inflated: list[Inflated], carried_ok: bool
+) -> npt.NDArray[np.bool_]:
+    """Per point: carried (when asked) and outside every inflated obstacle."""
+    ok = np.ones(pts.shape[0], dtype=np.bool_)
+    for ob in inflated:
+        x0, y0, x1, y1 = ob.box_um
+        dx = np.maximum(np.maximum(x0 - pts[:, 0], 0.0), pts[:, 0] - x1)
+        dy = np.maximum(np.maximum(y0 - pts[:, 1], 0.0), pts[:, 1] - y1)
+        ok &= np.hypot(dx, dy) > ob.radius_um
+    if carried_ok:
+        ok &= carried_many(pts, obj, tops)
+    return ok
+
+
+def carried_many(pts: npt.NDArray[np.float64], obj: tuple[float, float], tops: ArrayTops) -> npt.NDArray[np.bool_]:
+    """:meth:`ArrayTops.carried` of many centres at once (the hull is built once per set of carriers)."""
+    from daqctl.planner.support import HULL_MARGIN_UM, MIN_SUPPORTS, hull_depth_um
+
+    c, s = tops.centres_um, tops.half_stroke_um
+    hw, hh = obj[0] / 2.0, obj[1] / 2.0
+    under = (
+        (c[None, :, 0] - s >= pts[:, None, 0] - hw)
+        & (c[None, :, 0] + s <= pts[:, None, 0] + hw)
+        & (c[None, :, 1] - s >= pts[:, None, 1] - hh)
+        & (c[None, :, 1] + s <= pts[:, None, 1] + hh)
+    )
+    out = np.zeros(pts.shape[0], dtype=np.bool_)
+    enough = under.sum(axis=1) >= MIN_SUPPORTS
+    keys = np.packbits(under, axis=1)
+    groups: dict[bytes, list[int]] = {}
+    for k in np.flatnonzero(enough):
+        groups.setdefault(keys[k].tobytes(), []).append(int(k))
+    for idx in groups.values():
+        sup = c[under[idx[0]]]
+        out[idx] = [hull_depth_um(sup, (float(pts[k, 0]), float(pts[k, 1]))) >= HULL_MARGIN_UM for k in idx]
+    return out
+
+
+def _moves_clear(
+    a: float, b: float, others: npt.NDArray[np.float64], inflated: list[Inflated], *, axis: int
+) -> npt.NDArray[np.bool_]:
+    """Per line of the other axis: the axial move from ``a`` to ``b`` enters no inflated obstacle."""
+    ok = np.ones(others.size, dtype=np.bool_)
+    for ob in inflated:
+        for k, o in enumerate(others):
+            if ok[k]:
+                p, q = ((a, float(o)), (b, float(o))) if axis == 0 else ((float(o), a), (float(o), b))
+                ok[k] = not ob.segment_enters(p, q)
+    return ok
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A lattice node a leg may end on, with the occupancy of its approach (its correction steps) and its length."""
+
+    i: int
+    j: int
+    windows: int
+    box: Box
+    mask: int
+
+
+@dataclass
+class LegResult:
+    """The lattice moves of one leg: per lattice move, (window it starts at, move index or -1 for a wait)."""
+
+    moves: list[tuple[int, int]]
+    goal: Goal
+    arrive: int
+    expanded: int
+
+
+def node_masks(lat: Lattice, obj: tuple[float, float], tops: ArrayTops) -> npt.NDArray[np.uint64]:
+    """Per node: the MPM tops the footprint there touches, as bits (at most 64 actuators)."""
+    c, (hx, hy) = tops.centres_um, tops.half_um
+    hw, hh = obj[0] / 2.0, obj[1] / 2.0
+    xs, ys = lat.xs[:, None, None], lat.ys[None, :, None]
+    touched = (
+        (c[None, None, :, 0] + hx >= xs - hw)
+        & (c[None, None, :, 0] - hx <= xs + hw)
+        & (c[None, None, :, 1] + hy >= ys - hh)
+        & (c[None, None, :, 1] - hy <= ys + hh)
+    )
+    bits = np.left_shift(np.uint64(1), np.arange(c.shape[0], dtype=np.uint64))
+    out: npt.NDArray[np.uint64] = np.bitwise_or.reduce(np.where(touched, bits[None, None, :], np.uint64(0)), axis=2)
+    return out
+
+
+class _Blocked:
+    """Per time unit of a search: which waits and moves conflict with the others (vectorised over the lattice)."""
+
+    def __init__(
+        self, lat: Lattice, obj: tuple[float, float], tops: ArrayTops, grow_um: float, margin_um: float
+    ) -> None:
+        hw, hh = obj[0] / 2.0 + grow_um, obj[1] / 2.0 + grow_um
+        x0 = lat.xs[:, None] - hw + np.zeros((1, lat.ys.size))
+        x1 = lat.xs[:, None] + hw + np.zeros((1, lat.ys.size))
+        y0 = lat.ys[None, :] - hh + np.zeros((lat.xs.size, 1))
+        y1 = lat.ys[None, :] + hh + np.zeros((lat.xs.size, 1))
+        masks = node_masks(lat, obj, tops)
+        self.margin = margin_um
+        # boxes and masks of a wait (index 0) and of each move (1 + d): the hull of the two nodes' footprints
+        self.boxes = [(x0, y0, x1, y1)]
+        self.masks = [masks]
+        for di, dj in MOVES:
+            nb = [np.roll(a, (-di, -dj), axis=(0, 1)) for a in (x0, y0, x1, y1)]
+            self.boxes.append(
+                (np.minimum(x0, nb[0]), np.minimum(y0, nb[1]), np.maximum(x1, nb[2]), np.maximum(y1, nb[3]))
+            )
+            self.masks.append(masks | np.roll(masks, (-di, -dj), axis=(0, 1)))
+
+    def of(self, occs: list[Occupancy]) -> npt.NDArray[np.bool_]:
+        """``(5, nx, ny)``: the wait and each move conflicting with any of ``occs``."""
+        out = np.zeros((5, *self.masks[0].shape), dtype=np.bool_)
+        for o in occs:
+            om = np.uint64(o.mask)
+            for k in range(5):
+                x0, y0, x1, y1 = self.boxes[k]
+                dx = np.maximum(np.maximum(x0 - o.box[2], o.box[0] - x1), 0.0)
+                dy = np.maximum(np.maximum(y0 - o.box[3], o.box[1] - y1), 0.0)
+                out[k] |= (np.hypot(dx, dy) < self.margin) | ((self.masks[k] & om) != 0)
+        return out
+
+
+def search(
+    lat: Lattice,
+    t_start: int,
+    goals: list[Goal],
+    obj: tuple[float, float],
+    tops: ArrayTops,
+    others: list[Timeline],
+    margin_um: float,
+    *,
+    park: bool,
+    not_before: int = 0,
+    grow_um: float = 0.0,
+    soft: list[Timeline] | None = None,
+    penalty: int = 0,
+    max_expanded: int = 300_000,
+) -> tuple[LegResult | None, int, list[Occupancy]]:
+    """Space-time A* from the lattice's start at window ``t_start`` to one of ``goals``.
+
+    Each state is (node, window); a transition is a lattice move or a wait, each ``MACRO_STEPS``
+    windows long, allowed when its swept occupancy conflicts with no other object's. A goal is
+    taken when its approach is clear and, with ``park``, the object can stay there for ever.
+    ``not_before``: no move before that window (one object at a time). ``soft``: occupancies
+    that cost ``penalty`` windows a transition that conflicts with them (the starts of the
+    objects planned after this one: go round them where a way round is not much longer, so
+    they keep room to leave), allowed all the same. The conflicts of one time unit are found
+    for every node and move at once.
+
+    Returns:
+        The leg (``None``: none found within ``max_expanded`` states or the time bound), the
+        states expanded, and this leg's occupancies (to extend the object's time line).
+    """
+    m = MACRO_STEPS
+    nx, ny = lat.xs.size, lat.ys.size
+    horizon = max([t_start, not_before, *(tl.end for tl in others)]) + 4 * m * (nx + ny) + m
+    blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
+    hard: dict[int, npt.NDArray[np.bool_]] = {}
+    costly: dict[int, npt.NDArray[np.bool_]] = {}
+    last_end = max([0, *(tl.end for tl in others)])
+
+    def unit(t: int, lines: list[Timeline], cache: dict[int, npt.NDArray[np.bool_]]) -> npt.NDArray[np.bool_]:
+        key = min(t, last_end + m)  # past every other's end all units alike
+        b = cache.get(key)
+        if b is None:
+            occs = [o for tl in lines for o in tl.overlapping(t, t + m)]
+            b = cache[key] = blocked.of(occs)
+        return b
+
+    if park:  # a goal where another rests for ever (past every end) can never be taken: do not search for it
+        goals = [g for g in goals if _goal_clear(g, horizon, others, margin_um, park)]
+        if not goals:
+            return None, 0, []
+    goal_at = {(g.i, g.j): g for g in goals}
+    gi = np.array([g.i for g in goals])
+    gj = np.array([g.j for g in goals])
+    gw = np.array([g.windows for g in goals])
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    hmap = np.min(m * (np.abs(ii[..., None] - gi) + np.abs(jj[..., None] - gj)) + gw, axis=2)
+
+    start = (lat.si, lat.sj, t_start)
+    heap: list[tuple[int, int, int, int, int, int]] = [
+        (t_start + int(hmap[lat.si, lat.sj]), 0, lat.si, lat.sj, t_start, t_start)
+    ]
+    parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]] = {}
+    best = {start: t_start}
+    closed: set[tuple[int, int, int]] = set()
+    expanded = 0
+    counter = 0
+    move_ok, node_ok = lat.move_ok, lat.node_ok
+    while heap and expanded < max_expanded:
+        _, _, i, j, t, cost = heapq.heappop(heap)
+        if (i, j, t) in closed:
+            continue
+        closed.add((i, j, t))
+        expanded += 1
+        g = goal_at.get((i, j))
+        if g is not None and _goal_clear(g, t, others, margin_um, park):
+            moves: list[tuple[int, int]] = []
+            key = (i, j, t)
+            while key != start:
+                prev, mv = parent[key]
+                moves.append((prev[2], mv))
+                key = prev
+            moves.reverse()
+            occ = _occupancies(lat, moves, obj, tops, grow_um, t_start)
+            occ.append(Occupancy(t, t + g.windows, g.box, g.mask))
+            return LegResult(moves, g, t, expanded), expanded, occ
+        if t >= horizon:
+            continue
+        hb = unit(t, others, hard)
+        sb = unit(t, soft, costly) if soft and penalty else None
+        for k, (di, dj) in enumerate(((0, 0), *MOVES)):
+            if hb[k, i, j]:
+                continue
+            if k > 0 and (t < not_before or not move_ok[k - 1, i, j] or not node_ok[i + di, j + dj]):
+                continue
+            ti, tj = i + di, j + dj
+            key = (ti, tj, t + m)
+            if key in closed:
+                continue
+            gcost = cost + m + (penalty if sb is not None and sb[k, i, j] else 0)
+            if k > 0 and lat.uneven[k - 1, i, j]:
+                gcost += UNEVEN_PENALTY
+            if gcost >= best.get(key, UNBOUNDED):
+                continue
+            best[key] = gcost
+            parent[key] = ((i, j, t), k - 1)
+            counter += 1
+            heapq.heappush(heap, (gcost + int(hmap[ti, tj]), counter, ti, tj, t + m, gcost))
+    return None, expanded, []
+
+
+def _goal_clear(g: Goal, t: int, others: list[Timeline], margin_um: float, park: bool) -> bool:
+    """The approach from the goal node is clear, and (``park``) so is staying there from then on."""
+    if conflicts(Occupancy(t, t + g.windows, g.box, g.mask), others, margin_um) is not None:
+        return False
+    if not park:
+        return True
+    return conflicts(Occupancy(t + g.windows, UNBOUNDED, g.box, g.mask), others, margin_um) is None
+
+
+def _occupancies(
+    lat: Lattice, moves: list[tuple[int, int]], obj: tuple[float, float], tops: ArrayTops, grow_um: float, t0: int
+) -> list[Occupancy]:
+    """The swept occupancies of a leg's lattice moves, merging runs of waits."""
+    out: list[Occupancy] = []
+    i, j = lat.si, lat.sj
+    for t, d in moves:
+        a = box_of(lat.node(i, j), obj, grow_um)
+        ma = tops.mask(box_of(lat.node(i, j), obj))
+        if d >= 0:
+            i, j = i + MOVES[d][0], j + MOVES[d][1]
+            b = box_of(lat.node(i, j), obj, grow_um)
+            occ = Occupancy(t, t + MACRO_STEPS, hull(a, b), ma | tops.mask(box_of(lat.node(i, j), obj)))
+        else:
+            occ = Occupancy(t, t + MACRO_STEPS, a, ma)
+        if out and d < 0 and out[-1].box == occ.box and out[-1].t1 == t:
+            out[-1] = Occupancy(out[-1].t0, occ.t1, occ.box, occ.mask)
+        else:
+            out.append(occ)
+    return out
