@@ -7,9 +7,8 @@ from typing import Any
 import pytest
 
 from daqctl.backends import build_simulator
-from daqctl.errors import DaqctlError, SequenceError
+from daqctl.errors import DaqctlError, Problem, SequenceError
 from daqctl.rig import Rig, load_rig
-from daqctl.errors import Problem
 from daqctl.sequences import parse_sequence
 from daqctl.sequences._expansion import Expansion
 from tests.conftest import RIGS
@@ -69,16 +68,14 @@ def test_a_window_passes_the_interlocks_on_the_rig(rig_5x5: Rig) -> None:
 def test_a_window_is_refused_when_its_groups_share_an_mpm_or_name_an_unknown_one(rig_5x5: Rig) -> None:
     with pytest.raises(SequenceError, match="disjoint"):
         parse_sequence({"items": [window(move(LEFT), move(["A2", "A3"]))]})
-    with pytest.raises(DaqctlError) as e:
-        with build_simulator(rig_5x5) as controller:
-            controller.validate(parse_sequence({"items": [window(move(["A1", "A99", "A6"]))]}))
+    with pytest.raises(DaqctlError) as e, build_simulator(rig_5x5) as controller:
+        controller.validate(parse_sequence({"items": [window(move(["A1", "A99", "A6"]))]}))
     assert any(p.loc == "items[0].moves[0].actuators" and "A99" in p.message for p in e.value.problems)
 
 
 def test_a_window_over_too_hot_coils_is_refused_by_the_interlocks(rig_5x5: Rig) -> None:
     """The I²t budget counts a window's pulses like any other (100 windows of 10 A driving)."""
     seq = parse_sequence({"items": [window(move(LEFT, driving_a=10.0))] * 200})
-    with pytest.raises(DaqctlError) as e:
-        with build_simulator(rig_5x5) as controller:
-            controller.validate(seq)
+    with pytest.raises(DaqctlError) as e, build_simulator(rig_5x5) as controller:
+        controller.validate(seq)
     assert e.value.code.startswith("interlock")
