@@ -238,7 +238,7 @@ def _allowed(
 
 def carried_many(pts: npt.NDArray[np.float64], obj: tuple[float, float], tops: ArrayTops) -> npt.NDArray[np.bool_]:
     """:meth:`ArrayTops.carried` of many centres at once (the hull is built once per set of carriers)."""
-    from daqctl.planner.support import HULL_MARGIN_UM, MIN_SUPPORTS, hull_depth_um
+    from daqctl.planner.support import HULL_MARGIN_UM, MIN_SUPPORTS
 
     c, s = tops.centres_um, tops.half_stroke_um
     hw, hh = obj[0] / 2.0, obj[1] / 2.0
@@ -249,14 +249,21 @@ def carried_many(pts: npt.NDArray[np.float64], obj: tuple[float, float], tops: A
         & (c[None, :, 1] + s <= pts[:, None, 1] + hh)
     )
     out = np.zeros(pts.shape[0], dtype=np.bool_)
-    enough = under.sum(axis=1) >= MIN_SUPPORTS
-    keys = np.packbits(under, axis=1)
-    groups: dict[bytes, list[int]] = {}
-    for k in np.flatnonzero(enough):
-        groups.setdefault(keys[k].tobytes(), []).append(int(k))
-    for idx in groups.values():
-        sup = c[under[idx[0]]]
-        out[idx] = [hull_depth_um(sup, (float(pts[k, 0]), float(pts[k, 1]))) >= HULL_MARGIN_UM for k in idx]
+    enough = np.flatnonzero(under.sum(axis=1) >= MIN_SUPPORTS)
+    if enough.size == 0:
+        return out
+    if c.shape[0] <= 64:  # one integer per set of carriers
+        bits = np.left_shift(np.uint64(1), np.arange(c.shape[0], dtype=np.uint64))
+        keys = np.bitwise_or.reduce(np.where(under[enough], bits[None, :], np.uint64(0)), axis=1)
+        _, first, group = np.unique(keys, return_index=True, return_inverse=True)
+    else:
+        _, first, group = np.unique(np.packbits(under[enough], axis=1), axis=0, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    order = np.argsort(group, kind="stable")
+    bounds = np.searchsorted(group[order], np.arange(first.size + 1))
+    for g, f in enumerate(first):
+        idx = enough[order[bounds[g] : bounds[g + 1]]]
+        out[idx] = tops.hull_depths_um(under[enough[f]], pts[idx]) >= HULL_MARGIN_UM
     return out
 
 
@@ -360,7 +367,7 @@ def search(
     grow_um: float = 0.0,
     soft: list[Timeline] | None = None,
     penalty: int = 0,
-    max_expanded: int = 300_000,
+    max_expanded: int = 40_000,
 ) -> tuple[LegResult | None, int, list[Occupancy]]:
     """Space-time A* from the lattice's start at window ``t_start`` to one of ``goals``.
 
@@ -379,7 +386,6 @@ def search(
     """
     m = MACRO_STEPS
     nx, ny = lat.xs.size, lat.ys.size
-    horizon = max([t_start, not_before, *(tl.end for tl in others)]) + 4 * m * (nx + ny) + m
     blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
     hard: dict[int, npt.NDArray[np.bool_]] = {}
     costly: dict[int, npt.NDArray[np.bool_]] = {}
@@ -394,7 +400,8 @@ def search(
         return b
 
     if park:  # a goal where another rests for ever (past every end) can never be taken: do not search for it
-        goals = [g for g in goals if _goal_clear(g, horizon, others, margin_um, park)]
+        never = max([t_start, not_before, *(tl.end for tl in others)]) + 1
+        goals = [g for g in goals if _goal_clear(g, never, others, margin_um, park)]
         if not goals:
             return None, 0, []
     goal_at = {(g.i, g.j): g for g in goals}
@@ -403,6 +410,9 @@ def search(
     gw = np.array([g.windows for g in goals])
     ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     hmap = np.min(m * (np.abs(ii[..., None] - gi) + np.abs(jj[..., None] - gj)) + gw, axis=2)
+    # waiting past every other's end gains nothing, and a detour of more than twice the straight way is not
+    # looked for: the time bound of the search
+    horizon = max([t_start, not_before, *(tl.end for tl in others)]) + 3 * int(hmap[lat.si, lat.sj]) + 16 * m
 
     start = (lat.si, lat.sj, t_start)
     heap: list[tuple[int, int, int, int, int, int]] = [

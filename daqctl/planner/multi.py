@@ -105,6 +105,7 @@ class MultiPlanner:
         self.single = Planner(table, rig, config=config)
         self.tops = ArrayTops.of(rig)
         self._fine_um: float | None = None
+        self._lattices: dict[tuple[int, Point], Lattice] = {}
 
     # ---- the objects -------------------------------------------------------------------
 
@@ -185,6 +186,7 @@ class MultiPlanner:
         """
         t0 = time.perf_counter()
         self._fine_um = fine_um
+        self._lattices = {}
         model, grid = self.model(traj.holding_a)
         objs = self._objects(traj, starts or {}, first_targets or {}, measured)
         attempts: list[tuple[str, list[int], int | None, bool, bool]] = []
@@ -246,6 +248,7 @@ class MultiPlanner:
         Returns whether the paths happen to be free of conflicts, and their makespan in windows.
         """
         model, grid = self.model(traj.holding_a)
+        self._lattices = {}
         objs = self._objects(traj, {}, {}, False)
         lines: list[Timeline] = []
         for o in objs:
@@ -394,7 +397,7 @@ class MultiPlanner:
         t = 0
         expanded = 0
         for leg, target in enumerate(o.targets):
-            lat = build_lattice(pos, o.boundary, grid, o.obj, self.tops, o.inflated)
+            lat = self._lattice(o, pos, grid)
             goals = self._goals(o, lat, target, model)
             if not goals:
                 return None, [], expanded, f"no lattice node near target {leg} can reach it"
@@ -436,6 +439,14 @@ class MultiPlanner:
         else:
             tl.parked = Occupancy(tl.end, UNBOUNDED, tl.segments[-1].box, tl.segments[-1].mask)
         return tl, steps, expanded, ""
+
+    def _lattice(self, o: _Object, pos: Point, grid: tuple[float, float]) -> Lattice:
+        """The object's lattice from ``pos`` (built once per plan: every attempt of the fallback order reuses it)."""
+        key = (o.index, pos)
+        lat = self._lattices.get(key)
+        if lat is None:
+            lat = self._lattices[key] = build_lattice(pos, o.boundary, grid, o.obj, self.tops, o.inflated)
+        return lat
 
     def _approach(self, node: Point, target: Point, model: StepModel) -> list[StepChoice] | None:
         """The corrections from a lattice node to the target, x then y (``None``: the table cannot)."""
@@ -520,7 +531,8 @@ class MultiPlanner:
             for k, s in entries:
                 o = objs[k]
                 p = pos[k]
-                wall = _wall(now, self.tops.driven(p, o.obj), s.axis)
+                driven_p = self.tops.driven(p, o.obj)
+                wall = _wall(now, driven_p, s.axis)
                 if s.kind == "correction":  # aim at the target from where the object is predicted to be
                     s = _aimed(s, p, o.targets[s.target], found.steps[k])
                 ch = _choice(model, s, wall)
@@ -533,7 +545,7 @@ class MultiPlanner:
                         code="trajectory.unreachable",
                     )
                 driven = sorted(
-                    set(self.tops.driven(p, o.obj)) | set(self.tops.driven(q, o.obj)),
+                    set(driven_p) | set(self.tops.driven(q, o.obj)),
                     key=self.rig.actuator_ids.index,
                 )
                 if len(plans[k].steps) % 2:

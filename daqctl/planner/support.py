@@ -21,7 +21,7 @@ it moves alone in its cavity, harmlessly.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +53,16 @@ class ArrayTops:
     centres_um: F64
     half_um: tuple[float, float]
     half_stroke_um: float
+    #: The convex hull of each set of carriers met so far (keyed by the set), counter-clockwise.
+    _hulls: dict[bytes, list[tuple[float, float]]] = field(default_factory=dict, compare=False, repr=False)
+
+    def hull_depths_um(self, carriers: npt.NDArray[np.bool_], ps: F64) -> F64:
+        """:func:`hull_depths_um` of the carriers ``carriers`` (a mask), their hull built once per set."""
+        key = np.packbits(carriers).tobytes()
+        hull = self._hulls.get(key)
+        if hull is None:
+            hull = self._hulls[key] = _convex_hull([(float(x), float(y)) for x, y in self.centres_um[carriers]])
+        return _depths(hull, ps)
 
     @classmethod
     def of(cls, rig: Rig) -> ArrayTops:
@@ -106,15 +116,23 @@ class ArrayTops:
 
 def hull_depth_um(points: F64, p: tuple[float, float]) -> float:
     """How far ``p`` lies inside the convex hull of ``points`` (µm; ≤ 0: outside, on it, or a degenerate hull)."""
-    hull = _convex_hull([(float(x), float(y)) for x, y in points])
+    return float(hull_depths_um(points, np.array([p], dtype=np.float64))[0])
+
+
+def hull_depths_um(points: F64, ps: F64) -> F64:
+    """:func:`hull_depth_um` of many points ``ps`` ``(m, 2)`` in one hull (built once)."""
+    return _depths(_convex_hull([(float(x), float(y)) for x, y in points]), ps)
+
+
+def _depths(hull: list[tuple[float, float]], ps: F64) -> F64:
     if len(hull) < 3:
-        return -math.inf  # collinear: no area to stand on
-    depth = math.inf
+        return np.full(ps.shape[0], -math.inf)  # collinear: no area to stand on
+    depth = np.full(ps.shape[0], math.inf)
     for (ax, ay), (bx, by) in zip(hull, hull[1:] + hull[:1], strict=True):
         ex, ey = bx - ax, by - ay
         length = math.hypot(ex, ey)
         # counter-clockwise hull: inside is to the left of every edge
-        depth = min(depth, (ex * (p[1] - ay) - ey * (p[0] - ax)) / length)
+        depth = np.minimum(depth, (ex * (ps[:, 1] - ay) - ey * (ps[:, 0] - ax)) / length)
     return depth
 
 
