@@ -33,7 +33,8 @@ from daqctl.errors import (
 )
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan
-from daqctl.planner.trajectory import Trajectory
+from daqctl.planner.multi_models import MultiPlan
+from daqctl.planner.trajectory import MultiTrajectory, Trajectory
 from daqctl.sequences import Sequence
 from daqctl.service.models import (
     TERMINAL_STATES,
@@ -164,8 +165,8 @@ def _error_from(response: httpx.Response) -> ApiError:
     return cls(message, problems, code=code, status_code=status)
 
 
-def _trajectory(trajectory: Trajectory | Mapping[str, Any] | None) -> dict[str, Any]:
-    if isinstance(trajectory, Trajectory):
+def _trajectory(trajectory: Trajectory | MultiTrajectory | Mapping[str, Any] | None) -> dict[str, Any]:
+    if isinstance(trajectory, Trajectory | MultiTrajectory):
         return trajectory.model_dump(mode="json", exclude_none=True)
     return dict(trajectory or {})
 
@@ -263,21 +264,26 @@ class Client:
         r = self._request("POST", f"{API}/sequences/validate", json_body={"sequence": _document(sequence)})
         return SequenceSummary.model_validate(r.json())
 
-    def plan(self, trajectory: Trajectory | Mapping[str, Any]) -> Plan:
+    def plan(self, trajectory: Trajectory | MultiTrajectory | Mapping[str, Any]) -> Plan | MultiPlan:
         """Plan a trajectory on the service (steps, currents, predicted positions, the sequence); nothing played.
+
+        A document of several objects (``objects``) gives a :class:`MultiPlan`.
 
         Raises:
             TrajectoryRejected: an unreachable target (the problem names it and what blocks it), a bad document.
             InterlockRefused: the planned sequence would trip an interlock now.
         """
         r = self._request("POST", f"{API}/trajectories/plan", json_body={"trajectory": _trajectory(trajectory)})
-        return Plan.model_validate(r.json())
+        body = r.json()
+        if isinstance(body, dict) and body.get("kind") == "multi":
+            return MultiPlan.model_validate(body)
+        return Plan.model_validate(body)
 
     def submit(
         self,
         sequence: Sequence | Mapping[str, Any] | None = None,
         *,
-        trajectory: Trajectory | Mapping[str, Any] | None = None,
+        trajectory: Trajectory | MultiTrajectory | Mapping[str, Any] | None = None,
         idempotency_key: str | None = None,
     ) -> JobAccepted:
         """Queue a sequence or a trajectory; the job is in the service's journal when this returns.

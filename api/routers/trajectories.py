@@ -7,6 +7,7 @@ from fastapi import APIRouter
 from api.dependencies import PlanRequestDep, SchedulerDep, ViewerDep, json_body
 from api.errors import ERROR_RESPONSES, JSON_BODY_RESPONSES
 from daqctl.planner.models import Plan, PlanGeometry
+from daqctl.planner.multi_models import MultiPlan
 from daqctl.service.models import ErrorBody, PlanRequest
 
 router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERROR_RESPONSES)
@@ -25,9 +26,10 @@ router = APIRouter(prefix="/trajectories", tags=["trajectories"], responses=ERRO
         },
     },
 )
-async def plan_trajectory(principal: ViewerDep, body: PlanRequestDep, scheduler: SchedulerDep) -> Plan:
+async def plan_trajectory(principal: ViewerDep, body: PlanRequestDep, scheduler: SchedulerDep) -> Plan | MultiPlan:
     """A viewer may plan: nothing reaches the hardware. The planned sequence is checked by the interlocks
-    from the present thermal state, as ``/sequences/validate`` would."""
+    from the present thermal state, as ``/sequences/validate`` would. A document of several objects
+    (``objects``) answers a plan of several (``"kind": "multi"``: each object's steps, the windows)."""
     plan = await scheduler.plan(body.trajectory)
     if plan.sequence is not None:
         await scheduler.validate_document(plan.sequence, principal=principal)

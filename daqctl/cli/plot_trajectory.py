@@ -5,8 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from daqctl.models import TrajectoryResult
+from daqctl.models import MultiTrajectoryResult, TrajectoryResult
 from daqctl.planner.models import Plan
+from daqctl.planner.multi_models import MultiPlan
 from daqctl.rig import Rig
 
 
@@ -84,4 +85,58 @@ def plot_plan(plan: Plan, rig: Rig, path: str | Path, *, result: TrajectoryResul
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(str(path), dpi=120)
+    plt.close(fig)
+
+
+def plot_multi(plan: MultiPlan, rig: Rig, path: str | Path, *, result: MultiTrajectoryResult | None = None) -> None:
+    """Draw a plan of several objects: the array, the obstacles, each object's start, targets, planned path
+    (and, after a run, its simulated path), one colour per object."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.patches as mpatches
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 7.5))
+    mpm = rig.physics.mpm.dimensions_mm[:2] if rig.physics is not None else (2.0, 2.0)
+    for a in rig.array.actuators:
+        x, y = a.position_mm[0] * 1000, a.position_mm[1] * 1000
+        w, h = mpm[0] * 1000, mpm[1] * 1000
+        ax.add_patch(mpatches.Rectangle((x - w / 2, y - h / 2), w, h, fc="0.85", ec="0.5", lw=0.8))
+    for ob in plan.obstacles:
+        if ob.rect_um is not None:
+            x0, y0, x1, y1 = ob.rect_um
+            ax.add_patch(mpatches.Rectangle((x0, y0), x1 - x0, y1 - y0, fc="tab:red", alpha=0.5))
+        elif ob.circle_um is not None:
+            cx, cy, r = ob.circle_um
+            ax.add_patch(mpatches.Circle((cx, cy), r, fc="tab:red", alpha=0.5))
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink", "tab:olive"]
+    measured = {o.name: o for o in result.objects} if result is not None else {}
+    for k, op in enumerate(plan.objects):
+        c = colours[k % len(colours)]
+        w, h = op.object_um
+        sx, sy = op.start_um
+        ax.add_patch(mpatches.Rectangle((sx - w / 2, sy - h / 2), w, h, fill=False, ec=c, ls=":", lw=1))
+        ax.plot(
+            [p[0] for p in op.predicted_um],
+            [p[1] for p in op.predicted_um],
+            "-",
+            color=c,
+            lw=1.2,
+            label=f"{op.name} planned",
+        )
+        for t in op.targets_um:
+            ax.plot([t[0]], [t[1]], "*", color=c, ms=10)
+        run = measured.get(op.name)
+        if run is not None:
+            pts = [p for p in run.measured_um if p is not None]
+            ax.plot(
+                [p[0] for p in pts], [p[1] for p in pts], "--s", color=c, ms=2, lw=0.8, label=f"{op.name} simulated"
+            )
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (µm)")
+    ax.set_ylabel("y (µm)")
+    ax.set_title(f"{rig.name}: {len(plan.objects)} objects, {plan.window_count} windows ({plan.algorithm})")
+    ax.legend(loc="upper right", fontsize=7)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)

@@ -17,9 +17,10 @@ from daqctl.errors import PlanningError
 from daqctl.models import SequenceSummary
 from daqctl.planner.geometry import plate_start_um
 from daqctl.planner.models import Plan
+from daqctl.planner.multi_models import MultiPlan
 from daqctl.planner.plan import Planner
 from daqctl.planner.table import resolve_step_table
-from daqctl.planner.trajectory import Trajectory, parse_trajectory_json
+from daqctl.planner.trajectory import MultiTrajectory, Trajectory, parse_trajectory_document_json
 from daqctl.rig import Rig, load_rig
 
 #: [DAA2x2] §5.4: RMSE of the rectangle's step types, 8 open-loop runs, 1 A holding.
@@ -60,10 +61,10 @@ def cmd_step_table(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load(args: argparse.Namespace) -> tuple[Rig, Trajectory, Planner]:
+def _load(args: argparse.Namespace) -> tuple[Rig, Trajectory | MultiTrajectory, Planner]:
     rig = load_rig(args.rig)
     path = Path(args.trajectory)
-    traj = parse_trajectory_json(read_document(path, "trajectory"), str(path))
+    traj = parse_trajectory_document_json(read_document(path, "trajectory"), str(path))
     return rig, traj, Planner(resolve_step_table(rig, args.rig, args.step_table), rig)
 
 
@@ -118,6 +119,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from daqctl.control import RigController
 
     rig, traj, planner = _load(args)
+    if isinstance(traj, MultiTrajectory):
+        return _plan_multi(args, rig, traj, planner)
     summary: SequenceSummary | None = None
     if not args.run:
         if traj.start_um is None:
@@ -181,6 +184,85 @@ def _run(args: argparse.Namespace, rig: Rig, traj: Trajectory, planner: Planner)
         with TrajectoryWatch(display, controller, plan.step_count) as watch:
             summary = executor.run(traj, on_step=lambda e: watch.on_step(e.step, e.steps_total))
     return summary, plan
+
+
+def _plan_multi(args: argparse.Namespace, rig: Rig, traj: MultiTrajectory, single: Planner) -> int:
+    """``daqctl plan`` of a document of several objects: print or --json the plan; --run plays it."""
+    from daqctl.control import RigController
+    from daqctl.execution.multi import MultiExecutor, sim_rig_with_starts
+    from daqctl.planner.multi import MultiPlanner
+    from daqctl.sequences import parse_sequence
+
+    summary: SequenceSummary | None = None
+    if not args.run:
+        plan = MultiPlanner(single.table, rig, config=single.config).plan(traj)
+        if plan.sequence is not None:  # the interlocks' verdict from a cold start; nothing is played
+            cold = RigController(rig, ColdClock())  # type: ignore[arg-type]  # only clock_s() is used
+            cold.validate(parse_sequence(plan.sequence, "the planned sequence"))
+    else:
+        from daqctl.backends import build_controller
+
+        run_rig = rig
+        if args.backend == "sim":
+            run_rig = sim_rig_with_starts(rig, {o.name: o.start_um for o in traj.objects if o.start_um is not None})
+        elif traj.replan_every_steps is not None:
+            raise PlanningError(
+                "replan_every_steps: several objects are measured closed loop on the simulator only (a camera per "
+                "object); on a real rig the CLI plays open loop",
+                code="trajectory.no_position",
+            )
+        planner = MultiPlanner(single.table, run_rig, config=single.config)
+        with build_controller(run_rig, args.backend, **backend_kwargs(args)) as controller:
+            executor = MultiExecutor(controller, planner)
+            plan = executor.plan(traj)
+            summary, _result = executor.run(traj)
+    if args.plot:
+        from daqctl.cli.plot_trajectory import plot_multi
+
+        plot_multi(plan, rig, args.plot, result=summary.multi_trajectory if summary is not None else None)
+    if args.json:
+        doc: dict[str, Any] = {"plan": plan.model_dump(mode="json")}
+        if summary is not None:
+            doc["run"] = summary.model_dump(mode="json", exclude_none=True)
+        print(json.dumps(doc, indent=2))
+    else:
+        _print_multi(plan, sys.stdout)
+        if summary is not None and summary.multi_trajectory is not None:
+            r = summary.multi_trajectory
+            print(f"played          {r.windows} windows, outcome {summary.outcome}, {r.replans} re-plan(s)")
+            for o in r.objects:
+                if o.final_position_um is not None and o.final_error_um is not None:
+                    (x, y), (ex, ey) = o.final_position_um, o.final_error_um
+                    print(f"  {o.name:<12}  final ({x:.1f}, {y:.1f}) µm, error ({ex:.1f}, {ey:.1f}) µm")
+        if args.plot:
+            print(f"wrote {args.plot}")
+    return 0 if summary is None or summary.outcome == "completed" else 1
+
+
+def _print_multi(plan: MultiPlan, out: Any) -> None:
+    gx, gy = plan.grid_um
+    print(
+        f"plan            {len(plan.objects)} objects, {plan.window_count} windows ({plan.duration_s:.2f} s; one at a "
+        f"time {plan.one_at_a_time_windows} windows, {plan.one_at_a_time_s:.2f} s), grid {gx:.1f} × {gy:.1f} µm, "
+        f"margin {plan.safety_margin_um:g} µm",
+        file=out,
+    )
+    gap = "-" if plan.smallest_gap_um is None else f"{plan.smallest_gap_um:.0f} µm"
+    print(
+        f"planner         {plan.algorithm} (order {', '.join(plan.order)}), smallest swept gap {gap}, "
+        f"{plan.search['time_ms']:.0f} ms",
+        file=out,
+    )
+    for op in plan.objects:
+        end = op.predicted_um[-1]
+        ex, ey = op.predicted_final_error_um
+        windows = [s.window for s in op.steps]
+        span = f"windows {windows[0]}–{windows[-1]}" if windows else "no step"
+        print(
+            f"  {op.name:<12}  {op.step_count} steps ({span}), ({op.start_um[0]:.0f}, {op.start_um[1]:.0f}) → "
+            f"({end[0]:.1f}, {end[1]:.1f}) µm, predicted error ({ex:.1f}, {ey:.1f}) µm",
+            file=out,
+        )
 
 
 def add_parsers(sub: Any) -> None:

@@ -20,6 +20,7 @@ from daqctl.models import MultiTrajectoryResult, ObjectRunResult, SequenceSummar
 from daqctl.planner.multi import MultiPlanner
 from daqctl.planner.multi_models import MultiPlan
 from daqctl.planner.trajectory import MultiTrajectory
+from daqctl.rig import Rig
 from daqctl.sequences import parse_sequence
 
 Point = tuple[float, float]
@@ -28,6 +29,21 @@ Point = tuple[float, float]
 #: 11 µm smallest step of daa-2x2's table (a residual under half of it is reached by overshooting and
 #: coming back), and ten times the camera's 0.3 µm noise.
 FINE_UM = 2.5
+
+
+def sim_rig_with_starts(rig: Rig, starts: dict[str, tuple[float, float]]) -> Rig:
+    """The rig with each simulated plate named in ``starts`` starting there (array frame, µm): on the
+    simulator the objects are where the document says they are."""
+    if not starts or rig.physics is None:
+        return rig
+    plates = tuple(
+        p.model_copy(update={"start_center_mm": (starts[p.name][0] / 1000.0, starts[p.name][1] / 1000.0)})
+        if p.name in starts
+        else p
+        for p in rig.physics.all_plates
+    )
+    update = {"plates": plates, "plate": plates[0]} if rig.physics.plates else {"plate": plates[0]}
+    return rig.model_copy(update={"physics": rig.physics.model_copy(update=update)})
 
 
 @runtime_checkable

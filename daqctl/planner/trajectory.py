@@ -7,9 +7,9 @@ How: docs/internals/planner.md."""
 from __future__ import annotations
 
 import json
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
 
 from daqctl.errors import PlanningError, Problem
 from daqctl.jsonio import loads_strict
@@ -163,6 +163,40 @@ class MultiTrajectory(BaseModel):
         if dup:
             raise ValueError(f"objects: the name(s) {', '.join(repr(n) for n in dup)} appear more than once")
         return self
+
+
+class _BothGiven(BaseModel):
+    """A document giving ``objects`` and a one-object field: refused, naming both (never read as either)."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse(cls, data: Any) -> Any:
+        both = [f for f in ONE_OBJECT_FIELDS if isinstance(data, dict) and f in data]
+        raise ValueError(
+            f"give either objects (several objects) or {', '.join(both)} (one object), not both: a document of "
+            "several objects gives each object's start_um, targets_um and object_um inside objects"
+        )
+
+
+def _which(v: Any) -> str:
+    """``multi`` for a document (or model) of several objects, ``both`` for one mixing the two, else ``one``."""
+    if isinstance(v, MultiTrajectory):
+        return "multi"
+    if isinstance(v, dict) and "objects" in v:
+        return "both" if any(f in v for f in ONE_OBJECT_FIELDS) else "multi"
+    return "one"
+
+
+if TYPE_CHECKING:  # what a validated body holds (a _BothGiven never validates)
+    AnyTrajectory = Trajectory | MultiTrajectory
+else:
+    #: A trajectory document of one object or of several, told apart by ``objects`` (request bodies).
+    AnyTrajectory = Annotated[
+        Annotated[Trajectory, Tag("one")]
+        | Annotated[MultiTrajectory, Tag("multi")]
+        | Annotated[_BothGiven, Tag("both")],
+        Discriminator(_which),
+    ]
 
 
 def parse_trajectory_document(data: object, source: str = "<trajectory>") -> Trajectory | MultiTrajectory:

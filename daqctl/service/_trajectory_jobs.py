@@ -18,7 +18,8 @@ from daqctl.errors import PlanningError
 from daqctl.execution.executor import StepEvent
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan, PlanGeometry
-from daqctl.planner.trajectory import Trajectory
+from daqctl.planner.multi_models import MultiPlan
+from daqctl.planner.trajectory import MultiTrajectory, Trajectory
 from daqctl.sequences import Sequence
 from daqctl.service._announcer import Announcer
 from daqctl.service.trajectories import TrajectoryService
@@ -47,7 +48,7 @@ class TrajectoryJobs:
             raise PlanningError("this service plans no trajectories", code="trajectory.unsupported")
         return self.trajectories
 
-    async def plan(self, traj: Trajectory) -> Plan:
+    async def plan(self, traj: Trajectory | MultiTrajectory) -> Plan | MultiPlan:
         """``traj`` planned from now (the live position and corners), on the planning thread.
 
         Raises:
@@ -61,7 +62,7 @@ class TrajectoryJobs:
         except PlanningError as e:
             raise e.within("trajectory") from None
 
-    def geometry(self, traj: Trajectory) -> PlanGeometry:
+    def geometry(self, traj: Trajectory | MultiTrajectory) -> PlanGeometry:
         """What a plan of ``traj`` keeps to, without planning (no search; on the caller's thread).
 
         Raises:

@@ -39,7 +39,7 @@ from daqctl.errors import (
     SequenceError,
 )
 from daqctl.jsonio import loads_strict
-from daqctl.planner.trajectory import Trajectory
+from daqctl.planner.trajectory import MultiTrajectory, Trajectory
 from daqctl.rig import Rig, format_loc
 from daqctl.sequences import Sequence, readable_items
 from daqctl.service.budget import check_budget
@@ -192,7 +192,7 @@ def read_job_body(body: bytes) -> Sequence:
     return read_body(body, JobRequest).sequence
 
 
-def read_submit_body(body: bytes) -> Sequence | Trajectory:
+def read_submit_body(body: bytes) -> Sequence | Trajectory | MultiTrajectory:
     """The sequence or the trajectory of a ``POST /jobs`` body; see :func:`read_body`."""
     req = read_body(body, SubmitRequest)
     document = req.sequence if req.sequence is not None else req.trajectory
@@ -200,13 +200,13 @@ def read_submit_body(body: bytes) -> Sequence | Trajectory:
     return document
 
 
-def canonical(document: Sequence | Trajectory) -> tuple[str, str]:
+def canonical(document: Sequence | Trajectory | MultiTrajectory) -> tuple[str, str]:
     """The document as the journal keeps it, and its digest (Idempotency-Key compares bodies by it).
 
     A trajectory is kept as ``{"trajectory": ...}``, a key no sequence document has.
     """
     doc = document.model_dump(mode="json", exclude_none=True)
-    if isinstance(document, Trajectory):
+    if isinstance(document, Trajectory | MultiTrajectory):
         doc = {"trajectory": doc}
     digest = hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
     return json.dumps(doc, sort_keys=True), digest
@@ -386,7 +386,7 @@ def work(kind: Kind, body: bytes, snap: Snapshot | None, limits: Limits) -> Outc
         name = document.name
         if kind == "parse":
             return Outcome(doc_text=doc_text, digest=digest, name=name)
-        if isinstance(document, Trajectory):
+        if isinstance(document, Trajectory | MultiTrajectory):
             return Outcome(doc_text=doc_text, digest=digest, name=name, trajectory=True)
         sequence = document
         check_budget(sequence, rig, max_duration_s=limits.max_sequence_s, max_segments=limits.max_segments)

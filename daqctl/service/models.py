@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from daqctl.control import Outputs
 from daqctl.errors import DaqctlError
 from daqctl.models import Located, SequenceSummary
-from daqctl.planner.trajectory import Trajectory
+from daqctl.planner.trajectory import AnyTrajectory
 from daqctl.sequences import Sequence
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"]
@@ -69,7 +69,7 @@ class SubmitRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra=_exactly_one_schema)
 
     sequence: Sequence | None = None
-    trajectory: Trajectory | None = None
+    trajectory: AnyTrajectory | None = None
 
     @model_validator(mode="after")
     def _exactly_one(self) -> SubmitRequest:
@@ -83,11 +83,11 @@ class SubmitRequest(BaseModel):
 
 
 class PlanRequest(BaseModel):
-    """``POST /trajectories/plan``: one trajectory document."""
+    """``POST /trajectories/plan``: one trajectory document (of one object, or of several: ``objects``)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    trajectory: Trajectory
+    trajectory: AnyTrajectory
 
 
 class JobAccepted(BaseModel):

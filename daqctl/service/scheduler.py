@@ -19,7 +19,8 @@ from daqctl.drivers.card_state import CardState
 from daqctl.errors import DaqError
 from daqctl.models import SequenceSummary
 from daqctl.planner.models import Plan, PlanGeometry
-from daqctl.planner.trajectory import Trajectory
+from daqctl.planner.multi_models import MultiPlan
+from daqctl.planner.trajectory import MultiTrajectory, Trajectory
 from daqctl.sequences import Sequence, Waveform
 from daqctl.service._announcer import Announcer
 from daqctl.service._cancel import JobCancel
@@ -276,7 +277,7 @@ class Scheduler:
             self._announcer.job(job, by=principal.name)
         return job, created
 
-    async def plan(self, traj: Trajectory) -> Plan:
+    async def plan(self, traj: Trajectory | MultiTrajectory) -> Plan | MultiPlan:
         """``traj`` planned from now (the live position and corners), on the planning thread.
 
         Raises:
@@ -285,7 +286,7 @@ class Scheduler:
         """
         return await self._trajectory_jobs.plan(traj)
 
-    def geometry(self, traj: Trajectory) -> PlanGeometry:
+    def geometry(self, traj: Trajectory | MultiTrajectory) -> PlanGeometry:
         """What a plan of ``traj`` keeps to, without planning (cheap: no search; on the caller's thread).
 
         Raises:

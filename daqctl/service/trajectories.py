@@ -24,9 +24,11 @@ from daqctl.execution.positions import PositionBoard, PositionReading, PositionS
 from daqctl.models import SequenceSummary, TrajectoryResult
 from daqctl.planner.geometry import Workspace, rig_object_um, workspace_for
 from daqctl.planner.models import Plan, PlanGeometry
+from daqctl.planner.multi import MultiPlanner
+from daqctl.planner.multi_models import MultiPlan
 from daqctl.planner.plan import Planner
 from daqctl.planner.table import resolve_step_table
-from daqctl.planner.trajectory import Trajectory, parse_trajectory
+from daqctl.planner.trajectory import MultiTrajectory, Trajectory, parse_trajectory_document
 from daqctl.sequences import Sequence
 
 log = logging.getLogger("daqctl.service")
@@ -77,6 +79,7 @@ class TrajectoryService:
         #: The simulator's camera when there is one, else what a camera process posts.
         self.source: PositionSource = camera if camera is not None else self.board
         self.position_timeout_s = position_timeout_s
+        self._multi_planner: MultiPlanner | None = None
 
     @classmethod
     def for_rig(
@@ -144,14 +147,40 @@ class TrajectoryService:
             )
         return None if r is None else r.position_um
 
-    def plan(self, traj: Trajectory) -> Plan:
-        """Plan from the given start, else the latest measured position, and the tracked corners."""
+    def plan(self, traj: Trajectory | MultiTrajectory) -> Plan | MultiPlan:
+        """Plan from the given start, else the latest measured position, and the tracked corners.
+
+        Several objects: each from its given start, else (the simulator) where its plate is.
+        """
         planner = self._planner()
+        if isinstance(traj, MultiTrajectory):
+            from daqctl.execution.multi import MultiExecutor
+
+            ex = MultiExecutor(self.controller, self._multi(planner))
+            starts = ex.starts(traj)
+            given = {o.name: (float(o.start_um[0]), float(o.start_um[1])) for o in traj.objects if o.start_um}
+            return ex.planner.plan(traj, starts={**starts, **given}, corners=dict(self.controller.corners))
         start = self._start(traj)
         return planner.plan(traj, start_um=start, corners=dict(self.controller.corners))
 
-    def geometry(self, traj: Trajectory) -> PlanGeometry:
-        """The reachable area and the inflated obstacles a plan of ``traj`` keeps to (see :meth:`Planner.geometry`)."""
+    def _multi(self, planner: Planner) -> MultiPlanner:
+        """The planner of several objects on the same table and rig (built once)."""
+        if self._multi_planner is None:
+            self._multi_planner = MultiPlanner(planner.table, self.controller.rig, config=planner.config)
+        return self._multi_planner
+
+    def geometry(self, traj: Trajectory | MultiTrajectory) -> PlanGeometry:
+        """The reachable area and the inflated obstacles a plan of ``traj`` keeps to (see :meth:`Planner.geometry`).
+
+        Raises:
+            PlanningError: a document of several objects (each object's plan carries its own).
+        """
+        if isinstance(traj, MultiTrajectory):
+            raise PlanningError(
+                "geometry: a document of several objects has one per object: plan it (each object's plan gives its "
+                "boundary_um and inflated_obstacles)",
+                code="trajectory.unsupported",
+            )
         return self._planner().geometry(traj)
 
     def position(self) -> PositionReading | None:
@@ -203,19 +232,30 @@ class TrajectoryService:
         log.warning("%s", warning, extra={"event": "job.weak_move"})
         return summary.model_copy(update={"warnings": [*summary.warnings, warning]})
 
-    def parse(self, doc: dict[str, object], source: str) -> Trajectory:
+    def parse(self, doc: dict[str, object], source: str) -> Trajectory | MultiTrajectory:
         """A stored trajectory document, validated again (a journal row is input too)."""
-        return parse_trajectory(doc, source)
+        return parse_trajectory_document(doc, source)
 
     def run(
         self,
-        traj: Trajectory,
+        traj: Trajectory | MultiTrajectory,
         *,
         on_step: Callable[[StepEvent], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
         chunk_steps: int = 1,
     ) -> SequenceSummary:
-        """DAQ thread: play ``traj`` (open loop a step at a time, for live progress; closed loop as it asks)."""
+        """DAQ thread: play ``traj`` (open loop a step at a time, for live progress; closed loop as it asks).
+
+        Several objects: their windows in one sequence open loop, or chunk by chunk closed loop
+        (:class:`~daqctl.execution.multi.MultiExecutor`); no per-step events.
+        """
+        if isinstance(traj, MultiTrajectory):
+            from daqctl.execution.multi import MultiExecutor
+
+            summary, _result = MultiExecutor(self.controller, self._multi(self._planner())).run(
+                traj, should_stop=should_stop
+            )
+            return summary
         executor = TrajectoryExecutor(
             self.controller, self._planner(), source=self.source, position_timeout_s=self.position_timeout_s
         )
