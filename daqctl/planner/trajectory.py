@@ -181,10 +181,16 @@ class _BothGiven(BaseModel):
 def _which(v: Any) -> str:
     """``multi`` for a document (or model) of several objects, ``both`` for one mixing the two, else ``one``."""
     if isinstance(v, MultiTrajectory):
-        return "multi"
+        return _MULTI
     if isinstance(v, dict) and "objects" in v:
-        return "both" if any(f in v for f in ONE_OBJECT_FIELDS) else "multi"
-    return "one"
+        return _BOTH if any(f in v for f in ONE_OBJECT_FIELDS) else _MULTI
+    return _ONE
+
+
+# The union's tags. Pydantic puts a tag in every error's location; the readers of errors drop location
+# segments named "function-…" (pydantic's own validators' names), so these do not show: a problem reads
+# ``trajectory.holding_a``, as before there were two kinds of document.
+_ONE, _MULTI, _BOTH = "function-one", "function-multi", "function-both"
 
 
 if TYPE_CHECKING:  # what a validated body holds (a _BothGiven never validates)
@@ -192,9 +198,7 @@ if TYPE_CHECKING:  # what a validated body holds (a _BothGiven never validates)
 else:
     #: A trajectory document of one object or of several, told apart by ``objects`` (request bodies).
     AnyTrajectory = Annotated[
-        Annotated[Trajectory, Tag("one")]
-        | Annotated[MultiTrajectory, Tag("multi")]
-        | Annotated[_BothGiven, Tag("both")],
+        Annotated[Trajectory, Tag(_ONE)] | Annotated[MultiTrajectory, Tag(_MULTI)] | Annotated[_BothGiven, Tag(_BOTH)],
         Discriminator(_which),
     ]
 
