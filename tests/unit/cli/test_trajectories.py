@@ -107,3 +107,50 @@ def test_step_table_command_writes_a_table_the_planner_reads(
     assert main(["plan", str(p), "--rig", RIG, "--step-table", str(out), "--json"]) == 0
     plan = json.loads(capsys.readouterr().out)["plan"]
     assert plan["table"]["source"].startswith("daqctl step-table on rig 'daa-2x2'")
+
+
+RIG_5X5 = str(RIGS / "daa-5x5.toml")
+
+
+def test_plan_of_several_objects_prints_json_and_plots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["plan", str(TRAJ / "swap-5x5.json"), "--rig", RIG_5X5, "--json"]) == 0
+    plan = json.loads(capsys.readouterr().out)["plan"]
+    assert plan["kind"] == "multi" and [o["name"] for o in plan["objects"]] == ["left", "right"]
+    assert plan["window_count"] < plan["one_at_a_time_windows"]
+    assert {i["type"] for i in plan["sequence"]["items"]} == {"window"}
+    png = tmp_path / "swap.png"
+    assert main(["plan", str(TRAJ / "swap-5x5.json"), "--rig", RIG_5X5, "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "2 objects" in out and "one at a time" in out and "left" in out and "right" in out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_run_of_several_objects_on_the_simulator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Both plates 2 mm up, open loop, from where the document puts them: each ends within 100 µm."""
+    doc = {
+        "objects": [
+            {"name": "left", "start_um": [4950, 5950], "targets_um": [[4950, 7950]]},
+            {"name": "right", "start_um": [34650, 4950], "targets_um": [[34650, 6950]]},
+        ]
+    }
+    p = tmp_path / "up.json"
+    p.write_text(json.dumps(doc))
+    assert main(["plan", str(p), "--rig", RIG_5X5, "--run", "--json"]) == 0
+    run = json.loads(capsys.readouterr().out)["run"]
+    objects = run["multi_trajectory"]["objects"]
+    assert [o["name"] for o in objects] == ["left", "right"]
+    assert objects[0]["measured_um"][0][1] == pytest.approx(5950, abs=1)  # the plate started where the document said
+    for o in objects:
+        assert max(abs(e) for e in o["final_error_um"]) < 100.0, o
+
+
+def test_a_document_of_objects_and_targets_exits_2_naming_both(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    doc = json.loads((TRAJ / "swap-5x5.json").read_text())
+    doc["targets_um"] = [[1, 2]]
+    p = tmp_path / "t.json"
+    p.write_text(json.dumps(doc))
+    assert main(["plan", str(p), "--rig", RIG_5X5]) == 2
+    err = capsys.readouterr().err
+    assert "objects" in err and "targets_um" in err
