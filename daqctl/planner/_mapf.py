@@ -14,6 +14,7 @@ import bisect
 import heapq
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -423,7 +424,20 @@ def search(
     closed: set[tuple[int, int, int]] = set()
     expanded = 0
     counter = 0
-    move_ok, node_ok = lat.move_ok, lat.node_ok
+    # plain lists: the loop below reads single elements, which a list gives ten times faster than an array
+    move_ok, node_ok, uneven = lat.move_ok.tolist(), lat.node_ok.tolist(), lat.uneven.tolist()
+    hlist = hmap.tolist()
+    hard_l: dict[int, list[list[list[bool]]]] = {}
+    soft_l: dict[int, list[list[list[bool]]]] = {}
+
+    def unit_l(t: int, lines: list[Timeline], cache: dict[int, npt.NDArray[np.bool_]], lc: dict[int, Any]) -> Any:
+        key = min(t, last_end + m)
+        b = lc.get(key)
+        if b is None:
+            b = lc[key] = unit(t, lines, cache).tolist()
+        return b
+
+    steps = ((0, 0), *MOVES)
     while heap and expanded < max_expanded:
         _, _, i, j, t, cost = heapq.heappop(heap)
         if (i, j, t) in closed:
@@ -444,26 +458,29 @@ def search(
             return LegResult(moves, g, t, expanded), expanded, occ
         if t >= horizon:
             continue
-        hb = unit(t, others, hard)
-        sb = unit(t, soft, costly) if soft and penalty else None
-        for k, (di, dj) in enumerate(((0, 0), *MOVES)):
-            if hb[k, i, j]:
+        hb = unit_l(t, others, hard, hard_l)
+        sb = unit_l(t, soft, costly, soft_l) if soft and penalty else None
+        may_move = t >= not_before
+        for k, (di, dj) in enumerate(steps):
+            if hb[k][i][j]:
                 continue
-            if k > 0 and (t < not_before or not move_ok[k - 1, i, j] or not node_ok[i + di, j + dj]):
+            if k > 0 and (not may_move or not move_ok[k - 1][i][j] or not node_ok[i + di][j + dj]):
                 continue
             ti, tj = i + di, j + dj
             key = (ti, tj, t + m)
             if key in closed:
                 continue
-            gcost = cost + m + (penalty if sb is not None and sb[k, i, j] else 0)
-            if k > 0 and lat.uneven[k - 1, i, j]:
+            gcost = cost + m
+            if sb is not None and sb[k][i][j]:
+                gcost += penalty
+            if k > 0 and uneven[k - 1][i][j]:
                 gcost += UNEVEN_PENALTY
             if gcost >= best.get(key, UNBOUNDED):
                 continue
             best[key] = gcost
             parent[key] = ((i, j, t), k - 1)
             counter += 1
-            heapq.heappush(heap, (gcost + int(hmap[ti, tj]), counter, ti, tj, t + m, gcost))
+            heapq.heappush(heap, (gcost + hlist[ti][tj], counter, ti, tj, t + m, gcost))
     return None, expanded, []
 
 

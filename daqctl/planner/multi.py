@@ -191,15 +191,18 @@ class MultiPlanner:
         objs = self._objects(traj, starts or {}, first_targets or {}, measured)
         attempts: list[tuple[str, list[int], int | None, bool, bool]] = []
         given = list(range(len(objs)))
+        # how long an object takes to move its own size and the margin out of another's way
+        escape = max(math.ceil((max(o.obj) + traj.safety_margin_um) / min(grid)) for o in objs)
+        if strategy == "auto":  # the attempt that most often succeeds first (bench/bench_multi.py)
+            hold = escape * 5 // 4
+            attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
         if strategy in ("auto", "prioritised"):
             attempts.append(("prioritised", given, None, False, False))
         if strategy == "auto":
             lengths = {o.index: _manhattan_windows(o, grid) for o in objs}
             longest = sorted(given, key=lambda k: -lengths[k])
-            # how long an object takes to move its own size and the margin out of another's way
-            escape = max(math.ceil((max(o.obj) + traj.safety_margin_um) / min(grid)) for o in objs)
-            for hold in (escape * 5 // 4, escape * 5 // 2):
-                attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
+            hold = escape * 5 // 2
+            attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
             if longest != given:
                 attempts.append(("prioritised, longest first", longest, None, False, False))
                 attempts.append(

@@ -108,10 +108,10 @@ class ArrayTops:
 
     def carried(self, centre: tuple[float, float], object_um: tuple[float, float]) -> bool:
         """Whether the object at ``centre`` rests determinately on its MPMs (module docstring)."""
-        pts = self.centres_um[self.under(self._box_of(centre, object_um))]
-        if pts.shape[0] < MIN_SUPPORTS:
+        under = self.under(self._box_of(centre, object_um))
+        if int(under.sum()) < MIN_SUPPORTS:
             return False
-        return hull_depth_um(pts, centre) >= HULL_MARGIN_UM
+        return bool(self.hull_depths_um(under, np.array([centre], dtype=np.float64))[0] >= HULL_MARGIN_UM)
 
 
 def hull_depth_um(points: F64, p: tuple[float, float]) -> float:
