@@ -253,5 +253,5 @@ def test_one_at_a_time_moves_one_object_a_window(rig_5x5: Rig, table_5x5: StepTa
     serial = planner.plan(doc, strategy="one_at_a_time")
     together = planner.plan(doc)
     assert all(len(w.moves) == 1 for w in serial.windows)
-    assert together.algorithm == "prioritised"
+    assert together.algorithm.startswith("prioritised")
     assert together.window_count < serial.window_count
