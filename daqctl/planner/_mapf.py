@@ -385,103 +385,123 @@ def search(
         The leg (``None``: none found within ``max_expanded`` states or the time bound), the
         states expanded, and this leg's occupancies (to extend the object's time line).
     """
-    m = MACRO_STEPS
-    nx, ny = lat.xs.size, lat.ys.size
-    blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
-    hard: dict[int, npt.NDArray[np.bool_]] = {}
-    costly: dict[int, npt.NDArray[np.bool_]] = {}
-    last_end = max([0, *(tl.end for tl in others)])
-
-    def unit(t: int, lines: list[Timeline], cache: dict[int, npt.NDArray[np.bool_]]) -> npt.NDArray[np.bool_]:
-        key = min(t, last_end + m)  # past every other's end all units alike
-        b = cache.get(key)
-        if b is None:
-            occs = [o for tl in lines for o in tl.overlapping(t, t + m)]
-            b = cache[key] = blocked.of(occs)
-        return b
-
     if park:  # a goal where another rests for ever (past every end) can never be taken: do not search for it
         never = max([t_start, not_before, *(tl.end for tl in others)]) + 1
         goals = [g for g in goals if _goal_clear(g, never, others, margin_um, park)]
         if not goals:
             return None, 0, []
-    goal_at = {(g.i, g.j): g for g in goals}
-    gi = np.array([g.i for g in goals])
-    gj = np.array([g.j for g in goals])
-    gw = np.array([g.windows for g in goals])
-    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-    hmap = np.min(m * (np.abs(ii[..., None] - gi) + np.abs(jj[..., None] - gj)) + gw, axis=2)
-    # waiting past every other's end gains nothing, and a detour of more than twice the straight way is not
-    # looked for: the time bound of the search
-    horizon = max([t_start, not_before, *(tl.end for tl in others)]) + 3 * int(hmap[lat.si, lat.sj]) + 16 * m
+    st = _SpaceTime(lat, obj, tops, others, soft or [], margin_um, grow_um, goals)
+    found = st.run(t_start, not_before, park, penalty if soft else 0, max_expanded)
+    if found is None:
+        return None, st.expanded, []
+    moves, g, t = found
+    occ = _occupancies(lat, moves, obj, tops, grow_um, t_start)
+    occ.append(Occupancy(t, t + g.windows, g.box, g.mask))
+    return LegResult(moves, g, t, st.expanded), st.expanded, occ
 
-    start = (lat.si, lat.sj, t_start)
-    heap: list[tuple[int, int, int, int, int, int]] = [
-        (t_start + int(hmap[lat.si, lat.sj]), 0, lat.si, lat.sj, t_start, t_start)
-    ]
-    parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]] = {}
-    best = {start: t_start}
-    closed: set[tuple[int, int, int]] = set()
-    expanded = 0
-    counter = 0
-    # plain lists: the loop below reads single elements, which a list gives ten times faster than an array
-    move_ok, node_ok, uneven = lat.move_ok.tolist(), lat.node_ok.tolist(), lat.uneven.tolist()
-    hlist = hmap.tolist()
-    hard_l: dict[int, list[list[list[bool]]]] = {}
-    soft_l: dict[int, list[list[list[bool]]]] = {}
 
-    def unit_l(t: int, lines: list[Timeline], cache: dict[int, npt.NDArray[np.bool_]], lc: dict[int, Any]) -> Any:
-        key = min(t, last_end + m)
-        b = lc.get(key)
+class _SpaceTime:
+    """One space-time A* (see :func:`search`): the conflicts of each time unit for every node at once."""
+
+    def __init__(
+        self,
+        lat: Lattice,
+        obj: tuple[float, float],
+        tops: ArrayTops,
+        others: list[Timeline],
+        soft: list[Timeline],
+        margin_um: float,
+        grow_um: float,
+        goals: list[Goal],
+    ) -> None:
+        self.lat, self.others, self.soft, self.margin = lat, others, soft, margin_um
+        self.blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
+        self.last_end = max([0, *(tl.end for tl in others)])
+        self._units: dict[tuple[bool, int], Any] = {}
+        self.goal_at = {(g.i, g.j): g for g in goals}
+        ii, jj = np.meshgrid(np.arange(lat.xs.size), np.arange(lat.ys.size), indexing="ij")
+        gi, gj = np.array([g.i for g in goals]), np.array([g.j for g in goals])
+        gw = np.array([g.windows for g in goals])
+        hmap = np.min(MACRO_STEPS * (np.abs(ii[..., None] - gi) + np.abs(jj[..., None] - gj)) + gw, axis=2)
+        # plain lists: the loop reads single elements, which a list gives ten times faster than an array
+        self.h = hmap.tolist()
+        self.move_ok, self.node_ok, self.uneven = lat.move_ok.tolist(), lat.node_ok.tolist(), lat.uneven.tolist()
+        self.expanded = 0
+
+    def unit(self, t: int, soft: bool) -> Any:
+        """``[5][nx][ny]``: the wait and each move from each node over windows ``[t, t + MACRO_STEPS)`` that
+        conflict with the others (``soft``: with the soft occupancies); past every other's end all alike."""
+        key = (soft, min(t, self.last_end + MACRO_STEPS))
+        b = self._units.get(key)
         if b is None:
-            b = lc[key] = unit(t, lines, cache).tolist()
+            lines = self.soft if soft else self.others
+            occs = [o for tl in lines for o in tl.overlapping(t, t + MACRO_STEPS)]
+            b = self._units[key] = self.blocked.of(occs).tolist()
         return b
 
-    steps = ((0, 0), *MOVES)
-    while heap and expanded < max_expanded:
-        _, _, i, j, t, cost = heapq.heappop(heap)
-        if (i, j, t) in closed:
-            continue
-        closed.add((i, j, t))
-        expanded += 1
-        g = goal_at.get((i, j))
-        if g is not None and _goal_clear(g, t, others, margin_um, park):
-            moves: list[tuple[int, int]] = []
-            key = (i, j, t)
-            while key != start:
-                prev, mv = parent[key]
-                moves.append((prev[2], mv))
-                key = prev
-            moves.reverse()
-            occ = _occupancies(lat, moves, obj, tops, grow_um, t_start)
-            occ.append(Occupancy(t, t + g.windows, g.box, g.mask))
-            return LegResult(moves, g, t, expanded), expanded, occ
-        if t >= horizon:
-            continue
-        hb = unit_l(t, others, hard, hard_l)
-        sb = unit_l(t, soft, costly, soft_l) if soft and penalty else None
-        may_move = t >= not_before
-        for k, (di, dj) in enumerate(steps):
-            if hb[k][i][j]:
+    def run(
+        self, t_start: int, not_before: int, park: bool, penalty: int, max_expanded: int
+    ) -> tuple[list[tuple[int, int]], Goal, int] | None:
+        """The lattice moves (window, move or -1) to the first goal taken, that goal and its window."""
+        m, lat = MACRO_STEPS, self.lat
+        # waiting past every other's end gains nothing, and a detour of more than twice the straight way is
+        # not looked for: the time bound of the search
+        horizon = max(t_start, not_before, self.last_end) + 3 * int(self.h[lat.si][lat.sj]) + 16 * m
+        start = (lat.si, lat.sj, t_start)
+        heap = [(t_start + int(self.h[lat.si][lat.sj]), 0, lat.si, lat.sj, t_start, t_start)]
+        parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]] = {}
+        best = {start: t_start}
+        closed: set[tuple[int, int, int]] = set()
+        counter = 0
+        steps = ((0, 0), *MOVES)
+        while heap and self.expanded < max_expanded:
+            _, _, i, j, t, cost = heapq.heappop(heap)
+            if (i, j, t) in closed:
                 continue
-            if k > 0 and (not may_move or not move_ok[k - 1][i][j] or not node_ok[i + di][j + dj]):
+            closed.add((i, j, t))
+            self.expanded += 1
+            g = self.goal_at.get((i, j))
+            if g is not None and _goal_clear(g, t, self.others, self.margin, park):
+                return _path(parent, start, (i, j, t)), g, t
+            if t >= horizon:
                 continue
-            ti, tj = i + di, j + dj
-            key = (ti, tj, t + m)
-            if key in closed:
-                continue
-            gcost = cost + m
-            if sb is not None and sb[k][i][j]:
-                gcost += penalty
-            if k > 0 and uneven[k - 1][i][j]:
-                gcost += UNEVEN_PENALTY
-            if gcost >= best.get(key, UNBOUNDED):
-                continue
-            best[key] = gcost
-            parent[key] = ((i, j, t), k - 1)
-            counter += 1
-            heapq.heappush(heap, (gcost + hlist[ti][tj], counter, ti, tj, t + m, gcost))
-    return None, expanded, []
+            hb = self.unit(t, False)
+            sb = self.unit(t, True) if penalty else None
+            may_move = t >= not_before
+            for k, (di, dj) in enumerate(steps):
+                if hb[k][i][j]:
+                    continue
+                if k > 0 and (not may_move or not self.move_ok[k - 1][i][j] or not self.node_ok[i + di][j + dj]):
+                    continue
+                key = (i + di, j + dj, t + m)
+                if key in closed:
+                    continue
+                gcost = cost + m + (penalty if sb is not None and sb[k][i][j] else 0)
+                if k > 0 and self.uneven[k - 1][i][j]:
+                    gcost += UNEVEN_PENALTY
+                if gcost >= best.get(key, UNBOUNDED):
+                    continue
+                best[key] = gcost
+                parent[key] = ((i, j, t), k - 1)
+                counter += 1
+                heapq.heappush(heap, (gcost + self.h[i + di][j + dj], counter, i + di, j + dj, t + m, gcost))
+        return None
+
+
+def _path(
+    parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]],
+    start: tuple[int, int, int],
+    end: tuple[int, int, int],
+) -> list[tuple[int, int]]:
+    """The (window, move) transitions from ``start`` to ``end`` (move -1: a wait)."""
+    moves: list[tuple[int, int]] = []
+    key = end
+    while key != start:
+        prev, mv = parent[key]
+        moves.append((prev[2], mv))
+        key = prev
+    moves.reverse()
+    return moves
 
 
 def _goal_clear(g: Goal, t: int, others: list[Timeline], margin_um: float, park: bool) -> bool:

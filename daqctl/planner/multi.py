@@ -11,10 +11,9 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
 
 from daqctl.errors import PlanningError, Problem
-from daqctl.planner._assembly import inflated_models, table_summary
+from daqctl.planner._assembly import table_summary
 from daqctl.planner._corrections import axis_correction
 from daqctl.planner._mapf import (
     MACRO_STEPS,
@@ -31,16 +30,16 @@ from daqctl.planner._mapf import (
     hull,
     search,
 )
-from daqctl.planner._sides import HOME_CORNER
-from daqctl.planner.geometry import Inflated, Workspace, inflate, rig_object_um, workspace_for
+from daqctl.planner._multi_forward import ForwardPass, compiled
+from daqctl.planner._multi_records import FineStep, Found, PlanObject
+from daqctl.planner.geometry import Workspace, inflate, rig_object_um, workspace_for
 from daqctl.planner.inverse import StepChoice, StepModel
-from daqctl.planner.multi_models import MultiPlan, ObjectLeg, ObjectPlan, ObjectStep, PlanWindow, WindowEntry
+from daqctl.planner.multi_models import MultiPlan
 from daqctl.planner.plan import Planner
 from daqctl.planner.support import ArrayTops
 from daqctl.planner.table import StepTable
 from daqctl.planner.trajectory import MultiTrajectory, ObjectSpec
 from daqctl.rig import PlannerConfig, Rig
-from daqctl.sequences import parse_sequence
 
 Point = tuple[float, float]
 
@@ -50,44 +49,6 @@ GROW_UM = 50.0
 #: What a lattice move near a later object's start costs the object planned before it, windows (on top of
 #: the move's own): four moves' worth, so a way round up to four times as long as the way past is taken.
 START_PENALTY = 4 * MACRO_STEPS
-
-
-@dataclass
-class _Object:
-    """One object as the search sees it."""
-
-    index: int
-    spec: ObjectSpec
-    obj: tuple[float, float]
-    start: Point
-    targets: list[Point]
-    boundary: tuple[float, float, float, float]
-    inflated: list[Inflated]
-    #: Index in the document of ``targets[0]`` (a re-plan part-way).
-    first_target: int = 0
-
-
-@dataclass
-class _FineStep:
-    """A planned step before the forward pass gives it its current and EDAs."""
-
-    window: int
-    axis: str
-    direction: str
-    kind: str
-    target: int
-    #: A correction's wanted length (µm); a grid step's is the grid's.
-    length_um: float
-
-
-@dataclass
-class _Found:
-    """What one attempt found: per object, its fine steps and its time line."""
-
-    algorithm: str
-    order: list[int]
-    steps: dict[int, list[_FineStep]] = field(default_factory=dict)
-    expanded: int = 0
 
 
 class MultiPlanner:
@@ -189,45 +150,7 @@ class MultiPlanner:
         self._lattices = {}
         model, grid = self.model(traj.holding_a)
         objs = self._objects(traj, starts or {}, first_targets or {}, measured)
-        attempts: list[tuple[str, list[int], int | None, bool, bool]] = []
-        given = list(range(len(objs)))
-        # how long an object takes to move its own size and the margin out of another's way
-        escape = max(math.ceil((max(o.obj) + traj.safety_margin_um) / min(grid)) for o in objs)
-        if strategy == "auto":  # the attempt that most often succeeds first (bench/bench_multi.py)
-            hold = escape * 5 // 4
-            attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
-        if strategy in ("auto", "prioritised"):
-            attempts.append(("prioritised", given, None, False, False))
-        if strategy == "auto":
-            lengths = {o.index: _manhattan_windows(o, grid) for o in objs}
-            longest = sorted(given, key=lambda k: -lengths[k])
-            hold = escape * 5 // 2
-            attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
-            if longest != given:
-                attempts.append(("prioritised, longest first", longest, None, False, False))
-                attempts.append(
-                    (
-                        f"prioritised, longest first, later starts held {escape * 5 // 4} windows",
-                        longest,
-                        escape * 5 // 4,
-                        False,
-                        False,
-                    )
-                )
-            for k in given[1:]:
-                promoted = [k, *[q for q in given if q != k]]
-                attempts.append(
-                    (
-                        f"prioritised, {objs[k].spec.name} first, later starts held {escape * 5 // 4} windows",
-                        promoted,
-                        escape * 5 // 4,
-                        False,
-                        False,
-                    )
-                )
-            attempts.append(("prioritised, round the later starts", given, 0, False, True))
-        if strategy in ("auto", "one_at_a_time"):
-            attempts.append(("one at a time", given, None, True, False))
+        attempts = _attempts(objs, strategy, grid, traj.safety_margin_um)
         failures: list[str] = []
         expanded = 0
         for algorithm, order, held, serial, soft in attempts:
@@ -243,6 +166,56 @@ class MultiPlanner:
             "no plan of the objects together was found (" + "; ".join(failures) + ")",
             [Problem(loc="objects", message=f) for f in failures],
             code="trajectory.unreachable",
+        )
+
+    def _assemble(
+        self,
+        traj: MultiTrajectory,
+        objs: list[PlanObject],
+        found: Found,
+        model: StepModel,
+        grid: tuple[float, float],
+        corners: dict[str, str] | None,
+        t0: float,
+        attempts: int,
+    ) -> MultiPlan:
+        """The found plan played forward (:class:`ForwardPass`), checked, compiled, as the plan's model."""
+        fw = ForwardPass(self.rig, self.tops, model, objs, found, self.table.return_a).run(
+            corners if corners is not None else self.rig.initial_corners()
+        )
+        smallest = fw.smallest_gap_um
+        if len(objs) > 1 and smallest < traj.safety_margin_um - 1e-6:
+            raise PlanningError(
+                f"the predicted paths come {smallest:.0f} µm close, under the {traj.safety_margin_um:g} µm margin "
+                "(the table's straightness error over a long path): lower the margin or move the targets",
+                [Problem(loc="safety_margin_um", message=f"predicted gap {smallest:.0f} µm")],
+                code="trajectory.unreachable",
+            )
+        return MultiPlan(
+            rig=self.rig.name,
+            name=traj.name,
+            safety_margin_um=traj.safety_margin_um,
+            holding_a=traj.holding_a,
+            grid_um=list(grid),
+            macro_steps=MACRO_STEPS,
+            algorithm=found.algorithm,
+            order=[objs[k].spec.name for k in found.order],
+            obstacles=list(traj.obstacles),
+            objects=[fw.tallies[o.index].model(fw.ends[o.index]) for o in objs],
+            windows=fw.windows,
+            window_count=len(fw.windows),
+            duration_s=sum(w.duration_s for w in fw.windows),
+            one_at_a_time_windows=sum(len(w.moves) for w in fw.windows),
+            one_at_a_time_s=fw.one_at_a_time_s,
+            smallest_gap_um=smallest if len(objs) > 1 and math.isfinite(smallest) else None,
+            table=table_summary(self.table, model),
+            search={
+                "expanded_states": float(found.expanded),
+                "attempts": float(attempts),
+                "time_ms": (time.perf_counter() - t0) * 1000.0,
+            },
+            home_corner=fw.home,
+            sequence=compiled(traj.name, model, fw.items),
         )
 
     def independent(self, traj: MultiTrajectory) -> tuple[bool, int]:
@@ -269,8 +242,8 @@ class MultiPlanner:
 
     def _objects(
         self, traj: MultiTrajectory, starts: dict[str, Point], first: dict[str, int], measured: bool
-    ) -> list[_Object]:
-        out: list[_Object] = []
+    ) -> list[PlanObject]:
+        out: list[PlanObject] = []
         for k, spec in enumerate(traj.objects):
             obj = self.object_um(spec, k)
             start = starts.get(spec.name) or self.start_of(spec, k)
@@ -278,20 +251,20 @@ class MultiPlanner:
             inflated = inflate(list(traj.obstacles), obj, traj.safety_margin_um)
             skip = first.get(spec.name, 0)
             targets = [(float(t[0]), float(t[1])) for t in spec.targets_um][skip:]
-            o = _Object(k, spec, obj, start, targets, ws.boundary_um, inflated, skip)
+            o = PlanObject(k, spec, obj, start, targets, ws.boundary_um, inflated, skip)
             if not measured:
-                self._check_point(o, start, f"objects[{k}].start_um", "the start")
+                _check_point(self.tops, o, start, f"objects[{k}].start_um", "the start")
             for i, t in enumerate(targets):
-                self._check_point(o, t, f"objects[{k}].targets_um[{i + skip}]", f"target {i + skip}")
+                _check_point(self.tops, o, t, f"objects[{k}].targets_um[{i + skip}]", f"target {i + skip}")
             out.append(o)
         if not measured:
             for a in out:
                 for b in out[a.index + 1 :]:
-                    self._check_apart(a, b, a.start, b.start, "start_um", traj.safety_margin_um)
+                    _check_apart(self.tops, a, b, a.start, b.start, "start_um", traj.safety_margin_um)
         for a in out:  # the final targets: both objects must be able to rest there together
             for b in out[a.index + 1 :]:
                 if a.targets and b.targets:
-                    self._check_apart(a, b, a.targets[-1], b.targets[-1], "targets_um", traj.safety_margin_um)
+                    _check_apart(self.tops, a, b, a.targets[-1], b.targets[-1], "targets_um", traj.safety_margin_um)
         return out
 
     def _area(self, obj: tuple[float, float]) -> Workspace:
@@ -306,39 +279,9 @@ class MultiPlanner:
         c = self.tops.centres_um
         return Workspace((float(c[:, 0].min()), float(c[:, 1].min()), float(c[:, 0].max()), float(c[:, 1].max())), obj)
 
-    def _check_point(self, o: _Object, p: Point, loc: str, what: str) -> None:
-        x0, y0, x1, y1 = o.boundary
-        name = o.spec.name
-        why: str | None = None
-        if not (x0 - 1e-6 <= p[0] <= x1 + 1e-6 and y0 - 1e-6 <= p[1] <= y1 + 1e-6):
-            why = f"is outside the reachable area [{x0:g}, {y0:g}, {x1:g}, {y1:g}] µm of {name!r}"
-        elif not self.tops.carried(p, o.obj):
-            n = len(self.tops.carriers(p, o.obj))
-            why = (
-                f"has {n} MPM(s) under {name!r} ({o.obj[0]:g} × {o.obj[1]:g} µm), or its centre is not inside "
-                "them: at least 3 not in one line, the centre 0.5 mm inside them, carry a plate determinately"
-            )
-        else:
-            for ob in o.inflated:
-                if ob.contains(p):
-                    why = f"lies inside {ob.describe()} inflated by {name!r}'s footprint and the safety margin"
-                    break
-        if why is not None:
-            msg = f"{what} ({p[0]:g}, {p[1]:g}) µm {why}"
-            raise PlanningError(f"{loc}: {msg}", [Problem(loc=loc, message=msg)], code="trajectory.unreachable")
-
-    def _check_apart(self, a: _Object, b: _Object, pa: Point, pb: Point, field_name: str, margin: float) -> None:
-        gap = box_gap_um(box_of(pa, a.obj), box_of(pb, b.obj))
-        shared = self.tops.mask(box_of(pa, a.obj)) & self.tops.mask(box_of(pb, b.obj))
-        if gap < margin or shared:
-            why = f"{gap:.0f} µm apart, under the {margin:g} µm margin" if gap < margin else "over one MPM top"
-            loc = f"objects[{b.index}].{field_name}"
-            msg = f"{a.spec.name!r} and {b.spec.name!r} would be {why} at their {field_name}"
-            raise PlanningError(f"{loc}: {msg}", [Problem(loc=loc, message=msg)], code="trajectory.unreachable")
-
     def _attempt(
         self,
-        objs: list[_Object],
+        objs: list[PlanObject],
         order: list[int],
         hold: int | None,
         serial: bool,
@@ -347,11 +290,11 @@ class MultiPlanner:
         model: StepModel,
         margin: float,
         algorithm: str,
-    ) -> tuple[_Found | None, str, int]:
+    ) -> tuple[Found | None, str, int]:
         """One prioritised pass in ``order``; the objects not yet planned hold their starts until ``hold``
         (``None``: for ever, so the ones planned first go round them); with ``soft`` the ones planned
         first also pay :data:`START_PENALTY` windows a move near a later one's start, for ever."""
-        found = _Found(algorithm, order)
+        found = Found(algorithm, order)
         planned: list[Timeline] = []
         expanded = 0
         not_before = 0
@@ -372,7 +315,7 @@ class MultiPlanner:
                 not_before = tl.end
         return found, "", expanded
 
-    def _held_start(self, o: _Object, hold: int | None, serial: bool) -> Timeline:
+    def _held_start(self, o: PlanObject, hold: int | None, serial: bool) -> Timeline:
         """An object not yet planned, at its start until ``hold`` (for ever when ``None`` or one at a time)."""
         box = box_of(o.start, o.obj, GROW_UM)
         mask = self.tops.mask(box_of(o.start, o.obj))
@@ -385,17 +328,17 @@ class MultiPlanner:
 
     def _plan_object(
         self,
-        o: _Object,
+        o: PlanObject,
         others: list[Timeline],
         soft: list[Timeline],
         not_before: int,
         grid: tuple[float, float],
         model: StepModel,
         margin: float,
-    ) -> tuple[Timeline | None, list[_FineStep], int, str]:
+    ) -> tuple[Timeline | None, list[FineStep], int, str]:
         """One object's legs, target after target, among ``others``."""
         tl = Timeline(o.spec.name)
-        steps: list[_FineStep] = []
+        steps: list[FineStep] = []
         pos = o.start
         t = 0
         expanded = 0
@@ -429,12 +372,12 @@ class MultiPlanner:
                 axis = "x" if d < 2 else "y"
                 direction = "+" if d in (0, 2) else "-"
                 for s in range(MACRO_STEPS):
-                    steps.append(_FineStep(tw + s, axis, direction, "grid", leg, grid[0 if axis == "x" else 1]))
+                    steps.append(FineStep(tw + s, axis, direction, "grid", leg, grid[0 if axis == "x" else 1]))
             node = lat.node(found.goal.i, found.goal.j)
             approach = self._approach(node, target, model)
             assert approach is not None  # the goal was kept only with its approach
             for s, ch in enumerate(approach):
-                steps.append(_FineStep(found.arrive + s, ch.axis, ch.direction, "correction", leg, ch.step_um))
+                steps.append(FineStep(found.arrive + s, ch.axis, ch.direction, "correction", leg, ch.step_um))
             pos = (node[0] + sum(c.expected_um[0] for c in approach), node[1] + sum(c.expected_um[1] for c in approach))
             t = found.arrive + len(approach)
         if not o.targets:
@@ -443,7 +386,7 @@ class MultiPlanner:
             tl.parked = Occupancy(tl.end, UNBOUNDED, tl.segments[-1].box, tl.segments[-1].mask)
         return tl, steps, expanded, ""
 
-    def _lattice(self, o: _Object, pos: Point, grid: tuple[float, float]) -> Lattice:
+    def _lattice(self, o: PlanObject, pos: Point, grid: tuple[float, float]) -> Lattice:
         """The object's lattice from ``pos`` (built once per plan: every attempt of the fallback order reuses it)."""
         key = (o.index, pos)
         lat = self._lattices.get(key)
@@ -464,7 +407,7 @@ class MultiPlanner:
             out.extend(ch)
         return out
 
-    def _goals(self, o: _Object, lat: Lattice, target: Point, model: StepModel) -> list[Goal]:
+    def _goals(self, o: PlanObject, lat: Lattice, target: Point, model: StepModel) -> list[Goal]:
         """The lattice nodes around the target whose approach is carried and clear of the obstacles."""
         out: list[Goal] = []
         for i in _around(lat.xs, target[0]):
@@ -493,221 +436,85 @@ class MultiPlanner:
 
     # ---- the plan ------------------------------------------------------------------------
 
-    def _assemble(
-        self,
-        traj: MultiTrajectory,
-        objs: list[_Object],
-        found: _Found,
-        model: StepModel,
-        grid: tuple[float, float],
-        corners: dict[str, str] | None,
-        t0: float,
-        attempts: int,
-    ) -> MultiPlan:
-        """The forward pass: windows in order, each object's current from the MPMs' corners, the EDAs
-        driven, predicted positions; the swept gaps checked again exactly; the compile."""
-        now = dict(corners if corners is not None else self.rig.initial_corners())
-        home = HOME_CORNER if any("?" in c for c in now.values()) else None
-        if home is not None:
-            now = {a: HOME_CORNER for a in now}
-        by_window: dict[int, list[tuple[int, _FineStep]]] = {}
-        for k, steps in found.steps.items():
-            for s in steps:
-                by_window.setdefault(s.window, []).append((k, s))
-        pos = {o.index: o.start for o in objs}
-        plans = {o.index: _ObjectTally(o) for o in objs}
-        windows: list[PlanWindow] = []
-        items: list[dict[str, object]] = []
-        if home is not None:
-            items.append({"type": "home", "corner": home, "return_a": self.table.return_a})
-        smallest = math.inf
-        pulse_s = (model.pulse_ms + model.settle_ms) / 1000.0
-        serial_s = 0.0
-        for w in sorted(by_window):
-            entries = sorted(by_window[w], key=lambda e: e[0])
-            moves: list[dict[str, object]] = []
-            sweeps: dict[int, tuple[float, float, float, float]] = {}
-            longest = 0
-            reps = 0
-            index = len(windows)
-            out_entries: list[WindowEntry] = []
-            for k, s in entries:
-                o = objs[k]
-                p = pos[k]
-                driven_p = self.tops.driven(p, o.obj)
-                wall = _wall(now, driven_p, s.axis)
-                if s.kind == "correction":  # aim at the target from where the object is predicted to be
-                    s = _aimed(s, p, o.targets[s.target], found.steps[k])
-                ch = _choice(model, s, wall)
-                q = (p[0] + ch.expected_um[0], p[1] + ch.expected_um[1])
-                if not self.tops.carried(q, o.obj):
-                    raise PlanningError(
-                        f"objects[{k}]: the predicted step to ({q[0]:.0f}, {q[1]:.0f}) µm leaves {o.spec.name!r} "
-                        "on fewer than 3 MPMs (the table's straightness error): move the target",
-                        [Problem(loc=f"objects[{k}].targets_um", message="a predicted step is not carried")],
-                        code="trajectory.unreachable",
-                    )
-                driven = sorted(
-                    set(driven_p) | set(self.tops.driven(q, o.obj)),
-                    key=self.rig.actuator_ids.index,
+
+def _attempts(
+    objs: list[PlanObject], strategy: str, grid: tuple[float, float], margin_um: float
+) -> list[tuple[str, list[int], int | None, bool, bool]]:
+    """The fallback order (docs/trajectories.md): (name, priority order, start hold, one at a time, soft starts)."""
+    attempts: list[tuple[str, list[int], int | None, bool, bool]] = []
+    given = list(range(len(objs)))
+    # how long an object takes to move its own size and the margin out of another's way
+    escape = max(math.ceil((max(o.obj) + margin_um) / min(grid)) for o in objs)
+    if strategy == "auto":  # the attempt that most often succeeds first (bench/bench_multi.py)
+        hold = escape * 5 // 4
+        attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
+    if strategy in ("auto", "prioritised"):
+        attempts.append(("prioritised", given, None, False, False))
+    if strategy == "auto":
+        lengths = {o.index: _manhattan_windows(o, grid) for o in objs}
+        longest = sorted(given, key=lambda k: -lengths[k])
+        hold = escape * 5 // 2
+        attempts.append((f"prioritised, later starts held {hold} windows", given, hold, False, False))
+        if longest != given:
+            attempts.append(("prioritised, longest first", longest, None, False, False))
+            attempts.append(
+                (
+                    f"prioritised, longest first, later starts held {escape * 5 // 4} windows",
+                    longest,
+                    escape * 5 // 4,
+                    False,
+                    False,
                 )
-                if len(plans[k].steps) % 2:
-                    # every other step returns its MPMs in the reverse order: the friction each return
-                    # leaves on the plate turns it one way in one order and back in the other
-                    driven.reverse()
-                from_side = "-" if s.direction == "+" else "+"
-                ax = 1 if s.axis == "x" else 3
-                rep = sum(1 for a in driven if now[a][ax] != from_side)
-                for a in driven:
-                    now[a] = now[a][:ax] + from_side + now[a][ax + 1 :]
-                longest = max(longest, len(driven))
-                reps = max(reps, rep)
-                serial_s += (1 + len(driven) + rep) * pulse_s
-                moves.append(
-                    {
-                        "actuators": driven,
-                        "axis": s.axis,
-                        "direction": s.direction,
-                        "driving_a": ch.driving_a,
-                        "holding_a": model.holding_a,
-                    }
-                )
-                out_entries.append(WindowEntry(object=o.spec.name, step=len(plans[k].steps)))
-                plans[k].add(
-                    ObjectStep(
-                        window=index,
-                        axis=s.axis,  # type: ignore[arg-type]
-                        direction=s.direction,  # type: ignore[arg-type]
-                        driving_a=ch.driving_a,
-                        holding_a=model.holding_a,
-                        return_a=model.return_a,
-                        expected_um=list(ch.expected_um),
-                        kind=s.kind,  # type: ignore[arg-type]
-                        target=s.target,
-                        actuators=driven,
-                        repositioned=rep,
-                    ),
-                    q,
-                )
-                sweeps[k] = hull(box_of(p, o.obj), box_of(q, o.obj))
-                pos[k] = q
-            for o in objs:
-                sweeps.setdefault(o.index, box_of(pos[o.index], o.obj))
-            for oa in objs:
-                for ob in objs[oa.index + 1 :]:
-                    smallest = min(smallest, box_gap_um(sweeps[oa.index], sweeps[ob.index]))
-            items.append({"type": "window", "moves": moves, "return_a": model.return_a})
-            windows.append(PlanWindow(index=index, moves=out_entries, duration_s=(1 + longest + reps) * pulse_s))
-        if len(objs) > 1 and smallest < traj.safety_margin_um - 1e-6:
-            raise PlanningError(
-                f"the predicted paths come {smallest:.0f} µm close, under the {traj.safety_margin_um:g} µm margin "
-                "(the table's straightness error over a long path): lower the margin or move the targets",
-                [Problem(loc="safety_margin_um", message=f"predicted gap {smallest:.0f} µm")],
-                code="trajectory.unreachable",
             )
-        sequence: dict[str, object] | None = None
-        if items:
-            sequence = {
-                "name": (traj.name or "objects")[:200],
-                "pulse_ms": model.pulse_ms,
-                "settle_ms": model.settle_ms,
-                "items": items,
-            }
-            parse_sequence(sequence, "the planned sequence")
-        total = sum(w.duration_s for w in windows)
-        return MultiPlan(
-            rig=self.rig.name,
-            name=traj.name,
-            safety_margin_um=traj.safety_margin_um,
-            holding_a=traj.holding_a,
-            grid_um=list(grid),
-            macro_steps=MACRO_STEPS,
-            algorithm=found.algorithm,
-            order=[objs[k].spec.name for k in found.order],
-            obstacles=list(traj.obstacles),
-            objects=[plans[o.index].model(pos[o.index]) for o in objs],
-            windows=windows,
-            window_count=len(windows),
-            duration_s=total,
-            one_at_a_time_windows=sum(len(w.moves) for w in windows),
-            one_at_a_time_s=serial_s,
-            smallest_gap_um=smallest if len(objs) > 1 and math.isfinite(smallest) else None,
-            table=table_summary(self.table, model),
-            search={
-                "expanded_states": float(found.expanded),
-                "attempts": float(attempts),
-                "time_ms": (time.perf_counter() - t0) * 1000.0,
-            },
-            home_corner=home,
-            sequence=sequence,
+        for k in given[1:]:
+            promoted = [k, *[q for q in given if q != k]]
+            attempts.append(
+                (
+                    f"prioritised, {objs[k].spec.name} first, later starts held {escape * 5 // 4} windows",
+                    promoted,
+                    escape * 5 // 4,
+                    False,
+                    False,
+                )
+            )
+        attempts.append(("prioritised, round the later starts", given, 0, False, True))
+    if strategy in ("auto", "one_at_a_time"):
+        attempts.append(("one at a time", given, None, True, False))
+    return attempts
+
+
+def _check_point(tops: ArrayTops, o: PlanObject, p: Point, loc: str, what: str) -> None:
+    x0, y0, x1, y1 = o.boundary
+    name = o.spec.name
+    why: str | None = None
+    if not (x0 - 1e-6 <= p[0] <= x1 + 1e-6 and y0 - 1e-6 <= p[1] <= y1 + 1e-6):
+        why = f"is outside the reachable area [{x0:g}, {y0:g}, {x1:g}, {y1:g}] µm of {name!r}"
+    elif not tops.carried(p, o.obj):
+        n = len(tops.carriers(p, o.obj))
+        why = (
+            f"has {n} MPM(s) under {name!r} ({o.obj[0]:g} × {o.obj[1]:g} µm), or its centre is not inside "
+            "them: at least 3 not in one line, the centre 0.5 mm inside them, carry a plate determinately"
         )
+    else:
+        for ob in o.inflated:
+            if ob.contains(p):
+                why = f"lies inside {ob.describe()} inflated by {name!r}'s footprint and the safety margin"
+                break
+    if why is not None:
+        msg = f"{what} ({p[0]:g}, {p[1]:g}) µm {why}"
+        raise PlanningError(f"{loc}: {msg}", [Problem(loc=loc, message=msg)], code="trajectory.unreachable")
 
 
-class _ObjectTally:
-    """One object's steps and predicted positions as the forward pass makes them."""
-
-    def __init__(self, o: _Object) -> None:
-        self.o = o
-        self.steps: list[ObjectStep] = []
-        self.predicted: list[Point] = [o.start]
-
-    def add(self, step: ObjectStep, end: Point) -> None:
-        self.steps.append(step)
-        self.predicted.append(end)
-
-    def model(self, end: Point) -> ObjectPlan:
-        o = self.o
-        legs: list[ObjectLeg] = []
-        for k, target in enumerate(o.targets):
-            idx = [n for n, s in enumerate(self.steps) if s.target == k]
-            first = idx[0] if idx else (legs[-1].first_step + legs[-1].step_count if legs else 0)
-            reached = (
-                self.predicted[idx[-1] + 1] if idx else (self.predicted[first] if first < len(self.predicted) else end)
-            )
-            legs.append(
-                ObjectLeg(
-                    target=k,
-                    target_um=list(target),
-                    first_step=first,
-                    step_count=len(idx),
-                    predicted_end_um=list(reached),
-                    residual_um=[target[0] - reached[0], target[1] - reached[1]],
-                )
-            )
-        last = o.targets[-1] if o.targets else end
-        return ObjectPlan(
-            name=o.spec.name,
-            object_um=list(o.obj),
-            start_um=list(o.start),
-            first_target=o.first_target,
-            targets_um=[list(t) for t in o.targets],
-            boundary_um=list(o.boundary),
-            inflated_obstacles=inflated_models(o.inflated),
-            steps=self.steps,
-            predicted_um=[list(p) for p in self.predicted],
-            legs=legs,
-            step_count=len(self.steps),
-            predicted_final_error_um=[last[0] - end[0], last[1] - end[1]],
-        )
-
-
-def _wall(corners: dict[str, str], driven: list[str], axis: str) -> str:
-    """The side of the other axis most of the driven MPMs rest on (which of the table's curves applies)."""
-    k = 3 if axis == "x" else 1
-    minus = sum(1 for a in driven if corners[a][k] == "-")
-    return "-" if minus * 2 >= len(driven) else "+"
-
-
-def _choice(model: StepModel, s: _FineStep, wall: str) -> StepChoice:
-    """The step's current on ``wall``: the grid step there, or the correction of its length."""
-    if s.kind == "grid":
-        return model.grid_steps[(s.axis, s.direction, wall)]
-    ch = model.choice(s.axis, s.direction, s.length_um, wall) or model.choice(s.axis, s.direction, s.length_um, "-")
-    if ch is None:  # aimed out of the table's range: the length planned
-        lo, hi = model.correction_range_um(s.axis, s.direction, "-")
-        ch = model.choice(s.axis, s.direction, min(max(s.length_um, lo), hi), "-")
-    assert ch is not None  # within the range found when planned
-    return ch
+def _check_apart(
+    tops: ArrayTops, a: PlanObject, b: PlanObject, pa: Point, pb: Point, field_name: str, margin: float
+) -> None:
+    gap = box_gap_um(box_of(pa, a.obj), box_of(pb, b.obj))
+    shared = tops.mask(box_of(pa, a.obj)) & tops.mask(box_of(pb, b.obj))
+    if gap < margin or shared:
+        why = f"{gap:.0f} µm apart, under the {margin:g} µm margin" if gap < margin else "over one MPM top"
+        loc = f"objects[{b.index}].{field_name}"
+        msg = f"{a.spec.name!r} and {b.spec.name!r} would be {why} at their {field_name}"
+        raise PlanningError(f"{loc}: {msg}", [Problem(loc=loc, message=msg)], code="trajectory.unreachable")
 
 
 def _overshoot(axis: str, r: float, model: StepModel) -> list[StepChoice] | None:
@@ -720,19 +527,7 @@ def _overshoot(axis: str, r: float, model: StepModel) -> list[StepChoice] | None
     return None if fwd is None or back is None else [fwd, back]
 
 
-def _aimed(s: _FineStep, p: Point, target: Point, steps: list[_FineStep]) -> _FineStep:
-    """A correction step's length made good for the path's drift: what is left to the target along its
-    axis from ``p``, less the leg's later corrections along that axis (as planned)."""
-    a = 0 if s.axis == "x" else 1
-    later = [q for q in steps if q.kind == "correction" and q.target == s.target and q.axis == s.axis]
-    rest = sum((q.length_um if q.direction == "+" else -q.length_um) for q in later if q.window > s.window)
-    want = target[a] - p[a] - rest
-    if (want > 0) != (s.direction == "+") or abs(want) < 1e-9:
-        return s
-    return _FineStep(s.window, s.axis, s.direction, s.kind, s.target, abs(want))
-
-
-def _manhattan_windows(o: _Object, grid: tuple[float, float]) -> int:
+def _manhattan_windows(o: PlanObject, grid: tuple[float, float]) -> int:
     """Windows the object needs alone, in a straight line through its targets (a priority heuristic)."""
     n = 0.0
     p = o.start
