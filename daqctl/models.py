@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -94,6 +96,27 @@ class MultiTrajectoryResult(BaseModel):
     algorithm: str
 
 
+class CardReport(BaseModel):
+    """One card of a rig of several PCI-6733: its part, and (after a run) where its generation started."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    device: str
+    role: Literal["master", "slave"]
+    channels: list[str] = Field(description="the rig's channels on this card (Dev2/ao3)")
+    start_sample: int | None = Field(
+        default=None,
+        description="after a run: the sample of the master's clock on which the card's first sample played "
+        "(0 for every card started by the master's start trigger); null: it never started, or nothing was played",
+    )
+    first_driven_sample: int | None = Field(
+        default=None,
+        description="after a run on the simulated cards: the sample of the master's clock on which the card first "
+        "played off 0 V, as the card played it; null: it played only 0 V, or the card cannot tell (an NI card)",
+    )
+    outputs: str | None = Field(default=None, description="after a run: zero | unknown | driven, this card's own")
+
+
 class SequenceSummary(BaseModel):
     """What a sequence does (validate) or did (run)."""
 
@@ -128,6 +151,9 @@ class SequenceSummary(BaseModel):
     warnings: list[str] = Field(
         default_factory=list,
         description="after a run: what played but looks wrong (the plate moved far less than its steps expect)",
+    )
+    cards: list[CardReport] | None = Field(
+        default=None, description="a rig of several cards: each card, the master first (null: one card)"
     )
 
 

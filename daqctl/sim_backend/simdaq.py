@@ -34,13 +34,13 @@ Listener = Callable[[float, float, tuple[str, ...], Volts], None]
 def simulated_capabilities(daq: DaqConfig) -> Capabilities:
     """A simulated PCI-6733 with every channel the rig names: ``ao0`` up to its highest, eight at least.
 
-    A real card has eight (the NI driver refuses a rig naming more); a larger simulated rig
-    (``daa-4x4``: 32 coils, each on its own channel) plays on one simulated card before it is
+    A real card has eight; a rig of one card naming more plays on one simulated card before it is
     decided which real cards its channels are on. Range, resolution and rate stay the card's.
     """
     card = pci6733_capabilities(daq)
     if daq.several_cards:
-        # Until the simulated cards play as a set, one simulated card holds every card's channels.
+        # One simulated card of every card's channels (Dev2/ao3): what play_on_plant drives for the
+        # physics alone. build_simulator plays such a rig on a card set of SimCards instead.
         return replace(card, channels=tuple(daq.channels))
     highest = max(int(ch.removeprefix("ao")) for ch in daq.channels)
     count = max(len(card.channels), highest + 1)
@@ -234,7 +234,7 @@ class SimDaq(AnalogOutputBase):
         """
         with self._lock:
             if self._running and self.realtime:
-                self._play_until(self._played_wall_target())
+                self._advance_clock()
 
     def advance_idle(self, seconds: float) -> None:
         """Let virtual time pass with no generation (coils cool)."""
@@ -289,27 +289,39 @@ class SimDaq(AnalogOutputBase):
             while self._queued - self._played_wall_target() > STREAM_BUFFER_SAMPLES:
                 if self._abort_event.wait(0.005):
                     raise GenerationAborted("generation aborted while writing", code="daq.aborted")
-                self._play_until(self._played_wall_target())
+                self._advance_clock()
                 self._raise_pending()
         self._queue.append(block.copy())
         self._queued += block.shape[1]
         if not self.realtime:
-            self._play_until(self._queued)
+            self._advance_clock()
             self._raise_pending()
 
     def _start(self) -> None:
+        self._held_start()
+        self._check_lost()
+        self._begin(self.clock_s(), time.monotonic())
+        if not self.realtime:
+            self._advance_clock()
+            self._raise_pending()
+
+    def _held_start(self) -> None:
+        """Wait here while a start is held (:meth:`hold_next_start`)."""
         hold, self._start_hold = self._start_hold, None
         if hold is not None:
             self.start_entered.set()
             hold.wait(self._start_hold_s)
-        self._check_lost()
+
+    def _begin(self, t0_s: float, wall_s: float) -> None:
+        """The sample clock starts: the first sample plays at clock time ``t0_s`` (wall time ``wall_s``)."""
         self._running = True
         self._started_once = True
-        self._t0 = self.clock_s()
-        self._start_wall = time.monotonic()
-        if not self.realtime:
-            self._play_until(self._queued)
-            self._raise_pending()
+        self._t0 = t0_s
+        self._start_wall = wall_s
+
+    def _advance_clock(self) -> None:
+        """Play what the sample clock has reached: all that is written (virtual time), or what wall time reached."""
+        self._play_until(self._played_wall_target() if self.realtime else self._queued)
 
     def _played_wall_target(self) -> int:
         assert self._timing is not None
@@ -327,16 +339,13 @@ class SimDaq(AnalogOutputBase):
                 raise GenerationAborted("generation aborted", code="daq.aborted")
             if self._played >= total:
                 break
-            if self.realtime:
-                self._play_until(self._played_wall_target())
-            elif self._queued < total and not timing.streamed:
+            if not self.realtime and self._queued < total and not timing.streamed:
                 raise DaqError(
                     f"finite generation started with {self._queued} of {total} samples written",
                     code="daq.underflow",
                     daqmx_code=-200290,
                 )
-            else:
-                self._play_until(self._queued)
+            self._advance_clock()
             self._raise_pending()
             if self._played >= total:
                 break
