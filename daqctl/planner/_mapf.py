@@ -319,7 +319,7 @@ def node_masks(lat: Lattice, obj: tuple[float, float], tops: ArrayTops) -> npt.N
 
 
 class _Blocked:
-    """Per time unit of a search: which waits and moves conflict with the others (vectorised over the lattice)."""
+    """The boxes and MPM masks of every wait and move of a lattice (a move's: the hull of its two nodes')."""
 
     def __init__(
         self, lat: Lattice, obj: tuple[float, float], tops: ArrayTops, grow_um: float, margin_um: float
@@ -340,18 +340,6 @@ class _Blocked:
                 (np.minimum(x0, nb[0]), np.minimum(y0, nb[1]), np.maximum(x1, nb[2]), np.maximum(y1, nb[3]))
             )
             self.masks.append(masks | np.roll(masks, (-di, -dj), axis=(0, 1)))
-
-    def of(self, occs: list[Occupancy]) -> npt.NDArray[np.bool_]:
-        """``(5, nx, ny)``: the wait and each move conflicting with any of ``occs``."""
-        out = np.zeros((5, *self.masks[0].shape), dtype=np.bool_)
-        for o in occs:
-            om = np.uint64(o.mask)
-            for k in range(5):
-                x0, y0, x1, y1 = self.boxes[k]
-                dx = np.maximum(np.maximum(x0 - o.box[2], o.box[0] - x1), 0.0)
-                dy = np.maximum(np.maximum(y0 - o.box[3], o.box[1] - y1), 0.0)
-                out[k] |= (np.hypot(dx, dy) < self.margin) | ((self.masks[k] & om) != 0)
-        return out
 
 
 def search(
@@ -400,8 +388,35 @@ def search(
     return LegResult(moves, g, t, st.expanded), st.expanded, occ
 
 
+class _Unit:
+    """The conflicts of one time unit, found node by node as the search reaches them (most nodes it never does)."""
+
+    def __init__(self, boxes: list[Any], masks: list[Any], occs: list[Occupancy], margin_um: float) -> None:
+        self.boxes, self.masks, self.occs, self.margin = boxes, masks, occs, margin_um
+        self._at: dict[tuple[int, int], list[bool]] = {}
+
+    def at(self, i: int, j: int) -> list[bool]:
+        """The wait and each move from node ``(i, j)``: conflicting with an occupancy of this unit."""
+        row = self._at.get((i, j))
+        if row is None:
+            row = [False] * 5
+            if self.occs:
+                for k in range(5):
+                    x0, y0, x1, y1 = (b[i][j] for b in self.boxes[k])
+                    mk = self.masks[k][i][j]
+                    for o in self.occs:
+                        ox0, oy0, ox1, oy1 = o.box
+                        dx = max(x0 - ox1, ox0 - x1, 0.0)
+                        dy = max(y0 - oy1, oy0 - y1, 0.0)
+                        if mk & o.mask or dx * dx + dy * dy < self.margin * self.margin:
+                            row[k] = True
+                            break
+            self._at[(i, j)] = row
+        return row
+
+
 class _SpaceTime:
-    """One space-time A* (see :func:`search`): the conflicts of each time unit for every node at once."""
+    """One space-time A* (see :func:`search`): the conflicts of each time unit found as the search needs them."""
 
     def __init__(
         self,
@@ -415,9 +430,12 @@ class _SpaceTime:
         goals: list[Goal],
     ) -> None:
         self.lat, self.others, self.soft, self.margin = lat, others, soft, margin_um
-        self.blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
+        blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
+        # plain lists: the loop reads single elements, which a list gives ten times faster than an array
+        self.boxes = [[a.tolist() for a in b] for b in blocked.boxes]
+        self.masks = [[[int(v) for v in row] for row in m.tolist()] for m in blocked.masks]
         self.last_end = max([0, *(tl.end for tl in others)])
-        self._units: dict[tuple[bool, int], Any] = {}
+        self._units: dict[tuple[bool, int], _Unit] = {}
         self.goal_at = {(g.i, g.j): g for g in goals}
         ii, jj = np.meshgrid(np.arange(lat.xs.size), np.arange(lat.ys.size), indexing="ij")
         gi, gj = np.array([g.i for g in goals]), np.array([g.j for g in goals])
@@ -428,15 +446,15 @@ class _SpaceTime:
         self.move_ok, self.node_ok, self.uneven = lat.move_ok.tolist(), lat.node_ok.tolist(), lat.uneven.tolist()
         self.expanded = 0
 
-    def unit(self, t: int, soft: bool) -> Any:
-        """``[5][nx][ny]``: the wait and each move from each node over windows ``[t, t + MACRO_STEPS)`` that
-        conflict with the others (``soft``: with the soft occupancies); past every other's end all alike."""
+    def unit(self, t: int, soft: bool) -> _Unit:
+        """The conflicts over windows ``[t, t + MACRO_STEPS)`` with the others (``soft``: with the soft
+        occupancies); past every other's end all units alike."""
         key = (soft, min(t, self.last_end + MACRO_STEPS))
         b = self._units.get(key)
         if b is None:
             lines = self.soft if soft else self.others
             occs = [o for tl in lines for o in tl.overlapping(t, t + MACRO_STEPS)]
-            b = self._units[key] = self.blocked.of(occs).tolist()
+            b = self._units[key] = _Unit(self.boxes, self.masks, occs, self.margin)
         return b
 
     def run(
@@ -465,18 +483,18 @@ class _SpaceTime:
                 return _path(parent, start, (i, j, t)), g, t
             if t >= horizon:
                 continue
-            hb = self.unit(t, False)
-            sb = self.unit(t, True) if penalty else None
+            hb = self.unit(t, False).at(i, j)
+            sb = self.unit(t, True).at(i, j) if penalty else None
             may_move = t >= not_before
             for k, (di, dj) in enumerate(steps):
-                if hb[k][i][j]:
+                if hb[k]:
                     continue
                 if k > 0 and (not may_move or not self.move_ok[k - 1][i][j] or not self.node_ok[i + di][j + dj]):
                     continue
                 key = (i + di, j + dj, t + m)
                 if key in closed:
                     continue
-                gcost = cost + m + (penalty if sb is not None and sb[k][i][j] else 0)
+                gcost = cost + m + (penalty if sb is not None and sb[k] else 0)
                 if k > 0 and self.uneven[k - 1][i][j]:
                     gcost += UNEVEN_PENALTY
                 if gcost >= best.get(key, UNBOUNDED):
