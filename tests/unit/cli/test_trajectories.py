@@ -154,3 +154,16 @@ def test_a_document_of_objects_and_targets_exits_2_naming_both(
     assert main(["plan", str(p), "--rig", RIG_5X5]) == 2
     err = capsys.readouterr().err
     assert "objects" in err and "targets_um" in err
+
+
+def test_the_sequence_a_plan_of_several_objects_compiles_to_passes_daqctl_validate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["plan", str(TRAJ / "swap-5x5.json"), "--rig", RIG_5X5, "--json"]) == 0
+    plan = json.loads(capsys.readouterr().out)["plan"]
+    seq = tmp_path / "swap-sequence.json"
+    seq.write_text(json.dumps(plan["sequence"]))
+    assert main(["validate", str(seq), "--rig", RIG_5X5, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["step_count"] == plan["window_count"]
+    assert summary["duration_s"] == pytest.approx(plan["duration_s"], rel=1e-6)
