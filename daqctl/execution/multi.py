@@ -113,14 +113,25 @@ class MultiExecutor:
         return plant if isinstance(plant, PlatesPlant) else None
 
     def starts(self, traj: MultiTrajectory) -> dict[str, Point]:
-        """Where each object is: on the simulator its plate's camera (the plate of that name), else as given."""
+        """Where each object is: on the simulator its plate's camera (the plate of that name), else as given.
+
+        Raises:
+            PlanningError: an object with no camera and no ``start_um`` (a real rig: the rig's simulated
+                plate starts say nothing of where the objects are).
+        """
         plates = self.plates()
         out: dict[str, Point] = {}
         for k, spec in enumerate(traj.objects):
             if plates is not None and spec.name in plates.plate_names:
                 out[spec.name] = self._camera(plates, spec.name)
+            elif spec.start_um is not None:
+                out[spec.name] = (float(spec.start_um[0]), float(spec.start_um[1]))
             else:
-                out[spec.name] = self.planner.start_of(spec, k)
+                raise PlanningError(
+                    f"objects[{k}].start_um: required (no camera sees {spec.name!r} on this backend)",
+                    [Problem(loc=f"objects[{k}].start_um", message="required: no position of the object is known")],
+                    code="trajectory.start",
+                )
         return out
 
     def plan(self, traj: MultiTrajectory) -> MultiPlan:

@@ -255,3 +255,25 @@ def test_one_at_a_time_moves_one_object_a_window(rig_5x5: Rig, table_5x5: StepTa
     assert all(len(w.moves) == 1 for w in serial.windows)
     assert together.algorithm.startswith("prioritised")
     assert together.window_count < serial.window_count
+
+
+def test_an_object_no_camera_sees_needs_its_start(rig_5x5: Rig, table_5x5: StepTable) -> None:
+    """On the simulator a plate's camera gives its start; an object of another name must say where it is."""
+    from daqctl.execution.multi import MultiExecutor
+
+    doc = parse_trajectory_document(
+        {
+            "objects": [
+                {"name": "left", "targets_um": [[4_950, 9_950]]},
+                {"name": "ghost", "targets_um": [[34_650, 9_950]]},
+            ]
+        }
+    )
+    assert isinstance(doc, MultiTrajectory)
+    with build_simulator(rig_5x5) as controller:
+        ex = MultiExecutor(controller, MultiPlanner(table_5x5, rig_5x5))
+        with pytest.raises(PlanningError) as e:
+            ex.starts(doc)
+        assert e.value.problems[0].loc == "objects[1].start_um" and "'ghost'" in str(e.value)
+        starts = ex.starts(doc.model_copy(update={"objects": doc.objects[:1]}))
+    assert starts["left"] == pytest.approx((4_950.0, 4_950.0), abs=1.0)  # the camera: where the plate is
