@@ -119,12 +119,16 @@ def test_plan_errors_are_in_view_once_and_count_targets_from_one(
     assert "targets_um[0]" not in text, f"field paths doubled in: {text}"
     assert _in_view(page, "#traj-result p"), "the plan error is below the fold"
     expect(page.locator("#traj-svg .boundary")).to_have_count(1)  # the reachable area, after a failed plan too
-    target = page.locator('#traj-svg [data-target="0"]')
-    inside = target.evaluate(
-        """t => { const s = t.ownerSVGElement.getBoundingClientRect(), b = t.getBoundingClientRect();
-                  return b.x >= s.x && b.y >= s.y && b.right <= s.right && b.bottom <= s.bottom; }"""
-    )
-    assert inside, "the target that cannot be reached is off the canvas"
+    # read from the target drawn last: the drawing is redone when the geometry arrives, and a node
+    # read while it is replaced has left the canvas (seen on a loaded machine)
+    inside = page.wait_for_function(
+        """() => { const t = document.querySelector('#traj-svg [data-target="0"]');
+                   if (!t || !t.ownerSVGElement) return null;
+                   const s = t.ownerSVGElement.getBoundingClientRect(), b = t.getBoundingClientRect();
+                   return {inside: b.x >= s.x && b.y >= s.y && b.right <= s.right && b.bottom <= s.bottom}; }""",
+        timeout=10_000,
+    ).json_value()
+    assert inside["inside"], "the target that cannot be reached is off the canvas"
     # an obstacle, and the plan fails: what it keeps clear is drawn as the service computed it
     page.fill("#traj-ox0", "20000")
     page.fill("#traj-oy0", "3000")

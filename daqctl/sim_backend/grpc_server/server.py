@@ -7,7 +7,7 @@ import math
 from concurrent import futures
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import grpc
 import numpy as np
@@ -25,6 +25,9 @@ from daqctl.sim_backend.grpc_server.model import SessionRepository
 from daqctl.sim_backend.grpc_server.probe import probe_handler
 from daqctl.sim_backend.grpc_server.servicer import SessionUtilitiesServicer, SimDaqmxServicer
 from daqctl.sim_backend.simdaq import pci6733_capabilities
+
+if TYPE_CHECKING:
+    from daqctl.sim_backend.physics import ArrayPlant
 
 log = logging.getLogger(__name__)
 
@@ -143,21 +146,7 @@ def start_server(
         for role in roles
     }
     card = cards[roles[0].device]
-    plant = None
-    if physics and rig.physics is not None and len(cards) > 1:
-        # The plant integrates one stream of every channel's samples; four cards each play their
-        # own. Not simulated behind this server yet: no plate is reported (as a real server).
-        log.warning("several cards: the simulated device server attaches no plant (no plate motion reported)")
-    elif physics and rig.physics is not None:
-        from daqctl.sim_backend.physics import ArrayPlant
-
-        # Compile the physics (numba, force maps) on a throwaway plant before any client
-        # connects: a cold compile inside a generation would outlast the client's wait timeout.
-        ArrayPlant(rig).on_played(
-            0.0, rig.daq.sample_rate_hz, tuple(rig.daq.channels), np.zeros((len(rig.daq.channels), 64))
-        )
-        plant = ArrayPlant(rig)
-        card.add_listener(plant.on_played)
+    plant = _attach_plant(rig, card, several=len(cards) > 1) if physics and rig.physics is not None else None
     sessions = SessionRepository()
     faults = FaultInjector()
     routes = Routes(tuple(cards), rtsi_cable)
@@ -191,6 +180,27 @@ def start_server(
         " (TLS)" if tls else "",
     )
     return SimGrpcServer(server, host, bound, card, sessions, faults, daqmx, plant, cards)
+
+
+def _attach_plant(rig: Rig, card: SimCard, *, several: bool) -> ArrayPlant | None:
+    """The rig's plant listening to ``card``, compiled before any client connects (``None`` for several cards).
+
+    A cold compile (numba, force maps) inside a generation would outlast the client's wait
+    timeout, so a throwaway plant is run first. The plant integrates one stream of every
+    channel's samples, and several cards each play their own: not simulated behind this server
+    yet, so no plate is reported (as a real server reports none).
+    """
+    if several:
+        log.warning("several cards: the simulated device server attaches no plant (no plate motion reported)")
+        return None
+    from daqctl.sim_backend.physics import ArrayPlant
+
+    ArrayPlant(rig).on_played(
+        0.0, rig.daq.sample_rate_hz, tuple(rig.daq.channels), np.zeros((len(rig.daq.channels), 64))
+    )
+    plant = ArrayPlant(rig)
+    card.add_listener(plant.on_played)
+    return plant
 
 
 def serve(

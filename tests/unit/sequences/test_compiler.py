@@ -92,7 +92,7 @@ def test_step_expands_as_daa2x2_fig3(rig_2x2: Rig) -> None:
 def test_a_step_on_daa_4x4_fills_its_32_rows_and_ends_at_0_v(rig_4x4: Rig) -> None:
     c = compile_sequence(rig_4x4, seq(STEP_X))
     v = c.volts()
-    assert c.channels == tuple(f"ao{i}" for i in range(32))
+    assert c.channels == tuple(f"Dev{card}/ao{ch}" for card in range(1, 5) for ch in range(8))  # four cards
     assert v.shape == (32, c.samples_per_channel)
     assert np.all(v[:, -1] == 0.0)
     segs = list(c.segments())
