@@ -162,10 +162,8 @@ def build_lattice(
     # fine positions: along x through every row, along y through every column
     fx = xs[0] + np.arange((nx - 1) * MACRO_STEPS + 1, dtype=np.float64) * gx
     fy = ys[0] + np.arange((ny - 1) * MACRO_STEPS + 1, dtype=np.float64) * gy
-    row_pts = np.stack(np.meshgrid(fx, ys, indexing="ij"), axis=-1).reshape(-1, 2)  # (len(fx) * ny, 2)
-    col_pts = np.stack(np.meshgrid(xs, fy, indexing="ij"), axis=-1).reshape(-1, 2)  # (nx * len(fy), 2)
-    row_ok = _allowed(row_pts, obj, tops, inflated, carried_ok).reshape(fx.size, ny)
-    col_ok = _allowed(col_pts, obj, tops, inflated, carried_ok).reshape(nx, fy.size)
+    row_ok = _allowed_grid(fx, ys, obj, tops, inflated, carried_ok)  # (len(fx), ny)
+    col_ok = _allowed_grid(xs, fy, obj, tops, inflated, carried_ok)  # (nx, len(fy))
     node_ok = row_ok[::MACRO_STEPS, :].copy()
     node_ok[si, sj] = True  # where it is: it may always leave
     move_ok = np.zeros((4, nx, ny), dtype=np.bool_)
@@ -235,6 +233,62 @@ def _allowed(
     if carried_ok:
         ok &= carried_many(pts, obj, tops)
     return ok
+
+
+def _allowed_grid(
+    gx: npt.NDArray[np.float64],
+    gy: npt.NDArray[np.float64],
+    obj: tuple[float, float],
+    tops: ArrayTops,
+    inflated: list[Inflated],
+    carried_ok: bool,
+) -> npt.NDArray[np.bool_]:
+    """:func:`_allowed` of every centre of the grid ``gx`` × ``gy``, ``(len(gx), len(gy))``."""
+    pts = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+    ok = _allowed(pts, obj, tops, inflated, False).reshape(gx.size, gy.size)
+    if carried_ok:
+        ok &= carried_grid(gx, gy, obj, tops)
+    return ok
+
+
+def carried_grid(
+    gx: npt.NDArray[np.float64], gy: npt.NDArray[np.float64], obj: tuple[float, float], tops: ArrayTops
+) -> npt.NDArray[np.bool_]:
+    """:meth:`ArrayTops.carried` of every centre of the grid ``gx`` × ``gy``, ``(len(gx), len(gy))``.
+
+    The same verdict as :func:`carried_many` (the same comparisons, the same hulls), found the fast
+    way: an MPM carries a centre when it is inside the footprint along x and along y, so the carriers
+    of a grid centre are those of its column and of its row, one integer each (at most 64 actuators).
+    """
+    from daqctl.planner.support import HULL_MARGIN_UM, MIN_SUPPORTS
+
+    c, s = tops.centres_um, tops.half_stroke_um
+    if c.shape[0] > 64:
+        pts = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+        return carried_many(pts, obj, tops).reshape(gx.size, gy.size)
+    hw, hh = obj[0] / 2.0, obj[1] / 2.0
+    bits = np.left_shift(np.uint64(1), np.arange(c.shape[0], dtype=np.uint64))
+    in_x = (c[None, :, 0] - s >= gx[:, None] - hw) & (c[None, :, 0] + s <= gx[:, None] + hw)
+    in_y = (c[None, :, 1] - s >= gy[:, None] - hh) & (c[None, :, 1] + s <= gy[:, None] + hh)
+    kx = np.bitwise_or.reduce(np.where(in_x, bits[None, :], np.uint64(0)), axis=1)
+    ky = np.bitwise_or.reduce(np.where(in_y, bits[None, :], np.uint64(0)), axis=1)
+    keys = (kx[:, None] & ky[None, :]).reshape(-1)
+    out = np.zeros(keys.size, dtype=np.bool_)
+    enough = np.flatnonzero(np.bitwise_count(keys) >= MIN_SUPPORTS)
+    if enough.size == 0:
+        return out.reshape(gx.size, gy.size)
+    px = np.repeat(gx, gy.size)
+    py = np.tile(gy, gx.size)
+    uniq, group = np.unique(keys[enough], return_inverse=True)
+    group = group.reshape(-1)
+    order = np.argsort(group, kind="stable")
+    bounds = np.searchsorted(group[order], np.arange(uniq.size + 1))
+    for g, key in enumerate(uniq):
+        idx = enough[order[bounds[g] : bounds[g + 1]]]
+        under = (key & bits) != 0
+        pts = np.stack([px[idx], py[idx]], axis=-1)
+        out[idx] = tops.hull_depths_um(under, pts) >= HULL_MARGIN_UM
+    return out.reshape(gx.size, gy.size)
 
 
 def carried_many(pts: npt.NDArray[np.float64], obj: tuple[float, float], tops: ArrayTops) -> npt.NDArray[np.bool_]:
@@ -357,6 +411,7 @@ def search(
     soft: list[Timeline] | None = None,
     penalty: int = 0,
     max_expanded: int = 40_000,
+    cache: SearchCache | None = None,
 ) -> tuple[LegResult | None, int, list[Occupancy]]:
     """Space-time A* from the lattice's start at window ``t_start`` to one of ``goals``.
 
@@ -367,7 +422,8 @@ def search(
     that cost ``penalty`` windows a transition that conflicts with them (the starts of the
     objects planned after this one: go round them where a way round is not much longer, so
     they keep room to leave), allowed all the same. The conflicts of one time unit are found
-    for every node and move at once.
+    for every node and move at once. ``cache``: what searches of one plan share (the lattice's
+    boxes, each occupancy's conflict map, the distances to each set of goals).
 
     Returns:
         The leg (``None``: none found within ``max_expanded`` states or the time bound), the
@@ -378,7 +434,7 @@ def search(
         goals = [g for g in goals if _goal_clear(g, never, others, margin_um, park)]
         if not goals:
             return None, 0, []
-    st = _SpaceTime(lat, obj, tops, others, soft or [], margin_um, grow_um, goals)
+    st = _SpaceTime(lat, obj, tops, others, soft or [], margin_um, grow_um, goals, cache)
     found = st.run(t_start, not_before, park, penalty if soft else 0, max_expanded)
     if found is None:
         return None, st.expanded, []
@@ -388,31 +444,124 @@ def search(
     return LegResult(moves, g, t, st.expanded), st.expanded, occ
 
 
-class _Unit:
-    """The conflicts of one time unit, found node by node as the search reaches them (most nodes it never does)."""
+class SearchCache:
+    """What the searches of one plan share: per lattice its swept boxes and masks, per occupancy its
+    conflict map, per set of goals the distance to them. Keyed by the lattice's identity: the planner
+    keeps every lattice of a plan alive for the plan (:meth:`MultiPlanner._lattice`)."""
 
-    def __init__(self, boxes: list[Any], masks: list[Any], occs: list[Occupancy], margin_um: float) -> None:
-        self.boxes, self.masks, self.occs, self.margin = boxes, masks, occs, margin_um
+    def __init__(self) -> None:
+        self._blocked: dict[tuple[int, tuple[float, float], float], tuple[list[Any], list[Any]]] = {}
+        self._conflicts: dict[tuple[int, Occupancy, float], npt.NDArray[np.bool_]] = {}
+        self._distances: dict[tuple[int, tuple[Goal, ...]], npt.NDArray[np.float64]] = {}
+        self._alive: dict[int, Lattice] = {}  # the lattices keyed by id: kept so no id is reused
+
+    def blocked(
+        self, lat: Lattice, obj: tuple[float, float], tops: ArrayTops, grow_um: float
+    ) -> tuple[list[Any], list[Any]]:
+        """The boxes and masks of every wait and move of ``lat`` (:class:`_Blocked`)."""
+        key = (id(lat), obj, grow_um)
+        got = self._blocked.get(key)
+        if got is None:
+            b = _Blocked(lat, obj, tops, grow_um, 0.0)
+            got = self._blocked[key] = (b.boxes, b.masks)
+            self._alive[id(lat)] = lat
+        return got
+
+    def conflicts(
+        self, lat: Lattice, boxes: list[Any], masks: list[Any], occ: Occupancy, margin_um: float
+    ) -> npt.NDArray[np.bool_]:
+        """:func:`occupancy_conflicts` of ``occ`` on ``lat``, computed once."""
+        key = (id(lat), occ, margin_um)
+        got = self._conflicts.get(key)
+        if got is None:
+            got = self._conflicts[key] = occupancy_conflicts(boxes, masks, occ, margin_um)
+            self._alive[id(lat)] = lat
+        return got
+
+    def distances(self, lat: Lattice, goals: list[Goal]) -> npt.NDArray[np.float64]:
+        """:func:`goal_distances` of ``goals`` on ``lat``, computed once."""
+        key = (id(lat), tuple(goals))
+        got = self._distances.get(key)
+        if got is None:
+            got = self._distances[key] = goal_distances(lat, goals)
+            self._alive[id(lat)] = lat
+        return got
+
+
+def goal_distances(lat: Lattice, goals: list[Goal]) -> npt.NDArray[np.float64]:
+    """Per node ``(nx, ny)``: the fewest windows to a goal and through its approach with no other object
+    about (``inf``: none), by a reverse Dijkstra over the moves the lattice allows, each costing what the
+    search charges (:data:`MACRO_STEPS`, plus :data:`UNEVEN_PENALTY` with the load uneven).
+
+    The search's heuristic: other objects only add waits, detours and penalties, so it never exceeds the
+    true cost (admissible), and a move changes it by at most the move's cost (consistent). It is the
+    support rule's way, not the straight line: a node whose way round the unsupported places is long, or
+    that has none, is known as such before any state is expanded.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    nx, ny = lat.node_ok.shape
+    n = nx * ny
+    src: list[npt.NDArray[np.int64]] = []
+    dst: list[npt.NDArray[np.int64]] = []
+    cost: list[npt.NDArray[np.float64]] = []
+    ii, jj = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    for k, (di, dj) in enumerate(MOVES):
+        ti, tj = ii + di, jj + dj
+        inside = (ti >= 0) & (ti < nx) & (tj >= 0) & (tj < ny)
+        ok = lat.move_ok[k] & inside
+        ok[inside] &= lat.node_ok[ti[inside], tj[inside]]
+        src.append((ii * ny + jj)[ok])
+        dst.append((ti * ny + tj)[ok])
+        cost.append(MACRO_STEPS + UNEVEN_PENALTY * lat.uneven[k][ok].astype(np.float64))
+    # reversed edges (to -> from), plus a virtual node n reaching each goal at its approach's length
+    # (+1: an explicit 0 in a sparse graph is no edge; taken off after)
+    shortest: dict[int, float] = {}  # several goals on one node: the shortest approach (a sparse sum would add)
+    for g in goals:
+        shortest[g.i * ny + g.j] = min(g.windows + 1.0, shortest.get(g.i * ny + g.j, math.inf))
+    gi = np.array(list(shortest), dtype=np.int64)
+    gw = np.array(list(shortest.values()), dtype=np.float64)
+    rows = np.concatenate([*dst, np.full(gi.size, n, dtype=np.int64)])
+    cols = np.concatenate([*src, gi])
+    weights = np.concatenate([*cost, gw])
+    graph = coo_matrix((weights, (rows, cols)), shape=(n + 1, n + 1)).tocsr()  # goals: one per node
+    d = np.asarray(dijkstra(graph, directed=True, indices=n), dtype=np.float64)[:n] - 1.0
+    return d.reshape(nx, ny)
+
+
+class _Unit:
+    """The conflicts of one time unit: the union of its occupancies' conflict maps, read node by node."""
+
+    def __init__(self, blocked: npt.NDArray[np.bool_] | None) -> None:
+        self.blocked = blocked  # (nx, ny, 5), None: nothing conflicts
         self._at: dict[tuple[int, int], list[bool]] = {}
 
     def at(self, i: int, j: int) -> list[bool]:
         """The wait and each move from node ``(i, j)``: conflicting with an occupancy of this unit."""
         row = self._at.get((i, j))
         if row is None:
-            row = [False] * 5
-            if self.occs:
-                for k in range(5):
-                    x0, y0, x1, y1 = (b[i][j] for b in self.boxes[k])
-                    mk = self.masks[k][i][j]
-                    for o in self.occs:
-                        ox0, oy0, ox1, oy1 = o.box
-                        dx = max(x0 - ox1, ox0 - x1, 0.0)
-                        dy = max(y0 - oy1, oy0 - y1, 0.0)
-                        if mk & o.mask or dx * dx + dy * dy < self.margin * self.margin:
-                            row[k] = True
-                            break
-            self._at[(i, j)] = row
+            row = self._at[(i, j)] = _FREE if self.blocked is None else self.blocked[i, j].tolist()
         return row
+
+
+#: The row of a node no occupancy conflicts with (read only).
+_FREE = [False] * 5
+
+
+def occupancy_conflicts(
+    boxes: list[tuple[Any, Any, Any, Any]], masks: list[Any], occ: Occupancy, margin_um: float
+) -> npt.NDArray[np.bool_]:
+    """Per node and per wait/move (``(nx, ny, 5)``): its swept box comes closer than the margin to ``occ``'s
+    box, or touches one of its MPM tops. The same test as :func:`conflicts`, for every node at once."""
+    ox0, oy0, ox1, oy1 = occ.box
+    om = np.uint64(occ.mask)
+    out = []
+    for (x0, y0, x1, y1), mk in zip(boxes, masks, strict=True):
+        dx = np.maximum(np.maximum(x0 - ox1, ox0 - x1), 0.0)
+        dy = np.maximum(np.maximum(y0 - oy1, oy0 - y1), 0.0)
+        out.append(((mk & om) != 0) | (dx * dx + dy * dy < margin_um * margin_um))
+    return np.stack(out, axis=-1)
 
 
 class _SpaceTime:
@@ -428,21 +577,16 @@ class _SpaceTime:
         margin_um: float,
         grow_um: float,
         goals: list[Goal],
+        cache: SearchCache | None = None,
     ) -> None:
         self.lat, self.others, self.soft, self.margin = lat, others, soft, margin_um
-        blocked = _Blocked(lat, obj, tops, grow_um, margin_um)
-        # plain lists: the loop reads single elements, which a list gives ten times faster than an array
-        self.boxes = [[a.tolist() for a in b] for b in blocked.boxes]
-        self.masks = [[[int(v) for v in row] for row in m.tolist()] for m in blocked.masks]
+        self.cache = cache if cache is not None else SearchCache()
+        self.boxes, self.masks = self.cache.blocked(lat, obj, tops, grow_um)
         self.last_end = max([0, *(tl.end for tl in others)])
         self._units: dict[tuple[bool, int], _Unit] = {}
         self.goal_at = {(g.i, g.j): g for g in goals}
-        ii, jj = np.meshgrid(np.arange(lat.xs.size), np.arange(lat.ys.size), indexing="ij")
-        gi, gj = np.array([g.i for g in goals]), np.array([g.j for g in goals])
-        gw = np.array([g.windows for g in goals])
-        hmap = np.min(MACRO_STEPS * (np.abs(ii[..., None] - gi) + np.abs(jj[..., None] - gj)) + gw, axis=2)
         # plain lists: the loop reads single elements, which a list gives ten times faster than an array
-        self.h = hmap.tolist()
+        self.h = self.cache.distances(lat, goals).tolist()
         self.move_ok, self.node_ok, self.uneven = lat.move_ok.tolist(), lat.node_ok.tolist(), lat.uneven.tolist()
         self.expanded = 0
 
@@ -454,7 +598,11 @@ class _SpaceTime:
         if b is None:
             lines = self.soft if soft else self.others
             occs = [o for tl in lines for o in tl.overlapping(t, t + MACRO_STEPS)]
-            b = self._units[key] = _Unit(self.boxes, self.masks, occs, self.margin)
+            blocked: npt.NDArray[np.bool_] | None = None
+            for o in occs:
+                c = self.cache.conflicts(self.lat, self.boxes, self.masks, o, self.margin)
+                blocked = c if blocked is None else blocked | c
+            b = self._units[key] = _Unit(blocked)
         return b
 
     def run(
@@ -464,24 +612,33 @@ class _SpaceTime:
         m, lat = MACRO_STEPS, self.lat
         # waiting past every other's end gains nothing, and a detour of more than twice the straight way is
         # not looked for: the time bound of the search
+        if not math.isfinite(self.h[lat.si][lat.sj]):
+            return None  # no way to a goal even with the others gone
         horizon = max(t_start, not_before, self.last_end) + 3 * int(self.h[lat.si][lat.sj]) + 16 * m
-        start = (lat.si, lat.sj, t_start)
-        heap = [(t_start + int(self.h[lat.si][lat.sj]), 0, lat.si, lat.sj, t_start, t_start)]
-        parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]] = {}
+        # from ``still`` on nothing else moves and this object may: a state is its node alone (the window
+        # it is reached at changes nothing after), so waiting there gains nothing and the states past it
+        # are as many as the nodes, not nodes × windows up to the horizon
+        still = max(self.last_end, not_before)
+        start = (lat.si, lat.sj, min(t_start, still))
+        # ties of the estimate go to the state farthest along (the larger cost so far): on a lattice many
+        # states tie, and taking the deepest first reaches the goal without expanding the others
+        heap = [(t_start + self.h[lat.si][lat.sj], -t_start, 0, lat.si, lat.sj, t_start, t_start)]
+        parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int, int]] = {}
         best = {start: t_start}
         closed: set[tuple[int, int, int]] = set()
         counter = 0
         steps = ((0, 0), *MOVES)
         while heap and self.expanded < max_expanded:
-            _, _, i, j, t, cost = heapq.heappop(heap)
-            if (i, j, t) in closed:
+            _, _, _, i, j, t, cost = heapq.heappop(heap)
+            here = (i, j, min(t, still))
+            if here in closed:
                 continue
-            closed.add((i, j, t))
+            closed.add(here)
             self.expanded += 1
             g = self.goal_at.get((i, j))
             if g is not None and _goal_clear(g, t, self.others, self.margin, park):
-                return _path(parent, start, (i, j, t)), g, t
-            if t >= horizon:
+                return _path(parent, start, here), g, t
+            if t >= horizon and t < still:
                 continue
             hb = self.unit(t, False).at(i, j)
             sb = self.unit(t, True).at(i, j) if penalty else None
@@ -491,32 +648,34 @@ class _SpaceTime:
                     continue
                 if k > 0 and (not may_move or not self.move_ok[k - 1][i][j] or not self.node_ok[i + di][j + dj]):
                     continue
-                key = (i + di, j + dj, t + m)
+                key = (i + di, j + dj, min(t + m, still))
                 if key in closed:
                     continue
                 gcost = cost + m + (penalty if sb is not None and sb[k] else 0)
                 if k > 0 and self.uneven[k - 1][i][j]:
                     gcost += UNEVEN_PENALTY
-                if gcost >= best.get(key, UNBOUNDED):
+                hn = self.h[i + di][j + dj]
+                if gcost >= best.get(key, UNBOUNDED) or hn == math.inf:
                     continue
                 best[key] = gcost
-                parent[key] = ((i, j, t), k - 1)
+                parent[key] = (here, k - 1, t)
                 counter += 1
-                heapq.heappush(heap, (gcost + self.h[i + di][j + dj], counter, i + di, j + dj, t + m, gcost))
+                heapq.heappush(heap, (gcost + hn, -gcost, counter, i + di, j + dj, t + m, gcost))
         return None
 
 
 def _path(
-    parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int]],
+    parent: dict[tuple[int, int, int], tuple[tuple[int, int, int], int, int]],
     start: tuple[int, int, int],
     end: tuple[int, int, int],
 ) -> list[tuple[int, int]]:
-    """The (window, move) transitions from ``start`` to ``end`` (move -1: a wait)."""
+    """The (window, move) transitions from ``start`` to ``end`` (move -1: a wait); each parent link
+    holds the window its transition starts at (the states past the others' ends are nodes alone)."""
     moves: list[tuple[int, int]] = []
     key = end
     while key != start:
-        prev, mv = parent[key]
-        moves.append((prev[2], mv))
+        prev, mv, t = parent[key]
+        moves.append((t, mv))
         key = prev
     moves.reverse()
     return moves

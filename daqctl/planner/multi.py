@@ -22,6 +22,7 @@ from daqctl.planner._mapf import (
     Goal,
     Lattice,
     Occupancy,
+    SearchCache,
     Timeline,
     box_gap_um,
     box_of,
@@ -67,6 +68,7 @@ class MultiPlanner:
         self.tops = ArrayTops.of(rig)
         self._fine_um: float | None = None
         self._lattices: dict[tuple[int, Point], Lattice] = {}
+        self._cache = SearchCache()
 
     # ---- the objects -------------------------------------------------------------------
 
@@ -148,6 +150,7 @@ class MultiPlanner:
         t0 = time.perf_counter()
         self._fine_um = fine_um
         self._lattices = {}
+        self._cache = SearchCache()
         model, grid = self.model(traj.holding_a)
         objs = self._objects(traj, starts or {}, first_targets or {}, measured)
         attempts = _attempts(objs, strategy, grid, traj.safety_margin_um)
@@ -225,6 +228,7 @@ class MultiPlanner:
         """
         model, grid = self.model(traj.holding_a)
         self._lattices = {}
+        self._cache = SearchCache()
         objs = self._objects(traj, {}, {}, False)
         lines: list[Timeline] = []
         for o in objs:
@@ -361,6 +365,7 @@ class MultiPlanner:
                 grow_um=GROW_UM,
                 soft=soft,
                 penalty=START_PENALTY,
+                cache=self._cache,
             )
             expanded += n
             if found is None:

@@ -20,6 +20,7 @@ it moves alone in its cavity, harmlessly.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -55,6 +56,19 @@ class ArrayTops:
     half_stroke_um: float
     #: The convex hull of each set of carriers met so far (keyed by the set), counter-clockwise.
     _hulls: dict[bytes, list[tuple[float, float]]] = field(default_factory=dict, compare=False, repr=False)
+    #: The same keyed by the set as bits (:meth:`carried`), and the bit tables of :class:`_Bounds`.
+    _bit_hulls: dict[int, list[tuple[float, float]]] = field(default_factory=dict, compare=False, repr=False)
+    _bounds: dict[str, _Bounds] = field(default_factory=dict, compare=False, repr=False)
+
+    def _bits(self, which: str) -> _Bounds:
+        """The bit tables of the tops' reach: ``under`` (cavity centre ± half the stroke), ``touched`` (the
+        grown top's half-size), built once."""
+        got = self._bounds.get(which)
+        if got is None:
+            c = self.centres_um
+            hx, hy = (self.half_stroke_um, self.half_stroke_um) if which == "under" else self.half_um
+            got = self._bounds[which] = _Bounds(c[:, 0] - hx, c[:, 0] + hx, c[:, 1] - hy, c[:, 1] + hy)
+        return got
 
     def hull_depths_um(self, carriers: npt.NDArray[np.bool_], ps: F64) -> F64:
         """:func:`hull_depths_um` of the carriers ``carriers`` (a mask), their hull built once per set."""
@@ -92,26 +106,105 @@ class ArrayTops:
         return (c[:, 0] + hx >= box[0]) & (c[:, 0] - hx <= box[2]) & (c[:, 1] + hy >= box[1]) & (c[:, 1] - hy <= box[3])
 
     def mask(self, box: Box) -> int:
-        """The tops ``box`` touches, as a bit mask (bit k: actuator k in rig order)."""
-        out = 0
-        for k in np.flatnonzero(self.touched(box)):
-            out |= 1 << int(k)
-        return out
+        """The tops ``box`` touches, as a bit mask (bit k: actuator k in rig order): :meth:`touched`'s."""
+        return self._bits("touched").inside(box, touching=True)
 
     def driven(self, centre: tuple[float, float], object_um: tuple[float, float]) -> list[str]:
         """The actuators driven to move an object at ``centre``: every MPM its footprint touches, rig order."""
-        return [self.ids[k] for k in np.flatnonzero(self.touched(self._box_of(centre, object_um)))]
+        return self._ids(self.mask(self._box_of(centre, object_um)))
 
     def carriers(self, centre: tuple[float, float], object_um: tuple[float, float]) -> list[str]:
-        """The actuators that carry the object at ``centre``."""
-        return [self.ids[k] for k in np.flatnonzero(self.under(self._box_of(centre, object_um)))]
+        """The actuators that carry the object at ``centre``: :meth:`under`'s."""
+        return self._ids(self._bits("under").inside(self._box_of(centre, object_um), touching=False))
 
     def carried(self, centre: tuple[float, float], object_um: tuple[float, float]) -> bool:
-        """Whether the object at ``centre`` rests determinately on its MPMs (module docstring)."""
-        under = self.under(self._box_of(centre, object_um))
-        if int(under.sum()) < MIN_SUPPORTS:
+        """Whether the object at ``centre`` rests determinately on its MPMs (module docstring).
+
+        The same comparisons as :meth:`under` and the same hull depth as :meth:`hull_depths_um`, on
+        integers and floats instead of arrays: the forward pass of a plan asks this of every step.
+        """
+        key = self._bits("under").inside(self._box_of(centre, object_um), touching=False)
+        if key.bit_count() < MIN_SUPPORTS:
             return False
-        return bool(self.hull_depths_um(under, np.array([centre], dtype=np.float64))[0] >= HULL_MARGIN_UM)
+        hull = self._bit_hulls.get(key)
+        if hull is None:
+            pts = [(float(self.centres_um[k, 0]), float(self.centres_um[k, 1])) for k in _bit_indices(key)]
+            hull = self._bit_hulls[key] = _convex_hull(pts)
+        return _depth(hull, centre) >= HULL_MARGIN_UM
+
+    def _ids(self, bits: int) -> list[str]:
+        return [self.ids[k] for k in _bit_indices(bits)]
+
+
+class _Bounds:
+    """Per axis the tops' low and high edges, sorted, with the bits of the tops past each (one integer per
+    set of tops): which tops a box holds (or touches) is four bisections and three ANDs."""
+
+    def __init__(self, x0: F64, x1: F64, y0: F64, y1: F64) -> None:
+        self.lo = [_Edge(x0), _Edge(y0)]
+        self.hi = [_Edge(x1), _Edge(y1)]
+
+    def inside(self, box: Box, *, touching: bool) -> int:
+        """``touching``: the tops whose reach meets ``box`` (hi ≥ box low, lo ≤ box high); else those within
+        it (lo ≥ box low, hi ≤ box high). Bit k: actuator k."""
+        if touching:
+            return (
+                self.hi[0].at_least(box[0])
+                & self.lo[0].at_most(box[2])
+                & self.hi[1].at_least(box[1])
+                & (self.lo[1].at_most(box[3]))
+            )
+        return (
+            self.lo[0].at_least(box[0])
+            & self.hi[0].at_most(box[2])
+            & self.lo[1].at_least(box[1])
+            & (self.hi[1].at_most(box[3]))
+        )
+
+
+class _Edge:
+    """One edge of every top along one axis: its distinct values sorted, the bits of the tops at or past each."""
+
+    def __init__(self, v: F64) -> None:
+        vals = [float(x) for x in v]
+        self.values = sorted(set(vals))
+        at = {x: 0 for x in self.values}
+        for k, x in enumerate(vals):
+            at[x] |= 1 << k
+        self.ge = [0] * (len(self.values) + 1)  # ge[i]: bits of the values[i:]
+        for i in range(len(self.values) - 1, -1, -1):
+            self.ge[i] = self.ge[i + 1] | at[self.values[i]]
+        self.all = self.ge[0]
+
+    def at_least(self, x: float) -> int:
+        """The tops whose edge is ≥ ``x``."""
+        return self.ge[bisect.bisect_left(self.values, x)]
+
+    def at_most(self, x: float) -> int:
+        """The tops whose edge is ≤ ``x``."""
+        return self.all & ~self.ge[bisect.bisect_right(self.values, x)]
+
+
+def _bit_indices(bits: int) -> list[int]:
+    """The indices of the set bits, lowest first."""
+    out = []
+    while bits:
+        low = bits & -bits
+        out.append(low.bit_length() - 1)
+        bits ^= low
+    return out
+
+
+def _depth(hull: list[tuple[float, float]], p: tuple[float, float]) -> float:
+    """:func:`_depths` of one point, in floats (the same operations)."""
+    if len(hull) < 3:
+        return -math.inf
+    depth = math.inf
+    px, py = p
+    for (ax, ay), (bx, by) in zip(hull, hull[1:] + hull[:1], strict=True):
+        ex, ey = bx - ax, by - ay
+        depth = min(depth, (ex * (py - ay) - ey * (px - ax)) / math.hypot(ex, ey))
+    return depth
 
 
 def hull_depth_um(points: F64, p: tuple[float, float]) -> float:
