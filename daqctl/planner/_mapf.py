@@ -488,7 +488,9 @@ class SearchCache:
         return got
 
 
-def goal_distances(lat: Lattice, goals: list[Goal]) -> npt.NDArray[np.float64]:
+def goal_distances(
+    lat: Lattice, goals: list[Goal], blocked: npt.NDArray[np.bool_] | None = None
+) -> npt.NDArray[np.float64]:
     """Per node ``(nx, ny)``: the fewest windows to a goal and through its approach with no other object
     about (``inf``: none), by a reverse Dijkstra over the moves the lattice allows, each costing what the
     search charges (:data:`MACRO_STEPS`, plus :data:`UNEVEN_PENALTY` with the load uneven).
@@ -496,7 +498,8 @@ def goal_distances(lat: Lattice, goals: list[Goal]) -> npt.NDArray[np.float64]:
     The search's heuristic: other objects only add waits, detours and penalties, so it never exceeds the
     true cost (admissible), and a move changes it by at most the move's cost (consistent). It is the
     support rule's way, not the straight line: a node whose way round the unsupported places is long, or
-    that has none, is known as such before any state is expanded.
+    that has none, is known as such before any state is expanded. ``blocked`` (``(nx, ny, 5)``, as a
+    time unit's conflicts: the wait then each move): moves taken away (the world once the others rest).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
@@ -511,6 +514,8 @@ def goal_distances(lat: Lattice, goals: list[Goal]) -> npt.NDArray[np.float64]:
         ti, tj = ii + di, jj + dj
         inside = (ti >= 0) & (ti < nx) & (tj >= 0) & (tj < ny)
         ok = lat.move_ok[k] & inside
+        if blocked is not None:
+            ok &= ~blocked[:, :, k + 1]
         ok[inside] &= lat.node_ok[ti[inside], tj[inside]]
         src.append((ii * ny + jj)[ok])
         dst.append((ti * ny + tj)[ok])
@@ -587,6 +592,7 @@ class _SpaceTime:
         self.goal_at = {(g.i, g.j): g for g in goals}
         # plain lists: the loop reads single elements, which a list gives ten times faster than an array
         self.h = self.cache.distances(lat, goals).tolist()
+        self.goals = goals
         self.move_ok, self.node_ok, self.uneven = lat.move_ok.tolist(), lat.node_ok.tolist(), lat.uneven.tolist()
         self.expanded = 0
 
@@ -619,6 +625,7 @@ class _SpaceTime:
         # it is reached at changes nothing after), so waiting there gains nothing and the states past it
         # are as many as the nodes, not nodes × windows up to the horizon
         still = max(self.last_end, not_before)
+        hs = self._still_bounds(still, park)
         start = (lat.si, lat.sj, min(t_start, still))
         # ties of the estimate go to the state farthest along (the larger cost so far): on a lattice many
         # states tie, and taking the deepest first reaches the goal without expanding the others
@@ -627,7 +634,7 @@ class _SpaceTime:
         best = {start: t_start}
         closed: set[tuple[int, int, int]] = set()
         counter = 0
-        steps = ((0, 0), *MOVES)
+        nbrs: dict[tuple[int, int], list[tuple[int, int, int, int]]] = {}
         while heap and self.expanded < max_expanded:
             _, _, _, i, j, t, cost = heapq.heappop(heap)
             here = (i, j, min(t, still))
@@ -643,25 +650,92 @@ class _SpaceTime:
             hb = self.unit(t, False).at(i, j)
             sb = self.unit(t, True).at(i, j) if penalty else None
             may_move = t >= not_before
-            for k, (di, dj) in enumerate(steps):
-                if hb[k]:
+            tn = min(t + m, still)
+            out = nbrs.get((i, j))
+            if out is None:
+                out = nbrs[(i, j)] = self._neighbours(i, j)
+            for k, ni, nj, step in out:
+                if hb[k] or (k and not may_move):
                     continue
-                if k > 0 and (not may_move or not self.move_ok[k - 1][i][j] or not self.node_ok[i + di][j + dj]):
-                    continue
-                key = (i + di, j + dj, min(t + m, still))
+                key = (ni, nj, tn)
                 if key in closed:
                     continue
-                gcost = cost + m + (penalty if sb is not None and sb[k] else 0)
-                if k > 0 and self.uneven[k - 1][i][j]:
-                    gcost += UNEVEN_PENALTY
-                hn = self.h[i + di][j + dj]
-                if gcost >= best.get(key, UNBOUNDED) or hn == math.inf:
+                gcost = cost + step
+                if sb is not None and sb[k]:
+                    gcost += penalty
+                if gcost >= best.get(key, UNBOUNDED):
                     continue
                 best[key] = gcost
                 parent[key] = (here, k - 1, t)
                 counter += 1
-                heapq.heappush(heap, (gcost + hn, -gcost, counter, i + di, j + dj, t + m, gcost))
+                hn = hs(ni, nj, t + m)
+                if hn == math.inf:
+                    continue
+                heapq.heappush(heap, (gcost + hn, -gcost, counter, ni, nj, t + m, gcost))
         return None
+
+    def _still_bounds(self, still: int, park: bool) -> Any:
+        """The heuristic of state (node, window): the distance with no other about (:func:`goal_distances`),
+        raised by what the others' resting places cost.
+
+        From ``still`` on the world stands still: the cost from there is at least the distance among the
+        others at rest (``rest``: their resting places' conflicts taken away, to the goals still clear
+        then). Before it, a state whose distance alone cannot end before the first window ``t'`` ≥ ``still``
+        it reaches (``R`` moves later, R = ⌈(still - t) / MACRO_STEPS⌉) is then within ``R`` moves of
+        where it was, so costs at least ``t' - t`` plus the least ``rest`` within ``R`` moves (a diamond
+        minimum, grown one move at a time). Both bounds never exceed the true cost: admissible.
+        """
+        m, h0 = MACRO_STEPS, self.h
+        unit = self.unit(still, False)
+        clear = [g for g in self.goals if _goal_clear(g, still, self.others, self.margin, park)]
+        if not clear:
+            rest_arr = np.full((len(h0), len(h0[0])), math.inf)
+        else:
+            rest_arr = np.maximum(goal_distances(self.lat, clear, unit.blocked), np.asarray(h0))
+        rest = rest_arr.tolist()
+        w_max = max(g.windows for g in self.goals)
+        mins: list[Any] = [rest_arr]
+        mins_list: dict[int, list[list[float]]] = {}
+
+        def within(r: int) -> list[list[float]]:
+            got = mins_list.get(r)
+            if got is None:
+                while len(mins) <= r:
+                    a = mins[-1]
+                    b = a.copy()
+                    b[1:, :] = np.minimum(b[1:, :], a[:-1, :])
+                    b[:-1, :] = np.minimum(b[:-1, :], a[1:, :])
+                    b[:, 1:] = np.minimum(b[:, 1:], a[:, :-1])
+                    b[:, :-1] = np.minimum(b[:, :-1], a[:, 1:])
+                    mins.append(b)
+                got = mins_list[r] = mins[r].tolist()
+            return got
+
+        def bound(i: int, j: int, t: int) -> float:
+            if t >= still:
+                return float(rest[i][j])
+            a = float(h0[i][j])
+            r = -(-(still - t) // m)
+            if a - w_max < m * r:  # it might end before the world stands still
+                return a
+            return max(a, m * r + within(r)[i][j])
+
+        return bound
+
+    def _neighbours(self, i: int, j: int) -> list[tuple[int, int, int, int]]:
+        """Node ``(i, j)``'s wait and the moves the lattice allows from it to a node with a way to a goal,
+        each as (0 for the wait else 1 + move, node reached, windows it costs): what does not change with
+        time, found once per node instead of once per state."""
+        m, nx, ny = MACRO_STEPS, len(self.h), len(self.h[0])
+        here = [(0, i, j, m)]
+        for k, (di, dj) in enumerate(MOVES):
+            ni, nj = i + di, j + dj
+            if not self.move_ok[k][i][j] or not (0 <= ni < nx and 0 <= nj < ny):
+                continue
+            if not self.node_ok[ni][nj] or self.h[ni][nj] == math.inf:
+                continue
+            here.append((k + 1, ni, nj, m + (UNEVEN_PENALTY if self.uneven[k][i][j] else 0)))
+        return here
 
 
 def _path(
