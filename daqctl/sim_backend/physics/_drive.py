@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daqctl.rig import PhysicsConfig, Rig
+from daqctl.rig.memo import RigMemo
 from daqctl.sim_backend.physics import kernel, records
 from daqctl.sim_backend.physics._mpms import MpmArray
 from daqctl.sim_backend.physics._plate import Plates, torsion_lever
@@ -27,6 +28,13 @@ UM = 1e-6
 HISTORY_HZ = 1000.0
 
 _MODELS = {"coulomb": kernel.MODEL_COULOMB, "stribeck": kernel.MODEL_STRIBECK, "lugre": kernel.MODEL_LUGRE}
+#: The constant records of a generation (model, converters), by (channels, rate), kept with their rig:
+#: each plant built on a rig would build the same ones again (~70 µs, a third of a 2×2 plant's set-up).
+_GENERATIONS: RigMemo[Rig, dict[tuple[tuple[str, ...], float], tuple[NDArray[np.void], NDArray[np.void]]]] = RigMemo(
+    lambda rig: {}
+)
+#: Generations kept per rig (a rig plays few channel sets and rates).
+_GENERATIONS_PER_RIG = 16
 
 
 @dataclass
@@ -120,16 +128,24 @@ class CardDrive:
         else:
             group, substeps = max(1, round(dt_cfg / period)), 1
             dt = group * period
-        model = model_record(
-            self._physics,
-            self._maps,
-            half_stroke_m=self._mpms.half_stroke_m,
-            yaw_stiffness=self._yaw_k,
-            dt=dt,
-            group=group,
-            substeps=substeps,
-            rate=rate,
-        )
+        kept = _GENERATIONS(self._rig)
+        constants = kept.get((channels, rate))
+        if constants is None:
+            model = model_record(
+                self._physics,
+                self._maps,
+                half_stroke_m=self._mpms.half_stroke_m,
+                yaw_stiffness=self._yaw_k,
+                dt=dt,
+                group=group,
+                substeps=substeps,
+                rate=rate,
+            )
+            constants = (model, channel_records(self._rig, channels, dt))
+            if len(kept) < _GENERATIONS_PER_RIG:
+                kept[(channels, rate)] = constants
+        # each plant its own copies: the kernel only reads them, but nothing else may change a kept one
+        model, chans = constants[0].copy(), constants[1].copy()
         ms, ck = self._mpms.state, self.integrator
         cs = np.zeros(len(channels), dtype=records.CHANNEL_STATE)
         old_ch = self._channels or ()
@@ -143,7 +159,7 @@ class CardDrive:
                 ck[0][field] = 0
         self._rec = KernelRecords(
             model,
-            channel_records(self._rig, channels, dt),
+            chans,
             self._mpms.records_for(channels),
             self._table,
             cs,
