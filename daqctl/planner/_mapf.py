@@ -279,13 +279,12 @@ def carried_grid(
         return out.reshape(gx.size, gy.size)
     px = np.repeat(gx, gy.size)
     py = np.tile(gy, gx.size)
-    uniq, group = np.unique(keys[enough], return_inverse=True)
-    group = group.reshape(-1)
-    order = np.argsort(group, kind="stable")
-    bounds = np.searchsorted(group[order], np.arange(uniq.size + 1))
-    for g, key in enumerate(uniq):
+    order = np.argsort(keys[enough], kind="stable")  # one sort: the runs of one set of carriers
+    sorted_keys = keys[enough][order]
+    bounds = np.concatenate([[0], np.flatnonzero(sorted_keys[1:] != sorted_keys[:-1]) + 1, [order.size]])
+    for g in range(bounds.size - 1):
         idx = enough[order[bounds[g] : bounds[g + 1]]]
-        under = (key & bits) != 0
+        under = (sorted_keys[bounds[g]] & bits) != 0
         pts = np.stack([px[idx], py[idx]], axis=-1)
         out[idx] = tops.hull_depths_um(under, pts) >= HULL_MARGIN_UM
     return out.reshape(gx.size, gy.size)
