@@ -9,11 +9,30 @@ const RECTANGLE_001 = [[0, -259], [296, -259], [296, 0], [0, 0]]; // [DAA2x2]'s 
 const TERMINAL = new Set(["succeeded", "failed", "cancelled", "interrupted"]);
 const INPUTS = ["#traj-margin", "#traj-holding", "#traj-tolerance", "#traj-ow", "#traj-oh", "#traj-replan"];
 const SAVED_KEY = "daqctl.trajectory"; // targets, obstacles, fields and the plan survive a reload
+// One colour per object of several (its path, footprints, targets and its legend entry): the CSS
+// classes obj-0 … obj-5 of app.css (classes, not style attributes: the Content-Security-Policy).
+const OBJECT_COLOURS = 6;
 // The defaults of the trajectory document (docs/trajectories.md), for drawing before a plan.
 
 // "target 0 (8000, 6000) µm ..." → "target 1 ...": the page's lists count from 1.
 export function planProblemText(p) {
   return String(p.message || "").replace(/\btarget (\d+)\b/g, (_, n) => `target ${Number(n) + 1}`);
+}
+
+// "trajectory.objects[1].targets_um[0]" → "right, target 1": a problem of one object of several
+// named by the object and its field, targets counted from 1 as in the page's lists.
+export function objectProblemText(p, names) {
+  const loc = String(p.loc || "");
+  const m = loc.match(/objects(?:\[(\d+)\]|\.(\d+))(.*)$/);
+  let message = planProblemText(p);
+  if (!m) return message;
+  const k = Number(m[1] ?? m[2]);
+  const name = names[k] || `object ${k + 1}`;
+  const rest = m[3].replace(/^\./, "");
+  const t = rest.match(/^targets_um(?:\[(\d+)\]|\.(\d+))/);
+  const field = t ? `target ${Number(t[1] ?? t[2]) + 1}` : rest.replace(/\[(\d+)\]|\.(\d+)/g, "").replace(/^\./, "");
+  if (message.startsWith(`${loc}: `)) message = message.slice(loc.length + 2);
+  return `${name}${field ? `, ${field}` : ""}: ${message}`;
 }
 
 function uuid() {
@@ -43,6 +62,10 @@ export class TrajectoryView {
     this.available = null;
     this.targets = [];
     this.obstacles = [];
+    // Several objects planned together: each {name, start: [x, y] | null, targets: [[x, y]...],
+    // size: [w, h] | null} (null: the service's, i.e. that plate's). None: the one-object view.
+    this.objects = [];
+    this.active = 0; // the object a click on the canvas adds a target to
     this.plan = null;
     this.planned = null; // the document the plan is for (JSON)
     this.geometry = null; // {key, answer}: the service's geometry for the document without a plan
@@ -78,6 +101,7 @@ export class TrajectoryView {
         <div>
           <svg id="traj-svg" class="traj-svg" role="application" tabindex="0" aria-label="Trajectory canvas: click to add a target, or drag to draw an obstacle; shift-drag or the arrow keys pan, the wheel or + and − zoom"></svg>
           <p class="muted small" id="traj-hint"></p>
+          <ul id="traj-legend" class="traj-legend" aria-label="objects of the plan" hidden></ul>
           <p class="muted small">Grey: the object where it starts; blue dashed: where the plan leaves it. Red: an obstacle;
             dashed red: how far it keeps the object's centre away (footprint + margin). Grey dashed frame: the reachable
             area (where the object's centre may go). Blue line: the planned steps; green: the measured ones. Axes in µm.</p>
@@ -114,7 +138,10 @@ export class TrajectoryView {
               <label>y1 <input id="traj-oy1" type="number" step="any" required></label><button>Add obstacle</button></form>
           </details>
           <div id="traj-start" class="small"></div>
-          <div><strong>Targets</strong> <button type="button" class="link" id="traj-clear-targets">clear</button><ol id="traj-targets" class="traj-list"></ol></div>
+          <div id="traj-one-targets"><strong>Targets</strong> <button type="button" class="link" id="traj-clear-targets">clear</button><ol id="traj-targets" class="traj-list"></ol></div>
+          <div id="traj-objects-box"><strong>Objects</strong> <button type="button" id="traj-add-object">Add object</button>
+            <p class="muted small" id="traj-objects-hint">None: one object, the plate (the targets above). Add objects to plan several together (each its name, start, targets and size; one safety margin).</p>
+            <div id="traj-objects"></div></div>
           <div><strong>Obstacles</strong> <button type="button" class="link" id="traj-clear-obstacles">clear</button><ol id="traj-obstacles" class="traj-list"></ol></div>
           <label>Safety margin (µm) <input id="traj-margin" type="number" step="any" min="0" placeholder="1000" title="blank: the default, 1000 µm"></label>
           <label>Holding (A) <input id="traj-holding" type="number" step="any" min="0" placeholder="1" title="blank: the default, 1 A"></label>
@@ -122,7 +149,7 @@ export class TrajectoryView {
             <input id="traj-tolerance" type="number" step="any" min="0" placeholder="100" title="blank: the default, 100 µm"></label>
           <label title="closed loop: measure the position after every N steps and plan the rest from there">Re-plan every
             <input id="traj-replan" type="number" step="1" min="1" placeholder="never"> steps</label>
-          <label>Object footprint (µm) <input id="traj-ow" type="number" step="any" min="0" placeholder="rig's" aria-label="object width (µm)">
+          <label id="traj-footprint">Object footprint (µm) <input id="traj-ow" type="number" step="any" min="0" placeholder="rig's" aria-label="object width (µm)">
             × <input id="traj-oh" type="number" step="any" min="0" placeholder="rig's" aria-label="object height (µm)"></label>
         </div>
       </div>`;
@@ -153,6 +180,7 @@ export class TrajectoryView {
     });
     for (const id of INPUTS) $(id).addEventListener("input", () => this.changed());
     $("#traj-plan").addEventListener("click", () => this.doPlan());
+    $("#traj-add-object").addEventListener("click", () => this.addObject());
     for (const [id, f] of [["#traj-zoom-in", 0.5], ["#traj-zoom-out", 2]]) $(id).addEventListener("click", () => this.zoom(f));
     for (const [id, dx, dy] of [["#traj-pan-l", -1, 0], ["#traj-pan-r", 1, 0], ["#traj-pan-u", 0, 1], ["#traj-pan-d", 0, -1]]) {
       $(id).addEventListener("click", () => this.pan(dx * 0.25, dy * 0.25));
@@ -169,6 +197,7 @@ export class TrajectoryView {
       else this.pan(k[1], k[2]);
     });
     this.restore();
+    this.renderObjects();
     $("#traj-run").addEventListener("click", () => this.doRun());
     this.svg.addEventListener("pointerdown", (e) => this.pointerDown(e));
     this.svg.addEventListener("pointermove", (e) => this.pointerMove(e));
@@ -178,14 +207,20 @@ export class TrajectoryView {
 
   hint() {
     const h = this.root.querySelector("#traj-hint");
-    if (h) h.textContent = this.mode === "target" ? "Click to add a target (in order)." : "Press, drag and release to draw a rectangle obstacle.";
+    const who = this.multi() ? ` to ${this.objects[this.active]?.name || `object ${this.active + 1}`}` : "";
+    if (h) h.textContent = this.mode === "target" ? `Click to add a target${who} (in order).` : "Press, drag and release to draw a rectangle obstacle.";
   }
 
   // ---- the document ----------------------------------------------------------------------
 
+  multi() {
+    return this.objects.length > 0;
+  }
+
   doc() {
     const $ = (s) => this.root.querySelector(s);
     const num = (s) => Number($(s).value);
+    if (this.multi()) return this.multiDoc();
     const d = {
       targets_um: this.targets.map(([x, y]) => [x, y]),
       obstacles: this.obstacles.map((o) => ({ ...o })),
@@ -198,6 +233,141 @@ export class TrajectoryView {
     if ($("#traj-ow").value !== "" && $("#traj-oh").value !== "") d.object_um = [num("#traj-ow"), num("#traj-oh")];
     if ($("#traj-replan").value !== "") d.replan_every_steps = num("#traj-replan");
     return d;
+  }
+
+  // The document of several objects: each object's name, start, targets and size (a blank start or
+  // size is left out: that plate's, as the service knows it); the shared fields as for one object.
+  multiDoc() {
+    const $ = (s) => this.root.querySelector(s);
+    const num = (s) => Number($(s).value);
+    const d = {
+      objects: this.objects.map((o) => ({
+        name: o.name,
+        ...(o.start ? { start_um: [...o.start] } : {}),
+        targets_um: o.targets.map(([x, y]) => [x, y]),
+        ...(o.size ? { object_um: [...o.size] } : {}),
+      })),
+      obstacles: this.obstacles.map((o) => ({ ...o })),
+    };
+    if ($("#traj-margin").value.trim() !== "") d.safety_margin_um = num("#traj-margin");
+    if ($("#traj-holding").value.trim() !== "") d.holding_a = num("#traj-holding");
+    if ($("#traj-tolerance").value.trim() !== "") d.tolerance_um = num("#traj-tolerance");
+    if ($("#traj-replan").value !== "") d.replan_every_steps = num("#traj-replan");
+    return d;
+  }
+
+  // ---- several objects --------------------------------------------------------------------
+
+  addObject() {
+    const names = new Set(this.objects.map((o) => o.name));
+    let n = this.objects.length + 1;
+    while (names.has(`object ${n}`)) n += 1;
+    this.objects.push({ name: `object ${n}`, start: null, targets: [], size: null });
+    this.active = this.objects.length - 1;
+    this.renderObjects(`#traj-obj-${this.active}-name`);
+    this.changed();
+  }
+
+  removeObject(k) {
+    this.objects.splice(k, 1);
+    this.active = Math.min(this.active, Math.max(this.objects.length - 1, 0));
+    this.renderObjects(this.objects.length ? `#traj-obj-${this.active}-name` : "#traj-add-object");
+    this.changed();
+  }
+
+  addObjectTarget(k, p) {
+    this.objects[k].targets.push(p);
+    this.renderObjects();
+    this.changed();
+  }
+
+  colour(k) {
+    return `obj-${k % OBJECT_COLOURS}`;
+  }
+
+  // The objects' forms, rebuilt only when an object or a target is added or removed (never on a
+  // redraw, so typing in a field keeps its focus); `focus` is where the keyboard goes after it.
+  renderObjects(focus = null) {
+    const box = this.root.querySelector("#traj-objects");
+    if (!box) return;
+    const multi = this.multi();
+    this.root.querySelector("#traj-one-targets").hidden = multi;
+    this.root.querySelector("#traj-footprint").hidden = multi;
+    this.root.querySelector("#traj-rect").hidden = multi;
+    this.root.querySelector("#traj-objects-hint").hidden = multi;
+    box.innerHTML = "";
+    this.objects.forEach((o, k) => {
+      const id = `traj-obj-${k}`;
+      const fs = document.createElement("fieldset");
+      fs.className = "traj-object";
+      fs.dataset.object = String(k);
+      fs.innerHTML = `
+        <legend><span class="swatch" aria-hidden="true"></span> Object ${k + 1}</legend>
+        <label>Name <input id="${id}-name" type="text" required></label>
+        <label><input type="radio" name="traj-active" id="${id}-active"> canvas clicks add its targets</label>
+        <span class="small">Start x, y (µm)</span><div class="row">
+          <input id="${id}-sx" type="number" step="any" placeholder="plate's"><input id="${id}-sy" type="number" step="any" placeholder="plate's"></div>
+        <span class="small">Size w × h (µm)</span><div class="row">
+          <input id="${id}-w" type="number" step="any" min="0" placeholder="plate's"> × <input id="${id}-h" type="number" step="any" min="0" placeholder="plate's"></div>
+        <span class="small">Target x, y (µm)</span><form class="row" id="${id}-add">
+          <input id="${id}-tx" type="number" step="any" required><input id="${id}-ty" type="number" step="any" required>
+          <button>Add target</button></form>
+        <ol class="traj-list" id="${id}-targets"></ol>
+        <button type="button" class="link" id="${id}-remove">remove object</button>`;
+      box.appendChild(fs);
+      const q = (s) => fs.querySelector(s);
+      const name = () => o.name || `object ${k + 1}`;
+      q(".swatch").classList.add(this.colour(k));
+      const label = (sel, what) => q(sel).setAttribute("aria-label", `${name()}: ${what}`);
+      const labels = () => {
+        label(`#${id}-sx`, "start x (µm), blank: where the plate is");
+        label(`#${id}-sy`, "start y (µm), blank: where the plate is");
+        label(`#${id}-w`, "width (µm), blank: the plate's");
+        label(`#${id}-h`, "height (µm), blank: the plate's");
+        label(`#${id}-tx`, "new target x (µm)");
+        label(`#${id}-ty`, "new target y (µm)");
+        q(`#${id}-add button`).setAttribute("aria-label", `add target to ${name()}`);
+        q(`#${id}-remove`).setAttribute("aria-label", `remove object ${name()}`);
+      };
+      labels();
+      q(`#${id}-name`).value = o.name;
+      q(`#${id}-active`).checked = k === this.active;
+      q(`#${id}-active`).addEventListener("change", () => { this.active = k; this.hint(); });
+      const pair = (a, b) => {
+        const [x, y] = [q(a).value.trim(), q(b).value.trim()];
+        return x !== "" && y !== "" ? [Number(x), Number(y)] : null;
+      };
+      if (o.start) [q(`#${id}-sx`).value, q(`#${id}-sy`).value] = o.start.map(String);
+      if (o.size) [q(`#${id}-w`).value, q(`#${id}-h`).value] = o.size.map(String);
+      q(`#${id}-name`).addEventListener("input", () => { o.name = q(`#${id}-name`).value; labels(); this.changed(); });
+      for (const f of ["sx", "sy"]) q(`#${id}-${f}`).addEventListener("input", () => { o.start = pair(`#${id}-sx`, `#${id}-sy`); this.changed(); });
+      for (const f of ["w", "h"]) q(`#${id}-${f}`).addEventListener("input", () => { o.size = pair(`#${id}-w`, `#${id}-h`); this.changed(); });
+      q(`#${id}-add`).addEventListener("submit", (e) => {
+        e.preventDefault();
+        this.objects[k].targets.push([Number(q(`#${id}-tx`).value), Number(q(`#${id}-ty`).value)]);
+        this.renderObjects(`#${id}-tx`);
+        this.changed();
+      });
+      q(`#${id}-remove`).addEventListener("click", () => this.removeObject(k));
+      const ol = q(`#${id}-targets`);
+      o.targets.forEach(([x, y], i) => {
+        const li = document.createElement("li");
+        li.textContent = `(${x}, ${y}) `;
+        const b = document.createElement("button");
+        b.type = "button";
+        b.className = "link";
+        b.textContent = "remove";
+        b.setAttribute("aria-label", `remove target ${i + 1} of ${name()}`);
+        b.addEventListener("click", () => {
+          o.targets.splice(i, 1);
+          this.renderObjects(o.targets.length ? `#${id}-targets button` : `#${id}-tx`);
+          this.changed();
+        });
+        li.appendChild(b);
+        ol.appendChild(li);
+      });
+    });
+    if (focus) this.root.querySelector(focus)?.focus();
   }
 
   changed() {
@@ -214,7 +384,7 @@ export class TrajectoryView {
     const $ = (s) => this.root.querySelector(s);
     const fields = Object.fromEntries(INPUTS.map((id) => [id, $(id)?.value ?? ""]));
     try {
-      localStorage.setItem(SAVED_KEY, JSON.stringify({ targets: this.targets, obstacles: this.obstacles, fields, plan: this.plan, planned: this.planned }));
+      localStorage.setItem(SAVED_KEY, JSON.stringify({ targets: this.targets, obstacles: this.obstacles, objects: this.objects, active: this.active, fields, plan: this.plan, planned: this.planned }));
     } catch {
       // storage refused: the work stays in this page only
     }
@@ -231,6 +401,13 @@ export class TrajectoryView {
     const $ = (s) => this.root.querySelector(s);
     if (Array.isArray(saved.targets)) this.targets = saved.targets.filter((t) => Array.isArray(t) && t.length === 2);
     if (Array.isArray(saved.obstacles)) this.obstacles = saved.obstacles.filter((o) => o && (o.rect_um || o.circle_um));
+    const pt = (v) => (Array.isArray(v) && v.length === 2 && v.every(Number.isFinite) ? v : null);
+    if (Array.isArray(saved.objects)) {
+      this.objects = saved.objects
+        .filter((o) => o && typeof o.name === "string" && Array.isArray(o.targets))
+        .map((o) => ({ name: o.name, start: pt(o.start), targets: o.targets.filter(pt), size: pt(o.size) }));
+      this.active = Math.min(Number.isInteger(saved.active) ? saved.active : 0, Math.max(this.objects.length - 1, 0));
+    }
     for (const id of INPUTS) if (typeof saved.fields?.[id] === "string" && $(id)) $(id).value = saved.fields[id];
     if (saved.plan && saved.planned === JSON.stringify(this.doc())) {
       this.plan = saved.plan;
@@ -257,7 +434,14 @@ export class TrajectoryView {
   // Where a plan starts: as planned, else the position the service knows (the simulator's plate
   // live from the status, else GET /positions: the camera or the last posted position).
   startPoint() {
+    if (this.multi()) return this.objectStarts().find(Boolean) || this.plate || this.known?.position_um || [0, 0];
     return this.plan?.start_um || this.plate || this.known?.position_um || [0, 0];
+  }
+
+  // Each object's start: as planned, else as given (null: not given, the service knows it).
+  objectStarts() {
+    const planned = this.plan?.kind === "multi" ? this.plan.objects : [];
+    return this.objects.map((o, k) => planned[k]?.start_um || o.start || null);
   }
 
   async readPosition() {
@@ -299,6 +483,10 @@ export class TrajectoryView {
   jobUpdate(job) {
     if (!this.run || job.id !== this.run.jobId) return;
     this.run.state = job.state;
+    if (this.run.multi) {
+      this.multiJobUpdate(job);
+      return;
+    }
     const t = job.summary?.trajectory;
     if (t) {
       if (t.measured_um) this.run.measured = t.measured_um;
@@ -312,6 +500,31 @@ export class TrajectoryView {
       const warnings = job.summary?.warnings || [];
       if (warnings.length) line += ` — ${warnings.join("; ")}`;
       this.result(`${line}.`, job.state !== "succeeded" ? "bad-line" : warnings.length ? "warn-line" : "ok-line");
+    }
+    this.render();
+    this.gate();
+  }
+
+  // A job of several objects: each object's measured path from `summary.multi_trajectory` (it
+  // comes once the job ends: such a job sends no `trajectory` event per step).
+  multiJobUpdate(job) {
+    const t = job.summary?.multi_trajectory;
+    if (t?.objects) this.run.objects = t.objects;
+    if (TERMINAL.has(job.state)) {
+      this.readPosition();
+      let line = `Job ${job.id.slice(0, 8)} ${job.state}`;
+      if (t) line += ` — ${t.windows} windows, ${t.replans} re-plans`;
+      for (const o of t?.objects || []) {
+        const e = o.final_error_um;
+        line += `; ${o.name}: ${e ? `final error (${fmt(e[0], 3)}, ${fmt(e[1], 3)}) µm` : "not measured"}${o.reached === false ? ", not reached" : ""}`;
+      }
+      if (job.error) line += ` — ${job.error.message}`;
+      const warnings = job.summary?.warnings || [];
+      if (warnings.length) line += ` — ${warnings.join("; ")}`;
+      const missed = (t?.objects || []).some((o) => o.reached === false);
+      this.result(`${line}.`, job.state !== "succeeded" || missed ? "bad-line" : warnings.length ? "warn-line" : "ok-line");
+    } else {
+      this.result(`Job ${job.id.slice(0, 8)} ${job.state}: the measured paths are drawn when it ends.`);
     }
     this.render();
     this.gate();
@@ -343,6 +556,10 @@ export class TrajectoryView {
   // ---- plan and run -----------------------------------------------------------------------
 
   async doPlan() {
+    if (this.multi()) {
+      await this.doPlanMulti();
+      return;
+    }
     if (!this.targets.length) {
       this.result("Add at least one target.", "bad-line");
       return;
@@ -379,12 +596,52 @@ export class TrajectoryView {
     this.gate();
   }
 
+  // A plan of several objects (`"kind": "multi"`): each object's path; its problems named by object.
+  async doPlanMulti() {
+    const doc = this.doc();
+    const text = JSON.stringify(doc);
+    const names = this.objects.map((o) => o.name);
+    this.result("Planning…");
+    try {
+      const plan = await this.api.post("/api/v1/trajectories/plan", { trajectory: doc });
+      if (text !== JSON.stringify(this.doc())) return;
+      this.plan = plan;
+      this.planned = text;
+      this.run = null;
+      const each = plan.objects.map((o) => {
+        const end = o.predicted_um.at(-1) || o.start_um;
+        return `${o.name} ${o.step_count} steps to (${fmt(end[0], 6)}, ${fmt(end[1], 6)}) µm`;
+      });
+      const gap = plan.smallest_gap_um === null ? "" : `, smallest gap ${fmt(plan.smallest_gap_um, 4)} µm`;
+      this.result(
+        `Planned: ${plan.objects.length} objects in ${plan.window_count} windows (${fmt(plan.duration_s, 3)} s; ` +
+          `one at a time ${plan.one_at_a_time_windows})${gap}; ${each.join("; ")}.`,
+        "ok-line",
+      );
+    } catch (err) {
+      this.plan = null;
+      this.planned = null;
+      const problems = (err.problems || []).map((p) => objectProblemText(p, names)).filter(Boolean);
+      const head = problems.length ? "Not planned:" : `Not planned: ${err.message}`;
+      this.result(problems.length ? `${head} ${problems.join("; ")}` : head, "bad-line");
+    }
+    this.fit();
+    this.save();
+    this.gate();
+  }
+
   async doRun() {
     if (!this.plan || this.submitting) return;
     this.submitting = true;
     this.gate();
     try {
       const accepted = await this.api.post("/api/v1/jobs", { trajectory: JSON.parse(this.planned) }, { "Idempotency-Key": uuid() });
+      if (this.plan?.kind === "multi") {
+        // a job of several objects sends no per-step events: its paths come with its result
+        this.run = { jobId: accepted.id, multi: true, objects: [], state: accepted.state };
+        this.result(`Job ${accepted.id.slice(0, 8)} ${accepted.state}: the measured paths are drawn when it ends.`);
+        return;
+      }
       const start = this.plan?.start_um;
       this.run = { jobId: accepted.id, predicted: start ? [start] : [], measured: start ? [start] : [], state: accepted.state, step: 0, steps_total: null };
       this.result(`Job ${accepted.id.slice(0, 8)} ${accepted.state}.`);
@@ -400,6 +657,7 @@ export class TrajectoryView {
 
   fit() {
     const pts = [this.startPoint(), ...this.targets];
+    for (const p of this.objectPoints()) pts.push(p);
     for (const o of this.obstacles) { const b = shapeBox(o); if (b) pts.push([b[0], b[1]], [b[2], b[3]]); }
     if (this.plan) for (const p of this.plan.predicted_um || []) pts.push(p);
     for (const o of (this.plan || this.currentGeometry())?.inflated_obstacles || []) {
@@ -421,12 +679,29 @@ export class TrajectoryView {
 
   // "Zoom to the path": the start, the targets and the path (planned and measured), nothing else.
   fitPath() {
-    const pts = [this.startPoint(), ...this.targets, ...(this.plan?.predicted_um || []), ...(this.run?.measured || []).filter(Boolean)];
+    const pts = [this.startPoint(), ...this.targets, ...this.objectPoints(), ...(this.plan?.predicted_um || []), ...(this.run?.measured || []).filter(Boolean)];
     let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
     for (const [x, y] of pts) { x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y); }
     const span = Math.max(x1 - x0, y1 - y0, 300) * 1.3;
     this.extent = [(x0 + x1) / 2 - span / 2, (y0 + y1) / 2 - span / 2, span];
     this.render();
+  }
+
+  // Every point of the objects of several: starts, targets, planned and measured paths, footprints' corners.
+  objectPoints() {
+    if (!this.multi()) return [];
+    const pts = [];
+    const planned = this.plan?.kind === "multi" ? this.plan.objects : [];
+    this.objectStarts().forEach((s, k) => {
+      if (s) pts.push(s);
+      pts.push(...this.objects[k].targets, ...(planned[k]?.predicted_um || []));
+      const f = planned[k]?.object_um || this.objects[k].size;
+      for (const p of [s, planned[k]?.predicted_um?.at(-1)]) {
+        if (p && f) pts.push([p[0] - f[0] / 2, p[1] - f[1] / 2], [p[0] + f[0] / 2, p[1] + f[1] / 2]);
+      }
+    });
+    for (const o of this.run?.objects || []) pts.push(...(o.measured_um || []).filter(Boolean));
+    return pts;
   }
 
   zoom(factor, about = null) {
@@ -462,6 +737,10 @@ export class TrajectoryView {
       return;
     }
     if (this.mode === "target") {
+      if (this.multi()) {
+        this.addObjectTarget(this.active, p);
+        return;
+      }
       this.targets.push(p);
       this.changed();
       return;
@@ -531,17 +810,22 @@ export class TrajectoryView {
     const plan = this.plan;
     // what the planner keeps to: the plan's answer, else the service's geometry for this document
     // (before a plan, after a failed one), else the rig's own area until that answer is in
-    const geo = plan || this.currentGeometry();
-    if (!plan) this.refreshGeometry();
+    // (several objects: each object's own, from the plan only)
+    const multi = this.multi();
+    const geo = plan || (multi ? null : this.currentGeometry());
+    if (!plan && !multi) this.refreshGeometry();
     const boundary = geo?.boundary_um?.length === 4 ? geo.boundary_um : this.reachable();
-    if (boundary && typeof boundary[0] === "number") {
-      const [bx0, by0, bx1, by1] = boundary;
+    // several objects: where each object's centre may go, as planned (one frame per distinct area)
+    const areas = plan?.kind === "multi" ? [...new Set(plan.objects.map((o) => JSON.stringify(o.boundary_um)))].map((b) => JSON.parse(b)) : [boundary];
+    for (const b of areas) {
+      if (!b || typeof b[0] !== "number") continue;
+      const [bx0, by0, bx1, by1] = b;
       el("rect", { x: bx0, y: -by1, width: bx1 - bx0, height: by1 - by0, class: "boundary", "stroke-width": 1.5 }, svg);
     }
     const start = this.startPoint();
     // the object's footprint where it starts and where the plan ends (the obstacles keep clear of it)
     const foot = this.footprint();
-    if (foot[0] > 0 && foot[1] > 0) {
+    if (!multi && foot[0] > 0 && foot[1] > 0) {
       const outline = ([x, y], cls) =>
         el("rect", { x: x - foot[0] / 2, y: -y - foot[1] / 2, width: foot[0], height: foot[1], class: cls }, svg);
       outline(start, "footprint");
@@ -578,14 +862,82 @@ export class TrajectoryView {
       line(m, "measured", { "data-kind": "measured" });
       for (const [x, y] of m) el("circle", { cx: x, cy: -y, r: sw * 3, class: "plate-now" }, svg);
     }
-    el("circle", { cx: start[0], cy: -start[1], r: sw * 5, class: "start" }, svg);
-    this.targets.forEach(([x, y], i) => {
+    if (multi) this.renderObjectsOnCanvas(svg, sw, box);
+    else el("circle", { cx: start[0], cy: -start[1], r: sw * 5, class: "start" }, svg);
+    if (!multi) this.targets.forEach(([x, y], i) => {
       el("circle", { cx: x, cy: -y, r: sw * 5, class: "target", "data-target": i }, svg);
       text(svg, x + sw * 7, -y - sw * 7, String(i + 1), { "font-size": sw * 13, fill: "currentColor" });
     });
     if (this.plate) el("circle", { cx: this.plate[0], cy: -this.plate[1], r: sw * 4, class: "plate-now", "data-kind": "plate" }, svg);
     this.renderLists();
+    this.renderLegend();
     this.gate();
+  }
+
+  // Several objects: each in its colour — its footprint where it starts (filled) and where the plan
+  // leaves it (dashed), what each obstacle keeps clear of it, its planned path (solid), its measured
+  // one (dashed, once the job has ended), its targets numbered, its name at its start.
+  renderObjectsOnCanvas(svg, sw, box) {
+    const planned = this.plan?.kind === "multi" ? this.plan.objects : [];
+    const measured = new Map((this.run?.multi ? this.run.objects : []).map((o) => [o.name, o]));
+    const starts = this.objectStarts();
+    this.objects.forEach((o, k) => {
+      const c = this.colour(k);
+      const p = planned[k];
+      const name = p?.name ?? o.name;
+      const tag = { "data-object": name, class: c };
+      const f = p?.object_um || o.size;
+      const outline = ([x, y], cls) =>
+        el("rect", { x: x - f[0] / 2, y: -y - f[1] / 2, width: f[0], height: f[1], ...tag, class: `${cls} ${c}` }, svg);
+      for (const ob of p?.inflated_obstacles || []) box(ob, `inflated ${c}`, { "data-object": name });
+      if (f && starts[k]) outline(starts[k], "footprint");
+      if (f && p?.predicted_um?.length) outline(p.predicted_um.at(-1), "footprint end");
+      const line = (pts, cls, extra) => {
+        if (pts.length < 2) return;
+        const d = pts.map(([x, y], i) => `${i ? "L" : "M"}${x},${-y}`).join("");
+        el("path", { d, "stroke-width": 2, ...tag, ...extra, class: `${cls} ${c}` }, svg);
+      };
+      if (p?.predicted_um?.length) line(p.predicted_um, "path", { "data-kind": "planned" });
+      const m = measured.get(name);
+      if (m) line(m.measured_um.filter(Boolean), "measured object", { "data-kind": "measured" });
+      o.targets.forEach(([x, y], i) => {
+        el("circle", { cx: x, cy: -y, r: sw * 5, "stroke-width": 2, "data-target": i, ...tag, class: `target ${c}` }, svg);
+        text(svg, x + sw * 7, -y - sw * 7, String(i + 1), { "font-size": sw * 13, fill: "currentColor" });
+      });
+      if (starts[k]) {
+        const [x, y] = starts[k];
+        el("circle", { cx: x, cy: -y, r: sw * 5, ...tag, class: `start ${c}` }, svg);
+        text(svg, x + sw * 7, -y + sw * 14, name, { "font-size": sw * 13, fill: "currentColor", "font-weight": "bold", "data-label": name });
+      }
+    });
+  }
+
+  // The legend of a view of several objects: each object's colour and name (what each line is).
+  renderLegend() {
+    const ul = this.root.querySelector("#traj-legend");
+    if (!ul) return;
+    ul.hidden = !this.multi();
+    ul.innerHTML = "";
+    if (!this.multi()) return;
+    const planned = this.plan?.kind === "multi" ? this.plan.objects : [];
+    this.objects.forEach((o, k) => {
+      const li = document.createElement("li");
+      li.dataset.object = planned[k]?.name ?? o.name;
+      const sw = document.createElement("span");
+      sw.className = "swatch";
+      sw.setAttribute("aria-hidden", "true");
+      sw.classList.add(this.colour(k));
+      li.append(sw, ` ${planned[k]?.name ?? o.name}`);
+      const p = planned[k];
+      if (p) li.append(`: ${p.step_count} steps planned`);
+      const m = (this.run?.multi ? this.run.objects : []).find((r) => r.name === li.dataset.object);
+      if (m) li.append(`, ${m.steps} played`);
+      ul.appendChild(li);
+    });
+    const key = document.createElement("li");
+    key.className = "muted";
+    key.textContent = "solid: planned; dashed: measured (drawn when the job ends); filled box: where it starts; dashed box: where the plan leaves it";
+    ul.appendChild(key);
   }
 
   reachable() {
@@ -631,7 +983,11 @@ export class TrajectoryView {
     const s = this.startPoint();
     const k = this.known;
     const source = this.plan ? "as planned" : this.plate ? "the plate now" : k?.position_um ? `${k.by || k.source}, ${fmt(k.age_s, 2)} s ago` : "no position known";
-    this.root.querySelector("#traj-start").textContent = `Start (${source}): (${Math.round(s[0])}, ${Math.round(s[1])}) µm`;
+    const starts = this.objectStarts();
+    this.root.querySelector("#traj-start").textContent = this.multi()
+      ? `Starts (${this.plan ? "as planned" : "as given; blank: where the service knows the plate is"}): ` +
+        this.objects.map((o, k) => `${o.name} ${starts[k] ? `(${Math.round(starts[k][0])}, ${Math.round(starts[k][1])}) µm` : "—"}`).join(", ")
+      : `Start (${source}): (${Math.round(s[0])}, ${Math.round(s[1])}) µm`;
     const tl = this.root.querySelector("#traj-targets");
     const ol = this.root.querySelector("#traj-obstacles");
     tl.innerHTML = "";
