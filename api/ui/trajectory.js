@@ -868,7 +868,8 @@ export class TrajectoryView {
       el("circle", { cx: x, cy: -y, r: sw * 5, class: "target", "data-target": i }, svg);
       text(svg, x + sw * 7, -y - sw * 7, String(i + 1), { "font-size": sw * 13, fill: "currentColor" });
     });
-    if (this.plate) el("circle", { cx: this.plate[0], cy: -this.plate[1], r: sw * 4, class: "plate-now", "data-kind": "plate" }, svg);
+    // (one object: the plate the status follows; several: their paths say where each went)
+    if (this.plate && !multi) el("circle", { cx: this.plate[0], cy: -this.plate[1], r: sw * 4, class: "plate-now", "data-kind": "plate" }, svg);
     this.renderLists();
     this.renderLegend();
     this.gate();
