@@ -60,6 +60,17 @@ def _add_object(page: Page, k: int, name: str, target: list[int]) -> None:
     expect(page.locator(f"#traj-obj-{k}-targets li")).to_have_count(1)
 
 
+def _svg_point(page: Page, x_um: float, y_um: float) -> tuple[float, float]:
+    """Where on the screen the canvas shows (x, y) µm."""
+    pt: dict[str, float] = page.evaluate(
+        """([x, y]) => { const svg = document.querySelector('#traj-svg');
+             const p = svg.createSVGPoint(); p.x = x; p.y = -y;
+             const s = p.matrixTransform(svg.getScreenCTM()); return {x: s.x, y: s.y}; }""",
+        [x_um, y_um],
+    )
+    return pt["x"], pt["y"]
+
+
 def _plan(page: Page) -> str:
     page.get_by_role("button", name="Plan", exact=True).click()
     result = page.locator("#traj-result p")
@@ -137,7 +148,7 @@ def test_two_objects_are_composed_planned_drawn_and_run(pages: Pages, web_server
 
 
 def test_a_problem_is_named_by_object_and_field(pages: Pages, web_server: LiveServer) -> None:
-    page = pages.open()
+    page = pages.open(dark=True)  # the objects' colours and forms audited on the dark background
     sign_in(page, "viewer")
     _open_trajectory(page)
     for k, (name, target) in enumerate(UP.items()):
@@ -176,10 +187,27 @@ def test_objects_are_composed_and_removed_with_the_keyboard(pages: Pages, web_se
     expect(page.locator("#traj-obj-0-targets li")).to_have_text(["(4950, 7950) remove"])
     expect(page.locator("#traj-obj-0-tx")).to_be_focused()  # ready for the next target
     expect(page.locator('#traj-svg circle.target[data-object="left"]')).to_have_count(1)
+    # the objects are kept over a reload, as the one-object targets are
+    page.reload()
+    page.wait_for_selector("#conn.live", timeout=20_000)
+    _open_trajectory(page)
+    expect(page.locator("#traj-obj-0-name")).to_have_value("left")
+    expect(page.locator("#traj-obj-0-targets li")).to_have_text(["(4950, 7950) remove"])
+    expect(page.locator('#traj-legend li[data-object="left"]')).to_have_text("left")
+    # a click on the canvas adds a target to the object chosen for it
+    expect(page.locator("#traj-obj-0-active")).to_be_checked()
+    expect(page.locator("#traj-hint")).to_have_text("Click to add a target to left (in order).")
+    page.get_by_role("button", name="Whole object").click()
+    x, y = _svg_point(page, 4950, 10950)
+    page.mouse.click(x, y)
+    expect(page.locator("#traj-obj-0-targets li")).to_have_count(2)
+    expect(page.locator('#traj-svg circle.target[data-object="left"]')).to_have_count(2)
+    clicked = [float(v) for v in re.findall(r"-?[\d.]+", page.locator("#traj-obj-0-targets li").nth(1).inner_text())]
+    assert abs(clicked[0] - 4950) <= 60 and abs(clicked[1] - 10950) <= 60, clicked
     # Tab reaches the object's remove buttons; removing the last object is the one-object view again
     page.get_by_role("button", name="remove target 1 of left").focus()
     page.keyboard.press("Enter")
-    expect(page.locator("#traj-obj-0-targets li")).to_have_count(0)
+    expect(page.locator("#traj-obj-0-targets li")).to_have_count(1)
     page.get_by_role("button", name="remove object left").focus()
     page.keyboard.press("Enter")
     expect(page.locator("fieldset.traj-object")).to_have_count(0)
