@@ -27,6 +27,7 @@ from daqctl.service.models import (
     OutputsEvent,
     ServiceStatus,
     TrajectoryEvent,
+    TrajectoryWindowsEvent,
 )
 from daqctl.service.scheduler import Scheduler
 
@@ -43,6 +44,7 @@ EVENT_KINDS: dict[str, tuple[type[BaseModel], bool]] = {
     "outputs": (OutputsEvent, True),
     "interlock": (InterlockEvent, True),
     "trajectory": (TrajectoryEvent, True),
+    "trajectory_windows": (TrajectoryWindowsEvent, True),
     "status": (ServiceStatus, False),
 }
 

@@ -254,6 +254,10 @@ function onEvent(kind, data) {
     rigView.trajectoryProgress(data);
     return;
   }
+  if (kind === "trajectory_windows") {
+    trajectory.windowProgress(data);
+    return;
+  }
 }
 
 function pick(obj, keys) {

@@ -505,8 +505,28 @@ export class TrajectoryView {
     this.gate();
   }
 
-  // A job of several objects: each object's measured path from `summary.multi_trajectory` (it
-  // comes once the job ends: such a job sends no `trajectory` event per step).
+  // The measured paths of a job of several objects before its first chunk: each object at its start.
+  liveObjects() {
+    const planned = this.plan?.kind === "multi" ? this.plan.objects : [];
+    return planned.map((o) => ({ name: o.name, measured_um: [o.start_um], steps: 0, live: true }));
+  }
+
+  // `trajectory_windows` event: a job of several objects played one more chunk of windows (a closed
+  // loop's `replan_every_steps`; an open loop is one chunk, so its event comes at the end).
+  windowProgress(data) {
+    if (!this.run?.multi || data.job_id !== this.run.jobId) return;
+    for (const o of this.run.objects) {
+      if (!o.live) return; // the job's result is in: it is the whole path
+      const m = data.measured_um?.[o.name];
+      if (m) o.measured_um.push(m);
+    }
+    const each = Object.entries(data.measured_um || {}).map(([n, m]) => `${n} ${m ? `(${fmt(m[0], 5)}, ${fmt(m[1], 5)})` : "not measured"}`);
+    this.result(`Windows ${data.windows} of ${data.windows_total}: measured ${each.join(", ")} µm`);
+    if (this.svg) this.render();
+  }
+
+  // A job of several objects: each object's measured path, chunk by chunk from the
+  // `trajectory_windows` events, then whole from `summary.multi_trajectory` once the job ends.
   multiJobUpdate(job) {
     const t = job.summary?.multi_trajectory;
     if (t?.objects) this.run.objects = t.objects;
@@ -523,8 +543,6 @@ export class TrajectoryView {
       if (warnings.length) line += ` — ${warnings.join("; ")}`;
       const missed = (t?.objects || []).some((o) => o.reached === false);
       this.result(`${line}.`, job.state !== "succeeded" || missed ? "bad-line" : warnings.length ? "warn-line" : "ok-line");
-    } else {
-      this.result(`Job ${job.id.slice(0, 8)} ${job.state}: the measured paths are drawn when it ends.`);
     }
     this.render();
     this.gate();
@@ -638,8 +656,8 @@ export class TrajectoryView {
       const accepted = await this.api.post("/api/v1/jobs", { trajectory: JSON.parse(this.planned) }, { "Idempotency-Key": uuid() });
       if (this.plan?.kind === "multi") {
         // a job of several objects sends no per-step events: its paths come with its result
-        this.run = { jobId: accepted.id, multi: true, objects: [], state: accepted.state };
-        this.result(`Job ${accepted.id.slice(0, 8)} ${accepted.state}: the measured paths are drawn when it ends.`);
+        this.run = { jobId: accepted.id, multi: true, objects: this.liveObjects(), state: accepted.state };
+        this.result(`Job ${accepted.id.slice(0, 8)} ${accepted.state}: the measured paths are drawn chunk by chunk (open loop: when it ends).`);
         return;
       }
       const start = this.plan?.start_um;
@@ -932,7 +950,7 @@ export class TrajectoryView {
       const p = planned[k];
       if (p) li.append(`: ${p.step_count} steps planned`);
       const m = (this.run?.multi ? this.run.objects : []).find((r) => r.name === li.dataset.object);
-      if (m) li.append(`, ${m.steps} played`);
+      if (m && !m.live) li.append(`, ${m.steps} played`);
       ul.appendChild(li);
     });
     const key = document.createElement("li");

@@ -11,7 +11,7 @@ import asyncio
 import dataclasses
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from daqctl.control import RigController
 from daqctl.errors import PlanningError
@@ -23,6 +23,9 @@ from daqctl.planner.trajectory import MultiTrajectory, Trajectory
 from daqctl.sequences import Sequence
 from daqctl.service._announcer import Announcer
 from daqctl.service.trajectories import TrajectoryService
+
+if TYPE_CHECKING:  # imported when a job of several objects runs (TrajectoryService.run)
+    from daqctl.execution.multi import WindowEvent
 
 
 def is_trajectory_job(doc: dict[str, Any]) -> bool:
@@ -85,7 +88,11 @@ class TrajectoryJobs:
         return (await self.plan(traj)).sequence
 
     def play(self, job_id: str, doc: dict[str, Any], *, should_stop: Callable[[], bool]) -> SequenceSummary:
-        """DAQ thread: plan from where the object is now and play, step by step; each step announced."""
+        """DAQ thread: plan from where the object is now and play, step by step; each step announced.
+
+        Several objects: each played chunk of windows announced (``trajectory_windows``; a closed
+        loop's chunk is ``replan_every_steps`` windows, an open loop is one chunk, announced at its end).
+        """
         trajectories = self._service()
         traj = trajectories.parse(doc, f"job {job_id}")
         publish = self.announcer.bus.publish
@@ -93,7 +100,10 @@ class TrajectoryJobs:
         def on_step(ev: StepEvent) -> None:
             self.announcer.on_loop(publish, "trajectory", {"job_id": job_id, **dataclasses.asdict(ev)})
 
-        return trajectories.run(traj, on_step=on_step, should_stop=should_stop)
+        def on_window(ev: WindowEvent) -> None:
+            self.announcer.on_loop(publish, "trajectory_windows", {"job_id": job_id, **dataclasses.asdict(ev)})
+
+        return trajectories.run(traj, on_step=on_step, on_window=on_window, should_stop=should_stop)
 
     def play_sequence(self, controller: RigController, sequence: Sequence) -> SequenceSummary:
         """DAQ thread: play a sequence job; with trajectories, its motion is checked against the step table."""

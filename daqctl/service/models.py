@@ -250,6 +250,20 @@ class TrajectoryEvent(BaseModel):
     measured_um: list[float] | None = Field(description="[x, y] the simulated plate after it (null on a real rig)")
 
 
+class TrajectoryWindowsEvent(BaseModel):
+    """``event: trajectory_windows``: a trajectory job of several objects played one more chunk of windows."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    job_id: str
+    windows: int = Field(description="pulse windows played so far")
+    windows_total: int = Field(description="played + still planned (a closed loop's re-plans change it)")
+    predicted_um: dict[str, list[float]] = Field(description="each object's [x, y] where the plan expected it now")
+    measured_um: dict[str, list[float] | None] = Field(
+        description="each object's [x, y], the simulated plate now (null: not measured, e.g. on a real rig)"
+    )
+
+
 class PositionRequest(BaseModel):
     """``POST /positions``: the object's centre as a camera process measured it, µm in the array's frame."""
 

@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from daqctl.control import RigController
 from daqctl.errors import DaqctlError, PlanningError
@@ -30,6 +31,9 @@ from daqctl.planner.plan import Planner
 from daqctl.planner.table import resolve_step_table
 from daqctl.planner.trajectory import MultiTrajectory, Trajectory, parse_trajectory_document
 from daqctl.sequences import Sequence
+
+if TYPE_CHECKING:  # the executor of several objects is imported when one runs (as in run())
+    from daqctl.execution.multi import WindowEvent
 
 log = logging.getLogger("daqctl.service")
 
@@ -243,17 +247,19 @@ class TrajectoryService:
         on_step: Callable[[StepEvent], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
         chunk_steps: int = 1,
+        on_window: Callable[[WindowEvent], None] | None = None,
     ) -> SequenceSummary:
         """DAQ thread: play ``traj`` (open loop a step at a time, for live progress; closed loop as it asks).
 
         Several objects: their windows in one sequence open loop, or chunk by chunk closed loop
-        (:class:`~daqctl.execution.multi.MultiExecutor`); no per-step events.
+        (:class:`~daqctl.execution.multi.MultiExecutor`); no per-step events, ``on_window`` after
+        each played chunk (open loop: once, at the end).
         """
         if isinstance(traj, MultiTrajectory):
             from daqctl.execution.multi import MultiExecutor
 
             summary, _result = MultiExecutor(self.controller, self._multi(self._planner())).run(
-                traj, should_stop=should_stop
+                traj, on_window=on_window, should_stop=should_stop
             )
             return summary
         executor = TrajectoryExecutor(

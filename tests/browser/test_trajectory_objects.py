@@ -4,8 +4,8 @@ daa-5x5 carries two 22 mm plates, ``left`` at (4950, 4950) µm and ``right`` at 
 Each is sent 3 mm up (a short plan, both moving in the same windows): the page sends the
 ``objects`` document, draws each object's planned path in its colour with its name (legend and
 label), its footprints at the start and the end, names a refused object's problem by the object
-and its field, and draws each object's measured path from the job's result once the job ends (a
-job of several objects sends no per-step event).
+and its field, and draws each object's measured path chunk by chunk as the job announces its
+windows (``trajectory_windows``), then whole from the job's result.
 """
 
 from __future__ import annotations
@@ -78,8 +78,8 @@ def _plan(page: Page) -> str:
     return result.inner_text()
 
 
-def _api_plan(server: LiveServer) -> dict[str, Any]:
-    doc = {"objects": [{"name": n, "targets_um": [t]} for n, t in UP.items()]}
+def _api_plan(server: LiveServer, **fields: Any) -> dict[str, Any]:
+    doc = {"objects": [{"name": n, "targets_um": [t]} for n, t in UP.items()], **fields}
     with server.http("viewer") as h:
         r = h.post("/api/v1/trajectories/plan", json={"trajectory": doc})
     assert r.status_code == 200, r.text
@@ -93,12 +93,13 @@ def test_two_objects_are_composed_planned_drawn_and_run(pages: Pages, web_server
     _open_trajectory(page)
     for k, (name, target) in enumerate(UP.items()):
         _add_object(page, k, name, target)
+    page.fill("#traj-replan", "8")  # closed loop: a chunk of 8 windows at a time, each announced
     # the one-object fields give way to the objects' own
     expect(page.locator("#traj-one-targets")).to_be_hidden()
     expect(page.locator("#traj-footprint")).to_be_hidden()
     text = _plan(page)
     assert text.startswith("Planned: 2 objects"), text
-    plan = _api_plan(web_server)  # the document the page sent, planned by the API
+    plan = _api_plan(web_server, replan_every_steps=8)  # the document the page sent, planned by the API
     assert f"in {plan['window_count']} windows" in text, text
     for obj in plan["objects"]:
         name = obj["name"]
@@ -124,17 +125,26 @@ def test_two_objects_are_composed_planned_drawn_and_run(pages: Pages, web_server
     assert audit(page, "trajectory, two objects planned") == []
     pages.shot(page, "two-objects-planned", full_page=True)
 
+    # every line the result box shows, kept as it changes (a chunk's line lasts a moment)
+    page.evaluate(
+        """() => { window.trajLines = []; const box = document.querySelector('#traj-result');
+             new MutationObserver(() => window.trajLines.push(box.innerText))
+               .observe(box, {childList: true, subtree: true, characterData: true}); }"""
+    )
     run = page.get_by_role("button", name="Run", exact=True).last
     expect(run).to_be_enabled()
     run.click()
     result = page.locator("#traj-result p")
-    expect(result).to_contain_text("the measured paths are drawn when it ends")
     expect(result).to_contain_text("succeeded", timeout=120_000)
     job_id = re.search(r"Job ([0-9a-f]{8})", result.inner_text()).group(1)  # type: ignore[union-attr]
     with web_server.http("viewer") as h:
         job = next(j for j in h.get("/api/v1/jobs", params={"limit": 5}).json()["jobs"] if j["id"].startswith(job_id))
         job = h.get(f"/api/v1/jobs/{job['id']}").json()
     done = job["summary"]["multi_trajectory"]
+    lines: list[str] = page.evaluate("window.trajLines")
+    chunks = [ln for ln in lines if re.match(r"Windows \d+ of \d+: measured left \(", ln)]
+    assert len(chunks) >= 2, lines  # followed chunk by chunk, before the result
+    assert any(ln.startswith(f"Windows {done['windows']} of ") for ln in chunks), (chunks, done["windows"])
     for obj in done["objects"]:
         name = obj["name"]
         measured = page.locator(f'#traj-svg path[data-kind="measured"][data-object="{name}"]')
