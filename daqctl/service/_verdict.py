@@ -13,7 +13,7 @@ from daqctl.errors import DaqctlError, DaqError, EStopLatched, InterlockTripped,
 from daqctl.models import SequenceSummary
 from daqctl.service.errors import ServiceError
 from daqctl.service.models import ErrorInfo, JobState
-from daqctl.service.trajectories import off_target_message
+from daqctl.service.trajectories import multi_off_target_message, off_target_message
 
 log = logging.getLogger("daqctl.service")
 
@@ -67,6 +67,9 @@ def _of_summary(summary: SequenceSummary, around: Circumstances) -> tuple[JobSta
         return "succeeded", None
     if summary.outcome == "off_target" and summary.trajectory is not None:
         return "failed", ErrorInfo(code="trajectory.off_target", message=off_target_message(summary.trajectory))
+    if summary.outcome == "off_target" and summary.multi_trajectory is not None:
+        message = multi_off_target_message(summary.multi_trajectory)
+        return "failed", ErrorInfo(code="trajectory.off_target", message=message)
     if around.estop_changed:
         return "failed", _estop_info(around)
     if around.cancelled:

@@ -22,7 +22,7 @@ from daqctl.errors import DaqctlError, PlanningError
 from daqctl.execution.executor import StepEvent, TrajectoryExecutor, known_position, sim_camera
 from daqctl.execution.motion import expected_motion_um, weak_move_warning
 from daqctl.execution.positions import PositionBoard, PositionReading, PositionSource, PositionTimeout
-from daqctl.models import SequenceSummary, TrajectoryResult
+from daqctl.models import MultiTrajectoryResult, SequenceSummary, TrajectoryResult
 from daqctl.planner.geometry import Workspace, rig_object_um, workspace_for
 from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.multi import MultiPlanner
@@ -52,6 +52,27 @@ def off_target_message(result: TrajectoryResult) -> str:
     return (
         f"ended ({e[0]:.0f}, {e[1]:.0f}) µm from the last target, beyond its tolerance of {tol:g} µm "
         f"after {result.steps} steps: {advice}, or calibrate the step table again"
+    )
+
+
+def multi_off_target_message(result: MultiTrajectoryResult) -> str:
+    """Which objects of several ended beyond the tolerance, by how much, and what to do about it."""
+    missed = [o for o in result.objects if o.reached is False]
+    each = "; ".join(
+        f"{o.name} ({(o.final_error_um or [math.nan, math.nan])[0]:.0f}, "
+        f"{(o.final_error_um or [math.nan, math.nan])[1]:.0f}) µm from its last target"
+        for o in missed
+    )
+    advice = (
+        f"re-plan more often (replan_every_steps: {max(1, result.replan_every_steps // 2)})"
+        if result.replan_every_steps is not None and result.replan_every_steps > 1
+        else "run it closed loop: re-plan every few windows (replan_every_steps: 8)"
+        if result.replan_every_steps is None
+        else "check the cameras and the step table"
+    )
+    return (
+        f"{each}, beyond the tolerance of {result.tolerance_um:g} µm after {result.windows} windows: {advice}, "
+        "or calibrate the step table again"
     )
 
 

@@ -55,3 +55,20 @@ def test_an_open_loop_job_is_one_chunk_announced_at_its_end(server_5x5: LiveServ
     assert job.summary.multi_trajectory.windows > 0
     assert [e["windows"] for e in events] == [job.summary.multi_trajectory.windows]
     assert events[0]["windows_total"] == events[0]["windows"]
+
+
+def test_a_job_of_several_objects_beyond_its_tolerance_fails_naming_each_object_missed(
+    server_5x5: LiveServer,
+) -> None:
+    doc = {**UP, "tolerance_um": 1.0}  # open loop: the simulated plates end some µm off the table's prediction
+    with server_5x5.client() as c:
+        job = c.wait(c.submit(trajectory=doc).id, timeout=120)
+    assert job.state == "failed" and job.error is not None
+    assert job.summary is not None and job.summary.multi_trajectory is not None
+    assert job.summary.outcome == "off_target"
+    missed = [o for o in job.summary.multi_trajectory.objects if o.reached is False]
+    assert missed, job.summary.multi_trajectory.objects
+    assert job.error.code == "trajectory.off_target", job.error  # not "the generation was aborted"
+    for o in missed:
+        assert f"{o.name} (" in job.error.message, job.error.message
+    assert "beyond the tolerance of 1 µm" in job.error.message and "replan_every_steps: 8" in job.error.message
