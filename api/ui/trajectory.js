@@ -102,7 +102,7 @@ export class TrajectoryView {
           <svg id="traj-svg" class="traj-svg" role="application" tabindex="0" aria-label="Trajectory canvas: click to add a target, or drag to draw an obstacle; shift-drag or the arrow keys pan, the wheel or + and − zoom"></svg>
           <p class="muted small" id="traj-hint"></p>
           <ul id="traj-legend" class="traj-legend" aria-label="objects of the plan" hidden></ul>
-          <p class="muted small">Grey: the object where it starts; blue dashed: where the plan leaves it. Red: an obstacle;
+          <p class="muted small" id="traj-key">Grey: the object where it starts; blue dashed: where the plan leaves it. Red: an obstacle;
             dashed red: how far it keeps the object's centre away (footprint + margin). Grey dashed frame: the reachable
             area (where the object's centre may go). Blue line: the planned steps; green: the measured ones. Axes in µm.</p>
         </div>
@@ -295,6 +295,7 @@ export class TrajectoryView {
     this.root.querySelector("#traj-footprint").hidden = multi;
     this.root.querySelector("#traj-rect").hidden = multi;
     this.root.querySelector("#traj-objects-hint").hidden = multi;
+    this.root.querySelector("#traj-key").hidden = multi; // the legend says what each line is
     box.innerHTML = "";
     this.objects.forEach((o, k) => {
       const id = `traj-obj-${k}`;

@@ -97,6 +97,7 @@ def test_two_objects_are_composed_planned_drawn_and_run(pages: Pages, web_server
     # the one-object fields give way to the objects' own
     expect(page.locator("#traj-one-targets")).to_be_hidden()
     expect(page.locator("#traj-footprint")).to_be_hidden()
+    expect(page.locator("#traj-key")).to_be_hidden()  # the one-object key gives way to the legend
     text = _plan(page)
     assert text.startswith("Planned: 2 objects"), text
     plan = _api_plan(web_server, replan_every_steps=8)  # the document the page sent, planned by the API
