@@ -15,13 +15,14 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from daqctl.control import RigController
 from daqctl.errors import DaqctlError, PlanningError
 from daqctl.execution.executor import StepEvent, TrajectoryExecutor, known_position, sim_camera
 from daqctl.execution.motion import expected_motion_um, weak_move_warning
 from daqctl.execution.positions import PositionBoard, PositionReading, PositionSource, PositionTimeout
-from daqctl.models import SequenceSummary, TrajectoryResult
+from daqctl.models import MultiTrajectoryResult, SequenceSummary, TrajectoryResult
 from daqctl.planner.geometry import Workspace, rig_object_um, workspace_for
 from daqctl.planner.models import Plan, PlanGeometry
 from daqctl.planner.multi import MultiPlanner
@@ -30,6 +31,9 @@ from daqctl.planner.plan import Planner
 from daqctl.planner.table import resolve_step_table
 from daqctl.planner.trajectory import MultiTrajectory, Trajectory, parse_trajectory_document
 from daqctl.sequences import Sequence
+
+if TYPE_CHECKING:  # the executor of several objects is imported when one runs (as in run())
+    from daqctl.execution.multi import WindowEvent
 
 log = logging.getLogger("daqctl.service")
 
@@ -48,6 +52,27 @@ def off_target_message(result: TrajectoryResult) -> str:
     return (
         f"ended ({e[0]:.0f}, {e[1]:.0f}) µm from the last target, beyond its tolerance of {tol:g} µm "
         f"after {result.steps} steps: {advice}, or calibrate the step table again"
+    )
+
+
+def multi_off_target_message(result: MultiTrajectoryResult) -> str:
+    """Which objects of several ended beyond the tolerance, by how much, and what to do about it."""
+    missed = [o for o in result.objects if o.reached is False]
+    each = "; ".join(
+        f"{o.name} ({(o.final_error_um or [math.nan, math.nan])[0]:.0f}, "
+        f"{(o.final_error_um or [math.nan, math.nan])[1]:.0f}) µm from its last target"
+        for o in missed
+    )
+    advice = (
+        f"re-plan more often (replan_every_steps: {max(1, result.replan_every_steps // 2)})"
+        if result.replan_every_steps is not None and result.replan_every_steps > 1
+        else "run it closed loop: re-plan every few windows (replan_every_steps: 8)"
+        if result.replan_every_steps is None
+        else "check the cameras and the step table"
+    )
+    return (
+        f"{each}, beyond the tolerance of {result.tolerance_um:g} µm after {result.windows} windows: {advice}, "
+        "or calibrate the step table again"
     )
 
 
@@ -243,17 +268,19 @@ class TrajectoryService:
         on_step: Callable[[StepEvent], None] | None = None,
         should_stop: Callable[[], bool] | None = None,
         chunk_steps: int = 1,
+        on_window: Callable[[WindowEvent], None] | None = None,
     ) -> SequenceSummary:
         """DAQ thread: play ``traj`` (open loop a step at a time, for live progress; closed loop as it asks).
 
         Several objects: their windows in one sequence open loop, or chunk by chunk closed loop
-        (:class:`~daqctl.execution.multi.MultiExecutor`); no per-step events.
+        (:class:`~daqctl.execution.multi.MultiExecutor`); no per-step events, ``on_window`` after
+        each played chunk (open loop: once, at the end).
         """
         if isinstance(traj, MultiTrajectory):
             from daqctl.execution.multi import MultiExecutor
 
             summary, _result = MultiExecutor(self.controller, self._multi(self._planner())).run(
-                traj, should_stop=should_stop
+                traj, on_window=on_window, should_stop=should_stop
             )
             return summary
         executor = TrajectoryExecutor(
