@@ -40,8 +40,11 @@ check: $(STAMP)
 # (a sequence played at the card's pace, a restart, a kill), and with two processes the cores were
 # busy 45 % of the run.
 TEST_PROCESSES ?= 3
+# tools/warm_jit.py compiles the numba code into its cache while the linters run, so that the test
+# workers (and the servers the tests start) load it instead of each compiling it cold at once.
 test: $(STAMP) browser axe
-	$(MAKE) lint
+	$(BIN)/python tools/warm_jit.py & warm=$$!; $(MAKE) lint; lint=$$?; wait $$warm; warmed=$$?; \
+		test $$lint -eq 0 && test $$warmed -eq 0
 	$(BIN)/pytest -n $(TEST_PROCESSES) --dist loadfile -m "not serial"
 	$(BIN)/pytest -m serial
 
