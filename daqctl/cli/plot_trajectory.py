@@ -4,6 +4,7 @@ and the simulated paths (``daqctl plan --plot``): the user checks a plan by eye 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from daqctl.models import MultiTrajectoryResult, TrajectoryResult
 from daqctl.planner.models import Plan
@@ -11,8 +12,11 @@ from daqctl.planner.multi_models import MultiPlan
 from daqctl.rig import Rig
 
 
-def plot_plan(plan: Plan, rig: Rig, path: str | Path, *, result: TrajectoryResult | None = None) -> None:
-    """Draw ``plan`` (and, after a run, what the plate did) in the array's frame, µm."""
+def _array_figure(rig: Rig, *, labels: bool) -> tuple[Any, Any, Any, Any]:
+    """A figure of the array in its frame (µm): each MPM's top, with its id if ``labels``; matplotlib loaded here.
+
+    Returns the figure, its axes, and the ``patches`` and ``pyplot`` modules the callers draw with.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -25,7 +29,14 @@ def plot_plan(plan: Plan, rig: Rig, path: str | Path, *, result: TrajectoryResul
         x, y = a.position_mm[0] * 1000, a.position_mm[1] * 1000
         w, h = mpm[0] * 1000, mpm[1] * 1000
         ax.add_patch(mpatches.Rectangle((x - w / 2, y - h / 2), w, h, fc="0.85", ec="0.5", lw=0.8))
-        ax.annotate(a.id, (x, y), ha="center", va="center", fontsize=8, color="0.4")
+        if labels:
+            ax.annotate(a.id, (x, y), ha="center", va="center", fontsize=8, color="0.4")
+    return fig, ax, mpatches, plt
+
+
+def plot_plan(plan: Plan, rig: Rig, path: str | Path, *, result: TrajectoryResult | None = None) -> None:
+    """Draw ``plan`` (and, after a run, what the plate did) in the array's frame, µm."""
+    fig, ax, mpatches, plt = _array_figure(rig, labels=True)
     bx0, by0, bx1, by1 = plan.boundary_um
     ax.add_patch(
         mpatches.Rectangle((bx0, by0), bx1 - bx0, by1 - by0, fill=False, ec="tab:green", ls="--", lw=1, label="reach")
@@ -91,18 +102,7 @@ def plot_plan(plan: Plan, rig: Rig, path: str | Path, *, result: TrajectoryResul
 def plot_multi(plan: MultiPlan, rig: Rig, path: str | Path, *, result: MultiTrajectoryResult | None = None) -> None:
     """Draw a plan of several objects: the array, the obstacles, each object's start, targets, planned path
     (and, after a run, its simulated path), one colour per object."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.patches as mpatches
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.5, 7.5))
-    mpm = rig.physics.mpm.dimensions_mm[:2] if rig.physics is not None else (2.0, 2.0)
-    for a in rig.array.actuators:
-        x, y = a.position_mm[0] * 1000, a.position_mm[1] * 1000
-        w, h = mpm[0] * 1000, mpm[1] * 1000
-        ax.add_patch(mpatches.Rectangle((x - w / 2, y - h / 2), w, h, fc="0.85", ec="0.5", lw=0.8))
+    fig, ax, mpatches, plt = _array_figure(rig, labels=False)
     for ob in plan.obstacles:
         if ob.rect_um is not None:
             x0, y0, x1, y1 = ob.rect_um

@@ -142,10 +142,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
         plot_plan(plan, rig, args.plot, result=summary.trajectory if summary is not None else None)
     if args.json:
-        doc: dict[str, Any] = {"plan": plan.model_dump(mode="json")}
-        if summary is not None:
-            doc["run"] = summary.model_dump(mode="json", exclude_none=True)
-        print(json.dumps(doc, indent=2))
+        _print_json(plan, summary)
     else:
         _print_plan(plan, sys.stdout)
         if summary is not None:
@@ -221,10 +218,7 @@ def _plan_multi(args: argparse.Namespace, rig: Rig, traj: MultiTrajectory, singl
 
         plot_multi(plan, rig, args.plot, result=summary.multi_trajectory if summary is not None else None)
     if args.json:
-        doc: dict[str, Any] = {"plan": plan.model_dump(mode="json")}
-        if summary is not None:
-            doc["run"] = summary.model_dump(mode="json", exclude_none=True)
-        print(json.dumps(doc, indent=2))
+        _print_json(plan, summary)
     else:
         _print_multi(plan, sys.stdout)
         if summary is not None and summary.multi_trajectory is not None:
@@ -294,3 +288,11 @@ def add_parsers(sub: Any) -> None:
     complete(pl.add_argument("--plot", metavar="PNG", help="draw the array, obstacles, targets and paths"))
     pl.add_argument("--progress", action="store_true", help="--run: show progress even when stderr is not a terminal")
     pl.set_defaults(func=cmd_plan)
+
+
+def _print_json(plan: Plan | MultiPlan, summary: SequenceSummary | None) -> None:
+    """``--json``: the plan, and after ``--run`` the run's summary, as one document."""
+    doc: dict[str, Any] = {"plan": plan.model_dump(mode="json")}
+    if summary is not None:
+        doc["run"] = summary.model_dump(mode="json", exclude_none=True)
+    print(json.dumps(doc, indent=2))
