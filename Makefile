@@ -38,9 +38,8 @@ check: $(STAMP)
 # once), then, alone, the tests that compare a latency with a bound (marked serial): the other
 # processes' load must not be what they measure. Three on two cores: most tests wait on real time
 # (a sequence played at the card's pace, a restart, a kill), and with two processes the cores were
-# busy 45 % of the run. Four since the tests of several cards and objects came (real servers on
-# larger rigs, closed loops): three took 785 s for this part on a clean clone.
-TEST_PROCESSES ?= 4
+# busy 45 % of the run.
+TEST_PROCESSES ?= 3
 # tools/warm_jit.py compiles the numba code into its cache while the linters run, so that the test
 # workers (and the servers the tests start) load it instead of each compiling it cold at once.
 test: $(STAMP) browser axe
