@@ -7,7 +7,7 @@ How: docs/internals/planner.md."""
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, model_validator
 
@@ -55,6 +55,9 @@ class Obstacle(BaseModel):
         return f"{label} (circle at ({cx:g}, {cy:g}) µm, r {rr:g} µm)"
 
 
+_Doc = TypeVar("_Doc", bound=BaseModel)
+
+
 class Trajectory(BaseModel):
     """Targets to visit in order, obstacles to avoid, and how to drive ([DAA2x2] §4.2)."""
 
@@ -96,12 +99,13 @@ def parse_trajectory(data: object, source: str = "<trajectory>") -> Trajectory:
         raise PlanningError(
             f"{source}: not a JSON document: {e}", [Problem(loc="", message=str(e))], code="trajectory.json"
         ) from None
-    return _validate(text, source)
+    return _validate(text, source, Trajectory)
 
 
-def _validate(text: str | bytes, source: str) -> Trajectory:
+def _validate(text: str | bytes, source: str, model: type[_Doc]) -> _Doc:
+    """``text`` read strictly as ``model`` (one object or several); its problems as one PlanningError."""
     try:
-        return Trajectory.model_validate_json(text, strict=True)
+        return model.model_validate_json(text, strict=True)
     except ValidationError as e:
         problems = validation_problems(e)
         raise PlanningError(
@@ -118,7 +122,7 @@ def parse_trajectory_json(text: str | bytes, source: str = "<trajectory>") -> Tr
         PlanningError: the document is not a valid trajectory.
     """
     loads_strict(text, source)
-    return _validate(text, source)
+    return _validate(text, source, Trajectory)
 
 
 # ---- several objects planned together ----------------------------------------------------------
@@ -231,13 +235,7 @@ def parse_trajectory_document(data: object, source: str = "<trajectory>") -> Tra
             raise PlanningError(
                 f"{source}: not a JSON document: {e}", [Problem(loc="", message=str(e))], code="trajectory.json"
             ) from None
-        try:
-            return MultiTrajectory.model_validate_json(text, strict=True)
-        except ValidationError as e:
-            problems = validation_problems(e)
-            raise PlanningError(
-                f"{source}: invalid trajectory ({len(problems)} problem(s))", problems, code="trajectory.invalid"
-            ) from None
+        return _validate(text, source, MultiTrajectory)
     return parse_trajectory(data, source)
 
 
